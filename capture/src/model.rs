@@ -1,0 +1,473 @@
+//! The robot as built, computed from a [`RobotParams`]: three triangular
+//! sections with nine legs and twelve two-rod actuators forming two Stewart
+//! platforms (section 2 of the paper; DESIGN.md, "Robot model").
+//!
+//! Pure geometry in f64, shared by the simulation and the `/robot` record.
+//!
+//! Layout: x forward, y left, z up. The sections stand in the y-z plane at
+//! x = +spacing (front), 0 (centre) and -spacing (back), each resting on its
+//! two lower feet. Each Stewart platform connects anchor pairs near the
+//! corners of an edge section to anchor pairs towards the edges of the centre
+//! section (rotated 60 degrees), so that all twelve actuators have the same
+//! contracted length and no two of them cross.
+
+use nonaped_schemas::proto;
+
+use crate::params::RobotParams;
+
+/// A 3-vector in metres.
+pub type Vec3 = [f64; 3];
+
+/// Number of rigid bodies: three sections and 24 rods (the paper's 27 parts).
+pub const BODY_COUNT: usize = 27;
+/// Number of sections.
+pub const SECTION_COUNT: usize = 3;
+/// Section names, front to back; also their frame names on `/tf`.
+pub const SECTION_NAMES: [&str; SECTION_COUNT] = ["front", "center", "back"];
+/// Index of the front section, which carries the marker.
+pub const FRONT: usize = 0;
+/// Index of the centre section.
+pub const CENTER: usize = 1;
+/// Index of the back section.
+pub const BACK: usize = 2;
+
+/// One section's frame, legs and feet, in the section's own frame (origin at
+/// the centroid of its foot triangle).
+#[derive(Debug, Clone)]
+pub struct SectionModel {
+    pub name: &'static str,
+    pub mass_kg: f64,
+    pub rest_position_m: Vec3,
+    /// Foot centres: left lower, right lower, upper.
+    pub feet_m: [Vec3; 3],
+    /// Frame corners, the inner ends of the legs.
+    pub corners_m: [Vec3; 3],
+    /// Payload sphere (centre section only): mass.
+    pub payload_kg: f64,
+}
+
+/// One actuator: two rods joined by a prismatic joint, ball-jointed to a
+/// forward section `a` and a rearward section `b`.
+#[derive(Debug, Clone)]
+pub struct ActuatorModel {
+    pub name: String,
+    pub section_a: usize,
+    pub section_b: usize,
+    /// Anchor in section a's frame.
+    pub anchor_a_m: Vec3,
+    /// Anchor in section b's frame.
+    pub anchor_b_m: Vec3,
+    /// Body index of the rod ball-jointed to section a (the cylinder).
+    pub rod_a: usize,
+    /// Body index of the rod ball-jointed to section b (the piston rod).
+    pub rod_b: usize,
+    /// Distance between the anchors at rest, all pistons contracted.
+    pub contracted_length_m: f64,
+    /// Unit vector from anchor a to anchor b at rest, world frame.
+    pub rest_axis: Vec3,
+    /// World position of anchor a at rest.
+    pub rest_anchor_a_m: Vec3,
+    /// World position of anchor b at rest.
+    pub rest_anchor_b_m: Vec3,
+    /// Length of each rod's capsule segment.
+    pub rod_length_m: f64,
+}
+
+/// The whole robot.
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    pub params: RobotParams,
+    pub sections: [SectionModel; SECTION_COUNT],
+    pub actuators: Vec<ActuatorModel>,
+    /// Marker position in the front section's frame.
+    pub marker_m: Vec3,
+}
+
+/// Foot `i` (record order LF RF LC RC LB RB UF UC UB) as (section, index in
+/// [`SectionModel::feet_m`]).
+pub fn foot_location(foot: usize) -> (usize, usize) {
+    if foot < 6 {
+        (foot / 2, foot % 2)
+    } else {
+        (foot - 6, 2)
+    }
+}
+
+/// Body index of a rod: actuator k's rods are bodies 3 + 2k (at section a) and 4 + 2k.
+pub fn rod_body(actuator: usize, end_b: bool) -> usize {
+    SECTION_COUNT + 2 * actuator + usize::from(end_b)
+}
+
+/// Frame name of body `i`: the section names, then `actuator{k}_cylinder` /
+/// `actuator{k}_rod` (k from 1, as valves are numbered in the paper).
+pub fn body_name(body: usize) -> String {
+    if body < SECTION_COUNT {
+        SECTION_NAMES[body].to_owned()
+    } else {
+        let rod = body - SECTION_COUNT;
+        let k = rod / 2 + 1;
+        if rod % 2 == 0 {
+            format!("actuator{k}_cylinder")
+        } else {
+            format!("actuator{k}_rod")
+        }
+    }
+}
+
+impl RobotModel {
+    /// Builds the robot from a validated parameter set.
+    pub fn new(params: &RobotParams) -> RobotModel {
+        let g = &params.geometry;
+        let m = &params.mass;
+        let r = g.foot_radius_m;
+        // Feet: the section's outer envelope is width x height (Table 1), the
+        // feet spheres touch its corners.
+        let half = g.section_width_m / 2.0 - r;
+        let top = g.section_height_m - r;
+        let centroid_z = (r + r + top) / 3.0;
+        let feet_local = [
+            [0.0, half, r - centroid_z],
+            [0.0, -half, r - centroid_z],
+            [0.0, 0.0, top - centroid_z],
+        ];
+        let corners_local = feet_local.map(|foot| {
+            let length = norm(foot);
+            let shrink = (length - g.leg_length_m).max(0.0) / length;
+            scale(foot, shrink)
+        });
+        let xs = [g.section_spacing_m, 0.0, -g.section_spacing_m];
+        let sections: [SectionModel; SECTION_COUNT] = std::array::from_fn(|s| SectionModel {
+            name: SECTION_NAMES[s],
+            mass_kg: if s == CENTER {
+                m.center_section_kg
+            } else {
+                m.edge_section_kg
+            },
+            rest_position_m: [xs[s], 0.0, centroid_z],
+            feet_m: feet_local,
+            corners_m: corners_local,
+            payload_kg: if s == CENTER { m.payload_kg } else { 0.0 },
+        });
+
+        // Corner directions of a section, radians in the y-z plane: upper,
+        // lower left, lower right (Fig. 1: the robot rests on a long side).
+        let corner_angles = [90f64, 210.0, 330.0].map(f64::to_radians);
+        let delta = g.anchor_pair_half_angle_rad;
+        let sixty = 60f64.to_radians();
+        let at = |radius: f64, angle: f64| [0.0, radius * angle.cos(), radius * angle.sin()];
+        let mut actuators = Vec::with_capacity(nonaped_schemas::ACTUATOR_COUNT);
+        // Platform 0: front (corner anchors) to centre (edge anchors);
+        // platform 1: centre (edge anchors) to back (corner anchors).
+        for (platform, (section_a, section_b)) in [(FRONT, CENTER), (CENTER, BACK)]
+            .into_iter()
+            .enumerate()
+        {
+            for (i, &theta) in corner_angles.iter().enumerate() {
+                for side in [1.0f64, -1.0] {
+                    let corner = at(g.corner_anchor_radius_m, theta + side * delta);
+                    let edge = at(
+                        g.edge_anchor_radius_m,
+                        theta + side * (sixty - delta),
+                    );
+                    let (anchor_a, anchor_b) = if platform == 0 {
+                        (corner, edge)
+                    } else {
+                        (edge, corner)
+                    };
+                    let k = actuators.len();
+                    let world_a = add(sections[section_a].rest_position_m, anchor_a);
+                    let world_b = add(sections[section_b].rest_position_m, anchor_b);
+                    let span = sub(world_b, world_a);
+                    let length = norm(span);
+                    let side_name = if side > 0.0 { "ccw" } else { "cw" };
+                    let corner_name = ["upper", "left", "right"][i];
+                    actuators.push(ActuatorModel {
+                        name: format!(
+                            "{}-{} {corner_name} {side_name}",
+                            SECTION_NAMES[section_a], SECTION_NAMES[section_b]
+                        ),
+                        section_a,
+                        section_b,
+                        anchor_a_m: anchor_a,
+                        anchor_b_m: anchor_b,
+                        rod_a: rod_body(k, false),
+                        rod_b: rod_body(k, true),
+                        contracted_length_m: length,
+                        rest_axis: scale(span, 1.0 / length),
+                        rest_anchor_a_m: world_a,
+                        rest_anchor_b_m: world_b,
+                        // Cylinder and piston rod overlap by a tenth of the
+                        // contracted length at full stroke.
+                        rod_length_m: 0.55 * (length + params.actuator.stroke_m),
+                    });
+                }
+            }
+        }
+        let upper_foot = feet_local[2];
+        let marker_m = [
+            upper_foot[0],
+            upper_foot[1],
+            upper_foot[2] + r + g.marker_radius_m,
+        ];
+        RobotModel {
+            params: params.clone(),
+            sections,
+            actuators,
+            marker_m,
+        }
+    }
+
+    /// Sum of all body masses.
+    pub fn total_mass_kg(&self) -> f64 {
+        let sections: f64 = self.sections.iter().map(|s| s.mass_kg).sum();
+        sections + self.actuators.len() as f64 * self.params.mass.actuator_kg
+    }
+
+    /// Mass of one rod.
+    pub fn rod_mass_kg(&self) -> f64 {
+        self.params.mass.actuator_kg / 2.0
+    }
+
+    /// Rotation (x, y, z, w) taking the body x axis onto actuator `k`'s rest axis.
+    pub fn rod_rest_rotation(&self, k: usize) -> [f64; 4] {
+        rotation_arc([1.0, 0.0, 0.0], self.actuators[k].rest_axis)
+    }
+
+    /// The `/robot` description of the robot as built.
+    pub fn description(&self) -> proto::RobotDescription {
+        let g = &self.params.geometry;
+        let v = |p: Vec3| proto::Vector3::new(p[0], p[1], p[2]);
+        let quat = |q: [f64; 4]| proto::Quaternion {
+            x: q[0],
+            y: q[1],
+            z: q[2],
+            w: q[3],
+        };
+        let capsule = |a: Vec3, b: Vec3, radius_m: f64| proto::Shape {
+            kind: proto::ShapeKind::Capsule as i32,
+            a_m: Some(v(a)),
+            b_m: Some(v(b)),
+            radius_m,
+        };
+        let sphere = |c: Vec3, radius_m: f64| proto::Shape {
+            kind: proto::ShapeKind::Sphere as i32,
+            a_m: Some(v(c)),
+            b_m: Some(v(c)),
+            radius_m,
+        };
+        let mut bodies = Vec::with_capacity(BODY_COUNT);
+        for (s, section) in self.sections.iter().enumerate() {
+            let mut shapes = Vec::new();
+            for (i, corner) in section.corners_m.iter().enumerate() {
+                let next = section.corners_m[(i + 1) % 3];
+                shapes.push(capsule(*corner, next, g.frame_tube_radius_m));
+                shapes.push(capsule(*corner, section.feet_m[i], g.frame_tube_radius_m));
+                shapes.push(sphere(section.feet_m[i], g.foot_radius_m));
+            }
+            if section.payload_kg > 0.0 {
+                shapes.push(sphere([0.0; 3], g.payload_radius_m));
+            }
+            if s == FRONT {
+                shapes.push(sphere(self.marker_m, g.marker_radius_m));
+            }
+            bodies.push(proto::Body {
+                name: body_name(s),
+                kind: proto::BodyKind::Section as i32,
+                mass_kg: section.mass_kg,
+                shapes,
+                rest_position_m: Some(v(section.rest_position_m)),
+                rest_rotation: Some(quat([0.0, 0.0, 0.0, 1.0])),
+            });
+        }
+        for (k, actuator) in self.actuators.iter().enumerate() {
+            let rotation = quat(self.rod_rest_rotation(k));
+            let length = actuator.rod_length_m;
+            for (end_b, origin, tip) in [
+                (false, actuator.rest_anchor_a_m, [length, 0.0, 0.0]),
+                (true, actuator.rest_anchor_b_m, [-length, 0.0, 0.0]),
+            ] {
+                bodies.push(proto::Body {
+                    name: body_name(rod_body(k, end_b)),
+                    kind: proto::BodyKind::Rod as i32,
+                    mass_kg: self.rod_mass_kg(),
+                    shapes: vec![capsule([0.0; 3], tip, g.rod_radius_m)],
+                    rest_position_m: Some(v(origin)),
+                    rest_rotation: Some(rotation.clone()),
+                });
+            }
+        }
+        let feet = (0..nonaped_schemas::FOOT_COUNT)
+            .map(|foot| {
+                let (section, index) = foot_location(foot);
+                proto::Foot {
+                    name: nonaped_schemas::FOOT_NAMES[foot].to_owned(),
+                    body_index: section as u32,
+                    position_m: Some(v(self.sections[section].feet_m[index])),
+                    radius_m: g.foot_radius_m,
+                }
+            })
+            .collect();
+        let actuators = self
+            .actuators
+            .iter()
+            .enumerate()
+            .map(|(k, a)| proto::Actuator {
+                index: k as u32,
+                section_a: a.section_a as u32,
+                anchor_a_m: Some(v(a.anchor_a_m)),
+                section_b: a.section_b as u32,
+                anchor_b_m: Some(v(a.anchor_b_m)),
+                rod_a: a.rod_a as u32,
+                rod_b: a.rod_b as u32,
+                contracted_length_m: a.contracted_length_m,
+                stroke_m: self.params.actuator.stroke_m,
+                push_force_n: self.params.actuator.push_force_n,
+                pull_force_n: self.params.actuator.pull_force_n,
+                name: a.name.clone(),
+            })
+            .collect();
+        proto::RobotDescription {
+            name: "nonaped".to_owned(),
+            bodies,
+            feet,
+            actuators,
+            marker: Some(proto::Marker {
+                body_index: FRONT as u32,
+                position_m: Some(v(self.marker_m)),
+                radius_m: g.marker_radius_m,
+            }),
+            total_mass_kg: self.total_mass_kg(),
+            ground_friction: self.params.contact.ground_friction,
+        }
+    }
+}
+
+pub(crate) fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+pub(crate) fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+pub(crate) fn scale(a: Vec3, s: f64) -> Vec3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
+pub(crate) fn dot(a: Vec3, b: Vec3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+pub(crate) fn norm(a: Vec3) -> f64 {
+    dot(a, a).sqrt()
+}
+
+fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// The shortest rotation (x, y, z, w) taking unit vector `from` onto unit vector `to`.
+fn rotation_arc(from: Vec3, to: Vec3) -> [f64; 4] {
+    let c = cross(from, to);
+    let w = 1.0 + dot(from, to);
+    if w < 1e-9 {
+        // Opposite vectors: half a turn about any axis perpendicular to `from`.
+        let axis = if from[0].abs() < 0.9 {
+            cross(from, [1.0, 0.0, 0.0])
+        } else {
+            cross(from, [0.0, 1.0, 0.0])
+        };
+        let n = norm(axis);
+        return [axis[0] / n, axis[1] / n, axis[2] / n, 0.0];
+    }
+    let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + w * w).sqrt();
+    [c[0] / n, c[1] / n, c[2] / n, w / n]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> RobotModel {
+        RobotModel::new(&RobotParams::default())
+    }
+
+    #[test]
+    fn masses_add_up_to_table_1_total() {
+        let total = model().total_mass_kg();
+        assert!((total - 8.97).abs() < 1e-9, "total {total} kg");
+        let description = model().description();
+        let bodies: f64 = description.bodies.iter().map(|b| b.mass_kg).sum();
+        assert!((bodies - 8.97).abs() < 1e-9, "bodies sum to {bodies} kg");
+        assert_eq!(description.bodies.len(), 27);
+    }
+
+    #[test]
+    fn overall_dimensions_match_table_1_with_pistons_contracted() {
+        let model = model();
+        let r = model.params.geometry.foot_radius_m;
+        let (mut min, mut max) = ([f64::MAX; 3], [f64::MIN; 3]);
+        for section in &model.sections {
+            for foot in section.feet_m {
+                let p = add(section.rest_position_m, foot);
+                for axis in 0..3 {
+                    min[axis] = min[axis].min(p[axis] - r);
+                    max[axis] = max[axis].max(p[axis] + r);
+                }
+            }
+        }
+        let size: Vec<f64> = (0..3).map(|axis| max[axis] - min[axis]).collect();
+        assert!((size[0] - 0.724).abs() < 1e-9, "length {}", size[0]);
+        assert!((size[1] - 0.724).abs() < 1e-9, "width {}", size[1]);
+        assert!((size[2] - 0.635).abs() < 1e-9, "height {}", size[2]);
+        assert!(min[2].abs() < 1e-12, "lower feet rest on the ground");
+    }
+
+    #[test]
+    fn all_actuators_share_one_contracted_length_and_stroke_is_a_fifth_of_full_length() {
+        let model = model();
+        let first = model.actuators[0].contracted_length_m;
+        for actuator in &model.actuators {
+            assert!((actuator.contracted_length_m - first).abs() < 1e-9);
+        }
+        // Section 2: actuators extend up to 20 % of their full length.
+        let fraction = 0.1 / (first + 0.1);
+        assert!((0.15..0.25).contains(&fraction), "stroke is {fraction} of full length");
+    }
+
+    #[test]
+    fn each_section_anchor_is_used_by_exactly_one_actuator_per_platform() {
+        let model = model();
+        for platform in model.actuators.chunks(6) {
+            for end in [0, 1] {
+                let mut anchors: Vec<Vec3> = platform
+                    .iter()
+                    .map(|a| if end == 0 { a.anchor_a_m } else { a.anchor_b_m })
+                    .collect();
+                anchors.sort_by(|p, q| p.partial_cmp(q).expect("finite"));
+                anchors.dedup_by(|p, q| norm(sub(*p, *q)) < 1e-9);
+                assert_eq!(anchors.len(), 6);
+            }
+        }
+    }
+
+    #[test]
+    fn rod_rotation_maps_x_onto_the_actuator_axis() {
+        let model = model();
+        for k in 0..12 {
+            let [x, y, z, w] = model.rod_rest_rotation(k);
+            // Rotate (1, 0, 0) by the quaternion.
+            let rotated = [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y + w * z),
+                2.0 * (x * z - w * y),
+            ];
+            let axis = model.actuators[k].rest_axis;
+            assert!(norm(sub(rotated, axis)) < 1e-9, "actuator {k}");
+        }
+    }
+}

@@ -1,0 +1,437 @@
+//! The one parameter set of the simulated robot: geometry, masses, actuator
+//! forces, ground contact and solver settings, with the paper's values as
+//! defaults (Table 1, section 2). Any subset can be overridden from a TOML
+//! file whose tables and keys mirror these structs; unknown keys and
+//! out-of-range values are refused.
+
+use serde::{Deserialize, Serialize};
+
+/// Every parameter of the simulated robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotParams {
+    pub geometry: Geometry,
+    pub mass: Masses,
+    pub actuator: ActuatorParams,
+    pub contact: ContactParams,
+    pub solver: SolverParams,
+}
+
+/// Sizes, in metres. Sections are triangles in the y-z plane, in a row along x.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Geometry {
+    /// Outer width of a section across its two ground feet (Table 1: 724 mm).
+    pub section_width_m: f64,
+    /// Outer height of a section from the ground to the top of its upper foot (Table 1: 635 mm).
+    pub section_height_m: f64,
+    /// Distance along x between neighbouring sections with all pistons
+    /// contracted; with the foot radius it makes the 724 mm overall length.
+    pub section_spacing_m: f64,
+    /// Radius of the spherical feet.
+    pub foot_radius_m: f64,
+    /// Length of the rigid legs from the frame corner to the foot centre.
+    pub leg_length_m: f64,
+    /// Radius of the frame tubes and legs (capsules).
+    pub frame_tube_radius_m: f64,
+    /// Radius of the anchor pairs near the section's corners (edge sections).
+    pub corner_anchor_radius_m: f64,
+    /// Radius of the anchor pairs towards the section's edges (centre section).
+    pub edge_anchor_radius_m: f64,
+    /// Half the angle between the two anchors of a pair, radians.
+    pub anchor_pair_half_angle_rad: f64,
+    /// Radius of the actuator rods (capsules).
+    pub rod_radius_m: f64,
+    /// Radius of the red marker ball on the upper front foot.
+    pub marker_radius_m: f64,
+    /// Radius of the centre section's spring-suspended payload (drawn and massed as a sphere).
+    pub payload_radius_m: f64,
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        Geometry {
+            section_width_m: 0.724,
+            section_height_m: 0.635,
+            section_spacing_m: 0.342,
+            foot_radius_m: 0.02,
+            leg_length_m: 0.05,
+            frame_tube_radius_m: 0.01,
+            corner_anchor_radius_m: 0.30,
+            edge_anchor_radius_m: 0.18,
+            anchor_pair_half_angle_rad: 10f64.to_radians(),
+            rod_radius_m: 0.012,
+            marker_radius_m: 0.025,
+            payload_radius_m: 0.08,
+        }
+    }
+}
+
+/// Masses, in kilograms.
+///
+/// Table 1 lists centre section 5.988 kg, edge section 2.316 kg, actuator
+/// 0.111 kg and a total of 8.97 kg. Read per part those do not add up
+/// (5.988 + 2 x 2.316 + 12 x 0.111 = 11.952 kg); the only reading under which
+/// the table's parts make its total is that the edge figure covers both edge
+/// sections and the actuator figure a pair of actuators:
+/// 5.988 + 2.316 + 12 x 0.0555 = 8.97 kg. That is our default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Masses {
+    /// Centre section including the payload (Table 1).
+    pub center_section_kg: f64,
+    /// Of the centre section's mass, the spring-suspended payload at its centre (Table 1).
+    pub payload_kg: f64,
+    /// Each of the front and back sections.
+    pub edge_section_kg: f64,
+    /// Each actuator; its two rods have half each.
+    pub actuator_kg: f64,
+}
+
+impl Default for Masses {
+    fn default() -> Self {
+        Masses {
+            center_section_kg: 5.988,
+            payload_kg: 2.064,
+            edge_section_kg: 2.316 / 2.0,
+            actuator_kg: 0.111 / 2.0,
+        }
+    }
+}
+
+/// The pneumatic actuators (Table 1, section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActuatorParams {
+    /// Force pushing the rods apart, valve pair (1, 0): advance stroke at 6 bar.
+    pub push_force_n: f64,
+    /// Force pulling the rods together, valve pair (0, 1): return stroke at 6 bar.
+    pub pull_force_n: f64,
+    /// Stroke, enforced by end stops at 0 and this extension.
+    pub stroke_m: f64,
+    /// Highest piston speed the air flow allows while pushing or pulling.
+    pub max_speed_m_per_s: f64,
+    /// Largest force a locked actuator, valve pair (1, 1), holds its extension against.
+    pub lock_max_force_n: f64,
+    /// Stiffness of the lock's hold (trapped air).
+    pub lock_stiffness_n_per_m: f64,
+    /// Damping of the lock's hold.
+    pub lock_damping_n_s_per_m: f64,
+    /// Seal friction of a passive actuator, valve pair (0, 0).
+    pub passive_friction_n: f64,
+}
+
+impl Default for ActuatorParams {
+    fn default() -> Self {
+        ActuatorParams {
+            push_force_n: 47.1,
+            pull_force_n: 39.6,
+            stroke_m: 0.100,
+            max_speed_m_per_s: 1.0,
+            lock_max_force_n: 400.0,
+            lock_stiffness_n_per_m: 20_000.0,
+            lock_damping_n_s_per_m: 400.0,
+            passive_friction_n: 5.0,
+        }
+    }
+}
+
+/// Ground contact.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContactParams {
+    /// Coulomb friction coefficient between feet (and frame) and ground.
+    pub ground_friction: f64,
+    /// Restitution of ground contacts.
+    pub restitution: f64,
+    /// A foot counts as touching when its gap to the ground is at most this.
+    pub contact_threshold_m: f64,
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        ContactParams {
+            ground_friction: 0.8,
+            restitution: 0.0,
+            contact_threshold_m: 0.001,
+        }
+    }
+}
+
+/// Integration settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolverParams {
+    /// Physics steps per 25 ms control step.
+    pub substeps: u32,
+    /// Solver iterations (rapier's small steps) per physics step.
+    pub solver_iterations: u32,
+    /// Projected Gauss-Seidel iterations inside each solver iteration.
+    pub pgs_iterations: u32,
+    /// Start each step's joint impulses from the last step's.
+    pub warmstart_joints: bool,
+    /// Gravity, m/s^2, pointing down (-z).
+    pub gravity_m_per_s2: f64,
+    /// Angular damping of the rods, damping their free spin about their own axis.
+    pub rod_angular_damping: f64,
+}
+
+impl Default for SolverParams {
+    fn default() -> Self {
+        SolverParams {
+            substeps: 3,
+            solver_iterations: 4,
+            pgs_iterations: 2,
+            warmstart_joints: false,
+            gravity_m_per_s2: 9.81,
+            rod_angular_damping: 1.0,
+        }
+    }
+}
+
+/// A parameter outside its range, or a file that does not parse.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error("{name} = {value} is out of range: {rule}")]
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        rule: &'static str,
+    },
+}
+
+impl RobotParams {
+    /// Reads overrides from a TOML file on top of the defaults, and validates.
+    pub fn from_toml_file(path: &std::path::Path) -> Result<RobotParams, ParamsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        RobotParams::from_toml_str(&text).map_err(|err| match err {
+            ParamsError::Parse { message, .. } => ParamsError::Parse {
+                path: path.to_owned(),
+                message,
+            },
+            other => other,
+        })
+    }
+
+    /// Reads overrides from TOML text on top of the defaults, and validates.
+    pub fn from_toml_str(text: &str) -> Result<RobotParams, ParamsError> {
+        let params: RobotParams = toml::from_str(text).map_err(|err| ParamsError::Parse {
+            path: "<config>".into(),
+            message: err.message().to_owned() + &span_hint(text, err.span()),
+        })?;
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// The full parameter set as TOML (every value, for the record).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Checks every value against its physical range.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        let g = &self.geometry;
+        let m = &self.mass;
+        let a = &self.actuator;
+        let c = &self.contact;
+        let s = &self.solver;
+        positive("geometry.section_width_m", g.section_width_m)?;
+        positive("geometry.section_height_m", g.section_height_m)?;
+        positive("geometry.section_spacing_m", g.section_spacing_m)?;
+        positive("geometry.foot_radius_m", g.foot_radius_m)?;
+        non_negative("geometry.leg_length_m", g.leg_length_m)?;
+        positive("geometry.frame_tube_radius_m", g.frame_tube_radius_m)?;
+        positive("geometry.corner_anchor_radius_m", g.corner_anchor_radius_m)?;
+        positive("geometry.edge_anchor_radius_m", g.edge_anchor_radius_m)?;
+        within(
+            "geometry.anchor_pair_half_angle_rad",
+            g.anchor_pair_half_angle_rad,
+            0.0,
+            0.5,
+            "must be in [0, 0.5] rad",
+        )?;
+        positive("geometry.rod_radius_m", g.rod_radius_m)?;
+        positive("geometry.marker_radius_m", g.marker_radius_m)?;
+        positive("geometry.payload_radius_m", g.payload_radius_m)?;
+        if 2.0 * g.foot_radius_m >= g.section_width_m.min(g.section_height_m) {
+            return Err(ParamsError::OutOfRange {
+                name: "geometry.foot_radius_m",
+                value: g.foot_radius_m,
+                rule: "feet must be smaller than the section",
+            });
+        }
+        positive("mass.center_section_kg", m.center_section_kg)?;
+        non_negative("mass.payload_kg", m.payload_kg)?;
+        if m.payload_kg >= m.center_section_kg {
+            return Err(ParamsError::OutOfRange {
+                name: "mass.payload_kg",
+                value: m.payload_kg,
+                rule: "must be less than mass.center_section_kg, which includes it",
+            });
+        }
+        positive("mass.edge_section_kg", m.edge_section_kg)?;
+        positive("mass.actuator_kg", m.actuator_kg)?;
+        non_negative("actuator.push_force_n", a.push_force_n)?;
+        non_negative("actuator.pull_force_n", a.pull_force_n)?;
+        within(
+            "actuator.stroke_m",
+            a.stroke_m,
+            1e-3,
+            1.0,
+            "must be in [0.001, 1] m",
+        )?;
+        positive("actuator.max_speed_m_per_s", a.max_speed_m_per_s)?;
+        non_negative("actuator.lock_max_force_n", a.lock_max_force_n)?;
+        non_negative("actuator.lock_stiffness_n_per_m", a.lock_stiffness_n_per_m)?;
+        non_negative("actuator.lock_damping_n_s_per_m", a.lock_damping_n_s_per_m)?;
+        non_negative("actuator.passive_friction_n", a.passive_friction_n)?;
+        within(
+            "contact.ground_friction",
+            c.ground_friction,
+            0.0,
+            10.0,
+            "must be in [0, 10]",
+        )?;
+        within(
+            "contact.restitution",
+            c.restitution,
+            0.0,
+            1.0,
+            "must be in [0, 1]",
+        )?;
+        within(
+            "contact.contact_threshold_m",
+            c.contact_threshold_m,
+            0.0,
+            0.05,
+            "must be in [0, 0.05] m",
+        )?;
+        within(
+            "solver.substeps",
+            f64::from(s.substeps),
+            1.0,
+            100.0,
+            "must be an integer in [1, 100]",
+        )?;
+        within(
+            "solver.solver_iterations",
+            f64::from(s.solver_iterations),
+            1.0,
+            100.0,
+            "must be an integer in [1, 100]",
+        )?;
+        within(
+            "solver.pgs_iterations",
+            f64::from(s.pgs_iterations),
+            1.0,
+            100.0,
+            "must be an integer in [1, 100]",
+        )?;
+        within(
+            "solver.gravity_m_per_s2",
+            s.gravity_m_per_s2,
+            0.0,
+            100.0,
+            "must be in [0, 100]",
+        )?;
+        non_negative("solver.rod_angular_damping", s.rod_angular_damping)?;
+        Ok(())
+    }
+}
+
+fn span_hint(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    match span {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!(" (line {line})")
+        }
+        None => String::new(),
+    }
+}
+
+fn within(
+    name: &'static str,
+    value: f64,
+    min: f64,
+    max: f64,
+    rule: &'static str,
+) -> Result<(), ParamsError> {
+    if value.is_finite() && value >= min && value <= max {
+        Ok(())
+    } else {
+        Err(ParamsError::OutOfRange { name, value, rule })
+    }
+}
+
+fn positive(name: &'static str, value: f64) -> Result<(), ParamsError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ParamsError::OutOfRange {
+            name,
+            value,
+            rule: "must be a finite number > 0",
+        })
+    }
+}
+
+fn non_negative(name: &'static str, value: f64) -> Result<(), ParamsError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ParamsError::OutOfRange {
+            name,
+            value,
+            rule: "must be a finite number >= 0",
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip_through_toml() {
+        let params = RobotParams::default();
+        params.validate().expect("defaults valid");
+        let text = params.to_toml_string();
+        assert_eq!(RobotParams::from_toml_str(&text).expect("parses"), params);
+    }
+
+    #[test]
+    fn a_partial_file_overrides_only_what_it_names() {
+        let params = RobotParams::from_toml_str("[contact]\nground_friction = 0.5\n").expect("ok");
+        assert_eq!(params.contact.ground_friction, 0.5);
+        assert_eq!(params.actuator, ActuatorParams::default());
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_with_their_name() {
+        let err = RobotParams::from_toml_str("[contact]\nground_frict = 0.5\n").unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("ground_frict"), "{text}");
+        assert!(text.contains("line 2"), "{text}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_with_their_name() {
+        let err = RobotParams::from_toml_str("[actuator]\nstroke_m = -1.0\n").unwrap_err();
+        assert!(err.to_string().contains("actuator.stroke_m"), "{err}");
+        let err = RobotParams::from_toml_str("[solver]\nsubsteps = 0\n").unwrap_err();
+        assert!(err.to_string().contains("solver.substeps"), "{err}");
+    }
+}

@@ -1,0 +1,122 @@
+//! Topic names and message types of the record contract (DESIGN.md, "The record").
+//!
+//! Users' notebooks and other tools read records by these names: never rename.
+
+use std::borrow::Cow;
+
+/// A topic of the record, with the message type published on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    /// `nonaped.v1.Run`, once, first.
+    Run,
+    /// `nonaped.v1.RobotDescription`, once, at the start.
+    Robot,
+    /// `nonaped.v1.Genome`, once per evaluation, before its steps.
+    Genome,
+    /// `nonaped.v1.ValveCommand`, once per control step.
+    Valves,
+    /// `nonaped.v1.SensorSample`, once per control step.
+    Sensors,
+    /// `foxglove.FrameTransforms` of all 27 bodies, once per control step.
+    Tf,
+    /// `nonaped.v1.Evaluation`, once per evaluation, after its steps.
+    Evaluation,
+    /// `nonaped.v1.Generation`, once per generation.
+    Generation,
+    /// `nonaped.v1.Checkpoint`, once per generation.
+    Checkpoint,
+}
+
+impl Topic {
+    /// Every topic, in the order channels are registered.
+    pub const ALL: [Topic; 9] = [
+        Topic::Run,
+        Topic::Robot,
+        Topic::Genome,
+        Topic::Valves,
+        Topic::Sensors,
+        Topic::Tf,
+        Topic::Evaluation,
+        Topic::Generation,
+        Topic::Checkpoint,
+    ];
+
+    /// The topic name on the record.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Run => "/run",
+            Topic::Robot => "/robot",
+            Topic::Genome => "/genome",
+            Topic::Valves => "/valves",
+            Topic::Sensors => "/sensors",
+            Topic::Tf => "/tf",
+            Topic::Evaluation => "/evaluation",
+            Topic::Generation => "/generation",
+            Topic::Checkpoint => "/checkpoint",
+        }
+    }
+
+    /// Fully qualified protobuf message name, the MCAP schema name.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Topic::Run => "nonaped.v1.Run",
+            Topic::Robot => "nonaped.v1.RobotDescription",
+            Topic::Genome => "nonaped.v1.Genome",
+            Topic::Valves => "nonaped.v1.ValveCommand",
+            Topic::Sensors => "nonaped.v1.SensorSample",
+            Topic::Tf => "foxglove.FrameTransforms",
+            Topic::Evaluation => "nonaped.v1.Evaluation",
+            Topic::Generation => "nonaped.v1.Generation",
+            Topic::Checkpoint => "nonaped.v1.Checkpoint",
+        }
+    }
+
+    /// The topic of a record by name.
+    pub fn from_name(name: &str) -> Option<Topic> {
+        Topic::ALL.into_iter().find(|topic| topic.name() == name)
+    }
+
+    /// The FileDescriptorSet embedded as this topic's schema.
+    pub fn schema_data(self) -> Cow<'static, [u8]> {
+        match self {
+            Topic::Tf => {
+                use foxglove::Encode;
+                foxglove::messages::FrameTransforms::get_schema()
+                    .map(|schema| schema.data)
+                    .unwrap_or(Cow::Borrowed(&[]))
+            }
+            _ => Cow::Borrowed(crate::FILE_DESCRIPTOR_SET),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    #[test]
+    fn every_schema_name_is_defined_in_its_embedded_descriptor_set() {
+        for topic in Topic::ALL {
+            let fds = prost_types::FileDescriptorSet::decode(topic.schema_data().as_ref())
+                .expect("schema data is a FileDescriptorSet");
+            let (package, message) = topic
+                .schema_name()
+                .rsplit_once('.')
+                .expect("qualified name");
+            let found = fds.file.iter().any(|file| {
+                file.package() == package
+                    && file.message_type.iter().any(|m| m.name() == message)
+            });
+            assert!(found, "{} missing from its schema", topic.schema_name());
+        }
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for topic in Topic::ALL {
+            assert_eq!(Topic::from_name(topic.name()), Some(topic));
+        }
+        assert_eq!(Topic::from_name("/nope"), None);
+    }
+}

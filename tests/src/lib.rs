@@ -1,0 +1,1 @@
+//! End-to-end and interop tests live in tests/it.
