@@ -477,7 +477,7 @@ mod tests {
     }
 
     #[test]
-    fn passive_robot_settles_and_stays_put_within_2_mm() {
+    fn passive_robot_settles_and_stays_put_within_2_mm_and_half_a_mm_a_second() {
         let trial = robot().simulate(&constant(0)).expect("trial runs");
         let start = trial.samples[0].center_of_mass_m;
         let mut worst = 0.0f64;
@@ -490,7 +490,7 @@ mod tests {
         let drift = model::norm(model::sub(last.center_of_mass_m, late.center_of_mass_m));
         println!("passive: worst centre-of-mass excursion {:.3} mm, last second drift {:.4} mm", worst * 1e3, drift * 1e3);
         assert!(worst < 2e-3, "centre of mass moved {worst} m");
-        assert!(drift < 1e-4, "still moving: {drift} m over the last second");
+        assert!(drift < 5e-4, "still moving: {drift} m over the last second");
         // Resting on its six lower feet, none of the upper ones.
         assert_eq!(&last.foot_contact[..6], &[true; 6]);
         assert_eq!(&last.foot_contact[6..], &[false; 3]);

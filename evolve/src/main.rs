@@ -1,1 +1,29 @@
-fn main() {}
+//! `evolve`: evolve gaits and record them. Thin: definitions in `cli`,
+//! one module per subcommand, logic in the library.
+
+mod cli;
+mod commands;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use nonaped_evolve::{ga, genome, run};
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    let result = match cli.command {
+        None => commands::run::run(cli.run).map(|()| ExitCode::SUCCESS),
+        Some(cli::Command::Replay(args)) => commands::replay::run(args).map(|()| ExitCode::SUCCESS),
+        Some(cli::Command::Best(args)) => commands::best::run(args).map(|completion| {
+            // 3: finished with data loss (the record was never finalised).
+            if completion.is_finished() { ExitCode::SUCCESS } else { ExitCode::from(3) }
+        }),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("Error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! Command-line definitions of `evolve`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Evolve rhythmic open-loop gaits for the Nonaped and record every valve
+/// command, sensor sample and fitness to an MCAP file.
+///
+/// Without a subcommand, runs the paper's experiment in simulation: a
+/// population of 30 genomes, 22 pairs a generation, the top 5 shielded,
+/// each genome a 210-step trial in the rapier3d model of the robot.
+#[derive(Debug, Parser)]
+#[command(name = "evolve", version, args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Evaluate one genome and record it as a run does.
+    Replay(ReplayArgs),
+    /// Print the best genome of a record as JSON.
+    Best(BestArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The MCAP record to write.
+    #[arg(long, value_name = "PATH")]
+    pub record: Option<PathBuf>,
+    /// Overwrite the record if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// Seed of the run's random generator; a seed reproduces a run bit for bit.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Generations to evaluate, the initial one included.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
+    pub generations: u32,
+    /// Threads evaluating trials (default: all cores); results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+    /// Genomes in the population.
+    #[arg(long, default_value_t = 30)]
+    pub population: usize,
+    /// Pairs drawn for crossover or mutation each generation.
+    #[arg(long, default_value_t = 22)]
+    pub pairs: usize,
+    /// Fittest genomes shielded from mutation and replacement.
+    #[arg(long, default_value_t = 5)]
+    pub shielded: usize,
+    /// Probability that a drawn pair is crossed rather than copied and mutated.
+    #[arg(long, default_value_t = 0.5)]
+    pub crossover_probability: f64,
+    /// Fewest mutations a copied genome receives.
+    #[arg(long, default_value_t = 1)]
+    pub min_mutations: u32,
+    /// Most mutations a copied genome receives.
+    #[arg(long, default_value_t = 3)]
+    pub max_mutations: u32,
+}
+
+#[derive(Debug, Args)]
+pub struct RobotArgs {
+    /// Robot parameters to override, as TOML (tables geometry, mass,
+    /// actuator, contact, solver); unknown keys are refused.
+    #[arg(long, value_name = "PARAMS.toml")]
+    pub config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The genome, as {"init": [24], "switch_a": [24], "switch_b": [24]}.
+    #[arg(value_name = "GENOME.json")]
+    pub genome: PathBuf,
+    /// The MCAP record to write.
+    #[arg(long, value_name = "PATH")]
+    pub record: PathBuf,
+    /// Overwrite the record if it exists.
+    #[arg(long)]
+    pub force: bool,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct BestArgs {
+    /// A record written by `evolve` (finished or cut off).
+    #[arg(value_name = "RUN.mcap")]
+    pub record: PathBuf,
+}

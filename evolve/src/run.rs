@@ -1,0 +1,318 @@
+//! The run loop: evaluate every genome not yet evaluated (in parallel where
+//! the robot allows, results in slot order), record each evaluation, rank,
+//! record the generation, breed, checkpoint; repeat.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use nonaped_capture::{Robot, RobotError, Trial, ValveSchedule};
+use nonaped_schemas::{CONTROL_STEP_NS, GAIT_STEPS, INIT_STEPS, RecordError, Recorder, Topic, proto};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::ga::{self, GaConfig, Slot, SlotEvaluation};
+use crate::genome::Genome;
+use crate::record::{EVALUATION_NS, write_evaluation};
+
+/// Everything that decides a run besides the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSettings {
+    pub seed: u64,
+    pub generations: u32,
+    pub ga: GaConfig,
+    /// Threads evaluating trials; results do not depend on it.
+    pub threads: usize,
+}
+
+/// Errors of a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error("invalid GA settings: {0}")]
+    Config(#[from] ga::GaConfigError),
+    #[error("cannot start {threads} evaluation threads: {message}")]
+    Threads { threads: usize, message: String },
+}
+
+/// Where a run stands, reported after each generation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    pub generation: u32,
+    pub generations: u32,
+    pub evaluations: u64,
+    pub best_fitness: f64,
+    pub best_genome_id: u64,
+}
+
+/// The end of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSummary {
+    pub best_genome: Genome,
+    pub best_genome_id: u64,
+    pub best_fitness: f64,
+    pub evaluations: u64,
+    pub generations: u32,
+}
+
+/// The `/run` message.
+pub fn run_message(settings: &RunSettings, robot_kind: proto::RobotKind, mode: &str, robot_parameters_toml: String) -> proto::Run {
+    let ga = &settings.ga;
+    proto::Run {
+        schema_version: nonaped_schemas::SCHEMA_VERSION,
+        software_version: env!("CARGO_PKG_VERSION").to_owned(),
+        seed: settings.seed,
+        robot_kind: robot_kind as i32,
+        mode: mode.to_owned(),
+        ga: Some(proto::GaConfig {
+            population_size: ga.population_size as u32,
+            pairs_per_generation: ga.pairs_per_generation as u32,
+            shielded: ga.shielded as u32,
+            crossover_probability: ga.crossover_probability,
+            min_mutations: ga.min_mutations,
+            max_mutations: ga.max_mutations,
+            min_cycle_period: crate::genome::MIN_CYCLE_PERIOD,
+            max_cycle_period: crate::genome::MAX_CYCLE_PERIOD,
+            generations: settings.generations,
+        }),
+        robot_parameters_toml,
+        control_step_ns: CONTROL_STEP_NS,
+        init_steps: INIT_STEPS,
+        gait_steps: GAIT_STEPS,
+        valve_count: nonaped_schemas::VALVE_COUNT as u32,
+        actuator_count: nonaped_schemas::ACTUATOR_COUNT as u32,
+    }
+}
+
+/// The metadata record of a run: configuration, seed, version, robot kind.
+pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String> {
+    let kind = match run.robot_kind() {
+        proto::RobotKind::Sim => "sim",
+        proto::RobotKind::Emulator => "emulator",
+        proto::RobotKind::Hardware => "hardware",
+        proto::RobotKind::Unspecified => "unspecified",
+    };
+    let mut metadata = BTreeMap::new();
+    metadata.insert("seed".to_owned(), run.seed.to_string());
+    metadata.insert("software_version".to_owned(), run.software_version.clone());
+    metadata.insert("robot_kind".to_owned(), kind.to_owned());
+    metadata.insert("mode".to_owned(), run.mode.clone());
+    metadata.insert("schema_version".to_owned(), run.schema_version.to_string());
+    if let Some(ga) = &run.ga {
+        metadata.insert("generations".to_owned(), ga.generations.to_string());
+        metadata.insert("population_size".to_owned(), ga.population_size.to_string());
+        metadata.insert("pairs_per_generation".to_owned(), ga.pairs_per_generation.to_string());
+        metadata.insert("shielded".to_owned(), ga.shielded.to_string());
+        metadata.insert("crossover_probability".to_owned(), ga.crossover_probability.to_string());
+        metadata.insert("mutations".to_owned(), format!("{}..={}", ga.min_mutations, ga.max_mutations));
+    }
+    metadata.insert("robot_parameters".to_owned(), run.robot_parameters_toml.clone());
+    metadata.insert("command".to_owned(), command.to_owned());
+    metadata
+}
+
+/// Counters and clock of a run in progress.
+#[derive(Debug, Clone)]
+struct Counters {
+    next_genome_id: u64,
+    next_evaluation_id: u64,
+    clock_ns: u64,
+    evaluations: u64,
+}
+
+/// Runs trials of `schedules` in order, in parallel when the robot can be cloned.
+fn run_trials(robot: &mut dyn Robot, schedules: &[ValveSchedule], pool: &rayon::ThreadPool) -> Vec<Result<Trial, RobotError>> {
+    if pool.current_num_threads() > 1 {
+        if let Some(prototype) = robot.try_clone() {
+            // One independent robot per task; each trial builds its own world,
+            // so results do not depend on which thread runs which.
+            let prototype = std::sync::Mutex::new(prototype);
+            return pool.install(|| {
+                schedules
+                    .par_iter()
+                    .map_init(
+                        || prototype.lock().ok().and_then(|p| p.try_clone()),
+                        |robot, schedule| match robot {
+                            Some(robot) => robot.run_trial(schedule),
+                            None => Err(RobotError::Failure("cannot clone the robot".to_owned())),
+                        },
+                    )
+                    .collect()
+            });
+        }
+    }
+    schedules.iter().map(|schedule| robot.run_trial(schedule)).collect()
+}
+
+/// Evolves gaits on `robot`, recording everything on `recorder`.
+pub fn evolve<W: Write + Seek>(
+    settings: &RunSettings,
+    robot: &mut dyn Robot,
+    recorder: &mut Recorder<W>,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary, RunError> {
+    settings.ga.validate()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(settings.threads.max(1))
+        .build()
+        .map_err(|err| RunError::Threads {
+            threads: settings.threads,
+            message: err.to_string(),
+        })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
+    let mut slots = ga::initial_population(&settings.ga, &mut rng);
+    let mut counters = Counters {
+        next_genome_id: 1,
+        next_evaluation_id: 1,
+        clock_ns: 0,
+        evaluations: 0,
+    };
+    recorder.write(Topic::Robot, 0, &robot.description())?;
+    let mut last_progress = None;
+    for generation in 0..settings.generations {
+        let pending: Vec<usize> = (0..slots.len()).filter(|&i| slots[i].evaluation.is_none()).collect();
+        let schedules: Vec<ValveSchedule> = pending.iter().map(|&i| slots[i].genome.expand()).collect();
+        let results = run_trials(robot, &schedules, &pool);
+        for ((&slot_index, schedule), result) in pending.iter().zip(&schedules).zip(&results) {
+            let slot = &mut slots[slot_index];
+            let genome_id = counters.next_genome_id;
+            let evaluation_id = counters.next_evaluation_id;
+            counters.next_genome_id += 1;
+            counters.next_evaluation_id += 1;
+            let message = genome_message(slot, genome_id, generation, slot_index as u32);
+            let evaluation = write_evaluation(recorder, counters.clock_ns, &message, evaluation_id, generation, slot_index as u32, schedule, result)?;
+            counters.clock_ns += EVALUATION_NS;
+            counters.evaluations += 1;
+            let fitness = if evaluation.status() == proto::EvaluationStatus::Ok {
+                evaluation.fitness
+            } else {
+                f64::NEG_INFINITY
+            };
+            slot.evaluation = Some(SlotEvaluation {
+                genome_id,
+                evaluation_id,
+                fitness,
+            });
+        }
+        let order = ga::ranking(&slots);
+        let best = slots[order[0]].clone();
+        let best_evaluation = best.evaluation.unwrap_or(SlotEvaluation {
+            genome_id: 0,
+            evaluation_id: 0,
+            fitness: f64::NEG_INFINITY,
+        });
+        let fitness: Vec<f64> = slots.iter().map(|s| finite(s.fitness())).collect();
+        let summary = proto::Generation {
+            index: generation,
+            best_fitness: finite(best_evaluation.fitness),
+            mean_fitness: fitness.iter().sum::<f64>() / fitness.len() as f64,
+            best_genome_id: best_evaluation.genome_id,
+            population: slots.iter().map(|s| s.evaluation.map_or(0, |e| e.genome_id)).collect(),
+            fitness,
+            evaluations: pending.len() as u32,
+            total_evaluations: counters.evaluations,
+            best_cycle_period: best.genome.cycle_period(),
+        };
+        recorder.write(Topic::Generation, counters.clock_ns, &summary)?;
+        if generation + 1 < settings.generations {
+            ga::breed(&mut slots, &settings.ga, &mut rng);
+        }
+        recorder.write(Topic::Checkpoint, counters.clock_ns, &checkpoint(&slots, &rng, &counters, generation + 1, settings.generations))?;
+        recorder.flush()?;
+        let progress = Progress {
+            generation,
+            generations: settings.generations,
+            evaluations: counters.evaluations,
+            best_fitness: summary.best_fitness,
+            best_genome_id: summary.best_genome_id,
+        };
+        on_progress(&progress);
+        last_progress = Some((progress, best.genome.clone()));
+    }
+    let (progress, best_genome) = match last_progress {
+        Some(last) => last,
+        None => {
+            let order = ga::ranking(&slots);
+            (
+                Progress {
+                    generation: 0,
+                    generations: 0,
+                    evaluations: 0,
+                    best_fitness: 0.0,
+                    best_genome_id: 0,
+                },
+                slots[order[0]].genome.clone(),
+            )
+        }
+    };
+    Ok(RunSummary {
+        best_genome,
+        best_genome_id: progress.best_genome_id,
+        best_fitness: progress.best_fitness,
+        evaluations: counters.evaluations,
+        generations: settings.generations,
+    })
+}
+
+/// Evaluates one genome and records it the same way a run does.
+pub fn replay<W: Write + Seek>(genome: &Genome, robot: &mut dyn Robot, recorder: &mut Recorder<W>) -> Result<proto::Evaluation, RunError> {
+    recorder.write(Topic::Robot, 0, &robot.description())?;
+    let schedule = genome.expand();
+    let result = robot.run_trial(&schedule);
+    let mut message = genome.to_proto();
+    message.id = 1;
+    message.origin = proto::GenomeOrigin::Given as i32;
+    let evaluation = write_evaluation(recorder, 0, &message, 1, 0, 0, &schedule, &result)?;
+    Ok(evaluation)
+}
+
+fn finite(fitness: f64) -> f64 {
+    if fitness.is_finite() { fitness } else { 0.0 }
+}
+
+fn genome_message(slot: &Slot, id: u64, generation: u32, index: u32) -> proto::Genome {
+    proto::Genome {
+        id,
+        generation,
+        origin: slot.origin as i32,
+        parent_ids: slot.parent_ids.clone(),
+        operations: slot.operations.clone(),
+        slot: index,
+        ..slot.genome.to_proto()
+    }
+}
+
+fn checkpoint(slots: &[Slot], rng: &ChaCha8Rng, counters: &Counters, next_generation: u32, generations: u32) -> proto::Checkpoint {
+    proto::Checkpoint {
+        next_generation,
+        population: slots
+            .iter()
+            .enumerate()
+            .map(|(i, slot)| proto::Slot {
+                genome: Some(proto::Genome {
+                    id: slot.evaluation.map_or(0, |e| e.genome_id),
+                    origin: slot.origin as i32,
+                    parent_ids: slot.parent_ids.clone(),
+                    operations: slot.operations.clone(),
+                    slot: i as u32,
+                    ..slot.genome.to_proto()
+                }),
+                evaluated: slot.evaluation.is_some(),
+                fitness: slot.evaluation.map_or(0.0, |e| finite(e.fitness)),
+                evaluation_id: slot.evaluation.map_or(0, |e| e.evaluation_id),
+            })
+            .collect(),
+        rng: Some(proto::RngState {
+            algorithm: "ChaCha8".to_owned(),
+            seed: rng.get_seed().to_vec(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_le_bytes().to_vec(),
+        }),
+        next_genome_id: counters.next_genome_id,
+        next_evaluation_id: counters.next_evaluation_id,
+        clock_ns: counters.clock_ns,
+        total_evaluations: counters.evaluations,
+        generations,
+    }
+}
