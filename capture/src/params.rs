@@ -170,6 +170,11 @@ pub struct SolverParams {
     pub pgs_iterations: u32,
     /// Start each step's joint impulses from the last step's.
     pub warmstart_joints: bool,
+    /// Penetration the contact solver leaves uncorrected (ground and end stops).
+    pub allowed_penetration_m: f64,
+    /// Natural frequency of contact constraints between moving bodies (the
+    /// end stops); rapier's default is 30 Hz.
+    pub contact_natural_frequency_hz: f64,
     /// Gravity, m/s^2, pointing down (-z).
     pub gravity_m_per_s2: f64,
     /// Angular damping of the rods, damping their free spin about their own axis.
@@ -179,10 +184,12 @@ pub struct SolverParams {
 impl Default for SolverParams {
     fn default() -> Self {
         SolverParams {
-            substeps: 3,
+            substeps: 2,
             solver_iterations: 4,
             pgs_iterations: 2,
             warmstart_joints: false,
+            allowed_penetration_m: 0.001,
+            contact_natural_frequency_hz: 60.0,
             gravity_m_per_s2: 9.81,
             rod_angular_damping: 1.0,
         }
@@ -348,6 +355,20 @@ impl RobotParams {
             "must be in [0, 100]",
         )?;
         non_negative("solver.rod_angular_damping", s.rod_angular_damping)?;
+        within(
+            "solver.contact_natural_frequency_hz",
+            s.contact_natural_frequency_hz,
+            1.0,
+            1000.0,
+            "must be in [1, 1000] Hz",
+        )?;
+        within(
+            "solver.allowed_penetration_m",
+            s.allowed_penetration_m,
+            0.0,
+            0.05,
+            "must be in [0, 0.05] m",
+        )?;
         Ok(())
     }
 }

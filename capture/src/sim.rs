@@ -16,6 +16,12 @@
 //! solver: with every actuator locked the robot crept 2 cm in 5 s and the end
 //! stops gave 17 mm.
 //!
+//! rapier's coupled distance limit holds the far end only, so the contracted
+//! end stop is a contact: a sphere on section a centred on anchor a touches a
+//! small sphere on section b at anchor b exactly at the contracted length,
+//! and the contact solver keeps them from coming closer. Each actuator's pair
+//! has a collision group of its own, so a stop sphere touches nothing else.
+//!
 //! Valve pairs as motors on the anchor distance: push and pull are velocity
 //! motors towards the air flow's top speed capped at their force; lock a
 //! capped position motor at the extension it had when it locked; passive a
@@ -38,6 +44,14 @@ use crate::robot::{BodyPose, Robot, RobotError, StepSample, Trial, ValvePair, Va
 
 const ROBOT_GROUP: Group = Group::GROUP_1;
 const GROUND_GROUP: Group = Group::GROUP_2;
+/// Radius of the small sphere at anchor b of an end stop.
+const STOP_TIP_RADIUS_M: f64 = 0.005;
+
+/// Collision group of actuator `k`'s end-stop pair: one bit each, after the
+/// robot and ground bits.
+fn stop_group(k: usize) -> Group {
+    Group::from_bits_retain(1 << (k + 2))
+}
 /// Velocity gain of the push, pull and passive motors, N s/m: large, so
 /// that the force cap is what limits them.
 const MOTOR_GAIN_N_S_PER_M: f32 = 1.0e4;
@@ -142,6 +156,12 @@ impl<'m> SimWorld<'m> {
         physics.integration_parameters.num_internal_pgs_iterations =
             p.solver.pgs_iterations as usize;
         physics.integration_parameters.warmstart_joints = p.solver.warmstart_joints;
+        physics.integration_parameters.normalized_allowed_linear_error =
+            p.solver.allowed_penetration_m as f32;
+        physics
+            .integration_parameters
+            .contact_softness
+            .natural_frequency = p.solver.contact_natural_frequency_hz as f32;
 
         let friction = p.contact.ground_friction as f32;
         let restitution = p.contact.restitution as f32;
@@ -288,8 +308,7 @@ impl<'m> SimWorld<'m> {
             // sits when fully contracted.
             let prismatic = PrismaticJointBuilder::new(Vector::X)
                 .local_anchor1(Vector::new(actuator.contracted_length_m as f32, 0.0, 0.0))
-                .local_anchor2(Vector::ZERO)
-                .limits([0.0, stroke_m as f32]);
+                .local_anchor2(Vector::ZERO);
             physics.impulse_joints.insert(rod_a, rod_b, prismatic, true);
             let contracted = actuator.contracted_length_m;
             let stroke = GenericJointBuilder::new(JointAxesMask::empty())
@@ -300,13 +319,30 @@ impl<'m> SimWorld<'m> {
                     JointAxis::LinX,
                     [contracted as f32, (contracted + stroke_m) as f32],
                 )
-                .motor_model(JointAxis::LinX, MotorModel::ForceBased)
-                .contacts_enabled(false);
+                .motor_model(JointAxis::LinX, MotorModel::ForceBased);
             strokes.push(
                 physics
                     .impulse_joints
                     .insert(section_a, section_b, stroke, true),
             );
+            let stop_groups =
+                InteractionGroups::new(stop_group(k), stop_group(k), InteractionTestMode::And);
+            for (body, anchor, radius) in [
+                (section_a, actuator.anchor_a_m, contracted - STOP_TIP_RADIUS_M),
+                (section_b, actuator.anchor_b_m, STOP_TIP_RADIUS_M),
+            ] {
+                physics.colliders.insert_with_parent(
+                    ColliderBuilder::ball(radius as f32)
+                        .translation(v3(anchor))
+                        .density(0.0)
+                        .friction(0.0)
+                        .friction_combine_rule(CoefficientCombineRule::Min)
+                        .restitution(0.0)
+                        .collision_groups(stop_groups),
+                    body,
+                    &mut physics.bodies,
+                );
+            }
         }
 
         SimWorld {
@@ -577,11 +613,11 @@ mod tests {
                 assert!(x.abs() < 5.0 && y.abs() < 5.0 && (0.0..2.0).contains(&z), "{x} {y} {z}");
             }
         }
-        // Every valve drawn anew every step is far harsher than any genome
-        // (whose valves switch twice a cycle of at least 10 steps); the
-        // genome-shaped bound of 5 mm is tested in nonaped-evolve.
+        // Every valve drawn anew every step: harsher than any genome, whose
+        // valves switch twice a cycle of at least 10 steps (tested in
+        // nonaped-evolve).
         println!("every-step random valves: worst end-stop overrun {:.2} mm", worst * 1e3);
-        assert!(worst < 25e-3, "overrun {worst} m");
+        assert!(worst < 5e-3, "overrun {worst} m");
     }
 
     #[test]

@@ -316,3 +316,30 @@ fn checkpoint(slots: &[Slot], rng: &ChaCha8Rng, counters: &Counters, next_genera
         generations,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nonaped_capture::{RobotParams, SimRobot};
+    use rand::SeedableRng;
+
+    use crate::ga::random_genome;
+
+    #[test]
+    fn genome_schedules_keep_the_end_stops_within_5_mm() {
+        let robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
+        let stroke = robot.model().params.actuator.stroke_m;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024);
+        let mut worst = 0.0f64;
+        for _ in 0..16 {
+            let genome = random_genome(&mut rng);
+            let trial = robot.simulate(&genome.expand()).expect("trial completes");
+            for sample in &trial.samples {
+                for e in sample.actuator_extension_m {
+                    worst = worst.max((-e).max(e - stroke));
+                }
+            }
+        }
+        println!("random genomes: worst end-stop overrun {:.2} mm", worst * 1e3);
+        assert!(worst < 5e-3, "overrun {worst} m");
+    }
+}

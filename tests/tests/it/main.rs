@@ -1,1 +1,9 @@
+//! End-to-end tests of records written by a real run: round trip,
+//! determinism, recovery of cut-off files, and interop with the official
+//! Python MCAP reader. One test binary, as STYLE.md asks.
 
+mod determinism;
+mod interop;
+mod round_trip;
+mod support;
+mod truncation;

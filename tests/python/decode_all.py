@@ -1,0 +1,53 @@
+"""Decode every message of every channel of an MCAP record with the official
+Python reader, using only the schemas embedded in the file. Prints, as JSON,
+the message count per topic, the schema per topic, and a few decoded fields
+for the caller to check against what it wrote."""
+
+import json
+import sys
+
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+
+def main(path: str) -> None:
+    counts: dict[str, int] = {}
+    schemas: dict[str, str] = {}
+    fitness: list[float] = []
+    foot_contacts: list[int] = []
+    extensions: list[int] = []
+    transforms: list[int] = []
+    valves: list[int] = []
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = schema.name
+            if channel.topic == "/evaluation":
+                fitness.append(decoded.fitness)
+            elif channel.topic == "/sensors":
+                foot_contacts.append(len(decoded.foot_contact))
+                extensions.append(len(decoded.actuator_extension_m))
+            elif channel.topic == "/tf":
+                transforms.append(len(decoded.transforms))
+            elif channel.topic == "/valves":
+                valves.append(decoded.valves)
+        summary = reader.get_summary()
+    print(
+        json.dumps(
+            {
+                "counts": counts,
+                "schemas": schemas,
+                "fitness": fitness,
+                "foot_contact_lengths": sorted(set(foot_contacts)),
+                "extension_lengths": sorted(set(extensions)),
+                "transform_lengths": sorted(set(transforms)),
+                "valves_first": valves[:210],
+                "chunk_count": len(summary.chunk_indexes) if summary else 0,
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

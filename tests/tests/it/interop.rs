@@ -1,0 +1,64 @@
+//! The official Python `mcap` reader with `mcap-protobuf-support` decodes
+//! every message of every channel using only the embedded schemas.
+//!
+//! Needs the interpreter that `scripts/test` sets up in NONAPED_PYTHON.
+
+use std::collections::BTreeMap;
+use std::process::Command;
+
+use crate::support::{messages, record_run, small_settings};
+
+fn python() -> String {
+    std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
+        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Python MCAP reader")
+    })
+}
+
+#[test]
+fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("run.mcap");
+    record_run(&path, &small_settings(3, 2));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/decode_all.py");
+    let output = Command::new(python())
+        .arg(script)
+        .arg(&path)
+        .output()
+        .expect("python runs");
+    assert!(
+        output.status.success(),
+        "python decoder failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON report");
+
+    let mut expected: BTreeMap<String, u64> = BTreeMap::new();
+    for message in messages(&path) {
+        *expected.entry(message.topic.to_string()).or_default() += 1;
+    }
+    let counts: BTreeMap<String, u64> = report["counts"]
+        .as_object()
+        .expect("counts")
+        .iter()
+        .map(|(topic, n)| (topic.clone(), n.as_u64().expect("count")))
+        .collect();
+    assert_eq!(counts, expected);
+    for topic in nonaped_schemas::Topic::ALL {
+        assert!(counts.contains_key(topic.name()), "{} missing", topic.name());
+        assert_eq!(report["schemas"][topic.name()], topic.schema_name());
+    }
+    assert_eq!(report["foot_contact_lengths"], serde_json::json!([9]));
+    assert_eq!(report["extension_lengths"], serde_json::json!([12]));
+    assert_eq!(report["transform_lengths"], serde_json::json!([27]));
+
+    let recording = nonaped_schemas::Recording::read(&path, Default::default()).expect("reads");
+    let ours: Vec<f64> = recording.evaluations.iter().map(|e| e.fitness).collect();
+    let theirs: Vec<f64> = report["fitness"]
+        .as_array()
+        .expect("fitness")
+        .iter()
+        .map(|v| v.as_f64().expect("number"))
+        .collect();
+    assert_eq!(ours, theirs);
+    assert!(report["chunk_count"].as_u64().expect("chunks") > 8);
+}
