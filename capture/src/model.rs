@@ -106,7 +106,7 @@ pub fn body_name(body: usize) -> String {
     } else {
         let rod = body - SECTION_COUNT;
         let k = rod / 2 + 1;
-        if rod % 2 == 0 {
+        if rod.is_multiple_of(2) {
             format!("actuator{k}_cylinder")
         } else {
             format!("actuator{k}_rod")
@@ -158,17 +158,13 @@ impl RobotModel {
         let mut actuators = Vec::with_capacity(nonaped_schemas::ACTUATOR_COUNT);
         // Platform 0: front (corner anchors) to centre (edge anchors);
         // platform 1: centre (edge anchors) to back (corner anchors).
-        for (platform, (section_a, section_b)) in [(FRONT, CENTER), (CENTER, BACK)]
-            .into_iter()
-            .enumerate()
+        for (platform, (section_a, section_b)) in
+            [(FRONT, CENTER), (CENTER, BACK)].into_iter().enumerate()
         {
             for (i, &theta) in corner_angles.iter().enumerate() {
                 for side in [1.0f64, -1.0] {
                     let corner = at(g.corner_anchor_radius_m, theta + side * delta);
-                    let edge = at(
-                        g.edge_anchor_radius_m,
-                        theta + side * (sixty - delta),
-                    );
+                    let edge = at(g.edge_anchor_radius_m, theta + side * (sixty - delta));
                     let (anchor_a, anchor_b) = if platform == 0 {
                         (corner, edge)
                     } else {
@@ -292,7 +288,7 @@ impl RobotModel {
                     mass_kg: self.rod_mass_kg(),
                     shapes: vec![capsule([0.0; 3], tip, g.rod_radius_m)],
                     rest_position_m: Some(v(origin)),
-                    rest_rotation: Some(rotation.clone()),
+                    rest_rotation: Some(rotation),
                 });
             }
         }
@@ -436,7 +432,10 @@ mod tests {
         }
         // Section 2: actuators extend up to 20 % of their full length.
         let fraction = 0.1 / (first + 0.1);
-        assert!((0.15..0.25).contains(&fraction), "stroke is {fraction} of full length");
+        assert!(
+            (0.15..0.25).contains(&fraction),
+            "stroke is {fraction} of full length"
+        );
     }
 
     #[test]

@@ -33,9 +33,7 @@
 
 use std::sync::Arc;
 
-use nonaped_schemas::{
-    ACTUATOR_COUNT, CONTROL_STEP_NS, FOOT_COUNT, TRIAL_STEPS, proto,
-};
+use nonaped_schemas::{ACTUATOR_COUNT, CONTROL_STEP_NS, FOOT_COUNT, TRIAL_STEPS, proto};
 use rapier3d::prelude::*;
 
 use crate::model::{self, BODY_COUNT, RobotModel, SECTION_COUNT, foot_location};
@@ -117,10 +115,12 @@ impl Robot for SimRobot {
 fn sample_is_finite(sample: &StepSample) -> bool {
     sample.center_of_mass_m.iter().all(|v| v.is_finite())
         && sample.actuator_extension_m.iter().all(|v| v.is_finite())
-        && sample
-            .body_poses
-            .iter()
-            .all(|p| p.position_m.iter().chain(&p.rotation).all(|v| v.is_finite()))
+        && sample.body_poses.iter().all(|p| {
+            p.position_m
+                .iter()
+                .chain(&p.rotation)
+                .all(|v| v.is_finite())
+        })
 }
 
 /// Per-actuator state kept between control steps.
@@ -156,8 +156,9 @@ impl<'m> SimWorld<'m> {
         physics.integration_parameters.num_internal_pgs_iterations =
             p.solver.pgs_iterations as usize;
         physics.integration_parameters.warmstart_joints = p.solver.warmstart_joints;
-        physics.integration_parameters.normalized_allowed_linear_error =
-            p.solver.allowed_penetration_m as f32;
+        physics
+            .integration_parameters
+            .normalized_allowed_linear_error = p.solver.allowed_penetration_m as f32;
         physics
             .integration_parameters
             .contact_softness
@@ -328,7 +329,11 @@ impl<'m> SimWorld<'m> {
             let stop_groups =
                 InteractionGroups::new(stop_group(k), stop_group(k), InteractionTestMode::And);
             for (body, anchor, radius) in [
-                (section_a, actuator.anchor_a_m, contracted - STOP_TIP_RADIUS_M),
+                (
+                    section_a,
+                    actuator.anchor_a_m,
+                    contracted - STOP_TIP_RADIUS_M,
+                ),
                 (section_b, actuator.anchor_b_m, STOP_TIP_RADIUS_M),
             ] {
                 physics.colliders.insert_with_parent(
@@ -449,10 +454,17 @@ impl<'m> SimWorld<'m> {
                     f64::from(pose.translation.y),
                     f64::from(pose.translation.z),
                 ],
-                rotation: [f64::from(q.x), f64::from(q.y), f64::from(q.z), f64::from(q.w)],
+                rotation: [
+                    f64::from(q.x),
+                    f64::from(q.y),
+                    f64::from(q.z),
+                    f64::from(q.w),
+                ],
             });
         }
-        let marker = self.pose(model::FRONT).transform_point(v3(self.model.marker_m));
+        let marker = self
+            .pose(model::FRONT)
+            .transform_point(v3(self.model.marker_m));
         StepSample {
             step,
             time_ns: u64::from(step + 1) * CONTROL_STEP_NS,
@@ -524,7 +536,11 @@ mod tests {
         let last = &trial.samples[trial.samples.len() - 1];
         let late = &trial.samples[trial.samples.len() - 41];
         let drift = model::norm(model::sub(last.center_of_mass_m, late.center_of_mass_m));
-        println!("passive: worst centre-of-mass excursion {:.3} mm, last second drift {:.4} mm", worst * 1e3, drift * 1e3);
+        println!(
+            "passive: worst centre-of-mass excursion {:.3} mm, last second drift {:.4} mm",
+            worst * 1e3,
+            drift * 1e3
+        );
         assert!(worst < 2e-3, "centre of mass moved {worst} m");
         assert!(drift < 5e-4, "still moving: {drift} m over the last second");
         // Resting on its six lower feet, none of the upper ones.
@@ -536,11 +552,16 @@ mod tests {
     fn pushing_extends_to_the_end_stop_and_pulling_retracts_to_it() {
         let robot = robot();
         let stroke = robot.model().params.actuator.stroke_m;
-        let push = robot.simulate(&constant(all(ValvePair::Push))).expect("push");
+        let push = robot
+            .simulate(&constant(all(ValvePair::Push)))
+            .expect("push");
         let pushed = push.samples.last().expect("samples").actuator_extension_m;
         let overrun_push = worst_overrun_m(&push, stroke);
         for (k, e) in pushed.iter().enumerate() {
-            assert!((e - stroke).abs() < 5e-3, "actuator {k} at {e} m after pushing");
+            assert!(
+                (e - stroke).abs() < 5e-3,
+                "actuator {k} at {e} m after pushing"
+            );
         }
         // Push for 100 steps, then pull.
         let mut steps = vec![all(ValvePair::Push); 100];
@@ -571,7 +592,10 @@ mod tests {
             .expect("trial");
         let before = trial.samples[INIT_STEPS as usize - 1].actuator_extension_m[0];
         let after = trial.samples[(INIT_STEPS + 20) as usize].actuator_extension_m[0];
-        assert!(after > before + 0.02, "actuator 1 went from {before} to {after}");
+        assert!(
+            after > before + 0.02,
+            "actuator 1 went from {before} to {after}"
+        );
     }
 
     #[test]
@@ -603,20 +627,28 @@ mod tests {
         let mut worst = 0.0f64;
         for _ in 0..4 {
             // Valves change every step: the harshest schedule there is.
-            let steps = (0..TRIAL_STEPS).map(|_| rng.random_range(0..1u32 << 24)).collect();
+            let steps = (0..TRIAL_STEPS)
+                .map(|_| rng.random_range(0..1u32 << 24))
+                .collect();
             let trial = robot
                 .simulate(&ValveSchedule::new(steps).expect("valid"))
                 .expect("no divergence");
             worst = worst.max(worst_overrun_m(&trial, stroke));
             for sample in &trial.samples {
                 let [x, y, z] = sample.center_of_mass_m;
-                assert!(x.abs() < 5.0 && y.abs() < 5.0 && (0.0..2.0).contains(&z), "{x} {y} {z}");
+                assert!(
+                    x.abs() < 5.0 && y.abs() < 5.0 && (0.0..2.0).contains(&z),
+                    "{x} {y} {z}"
+                );
             }
         }
         // Every valve drawn anew every step: harsher than any genome, whose
         // valves switch twice a cycle of at least 10 steps (tested in
         // nonaped-evolve).
-        println!("every-step random valves: worst end-stop overrun {:.2} mm", worst * 1e3);
+        println!(
+            "every-step random valves: worst end-stop overrun {:.2} mm",
+            worst * 1e3
+        );
         assert!(worst < 5e-3, "overrun {worst} m");
     }
 
@@ -624,7 +656,9 @@ mod tests {
     fn the_same_schedule_gives_bit_identical_samples() {
         let robot = robot();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let steps: Vec<u32> = (0..TRIAL_STEPS).map(|_| rng.random_range(0..1u32 << 24)).collect();
+        let steps: Vec<u32> = (0..TRIAL_STEPS)
+            .map(|_| rng.random_range(0..1u32 << 24))
+            .collect();
         let schedule = ValveSchedule::new(steps).expect("valid");
         let a = robot.simulate(&schedule).expect("a");
         let b = robot.clone().simulate(&schedule).expect("b");

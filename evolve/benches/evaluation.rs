@@ -1,1 +1,64 @@
-fn main() {}
+//! One evaluation (expand a genome, simulate 210 control steps) and one
+//! generation (30 new genomes evaluated and recorded) with the default
+//! robot parameters.
+//!
+//! cargo bench -p nonaped-evolve --bench evaluation
+
+use std::io::Cursor;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use nonaped_capture::{RobotParams, SimRobot};
+use nonaped_evolve::{GaConfig, RunSettings, evolve};
+use nonaped_schemas::Recorder;
+use rand::SeedableRng;
+
+fn evaluation(c: &mut Criterion) {
+    let robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let genomes: Vec<_> = (0..8)
+        .map(|_| nonaped_evolve::ga::random_genome(&mut rng))
+        .collect();
+    let mut group = c.benchmark_group("evaluation");
+    group.sample_size(20);
+    group.throughput(Throughput::Elements(1));
+    let mut next = 0;
+    group.bench_function("one_genome_one_core", |b| {
+        b.iter(|| {
+            let genome = &genomes[next % genomes.len()];
+            next += 1;
+            robot.simulate(&genome.expand()).expect("trial")
+        })
+    });
+    group.finish();
+}
+
+fn generation(c: &mut Criterion) {
+    let mut group = c.benchmark_group("generation");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(30));
+    for threads in [1usize, 2] {
+        group.bench_with_input(
+            BenchmarkId::new("30_genomes_recorded", threads),
+            &threads,
+            |b, &threads| {
+                b.iter(|| {
+                    let settings = RunSettings {
+                        seed: 7,
+                        generations: 1,
+                        ga: GaConfig::default(),
+                        threads,
+                    };
+                    let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
+                    let mut recorder = Recorder::new(Cursor::new(Vec::new()), &Default::default())
+                        .expect("recorder");
+                    evolve(&settings, &mut robot, &mut recorder, &mut |_| {}).expect("generation");
+                    recorder.finish().expect("finish")
+                })
+            },
+        );
+    }
+    group.finish();
+}
+
+criterion_group!(benches, evaluation, generation);
+criterion_main!(benches);

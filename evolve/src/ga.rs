@@ -252,7 +252,13 @@ impl Slot {
     }
 
     /// Puts `genome` in this slot unless it is the genome already here.
-    fn replace(&mut self, genome: Genome, origin: proto::GenomeOrigin, parent_ids: Vec<u64>, operations: Vec<String>) {
+    fn replace(
+        &mut self,
+        genome: Genome,
+        origin: proto::GenomeOrigin,
+        parent_ids: Vec<u64>,
+        operations: Vec<String>,
+    ) {
         if genome == self.genome {
             return;
         }
@@ -269,7 +275,12 @@ impl Slot {
 /// Slot indices from fittest to least fit; ties keep slot order.
 pub fn ranking(slots: &[Slot]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..slots.len()).collect();
-    order.sort_by(|&i, &j| slots[j].fitness().total_cmp(&slots[i].fitness()).then(i.cmp(&j)));
+    order.sort_by(|&i, &j| {
+        slots[j]
+            .fitness()
+            .total_cmp(&slots[i].fitness())
+            .then(i.cmp(&j))
+    });
     order
 }
 
@@ -310,13 +321,22 @@ pub fn breed(slots: &mut [Slot], config: &GaConfig, rng: &mut impl Rng) {
             parents.extend(slots[j].lineage().0);
             let operation = vec![format!("crossover@{}", k + 1)];
             if !shielded[i] {
-                slots[i].replace(first, proto::GenomeOrigin::Crossover, parents.clone(), operation.clone());
+                slots[i].replace(
+                    first,
+                    proto::GenomeOrigin::Crossover,
+                    parents.clone(),
+                    operation.clone(),
+                );
             }
             if !shielded[j] {
                 slots[j].replace(second, proto::GenomeOrigin::Crossover, parents, operation);
             }
         } else {
-            let (winner, loser) = if start_fitness[i] >= start_fitness[j] { (i, j) } else { (j, i) };
+            let (winner, loser) = if start_fitness[i] >= start_fitness[j] {
+                (i, j)
+            } else {
+                (j, i)
+            };
             let count = rng.random_range(config.min_mutations..=config.max_mutations);
             let mut copy = slots[winner].genome.clone();
             let (parents, mut operations) = slots[winner].lineage();
@@ -492,8 +512,16 @@ mod tests {
 
     #[test]
     fn config_validation_names_the_problem() {
-        let bad = GaConfig { shielded: 30, ..GaConfig::default() };
-        assert!(bad.validate().unwrap_err().to_string().contains("30 shielded"));
+        let bad = GaConfig {
+            shielded: 30,
+            ..GaConfig::default()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("30 shielded")
+        );
         assert!(GaConfig::default().validate().is_ok());
     }
 }

@@ -51,8 +51,16 @@ pub struct GenomeJson {
 
 impl Genome {
     /// A genome from its three rows, validated.
-    pub fn from_rows(init: &[u32], switch_a: &[u32], switch_b: &[u32]) -> Result<Genome, GenomeError> {
-        for (row, name, values) in [(0, "init", init), (1, "switch_a", switch_a), (2, "switch_b", switch_b)] {
+    pub fn from_rows(
+        init: &[u32],
+        switch_a: &[u32],
+        switch_b: &[u32],
+    ) -> Result<Genome, GenomeError> {
+        for (row, name, values) in [
+            (0, "init", init),
+            (1, "switch_a", switch_a),
+            (2, "switch_b", switch_b),
+        ] {
             if values.len() != VALVE_COUNT {
                 return Err(GenomeError::Shape {
                     row,
@@ -68,7 +76,11 @@ impl Genome {
         for valve in 0..VALVE_COUNT {
             let sum = switch_a[valve].saturating_add(switch_b[valve]);
             if sum != period {
-                return Err(GenomeError::Period { valve: valve + 1, sum, period });
+                return Err(GenomeError::Period {
+                    valve: valve + 1,
+                    sum,
+                    period,
+                });
             }
         }
         if !(MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD).contains(&period) {
@@ -93,7 +105,11 @@ impl Genome {
     }
 
     /// Built by the GA's operators, which keep the invariants by construction.
-    pub(crate) fn from_parts(init: [bool; VALVE_COUNT], switch_a: [u32; VALVE_COUNT], cycle_period: u32) -> Genome {
+    pub(crate) fn from_parts(
+        init: [bool; VALVE_COUNT],
+        switch_a: [u32; VALVE_COUNT],
+        cycle_period: u32,
+    ) -> Genome {
         debug_assert!((MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD).contains(&cycle_period));
         debug_assert!(switch_a.iter().all(|a| (1..cycle_period).contains(a)));
         Genome {
@@ -146,7 +162,8 @@ impl Genome {
                 })
             })
             .collect();
-        ValveSchedule::new(steps).unwrap_or_else(|_| unreachable!("a genome expands to 210 24-bit words"))
+        ValveSchedule::new(steps)
+            .unwrap_or_else(|_| unreachable!("a genome expands to 210 24-bit words"))
     }
 
     /// The JSON form.
@@ -236,7 +253,11 @@ mod tests {
         // DESIGN.md: valve 2 is on at 11 and 71 and off at 12 and 72.
         let schedule = genome.expand();
         for (step, on) in [(11, true), (71, true), (12, false), (72, false)] {
-            assert_eq!(schedule.steps()[step - 1] >> 1 & 1 == 1, on, "valve 2 at {step}t");
+            assert_eq!(
+                schedule.steps()[step - 1] >> 1 & 1 == 1,
+                on,
+                "valve 2 at {step}t"
+            );
         }
     }
 
@@ -268,23 +289,40 @@ mod tests {
         let init = vec![0u32; 24];
         assert!(matches!(
             Genome::from_rows(&init[..23], &ok_a, &ok_b),
-            Err(GenomeError::Shape { row: 0, len: 23, .. })
+            Err(GenomeError::Shape {
+                row: 0,
+                len: 23,
+                ..
+            })
         ));
         let mut bad_b = ok_b.clone();
         bad_b[7] = 16;
         assert_eq!(
             Genome::from_rows(&init, &ok_a, &bad_b),
-            Err(GenomeError::Period { valve: 8, sum: 21, period: 20 })
+            Err(GenomeError::Period {
+                valve: 8,
+                sum: 21,
+                period: 20
+            })
         );
         let a9 = vec![4u32; 24];
         let b9 = vec![5u32; 24];
-        assert_eq!(Genome::from_rows(&init, &a9, &b9), Err(GenomeError::PeriodRange(9)));
+        assert_eq!(
+            Genome::from_rows(&init, &a9, &b9),
+            Err(GenomeError::PeriodRange(9))
+        );
         let a0 = vec![0u32; 24];
         let b0 = vec![20u32; 24];
-        assert!(matches!(Genome::from_rows(&init, &a0, &b0), Err(GenomeError::Switch { valve: 1, a: 0, .. })));
+        assert!(matches!(
+            Genome::from_rows(&init, &a0, &b0),
+            Err(GenomeError::Switch { valve: 1, a: 0, .. })
+        ));
         let mut bits = init.clone();
         bits[3] = 2;
-        assert_eq!(Genome::from_rows(&bits, &ok_a, &ok_b), Err(GenomeError::Bit { valve: 3, value: 2 }));
+        assert_eq!(
+            Genome::from_rows(&bits, &ok_a, &ok_b),
+            Err(GenomeError::Bit { valve: 3, value: 2 })
+        );
         let huge = vec![u32::MAX; 24];
         assert!(Genome::from_rows(&init, &huge, &huge).is_err());
     }

@@ -16,7 +16,11 @@ fn main() -> ExitCode {
         Some(cli::Command::Replay(args)) => commands::replay::run(args).map(|()| ExitCode::SUCCESS),
         Some(cli::Command::Best(args)) => commands::best::run(args).map(|completion| {
             // 3: finished with data loss (the record was never finalised).
-            if completion.is_finished() { ExitCode::SUCCESS } else { ExitCode::from(3) }
+            if completion.is_finished() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            }
         }),
     };
     match result {

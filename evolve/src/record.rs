@@ -6,7 +6,9 @@ use std::io::{Seek, Write};
 
 use nonaped_capture::{Trial, ValveSchedule, model};
 use nonaped_schemas::foxglove_messages as fox;
-use nonaped_schemas::{CONTROL_STEP_NS, INIT_STEPS, RecordError, Recorder, TRIAL_STEPS, Topic, proto};
+use nonaped_schemas::{
+    CONTROL_STEP_NS, INIT_STEPS, RecordError, Recorder, TRIAL_STEPS, Topic, proto,
+};
 
 /// The outcome of one trial, as recorded.
 #[derive(Debug, Clone, PartialEq)]
@@ -19,7 +21,9 @@ pub struct EvaluationOutcome {
 pub fn com_displacement(trial: &Trial) -> Option<[f64; 3]> {
     let start = trial.samples.get(INIT_STEPS as usize - 1)?;
     let end = trial.samples.get(TRIAL_STEPS as usize - 1)?;
-    Some(std::array::from_fn(|i| end.center_of_mass_m[i] - start.center_of_mass_m[i]))
+    Some(std::array::from_fn(|i| {
+        end.center_of_mass_m[i] - start.center_of_mass_m[i]
+    }))
 }
 
 fn marker_displacement(trial: &Trial) -> Option<[f64; 3]> {
@@ -33,7 +37,10 @@ fn vector(v: [f64; 3]) -> proto::Vector3 {
 }
 
 fn timestamp(time_ns: u64) -> fox::Timestamp {
-    fox::Timestamp::new((time_ns / 1_000_000_000) as u32, (time_ns % 1_000_000_000) as u32)
+    fox::Timestamp::new(
+        (time_ns / 1_000_000_000) as u32,
+        (time_ns % 1_000_000_000) as u32,
+    )
 }
 
 /// Duration of one evaluation on the record's clock.
@@ -124,16 +131,37 @@ pub fn write_evaluation<W: Write + Seek>(
                 marker_displacement_m: marker_displacement(trial).map(vector),
                 slot,
             },
-            None => failed(evaluation_id, genome.id, generation, slot, samples.len(), "trial returned too few samples"),
+            None => failed(
+                evaluation_id,
+                genome.id,
+                generation,
+                slot,
+                samples.len(),
+                "trial returned too few samples",
+            ),
         },
-        Err(err) => failed(evaluation_id, genome.id, generation, slot, samples.len(), &err.to_string()),
+        Err(err) => failed(
+            evaluation_id,
+            genome.id,
+            generation,
+            slot,
+            samples.len(),
+            &err.to_string(),
+        ),
     };
     recorder.write(Topic::Evaluation, start_ns + EVALUATION_NS, &message)?;
     recorder.flush()?;
     Ok(message)
 }
 
-fn failed(id: u64, genome_id: u64, generation: u32, slot: u32, steps: usize, error: &str) -> proto::Evaluation {
+fn failed(
+    id: u64,
+    genome_id: u64,
+    generation: u32,
+    slot: u32,
+    steps: usize,
+    error: &str,
+) -> proto::Evaluation {
     proto::Evaluation {
         id,
         genome_id,

@@ -6,7 +6,9 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use nonaped_capture::{Robot, RobotError, Trial, ValveSchedule};
-use nonaped_schemas::{CONTROL_STEP_NS, GAIT_STEPS, INIT_STEPS, RecordError, Recorder, Topic, proto};
+use nonaped_schemas::{
+    CONTROL_STEP_NS, GAIT_STEPS, INIT_STEPS, RecordError, Recorder, Topic, proto,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -57,7 +59,12 @@ pub struct RunSummary {
 }
 
 /// The `/run` message.
-pub fn run_message(settings: &RunSettings, robot_kind: proto::RobotKind, mode: &str, robot_parameters_toml: String) -> proto::Run {
+pub fn run_message(
+    settings: &RunSettings,
+    robot_kind: proto::RobotKind,
+    mode: &str,
+    robot_parameters_toml: String,
+) -> proto::Run {
     let ga = &settings.ga;
     proto::Run {
         schema_version: nonaped_schemas::SCHEMA_VERSION,
@@ -102,12 +109,24 @@ pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String>
     if let Some(ga) = &run.ga {
         metadata.insert("generations".to_owned(), ga.generations.to_string());
         metadata.insert("population_size".to_owned(), ga.population_size.to_string());
-        metadata.insert("pairs_per_generation".to_owned(), ga.pairs_per_generation.to_string());
+        metadata.insert(
+            "pairs_per_generation".to_owned(),
+            ga.pairs_per_generation.to_string(),
+        );
         metadata.insert("shielded".to_owned(), ga.shielded.to_string());
-        metadata.insert("crossover_probability".to_owned(), ga.crossover_probability.to_string());
-        metadata.insert("mutations".to_owned(), format!("{}..={}", ga.min_mutations, ga.max_mutations));
+        metadata.insert(
+            "crossover_probability".to_owned(),
+            ga.crossover_probability.to_string(),
+        );
+        metadata.insert(
+            "mutations".to_owned(),
+            format!("{}..={}", ga.min_mutations, ga.max_mutations),
+        );
     }
-    metadata.insert("robot_parameters".to_owned(), run.robot_parameters_toml.clone());
+    metadata.insert(
+        "robot_parameters".to_owned(),
+        run.robot_parameters_toml.clone(),
+    );
     metadata.insert("command".to_owned(), command.to_owned());
     metadata
 }
@@ -121,28 +140,32 @@ struct Counters {
     evaluations: u64,
 }
 
-/// Runs trials of `schedules` in order, in parallel when the robot can be cloned.
-fn run_trials(robot: &mut dyn Robot, schedules: &[ValveSchedule], pool: &rayon::ThreadPool) -> Vec<Result<Trial, RobotError>> {
-    if pool.current_num_threads() > 1 {
-        if let Some(prototype) = robot.try_clone() {
-            // One independent robot per task; each trial builds its own world,
-            // so results do not depend on which thread runs which.
-            let prototype = std::sync::Mutex::new(prototype);
-            return pool.install(|| {
-                schedules
-                    .par_iter()
-                    .map_init(
-                        || prototype.lock().ok().and_then(|p| p.try_clone()),
-                        |robot, schedule| match robot {
-                            Some(robot) => robot.run_trial(schedule),
-                            None => Err(RobotError::Failure("cannot clone the robot".to_owned())),
-                        },
-                    )
-                    .collect()
-            });
-        }
+/// Runs trials of `schedules`, results in order; in parallel when the robot
+/// can be cloned. Each trial gets a robot of its own and builds its own
+/// world, so results do not depend on which thread runs which.
+fn run_trials(
+    robot: &mut dyn Robot,
+    schedules: &[ValveSchedule],
+    pool: &rayon::ThreadPool,
+) -> Vec<Result<Trial, RobotError>> {
+    let clones: Option<Vec<Box<dyn Robot>>> = if pool.current_num_threads() > 1 {
+        schedules.iter().map(|_| robot.try_clone()).collect()
+    } else {
+        None
+    };
+    match clones {
+        Some(robots) => pool.install(|| {
+            robots
+                .into_par_iter()
+                .zip(schedules.par_iter())
+                .map(|(mut robot, schedule)| robot.run_trial(schedule))
+                .collect()
+        }),
+        None => schedules
+            .iter()
+            .map(|schedule| robot.run_trial(schedule))
+            .collect(),
     }
-    schedules.iter().map(|schedule| robot.run_trial(schedule)).collect()
 }
 
 /// Evolves gaits on `robot`, recording everything on `recorder`.
@@ -171,8 +194,11 @@ pub fn evolve<W: Write + Seek>(
     recorder.write(Topic::Robot, 0, &robot.description())?;
     let mut last_progress = None;
     for generation in 0..settings.generations {
-        let pending: Vec<usize> = (0..slots.len()).filter(|&i| slots[i].evaluation.is_none()).collect();
-        let schedules: Vec<ValveSchedule> = pending.iter().map(|&i| slots[i].genome.expand()).collect();
+        let pending: Vec<usize> = (0..slots.len())
+            .filter(|&i| slots[i].evaluation.is_none())
+            .collect();
+        let schedules: Vec<ValveSchedule> =
+            pending.iter().map(|&i| slots[i].genome.expand()).collect();
         let results = run_trials(robot, &schedules, &pool);
         for ((&slot_index, schedule), result) in pending.iter().zip(&schedules).zip(&results) {
             let slot = &mut slots[slot_index];
@@ -181,7 +207,16 @@ pub fn evolve<W: Write + Seek>(
             counters.next_genome_id += 1;
             counters.next_evaluation_id += 1;
             let message = genome_message(slot, genome_id, generation, slot_index as u32);
-            let evaluation = write_evaluation(recorder, counters.clock_ns, &message, evaluation_id, generation, slot_index as u32, schedule, result)?;
+            let evaluation = write_evaluation(
+                recorder,
+                counters.clock_ns,
+                &message,
+                evaluation_id,
+                generation,
+                slot_index as u32,
+                schedule,
+                result,
+            )?;
             counters.clock_ns += EVALUATION_NS;
             counters.evaluations += 1;
             let fitness = if evaluation.status() == proto::EvaluationStatus::Ok {
@@ -208,7 +243,10 @@ pub fn evolve<W: Write + Seek>(
             best_fitness: finite(best_evaluation.fitness),
             mean_fitness: fitness.iter().sum::<f64>() / fitness.len() as f64,
             best_genome_id: best_evaluation.genome_id,
-            population: slots.iter().map(|s| s.evaluation.map_or(0, |e| e.genome_id)).collect(),
+            population: slots
+                .iter()
+                .map(|s| s.evaluation.map_or(0, |e| e.genome_id))
+                .collect(),
             fitness,
             evaluations: pending.len() as u32,
             total_evaluations: counters.evaluations,
@@ -218,7 +256,17 @@ pub fn evolve<W: Write + Seek>(
         if generation + 1 < settings.generations {
             ga::breed(&mut slots, &settings.ga, &mut rng);
         }
-        recorder.write(Topic::Checkpoint, counters.clock_ns, &checkpoint(&slots, &rng, &counters, generation + 1, settings.generations))?;
+        recorder.write(
+            Topic::Checkpoint,
+            counters.clock_ns,
+            &checkpoint(
+                &slots,
+                &rng,
+                &counters,
+                generation + 1,
+                settings.generations,
+            ),
+        )?;
         recorder.flush()?;
         let progress = Progress {
             generation,
@@ -256,7 +304,11 @@ pub fn evolve<W: Write + Seek>(
 }
 
 /// Evaluates one genome and records it the same way a run does.
-pub fn replay<W: Write + Seek>(genome: &Genome, robot: &mut dyn Robot, recorder: &mut Recorder<W>) -> Result<proto::Evaluation, RunError> {
+pub fn replay<W: Write + Seek>(
+    genome: &Genome,
+    robot: &mut dyn Robot,
+    recorder: &mut Recorder<W>,
+) -> Result<proto::Evaluation, RunError> {
     recorder.write(Topic::Robot, 0, &robot.description())?;
     let schedule = genome.expand();
     let result = robot.run_trial(&schedule);
@@ -283,7 +335,13 @@ fn genome_message(slot: &Slot, id: u64, generation: u32, index: u32) -> proto::G
     }
 }
 
-fn checkpoint(slots: &[Slot], rng: &ChaCha8Rng, counters: &Counters, next_generation: u32, generations: u32) -> proto::Checkpoint {
+fn checkpoint(
+    slots: &[Slot],
+    rng: &ChaCha8Rng,
+    counters: &Counters,
+    next_generation: u32,
+    generations: u32,
+) -> proto::Checkpoint {
     proto::Checkpoint {
         next_generation,
         population: slots
@@ -339,7 +397,10 @@ mod tests {
                 }
             }
         }
-        println!("random genomes: worst end-stop overrun {:.2} mm", worst * 1e3);
+        println!(
+            "random genomes: worst end-stop overrun {:.2} mm",
+            worst * 1e3
+        );
         assert!(worst < 5e-3, "overrun {worst} m");
     }
 }

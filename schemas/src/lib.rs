@@ -13,7 +13,7 @@ pub mod recording;
 pub mod topics;
 
 pub use recorder::{RecordError, Recorder, RecorderStats};
-pub use recording::{Completion, RawMessage, ReadError, Recording, RecordReader};
+pub use recording::{Completion, RawMessage, ReadError, RecordReader, Recording};
 pub use topics::Topic;
 
 /// Generated protobuf types of package `nonaped.v1`.

@@ -152,10 +152,7 @@ impl<W: Write + Seek> Recorder<W> {
     /// Closes the open chunk and flushes the sink: everything written so far
     /// survives a kill.
     pub fn flush(&mut self) -> Result<(), RecordError> {
-        self.writer
-            .as_mut()
-            .ok_or(RecordError::Finished)?
-            .flush()?;
+        self.writer.as_mut().ok_or(RecordError::Finished)?.flush()?;
         Ok(())
     }
 

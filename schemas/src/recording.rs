@@ -222,16 +222,16 @@ impl RecordReader {
                     }
                 }
                 LinearReadEvent::Record { data, opcode } => {
-                    let record = mcap::parse_record(opcode, data).map_err(|source| {
-                        ReadError::Corrupt {
+                    let record =
+                        mcap::parse_record(opcode, data).map_err(|source| ReadError::Corrupt {
                             path: self.path.clone(),
                             offset: self.bytes_read,
                             source,
-                        }
-                    })?;
+                        })?;
                     match record {
                         mcap::records::Record::Schema { header, .. } => {
-                            self.schemas.insert(header.id, Arc::from(header.name.as_str()));
+                            self.schemas
+                                .insert(header.id, Arc::from(header.name.as_str()));
                         }
                         mcap::records::Record::Channel(channel) => {
                             let schema_name = self
@@ -270,7 +270,6 @@ impl RecordReader {
             }
         }
     }
-
 }
 
 impl Iterator for RecordReader {
@@ -400,9 +399,7 @@ impl Recording {
                 Topic::Valves | Topic::Sensors | Topic::Tf => {}
             }
         }
-        let completion = reader
-            .completion()
-            .unwrap_or(Completion::Truncated);
+        let completion = reader.completion().unwrap_or(Completion::Truncated);
         let run = run.ok_or_else(|| ReadError::NotNonaped {
             path: path.to_owned(),
         })?;

@@ -105,8 +105,7 @@ mod tests {
                 .rsplit_once('.')
                 .expect("qualified name");
             let found = fds.file.iter().any(|file| {
-                file.package() == package
-                    && file.message_type.iter().any(|m| m.name() == message)
+                file.package() == package && file.message_type.iter().any(|m| m.name() == message)
             });
             assert!(found, "{} missing from its schema", topic.schema_name());
         }

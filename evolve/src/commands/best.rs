@@ -13,7 +13,12 @@ pub fn run(args: BestArgs) -> anyhow::Result<Completion> {
         anyhow::bail!("{} holds no completed evaluation", args.record.display());
     };
     let Some(message) = recording.genome(best.genome_id) else {
-        anyhow::bail!("{}: evaluation {} names genome {}, which is not on /genome", args.record.display(), best.id, best.genome_id);
+        anyhow::bail!(
+            "{}: evaluation {} names genome {}, which is not on /genome",
+            args.record.display(),
+            best.id,
+            best.genome_id
+        );
     };
     let genome = Genome::from_proto(message)?;
     println!("{}", serde_json::to_string(&genome.to_json())?);

@@ -25,7 +25,11 @@ pub fn sim_robot(args: &RobotArgs) -> anyhow::Result<(SimRobot, RobotParams)> {
 }
 
 /// Creates the record, refusing an existing file unless `force`.
-pub fn create_record(path: &Path, force: bool, metadata: &BTreeMap<String, String>) -> anyhow::Result<Recorder<BufWriter<File>>> {
+pub fn create_record(
+    path: &Path,
+    force: bool,
+    metadata: &BTreeMap<String, String>,
+) -> anyhow::Result<Recorder<BufWriter<File>>> {
     Ok(Recorder::create(path, force, metadata)?)
 }
 
@@ -43,5 +47,9 @@ pub fn human_bytes(bytes: u64) -> String {
         value /= 1024.0;
         unit += 1;
     }
-    if unit == 0 { format!("{bytes} B") } else { format!("{value:.1} {}", UNITS[unit]) }
+    if unit == 0 {
+        format!("{bytes} B")
+    } else {
+        format!("{value:.1} {}", UNITS[unit])
+    }
 }

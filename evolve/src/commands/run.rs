@@ -37,16 +37,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     settings.ga.validate()?;
     let (mut robot, params) = super::sim_robot(&args.robot)?;
     let run = run_message(&settings, robot.kind(), "evolve", params.to_toml_string());
-    let mut recorder = super::create_record(&path, args.force, &run_metadata(&run, &super::command_line()))?;
+    let mut recorder = super::create_record(
+        &path,
+        args.force,
+        &run_metadata(&run, &super::command_line()),
+    )?;
     recorder.write(nonaped_schemas::Topic::Run, 0, &run)?;
 
     let bar = ProgressBar::new(u64::from(settings.generations));
     let interactive = std::io::stderr().is_terminal();
     if interactive {
         bar.set_style(
-            ProgressStyle::with_template("{spinner} generation {pos}/{len} [{bar:30}] {msg} ({elapsed})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{spinner} generation {pos}/{len} [{bar:30}] {msg} ({elapsed})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
     } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -62,7 +68,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         if interactive {
             bar.set_message(message);
         } else {
-            eprintln!("generation {}/{}: {message}", progress.generation + 1, progress.generations);
+            eprintln!(
+                "generation {}/{}: {message}",
+                progress.generation + 1,
+                progress.generations
+            );
         }
     };
     let result = evolve(&settings, &mut robot, &mut recorder, &mut on_progress);
@@ -73,12 +83,20 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             // Whatever was evaluated is on the record; finish it so it reads back.
             let finished = recorder.finish();
             return Err(anyhow::Error::new(err).context(match finished {
-                Ok(_) => format!("the run stopped; {} holds every evaluation before the failure", path.display()),
-                Err(_) => format!("the run stopped and {} could not be finished", path.display()),
+                Ok(_) => format!(
+                    "the run stopped; {} holds every evaluation before the failure",
+                    path.display()
+                ),
+                Err(_) => format!(
+                    "the run stopped and {} could not be finished",
+                    path.display()
+                ),
             }));
         }
     };
-    let (_, stats) = recorder.finish().with_context(|| format!("cannot finish {}", path.display()))?;
+    let (_, stats) = recorder
+        .finish()
+        .with_context(|| format!("cannot finish {}", path.display()))?;
     let elapsed = started.elapsed().as_secs_f64();
     let genome = serde_json::to_string(&summary.best_genome.to_json())?;
     println!("generations:   {}", summary.generations);
@@ -87,8 +105,17 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         summary.evaluations,
         summary.evaluations as f64 / elapsed.max(1e-9)
     );
-    println!("best fitness:  {:.4} m (genome {}, cycle period {})", summary.best_fitness, summary.best_genome_id, summary.best_genome.cycle_period());
+    println!(
+        "best fitness:  {:.4} m (genome {}, cycle period {})",
+        summary.best_fitness,
+        summary.best_genome_id,
+        summary.best_genome.cycle_period()
+    );
     println!("best genome:   {genome}");
-    println!("record:        {} ({})", path.display(), super::human_bytes(stats.bytes));
+    println!(
+        "record:        {} ({})",
+        path.display(),
+        super::human_bytes(stats.bytes)
+    );
     Ok(())
 }

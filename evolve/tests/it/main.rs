@@ -34,18 +34,41 @@ fn genome_file(dir: &Path, name: &str, json: &str) -> PathBuf {
 
 fn rows(init: u32, a: u32, b: u32) -> String {
     let row = |v: u32| format!("[{}]", vec![v.to_string(); 24].join(","));
-    format!(r#"{{"init": {}, "switch_a": {}, "switch_b": {}}}"#, row(init), row(a), row(b))
+    format!(
+        r#"{{"init": {}, "switch_a": {}, "switch_b": {}}}"#,
+        row(init),
+        row(a),
+        row(b)
+    )
 }
 
 /// A run small enough for a CLI test: 4 genomes, one generation.
-const TINY: [&str; 8] = ["--generations", "1", "--population", "4", "--pairs", "2", "--shielded", "1"];
+const TINY: [&str; 8] = [
+    "--generations",
+    "1",
+    "--population",
+    "4",
+    "--pairs",
+    "2",
+    "--shielded",
+    "1",
+];
 
 #[test]
 fn help_explains_the_options() {
     let output = evolve(&["--help"]);
     assert!(output.status.success());
     let help = String::from_utf8_lossy(&output.stdout);
-    for option in ["--record", "--seed", "--generations", "--threads", "--config", "--force", "replay", "best"] {
+    for option in [
+        "--record",
+        "--seed",
+        "--generations",
+        "--threads",
+        "--config",
+        "--force",
+        "replay",
+        "best",
+    ] {
         assert!(help.contains(option), "{option} missing from --help");
     }
 }
@@ -57,7 +80,11 @@ fn replayed_genome_is_the_best_of_its_record() {
     let genome = genome_file(dir.path(), "g.json", &json);
     let record = dir.path().join("replay.mcap");
     let output = evolve(&["replay", path_str(&genome), "--record", path_str(&record)]);
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     assert!(String::from_utf8_lossy(&output.stdout).contains("fitness:"));
     let best = evolve(&["best", path_str(&record)]);
     assert!(best.status.success());
@@ -70,7 +97,12 @@ fn replayed_genome_is_the_best_of_its_record() {
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() - 100]).expect("write");
     let best = evolve(&["best", path_str(&cut)]);
-    assert_eq!(best.status.code(), Some(3), "{}", String::from_utf8_lossy(&best.stderr));
+    assert_eq!(
+        best.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&best.stderr)
+    );
     assert!(String::from_utf8_lossy(&best.stderr).contains("not finished"));
 }
 
@@ -79,13 +111,26 @@ fn bad_genomes_are_refused_with_what_is_wrong() {
     let dir = tempfile::tempdir().expect("temp dir");
     let record = dir.path().join("out.mcap");
     let cases = [
-        ("short.json", r#"{"init": [0], "switch_a": [1], "switch_b": [9]}"#.to_owned(), "has 1 values, expected 24"),
-        ("period.json", rows(0, 100, 5), "cycle period 105 is outside [10, 100]"),
-        ("sum.json", {
-            let mut json: serde_json::Value = serde_json::from_str(&rows(0, 5, 15)).expect("json");
-            json["switch_b"][3] = serde_json::json!(16);
-            json.to_string()
-        }, "valve 4: a + b = 21"),
+        (
+            "short.json",
+            r#"{"init": [0], "switch_a": [1], "switch_b": [9]}"#.to_owned(),
+            "has 1 values, expected 24",
+        ),
+        (
+            "period.json",
+            rows(0, 100, 5),
+            "cycle period 105 is outside [10, 100]",
+        ),
+        (
+            "sum.json",
+            {
+                let mut json: serde_json::Value =
+                    serde_json::from_str(&rows(0, 5, 15)).expect("json");
+                json["switch_b"][3] = serde_json::json!(16);
+                json.to_string()
+            },
+            "valve 4: a + b = 21",
+        ),
         ("bits.json", rows(2, 5, 15), "must be 0 or 1"),
         ("notjson.json", "init = 3".to_owned(), "is not a genome"),
     ];
@@ -95,7 +140,12 @@ fn bad_genomes_are_refused_with_what_is_wrong() {
         assert_one_line_error(&output, needle);
         assert!(!record.exists(), "{name}: a record was left behind");
     }
-    let output = evolve(&["replay", "/nonexistent/genome.json", "--record", path_str(&record)]);
+    let output = evolve(&[
+        "replay",
+        "/nonexistent/genome.json",
+        "--record",
+        path_str(&record),
+    ]);
     assert_one_line_error(&output, "cannot read /nonexistent/genome.json");
 }
 
@@ -105,7 +155,10 @@ fn bad_configs_are_refused_naming_the_key() {
     let record = dir.path().join("out.mcap");
     for (toml, needle) in [
         ("[contact]\nground_frict = 0.5\n", "ground_frict"),
-        ("[actuator]\npush_force_n = -3.0\n", "actuator.push_force_n = -3"),
+        (
+            "[actuator]\npush_force_n = -3.0\n",
+            "actuator.push_force_n = -3",
+        ),
         ("[solver]\nsubsteps = 0\n", "solver.substeps"),
         ("[[nonsense", "params.toml"),
     ] {
@@ -124,15 +177,35 @@ fn bad_ga_sizes_and_paths_are_refused() {
     let record = dir.path().join("out.mcap");
     let record_arg = path_str(&record);
     assert_one_line_error(
-        &evolve(&["--record", record_arg, "--population", "5", "--shielded", "5"]),
+        &evolve(&[
+            "--record",
+            record_arg,
+            "--population",
+            "5",
+            "--shielded",
+            "5",
+        ]),
         "5 shielded genomes must be fewer than the population of 5",
     );
-    assert_one_line_error(&evolve(&["--record", record_arg, "--crossover-probability", "1.5"]), "crossover probability 1.5");
+    assert_one_line_error(
+        &evolve(&["--record", record_arg, "--crossover-probability", "1.5"]),
+        "crossover probability 1.5",
+    );
     assert_one_line_error(&evolve(&["--generations", "1"]), "missing --record");
-    let unwritable = evolve(&["--record", "/nonexistent-dir/run.mcap", "--generations", "1"]);
+    let unwritable = evolve(&[
+        "--record",
+        "/nonexistent-dir/run.mcap",
+        "--generations",
+        "1",
+    ]);
     assert_one_line_error(&unwritable, "cannot create /nonexistent-dir/run.mcap");
     // Arguments clap refuses exit with 2.
-    assert_eq!(evolve(&["--record", record_arg, "--generations", "0"]).status.code(), Some(2));
+    assert_eq!(
+        evolve(&["--record", record_arg, "--generations", "0"])
+            .status
+            .code(),
+        Some(2)
+    );
     assert_eq!(evolve(&["--seed", "minus-one"]).status.code(), Some(2));
     assert!(!record.exists());
 }
@@ -144,14 +217,29 @@ fn an_existing_record_is_kept_unless_forced() {
     std::fs::write(&record, b"precious").expect("write");
     let mut args = vec!["--record", path_str(&record)];
     args.extend(TINY);
-    assert_one_line_error(&evolve(&args), "already exists (pass --force to overwrite it)");
+    assert_one_line_error(
+        &evolve(&args),
+        "already exists (pass --force to overwrite it)",
+    );
     assert_eq!(std::fs::read(&record).expect("read"), b"precious");
     args.push("--force");
     let output = evolve(&args);
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let stdout = String::from_utf8_lossy(&output.stdout);
-    for field in ["best fitness:", "best genome:", "record:", "evaluations:   4"] {
-        assert!(stdout.contains(field), "{field} missing from the summary:\n{stdout}");
+    for field in [
+        "best fitness:",
+        "best genome:",
+        "record:",
+        "evaluations:   4",
+    ] {
+        assert!(
+            stdout.contains(field),
+            "{field} missing from the summary:\n{stdout}"
+        );
     }
     // Progress goes to stderr, one line per generation when not on a terminal.
     assert!(String::from_utf8_lossy(&output.stderr).contains("generation 1/1"));
@@ -163,5 +251,8 @@ fn best_refuses_files_that_are_not_records() {
     let text = dir.path().join("notes.mcap");
     std::fs::write(&text, "hello").expect("write");
     assert_one_line_error(&evolve(&["best", path_str(&text)]), "is not an MCAP file");
-    assert_one_line_error(&evolve(&["best", "/nonexistent/run.mcap"]), "cannot open /nonexistent/run.mcap");
+    assert_one_line_error(
+        &evolve(&["best", "/nonexistent/run.mcap"]),
+        "cannot open /nonexistent/run.mcap",
+    );
 }

@@ -25,5 +25,8 @@ fn same_seed_gives_byte_identical_messages_twice_and_with_one_or_two_threads() {
     assert!(runs[0] == runs[2], "one and two threads differ");
     let other = dir.path().join("other.mcap");
     record_run(&other, &small_settings(43, 2));
-    assert!(payloads(&other) != runs[0], "another seed gives the same run");
+    assert!(
+        payloads(&other) != runs[0],
+        "another seed gives the same run"
+    );
 }

@@ -44,7 +44,11 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
         .collect();
     assert_eq!(counts, expected);
     for topic in nonaped_schemas::Topic::ALL {
-        assert!(counts.contains_key(topic.name()), "{} missing", topic.name());
+        assert!(
+            counts.contains_key(topic.name()),
+            "{} missing",
+            topic.name()
+        );
         assert_eq!(report["schemas"][topic.name()], topic.schema_name());
     }
     assert_eq!(report["foot_contact_lengths"], serde_json::json!([9]));

@@ -36,19 +36,28 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
         recording.genomes.iter().map(|g| (g.id, g)).collect();
     let mut valves: BTreeMap<u64, Vec<&proto::ValveCommand>> = BTreeMap::new();
     for command in &recording.valves {
-        valves.entry(command.evaluation_id).or_default().push(command);
+        valves
+            .entry(command.evaluation_id)
+            .or_default()
+            .push(command);
     }
     let mut sensors: BTreeMap<u64, Vec<&proto::SensorSample>> = BTreeMap::new();
     for sample in &recording.sensors {
-        sensors.entry(sample.evaluation_id).or_default().push(sample);
+        sensors
+            .entry(sample.evaluation_id)
+            .or_default()
+            .push(sample);
     }
     for evaluation in &recording.evaluations {
         assert_eq!(evaluation.status(), proto::EvaluationStatus::Ok);
         let genome = genomes[&evaluation.genome_id];
-        for (row, a, b) in [(0, &genome.switch_a, &genome.switch_b)] {
-            assert_eq!(row, 0);
-            assert!(a.iter().zip(b).all(|(a, b)| a + b == genome.cycle_period));
-        }
+        assert!(
+            genome
+                .switch_a
+                .iter()
+                .zip(&genome.switch_b)
+                .all(|(a, b)| a + b == genome.cycle_period)
+        );
         let commands = &valves[&evaluation.id];
         let samples = &sensors[&evaluation.id];
         assert_eq!(commands.len(), 210, "evaluation {}", evaluation.id);
@@ -67,7 +76,12 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
         }
         // DESIGN.md: fitness = centre-of-mass x at the end of step 209 minus at step 9.
         let x = |step: usize| samples[step].center_of_mass_m.as_ref().expect("com").x;
-        assert_eq!(evaluation.fitness, x(209) - x(9), "evaluation {}", evaluation.id);
+        assert_eq!(
+            evaluation.fitness,
+            x(209) - x(9),
+            "evaluation {}",
+            evaluation.id
+        );
     }
     // The summary's best is the best recorded evaluation.
     let best = recording
@@ -117,7 +131,13 @@ fn generations_summarise_the_population_and_checkpoints_can_resume_it() {
     for slot in &last.population {
         let genome = slot.genome.as_ref().expect("genome");
         assert_eq!(genome.init.len(), 24);
-        assert!(genome.switch_a.iter().zip(&genome.switch_b).all(|(a, b)| a + b == genome.cycle_period));
+        assert!(
+            genome
+                .switch_a
+                .iter()
+                .zip(&genome.switch_b)
+                .all(|(a, b)| a + b == genome.cycle_period)
+        );
     }
 }
 
@@ -145,7 +165,11 @@ fn transforms_name_every_body_of_the_robot_description_with_unit_quaternions() {
     let names: Vec<&str> = robot.bodies.iter().map(|b| b.name.as_str()).collect();
     assert_eq!(recording.transforms.len(), recording.sensors.len());
     for (message, sample) in recording.transforms.iter().zip(&recording.sensors) {
-        let children: Vec<&str> = message.transforms.iter().map(|t| t.child_frame_id.as_str()).collect();
+        let children: Vec<&str> = message
+            .transforms
+            .iter()
+            .map(|t| t.child_frame_id.as_str())
+            .collect();
         assert_eq!(children, names);
         for transform in &message.transforms {
             assert_eq!(transform.parent_frame_id, "world");
@@ -155,7 +179,10 @@ fn transforms_name_every_body_of_the_robot_description_with_unit_quaternions() {
         }
         // The marker rides on the front section's upper foot: it is above
         // the front section's origin.
-        let front = message.transforms[0].translation.as_ref().expect("translation");
+        let front = message.transforms[0]
+            .translation
+            .as_ref()
+            .expect("translation");
         let marker = sample.marker_m.as_ref().expect("marker");
         assert!(marker.z > front.z);
     }

@@ -16,7 +16,9 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
 
     // Independently of our reader: the chunk index of the finished file
     // says where each chunk ends and the last log time it holds.
-    let summary = mcap::Summary::read(&bytes).expect("summary").expect("indexed");
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary")
+        .expect("indexed");
     let chunks: Vec<(u64, u64)> = summary
         .chunk_indexes
         .iter()
@@ -28,7 +30,8 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
         let cut = (bytes.len() as f64 * fraction) as usize;
         let cut_path = dir.path().join(format!("cut-{cut}.mcap"));
         std::fs::write(&cut_path, &bytes[..cut]).expect("write prefix");
-        let recovered = Recording::read(&cut_path, ReadOptions::with_steps()).expect("reads a cut record");
+        let recovered =
+            Recording::read(&cut_path, ReadOptions::with_steps()).expect("reads a cut record");
         assert_eq!(recovered.completion, Completion::Truncated, "cut at {cut}");
         // Evaluations whose /evaluation message lies in a chunk ending before the cut.
         let last_time = chunks
@@ -47,8 +50,16 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
         assert_eq!(got, expected, "cut at {cut} of {}", bytes.len());
         assert_eq!(&full.evaluations[..got.len()], &recovered.evaluations[..]);
         for evaluation in &recovered.evaluations {
-            let steps = recovered.sensors.iter().filter(|s| s.evaluation_id == evaluation.id).count();
-            let commands = recovered.valves.iter().filter(|v| v.evaluation_id == evaluation.id).count();
+            let steps = recovered
+                .sensors
+                .iter()
+                .filter(|s| s.evaluation_id == evaluation.id)
+                .count();
+            let commands = recovered
+                .valves
+                .iter()
+                .filter(|v| v.evaluation_id == evaluation.id)
+                .count();
             assert_eq!((steps, commands), (210, 210));
         }
     }
@@ -59,10 +70,10 @@ fn a_file_that_is_not_mcap_is_refused_clearly() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("notes.mcap");
     std::fs::write(&path, b"just some text, not a record\n").expect("write");
-    let err = Recording::read(&path, ReadOptions::default()).unwrap_err();
+    let err = Recording::read(&path, ReadOptions::default()).expect_err("text is refused");
     assert!(err.to_string().contains("not an MCAP file"), "{err}");
     let empty = dir.path().join("empty.mcap");
     std::fs::write(&empty, b"").expect("write");
-    let err = Recording::read(&empty, ReadOptions::default()).unwrap_err();
+    let err = Recording::read(&empty, ReadOptions::default()).expect_err("empty is refused");
     assert!(err.to_string().contains("not an MCAP file"), "{err}");
 }
