@@ -8,15 +8,16 @@
 //! The actuator's force (push 47.1 N, pull 39.6 N, the lock's hold, passive
 //! seal friction) and the end stops of its 100 mm stroke act along the
 //! prismatic joint's axis, which is the line between the actuator's two
-//! anchors. We solve them where they end up: as the motor and limits of a
-//! distance joint between the two sections' anchors (rapier's coupled linear
-//! axes, as in its rope joint), so the rods follow through their ball and
-//! prismatic joints without carrying the load. Routing 47 N through 28 g rods
-//! as prismatic motors and limits does not converge in rapier's iterative
-//! solver: with every actuator locked the robot crept 2 cm in 5 s and the end
-//! stops gave 17 mm.
+//! anchors. We solve them where they end up, between the two sections'
+//! anchors, so the rods follow through their ball and prismatic joints
+//! without carrying the load: routing 47 N through 28 g rods as prismatic
+//! motors and limits does not converge in rapier's iterative solver (with
+//! every actuator locked the robot crept 2 cm in 5 s and the end stops gave
+//! 17 mm).
 //!
-//! rapier's coupled distance limit holds the far end only, so the contracted
+//! The valve pair is the motor, and the extended end stop the upper limit,
+//! of a distance joint between the anchors (rapier's coupled linear axes, as
+//! in its rope joint). That limit holds the far end only, so the contracted
 //! end stop is a contact: a sphere on section a centred on anchor a touches a
 //! small sphere on section b at anchor b exactly at the contracted length,
 //! and the contact solver keeps them from coming closer. Each actuator's pair

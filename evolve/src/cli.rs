@@ -35,12 +35,22 @@ pub struct RunArgs {
     /// Overwrite the record if it exists.
     #[arg(long)]
     pub force: bool,
+    /// Go on with the run of this record (finished or cut off) from its last
+    /// checkpoint, writing the rest to --record; the result is the one the
+    /// uninterrupted run gives. Takes seed, GA sizes and robot parameters
+    /// from the record.
+    #[arg(long, value_name = "RUN.mcap", conflicts_with_all = [
+        "seed", "config", "population", "pairs", "shielded",
+        "crossover_probability", "min_mutations", "max_mutations",
+    ])]
+    pub resume: Option<PathBuf>,
     /// Seed of the run's random generator; a seed reproduces a run bit for bit.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Generations to evaluate, the initial one included.
-    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
-    pub generations: u32,
+    /// Generations to evaluate, the initial one included [default: 30, or
+    /// the resumed run's].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub generations: Option<u32>,
     /// Threads evaluating trials (default: all cores); results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,

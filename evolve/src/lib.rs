@@ -11,4 +11,4 @@ pub mod run;
 
 pub use ga::GaConfig;
 pub use genome::{Genome, GenomeError, GenomeJson};
-pub use run::{Progress, RunError, RunSettings, RunSummary, evolve, replay};
+pub use run::{Progress, RunError, RunSettings, RunState, RunSummary, evolve, evolve_from, replay};

@@ -27,6 +27,29 @@ pub struct RunSettings {
     pub threads: usize,
 }
 
+impl RunSettings {
+    /// The settings a recorded `/run` was made with, evaluated on `threads`.
+    pub fn from_run(run: &proto::Run, threads: usize) -> Result<RunSettings, RunError> {
+        let ga = run
+            .ga
+            .as_ref()
+            .ok_or_else(|| RunError::Resume("the record's /run has no GA settings".to_owned()))?;
+        Ok(RunSettings {
+            seed: run.seed,
+            generations: ga.generations,
+            ga: GaConfig {
+                population_size: ga.population_size as usize,
+                pairs_per_generation: ga.pairs_per_generation as usize,
+                shielded: ga.shielded as usize,
+                crossover_probability: ga.crossover_probability,
+                min_mutations: ga.min_mutations,
+                max_mutations: ga.max_mutations,
+            },
+            threads,
+        })
+    }
+}
+
 /// Errors of a run.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -36,6 +59,8 @@ pub enum RunError {
     Config(#[from] ga::GaConfigError),
     #[error("cannot start {threads} evaluation threads: {message}")]
     Threads { threads: usize, message: String },
+    #[error("cannot resume: {0}")]
+    Resume(String),
 }
 
 /// Where a run stands, reported after each generation.
@@ -132,12 +157,124 @@ pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String>
 }
 
 /// Counters and clock of a run in progress.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 struct Counters {
     next_genome_id: u64,
     next_evaluation_id: u64,
     clock_ns: u64,
     evaluations: u64,
+}
+
+/// Everything a run needs to go on from the start of a generation: what a
+/// `/checkpoint` holds.
+#[derive(Debug, Clone)]
+pub struct RunState {
+    next_generation: u32,
+    slots: Vec<Slot>,
+    rng: ChaCha8Rng,
+    counters: Counters,
+}
+
+impl RunState {
+    /// The start of a run: a random population drawn from the seed.
+    pub fn new(settings: &RunSettings) -> RunState {
+        let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
+        let slots = ga::initial_population(&settings.ga, &mut rng);
+        RunState {
+            next_generation: 0,
+            slots,
+            rng,
+            counters: Counters {
+                next_genome_id: 1,
+                next_evaluation_id: 1,
+                clock_ns: 0,
+                evaluations: 0,
+            },
+        }
+    }
+
+    /// The state a `/checkpoint` message describes.
+    pub fn from_checkpoint(checkpoint: &proto::Checkpoint) -> Result<RunState, RunError> {
+        let bad = |what: String| RunError::Resume(format!("the checkpoint {what}"));
+        let rng_state = checkpoint
+            .rng
+            .as_ref()
+            .ok_or_else(|| bad("has no generator state".to_owned()))?;
+        if rng_state.algorithm != "ChaCha8" {
+            return Err(bad(format!(
+                "uses generator {:?}, not ChaCha8",
+                rng_state.algorithm
+            )));
+        }
+        let seed: [u8; 32] = rng_state
+            .seed
+            .as_slice()
+            .try_into()
+            .map_err(|_| bad("has a malformed generator seed".to_owned()))?;
+        let word_pos: [u8; 16] = rng_state
+            .word_pos
+            .as_slice()
+            .try_into()
+            .map_err(|_| bad("has a malformed generator position".to_owned()))?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(rng_state.stream);
+        rng.set_word_pos(u128::from_le_bytes(word_pos));
+        let slots = checkpoint
+            .population
+            .iter()
+            .enumerate()
+            .map(|(i, slot)| {
+                let message = slot
+                    .genome
+                    .as_ref()
+                    .ok_or_else(|| bad(format!("slot {i} has no genome")))?;
+                let genome =
+                    Genome::from_proto(message).map_err(|err| bad(format!("slot {i}: {err}")))?;
+                let evaluation = slot.evaluated.then(|| SlotEvaluation {
+                    genome_id: message.id,
+                    evaluation_id: slot.evaluation_id,
+                    fitness: if slot.status() == proto::EvaluationStatus::Failed {
+                        f64::NEG_INFINITY
+                    } else {
+                        slot.fitness
+                    },
+                });
+                Ok(Slot {
+                    genome,
+                    evaluation,
+                    origin: message.origin(),
+                    parent_ids: message.parent_ids.clone(),
+                    operations: message.operations.clone(),
+                })
+            })
+            .collect::<Result<Vec<Slot>, RunError>>()?;
+        Ok(RunState {
+            next_generation: checkpoint.next_generation,
+            slots,
+            rng,
+            counters: Counters {
+                next_genome_id: checkpoint.next_genome_id,
+                next_evaluation_id: checkpoint.next_evaluation_id,
+                clock_ns: checkpoint.clock_ns,
+                evaluations: checkpoint.total_evaluations,
+            },
+        })
+    }
+
+    /// The generation this state starts.
+    pub fn next_generation(&self) -> u32 {
+        self.next_generation
+    }
+
+    /// Evaluations run before this state.
+    pub fn evaluations(&self) -> u64 {
+        self.counters.evaluations
+    }
+
+    /// Population size.
+    pub fn population_size(&self) -> usize {
+        self.slots.len()
+    }
 }
 
 /// Runs trials of `schedules`, results in order; in parallel when the robot
@@ -175,7 +312,32 @@ pub fn evolve<W: Write + Seek>(
     recorder: &mut Recorder<W>,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, RunError> {
+    evolve_from(
+        RunState::new(settings),
+        settings,
+        robot,
+        recorder,
+        on_progress,
+    )
+}
+
+/// Goes on with a run from `state` (its start, or a checkpoint) up to
+/// `settings.generations`, recording everything on `recorder`.
+pub fn evolve_from<W: Write + Seek>(
+    state: RunState,
+    settings: &RunSettings,
+    robot: &mut dyn Robot,
+    recorder: &mut Recorder<W>,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary, RunError> {
     settings.ga.validate()?;
+    if state.slots.len() != settings.ga.population_size {
+        return Err(RunError::Resume(format!(
+            "the checkpoint holds {} genomes, the run has a population of {}",
+            state.slots.len(),
+            settings.ga.population_size
+        )));
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(settings.threads.max(1))
         .build()
@@ -183,17 +345,15 @@ pub fn evolve<W: Write + Seek>(
             threads: settings.threads,
             message: err.to_string(),
         })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    let mut slots = ga::initial_population(&settings.ga, &mut rng);
-    let mut counters = Counters {
-        next_genome_id: 1,
-        next_evaluation_id: 1,
-        clock_ns: 0,
-        evaluations: 0,
-    };
-    recorder.write(Topic::Robot, 0, &robot.description())?;
+    let RunState {
+        next_generation,
+        mut slots,
+        mut rng,
+        mut counters,
+    } = state;
+    recorder.write(Topic::Robot, counters.clock_ns, &robot.description())?;
     let mut last_progress = None;
-    for generation in 0..settings.generations {
+    for generation in next_generation..settings.generations {
         let pending: Vec<usize> = (0..slots.len())
             .filter(|&i| slots[i].evaluation.is_none())
             .collect();
@@ -359,6 +519,11 @@ fn checkpoint(
                 evaluated: slot.evaluation.is_some(),
                 fitness: slot.evaluation.map_or(0.0, |e| finite(e.fitness)),
                 evaluation_id: slot.evaluation.map_or(0, |e| e.evaluation_id),
+                status: match slot.evaluation {
+                    Some(e) if e.fitness.is_finite() => proto::EvaluationStatus::Ok,
+                    Some(_) => proto::EvaluationStatus::Failed,
+                    None => proto::EvaluationStatus::Unspecified,
+                } as i32,
             })
             .collect(),
         rng: Some(proto::RngState {

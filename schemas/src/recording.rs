@@ -447,6 +447,35 @@ impl Recording {
             })
     }
 
+    /// The fittest genome the record knows of, with its fitness: the best
+    /// completed evaluation on `/evaluation`, or a fitter genome of the last
+    /// checkpoint's population (a resumed record starts with genomes that
+    /// were evaluated in the record it resumed).
+    pub fn best_genome(&self) -> Option<(&proto::Genome, f64)> {
+        let evaluated = self
+            .best_evaluation()
+            .and_then(|e| self.genome(e.genome_id).map(|g| (g, e.fitness)));
+        let carried = self.checkpoints.last().and_then(|checkpoint| {
+            checkpoint
+                .population
+                .iter()
+                .filter(|slot| slot.evaluated && slot.status() == proto::EvaluationStatus::Ok)
+                .filter_map(|slot| slot.genome.as_ref().map(|g| (g, slot.fitness)))
+                .fold(
+                    None,
+                    |best: Option<(&proto::Genome, f64)>, candidate| match best {
+                        Some(b) if b.1 >= candidate.1 => Some(b),
+                        _ => Some(candidate),
+                    },
+                )
+        });
+        match (evaluated, carried) {
+            (Some(e), Some(c)) if c.1 > e.1 => Some(c),
+            (Some(e), _) => Some(e),
+            (None, c) => c,
+        }
+    }
+
     /// The genome of a given id.
     pub fn genome(&self, id: u64) -> Option<&proto::Genome> {
         self.genomes.iter().find(|genome| genome.id == id)

@@ -9,16 +9,8 @@ use crate::genome::Genome;
 /// Exit status: printed, and whether the record was cut off.
 pub fn run(args: BestArgs) -> anyhow::Result<Completion> {
     let recording = Recording::read(&args.record, ReadOptions::default())?;
-    let Some(best) = recording.best_evaluation() else {
+    let Some((message, _fitness)) = recording.best_genome() else {
         anyhow::bail!("{} holds no completed evaluation", args.record.display());
-    };
-    let Some(message) = recording.genome(best.genome_id) else {
-        anyhow::bail!(
-            "{}: evaluation {} names genome {}, which is not on /genome",
-            args.record.display(),
-            best.id,
-            best.genome_id
-        );
     };
     let genome = Genome::from_proto(message)?;
     println!("{}", serde_json::to_string(&genome.to_json())?);

@@ -256,3 +256,49 @@ fn best_refuses_files_that_are_not_records() {
         "cannot open /nonexistent/run.mcap",
     );
 }
+
+#[test]
+fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let first = dir.path().join("first.mcap");
+    let rest = dir.path().join("rest.mcap");
+    let mut args = vec!["--record", path_str(&first)];
+    args.extend(TINY);
+    assert!(evolve(&args).status.success());
+    let (first_arg, rest_arg) = (path_str(&first), path_str(&rest));
+    assert_one_line_error(
+        &evolve(&["--resume", first_arg, "--record", rest_arg]),
+        "already ran all 1 generations; pass --generations N",
+    );
+    assert_one_line_error(
+        &evolve(&[
+            "--resume",
+            first_arg,
+            "--record",
+            first_arg,
+            "--generations",
+            "2",
+        ]),
+        "name the same file",
+    );
+    // Seed, GA sizes and parameters come from the record.
+    let conflict = evolve(&["--resume", first_arg, "--record", rest_arg, "--seed", "3"]);
+    assert_eq!(conflict.status.code(), Some(2));
+    assert!(!rest.exists());
+    let output = evolve(&[
+        "--resume",
+        first_arg,
+        "--record",
+        rest_arg,
+        "--generations",
+        "2",
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(String::from_utf8_lossy(&output.stderr).contains("generation 2/2"));
+    let best = evolve(&["best", rest_arg]);
+    assert!(best.status.success());
+}

@@ -4,6 +4,7 @@
 
 mod determinism;
 mod interop;
+mod resume;
 mod round_trip;
 mod support;
 mod truncation;
