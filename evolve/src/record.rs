@@ -7,7 +7,7 @@ use std::io::{Seek, Write};
 use nonaped_capture::{Trial, ValveSchedule, model};
 use nonaped_schemas::foxglove_messages as fox;
 use nonaped_schemas::{
-    CONTROL_STEP_NS, INIT_STEPS, RecordError, Recorder, TRIAL_STEPS, Topic, proto,
+    CONTROL_STEP_NS, INIT_STEPS, RecordError, Recorder, TRIAL_STEPS, Topic, proto, urdf,
 };
 
 /// The outcome of one trial, as recorded.
@@ -43,6 +43,108 @@ fn timestamp(time_ns: u64) -> fox::Timestamp {
     )
 }
 
+/// Writes the robot as built: `/robot` and its URDF on `/robot_description`.
+pub fn write_robot<W: Write + Seek>(
+    recorder: &mut Recorder<W>,
+    log_time_ns: u64,
+    robot: &proto::RobotDescription,
+) -> Result<(), RecordError> {
+    recorder.write(Topic::Robot, log_time_ns, robot)?;
+    recorder.write_encoded(
+        Topic::RobotDescription,
+        log_time_ns,
+        &urdf::ros2_string_cdr(&urdf::urdf(robot)),
+    )
+}
+
+/// `p` turned by unit quaternion `q` (x, y, z, w).
+fn rotate(q: [f64; 4], p: [f64; 3]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    // t = 2 q_vec x p; p' = p + w t + q_vec x t
+    let t = [
+        2.0 * (y * p[2] - z * p[1]),
+        2.0 * (z * p[0] - x * p[2]),
+        2.0 * (x * p[1] - y * p[0]),
+    ];
+    [
+        p[0] + w * t[0] + (y * t[2] - z * t[1]),
+        p[1] + w * t[1] + (z * t[0] - x * t[2]),
+        p[2] + w * t[2] + (x * t[1] - y * t[0]),
+    ]
+}
+
+/// `/robot/points`: the nine feet (green touching, grey lifted), the marker
+/// (red) and the centre of mass (yellow), in `world`, for raw playback.
+fn points(
+    robot: &proto::RobotDescription,
+    sample: &nonaped_capture::StepSample,
+    time_ns: u64,
+) -> fox::PointCloud {
+    use fox::packed_element_field::NumericType;
+    let mut data = Vec::with_capacity(16 * 11);
+    let mut push = |p: [f64; 3], rgba: [u8; 4]| {
+        for c in p {
+            data.extend_from_slice(&(c as f32).to_le_bytes());
+        }
+        data.extend_from_slice(&rgba);
+    };
+    for (foot, touching) in robot.feet.iter().zip(sample.foot_contact) {
+        let Some(pose) = sample.body_poses.get(foot.body_index as usize) else {
+            continue;
+        };
+        let local = foot
+            .position_m
+            .as_ref()
+            .map_or([0.0; 3], |p| [p.x, p.y, p.z]);
+        let turned = rotate(pose.rotation, local);
+        let world = std::array::from_fn(|i| pose.position_m[i] + turned[i]);
+        push(
+            world,
+            if touching {
+                [40, 200, 60, 255]
+            } else {
+                [150, 150, 150, 255]
+            },
+        );
+    }
+    push(sample.marker_m, [230, 30, 30, 255]);
+    push(sample.center_of_mass_m, [250, 210, 20, 255]);
+    let field = |name: &str, offset: u32, kind: NumericType| fox::PackedElementField {
+        name: name.to_owned(),
+        offset,
+        r#type: kind as i32,
+    };
+    fox::PointCloud {
+        timestamp: Some(timestamp(time_ns)),
+        frame_id: "world".to_owned(),
+        pose: Some(fox::Pose {
+            position: Some(fox::Vector3 {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+            }),
+            // A zero quaternion blanks Rerun's 3D view: always a unit one.
+            orientation: Some(fox::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
+        point_stride: 16,
+        fields: vec![
+            field("x", 0, NumericType::Float32),
+            field("y", 4, NumericType::Float32),
+            field("z", 8, NumericType::Float32),
+            field("red", 12, NumericType::Uint8),
+            field("green", 13, NumericType::Uint8),
+            field("blue", 14, NumericType::Uint8),
+            field("alpha", 15, NumericType::Uint8),
+        ],
+        data: data.into(),
+    }
+}
+
 /// Duration of one evaluation on the record's clock.
 pub const EVALUATION_NS: u64 = TRIAL_STEPS as u64 * CONTROL_STEP_NS;
 
@@ -51,6 +153,7 @@ pub const EVALUATION_NS: u64 = TRIAL_STEPS as u64 * CONTROL_STEP_NS;
 #[allow(clippy::too_many_arguments)]
 pub fn write_evaluation<W: Write + Seek>(
     recorder: &mut Recorder<W>,
+    robot: &proto::RobotDescription,
     start_ns: u64,
     genome: &proto::Genome,
     evaluation_id: u64,
@@ -114,6 +217,11 @@ pub fn write_evaluation<W: Write + Seek>(
                 })
                 .collect();
             recorder.write(Topic::Tf, sample_ns, &fox::FrameTransforms { transforms })?;
+            recorder.write(
+                Topic::RobotPoints,
+                sample_ns,
+                &points(robot, sample, sample_ns),
+            )?;
         }
     }
     let message = match result {

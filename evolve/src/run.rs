@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use crate::ga::{self, GaConfig, Slot, SlotEvaluation};
 use crate::genome::Genome;
-use crate::record::{EVALUATION_NS, write_evaluation};
+use crate::record::{EVALUATION_NS, write_evaluation, write_robot};
 
 /// Everything that decides a run besides the robot.
 #[derive(Debug, Clone, PartialEq)]
@@ -351,7 +351,8 @@ pub fn evolve_from<W: Write + Seek>(
         mut rng,
         mut counters,
     } = state;
-    recorder.write(Topic::Robot, counters.clock_ns, &robot.description())?;
+    let description = robot.description();
+    write_robot(recorder, counters.clock_ns, &description)?;
     let mut last_progress = None;
     for generation in next_generation..settings.generations {
         let pending: Vec<usize> = (0..slots.len())
@@ -369,6 +370,7 @@ pub fn evolve_from<W: Write + Seek>(
             let message = genome_message(slot, genome_id, generation, slot_index as u32);
             let evaluation = write_evaluation(
                 recorder,
+                &description,
                 counters.clock_ns,
                 &message,
                 evaluation_id,
@@ -469,13 +471,24 @@ pub fn replay<W: Write + Seek>(
     robot: &mut dyn Robot,
     recorder: &mut Recorder<W>,
 ) -> Result<proto::Evaluation, RunError> {
-    recorder.write(Topic::Robot, 0, &robot.description())?;
+    let description = robot.description();
+    write_robot(recorder, 0, &description)?;
     let schedule = genome.expand();
     let result = robot.run_trial(&schedule);
     let mut message = genome.to_proto();
     message.id = 1;
     message.origin = proto::GenomeOrigin::Given as i32;
-    let evaluation = write_evaluation(recorder, 0, &message, 1, 0, 0, &schedule, &result)?;
+    let evaluation = write_evaluation(
+        recorder,
+        &description,
+        0,
+        &message,
+        1,
+        0,
+        0,
+        &schedule,
+        &result,
+    )?;
     Ok(evaluation)
 }
 

@@ -11,6 +11,7 @@
 pub mod recorder;
 pub mod recording;
 pub mod topics;
+pub mod urdf;
 
 pub use recorder::{RecordError, Recorder, RecorderStats};
 pub use recording::{Completion, RawMessage, ReadError, RecordReader, Recording};

@@ -103,10 +103,17 @@ impl<W: Write + Seek> Recorder<W> {
         let mut writer = options.create(sink)?;
         let mut channel_ids = BTreeMap::new();
         for topic in Topic::ALL {
-            let schema_id =
-                writer.add_schema(topic.schema_name(), "protobuf", &topic.schema_data())?;
-            let channel_id =
-                writer.add_channel(schema_id, topic.name(), "protobuf", &BTreeMap::new())?;
+            let schema_id = writer.add_schema(
+                topic.schema_name(),
+                topic.schema_encoding(),
+                &topic.schema_data(),
+            )?;
+            let channel_id = writer.add_channel(
+                schema_id,
+                topic.name(),
+                topic.message_encoding(),
+                &BTreeMap::new(),
+            )?;
             channel_ids.insert(topic, channel_id);
         }
         writer.write_metadata(&mcap::records::Metadata {
@@ -122,17 +129,30 @@ impl<W: Write + Seek> Recorder<W> {
         })
     }
 
-    /// Writes one message on `topic` at `log_time_ns` (also its publish time).
+    /// Writes one protobuf message on `topic` at `log_time_ns` (also its publish time).
     pub fn write<M: prost::Message>(
         &mut self,
         topic: Topic,
         log_time_ns: u64,
         message: &M,
     ) -> Result<(), RecordError> {
-        self.buffer.clear();
+        let mut buffer = std::mem::take(&mut self.buffer);
+        buffer.clear();
         message
-            .encode(&mut self.buffer)
+            .encode(&mut buffer)
             .map_err(|err| std::io::Error::other(err.to_string()))?;
+        let result = self.write_encoded(topic, log_time_ns, &buffer);
+        self.buffer = buffer;
+        result
+    }
+
+    /// Writes one message already in `topic`'s message encoding.
+    pub fn write_encoded(
+        &mut self,
+        topic: Topic,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
         let writer = self.writer.as_mut().ok_or(RecordError::Finished)?;
         let sequence = self.sequences.entry(topic).or_insert(0);
         *sequence = sequence.wrapping_add(1);
@@ -143,7 +163,7 @@ impl<W: Write + Seek> Recorder<W> {
                 log_time: log_time_ns,
                 publish_time: log_time_ns,
             },
-            &self.buffer,
+            data,
         )?;
         *self.stats.messages.entry(topic).or_insert(0) += 1;
         Ok(())

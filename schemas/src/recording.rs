@@ -397,6 +397,7 @@ impl Recording {
                     checkpoints.push(proto::Checkpoint::decode(bytes).map_err(decode_error)?)
                 }
                 Topic::Valves | Topic::Sensors | Topic::Tf => {}
+                Topic::RobotDescription | Topic::RobotPoints => {}
             }
         }
         let completion = reader.completion().unwrap_or(Completion::Truncated);

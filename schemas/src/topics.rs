@@ -25,11 +25,17 @@ pub enum Topic {
     Generation,
     /// `nonaped.v1.Checkpoint`, once per generation.
     Checkpoint,
+    /// The robot as built as a URDF (`std_msgs/msg/String`, CDR), once, for
+    /// raw playback in Rerun and Foxglove.
+    RobotDescription,
+    /// `foxglove.PointCloud` of the feet, the marker and the centre of mass,
+    /// once per control step.
+    RobotPoints,
 }
 
 impl Topic {
     /// Every topic, in the order channels are registered.
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 11] = [
         Topic::Run,
         Topic::Robot,
         Topic::Genome,
@@ -39,6 +45,8 @@ impl Topic {
         Topic::Evaluation,
         Topic::Generation,
         Topic::Checkpoint,
+        Topic::RobotDescription,
+        Topic::RobotPoints,
     ];
 
     /// The topic name on the record.
@@ -53,6 +61,8 @@ impl Topic {
             Topic::Evaluation => "/evaluation",
             Topic::Generation => "/generation",
             Topic::Checkpoint => "/checkpoint",
+            Topic::RobotDescription => "/robot_description",
+            Topic::RobotPoints => "/robot/points",
         }
     }
 
@@ -68,6 +78,8 @@ impl Topic {
             Topic::Evaluation => "nonaped.v1.Evaluation",
             Topic::Generation => "nonaped.v1.Generation",
             Topic::Checkpoint => "nonaped.v1.Checkpoint",
+            Topic::RobotDescription => "std_msgs/msg/String",
+            Topic::RobotPoints => "foxglove.PointCloud",
         }
     }
 
@@ -76,15 +88,34 @@ impl Topic {
         Topic::ALL.into_iter().find(|topic| topic.name() == name)
     }
 
-    /// The FileDescriptorSet embedded as this topic's schema.
-    pub fn schema_data(self) -> Cow<'static, [u8]> {
+    /// The MCAP schema encoding: `protobuf`, or `ros2msg` for the URDF.
+    pub fn schema_encoding(self) -> &'static str {
         match self {
-            Topic::Tf => {
-                use foxglove::Encode;
-                foxglove::messages::FrameTransforms::get_schema()
-                    .map(|schema| schema.data)
-                    .unwrap_or(Cow::Borrowed(&[]))
-            }
+            Topic::RobotDescription => "ros2msg",
+            _ => "protobuf",
+        }
+    }
+
+    /// The MCAP message encoding: `protobuf`, or `cdr` for the URDF.
+    pub fn message_encoding(self) -> &'static str {
+        match self {
+            Topic::RobotDescription => "cdr",
+            _ => "protobuf",
+        }
+    }
+
+    /// The schema data: a FileDescriptorSet, or the ROS 2 message definition.
+    pub fn schema_data(self) -> Cow<'static, [u8]> {
+        use foxglove::Encode;
+        let foxglove_schema = |schema: Option<foxglove::Schema>| {
+            schema
+                .map(|schema| schema.data)
+                .unwrap_or(Cow::Borrowed(&[]))
+        };
+        match self {
+            Topic::Tf => foxglove_schema(foxglove::messages::FrameTransforms::get_schema()),
+            Topic::RobotPoints => foxglove_schema(foxglove::messages::PointCloud::get_schema()),
+            Topic::RobotDescription => Cow::Borrowed(b"string data"),
             _ => Cow::Borrowed(crate::FILE_DESCRIPTOR_SET),
         }
     }
@@ -97,7 +128,10 @@ mod tests {
 
     #[test]
     fn every_schema_name_is_defined_in_its_embedded_descriptor_set() {
-        for topic in Topic::ALL {
+        for topic in Topic::ALL
+            .into_iter()
+            .filter(|t| t.schema_encoding() == "protobuf")
+        {
             let fds = prost_types::FileDescriptorSet::decode(topic.schema_data().as_ref())
                 .expect("schema data is a FileDescriptorSet");
             let (package, message) = topic

@@ -8,6 +8,7 @@ import sys
 
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 
 def main(path: str) -> None:
@@ -18,8 +19,10 @@ def main(path: str) -> None:
     extensions: list[int] = []
     transforms: list[int] = []
     valves: list[int] = []
+    urdf_links = 0
+    points: list[int] = []
     with open(path, "rb") as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        reader = make_reader(stream, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         for schema, channel, _message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             schemas[channel.topic] = schema.name
@@ -32,6 +35,10 @@ def main(path: str) -> None:
                 transforms.append(len(decoded.transforms))
             elif channel.topic == "/valves":
                 valves.append(decoded.valves)
+            elif channel.topic == "/robot_description":
+                urdf_links = decoded.data.count("<link ")
+            elif channel.topic == "/robot/points":
+                points.append(len(decoded.data) // decoded.point_stride)
         summary = reader.get_summary()
     print(
         json.dumps(
@@ -43,6 +50,8 @@ def main(path: str) -> None:
                 "extension_lengths": sorted(set(extensions)),
                 "transform_lengths": sorted(set(transforms)),
                 "valves_first": valves[:210],
+                "urdf_links": urdf_links,
+                "point_counts": sorted(set(points)),
                 "chunk_count": len(summary.chunk_indexes) if summary else 0,
             }
         )

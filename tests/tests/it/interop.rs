@@ -54,6 +54,9 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
     assert_eq!(report["foot_contact_lengths"], serde_json::json!([9]));
     assert_eq!(report["extension_lengths"], serde_json::json!([12]));
     assert_eq!(report["transform_lengths"], serde_json::json!([27]));
+    // The URDF: world and the 27 bodies; the points: nine feet, marker, centre of mass.
+    assert_eq!(report["urdf_links"], serde_json::json!(28));
+    assert_eq!(report["point_counts"], serde_json::json!([11]));
 
     let recording = nonaped_schemas::Recording::read(&path, Default::default()).expect("reads");
     let ours: Vec<f64> = recording.evaluations.iter().map(|e| e.fitness).collect();

@@ -66,11 +66,12 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
         .iter()
         .map(|m| (m.topic.to_string(), m.log_time_ns, m.data.clone()))
         .collect();
-    // ...are the resumed record's, after its /run and /robot.
+    // ...are the resumed record's, after its /run, /robot and /robot_description.
     let rest = messages(&rest_path);
     assert_eq!(rest[0].contract_topic(), Some(Topic::Run));
     assert_eq!(rest[1].contract_topic(), Some(Topic::Robot));
-    let got: Vec<(String, u64, Vec<u8>)> = rest[2..]
+    assert_eq!(rest[2].contract_topic(), Some(Topic::RobotDescription));
+    let got: Vec<(String, u64, Vec<u8>)> = rest[3..]
         .iter()
         .map(|m| (m.topic.to_string(), m.log_time_ns, m.data.clone()))
         .collect();

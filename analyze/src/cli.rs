@@ -1,0 +1,136 @@
+//! Command-line definitions of `analyze`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use nonaped_analyze::table::Format;
+
+/// Analyse Nonaped records: recompute the paper's dynamic fractions and
+/// footprints from the recorded samples, draw its figures, summarise and
+/// export. Works from MCAP records alone, simulated or from hardware.
+///
+/// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
+/// loss (a record whose writer was killed, analysed up to the cut).
+#[derive(Debug, Parser)]
+#[command(name = "analyze", version)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// One row per evaluation: fitness, cycle period and the dynamic
+    /// fraction recomputed from /sensors (section 3's rule on the six ground
+    /// feet, and the support-polygon rule).
+    DynamicFraction(DynamicFractionArgs),
+    /// Fig. 8: footprint patterns of chosen gaits.
+    Footprint(FootprintArgs),
+    /// Fig. 4: fitness, cycle period and dynamic fraction of every genome of a run.
+    Progress(FigureArgs),
+    /// Fig. 5: cycle period and dynamic fraction against fitness, for every gait of every run.
+    Gaits(GaitsArgs),
+    /// Run configuration, channels and counts, finished or recovered, best evaluation.
+    Summary(SummaryArgs),
+    /// Genomes, evaluations, valve commands and sensor samples as Parquet tables.
+    Export(ExportArgs),
+    /// The robot as built, as a URDF (for ROS, Foxglove or MuJoCo).
+    Urdf(UrdfArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct Selection {
+    /// Only evaluations of these generations.
+    #[arg(long, value_name = "G")]
+    pub generation: Vec<u32>,
+    /// Only these evaluations (ids as on /evaluation).
+    #[arg(long, value_name = "ID")]
+    pub evaluation: Vec<u64>,
+    /// Only the K fittest evaluations of each record.
+    #[arg(long, value_name = "K")]
+    pub best: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct DynamicFractionArgs {
+    /// Records to analyse (read in parallel).
+    #[arg(value_name = "FILE", required = true)]
+    pub files: Vec<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+    /// Write to this file instead of standard output (needed for parquet).
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
+    #[command(flatten)]
+    pub selection: Selection,
+}
+
+#[derive(Debug, Args)]
+pub struct FootprintArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Evaluations to draw, top to bottom.
+    #[arg(
+        long,
+        value_name = "ID",
+        required_unless_present = "best",
+        conflicts_with = "best"
+    )]
+    pub evaluation: Vec<u64>,
+    /// Draw the K fittest evaluations, least fit at the top (as Fig. 8).
+    #[arg(long, value_name = "K")]
+    pub best: Option<usize>,
+    /// Output image, .png or .svg.
+    #[arg(short, long, value_name = "PATH", default_value = "footprint.png")]
+    pub output: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct FigureArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Output image, .png or .svg.
+    #[arg(short, long, value_name = "PATH", default_value = "progress.png")]
+    pub output: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct GaitsArgs {
+    /// Records, one run each.
+    #[arg(value_name = "FILE", required = true)]
+    pub files: Vec<PathBuf>,
+    /// Output image, .png or .svg.
+    #[arg(short, long, value_name = "PATH", default_value = "gaits.png")]
+    pub output: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct SummaryArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Folder to write genomes, evaluations, valve_commands and sensor_samples .parquet into.
+    #[arg(long, value_name = "DIR")]
+    pub parquet: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct UrdfArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Write to this file instead of standard output.
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
+}

@@ -1,0 +1,400 @@
+//! The paper's figures, as PNG or SVG (by the output's extension):
+//! Fig. 8 footprints, Fig. 4 progress of a run, Fig. 5 gaits of many runs.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::evaluations::EvaluationMetrics;
+use crate::stability::Stability;
+
+/// Font every figure draws its text in (ab_glyph finds no system fonts).
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const FONT_NAME: &str = "sans-serif";
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The font is bundled and valid: a failure here would be a broken build.
+        let _ = plotters::style::register_font(FONT_NAME, FontStyle::Normal, FONT);
+    });
+}
+
+/// Errors of drawing a figure.
+#[derive(Debug, thiserror::Error)]
+pub enum FigureError {
+    #[error("{0}: the figure's file name must end in .png or .svg")]
+    Extension(String),
+    #[error("drawing failed: {0}")]
+    Draw(String),
+    #[error("cannot write {path}: {message}")]
+    Write { path: String, message: String },
+    #[error("nothing to draw: {0}")]
+    Empty(String),
+}
+
+fn draw_err<E: std::fmt::Debug>(err: E) -> FigureError {
+    FigureError::Draw(format!("{err:?}"))
+}
+
+/// A figure that draws itself on any plotters backend.
+pub trait Figure {
+    /// Size in pixels.
+    fn size(&self) -> (u32, u32);
+    /// Draws on a white area of [`Figure::size`].
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError>;
+}
+
+/// Renders `figure` to `path`, PNG or SVG by its extension.
+pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
+    register_font();
+    let size = figure.size();
+    let extension = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let write_error = |message: String| FigureError::Write {
+        path: path.display().to_string(),
+        message,
+    };
+    match extension.as_deref() {
+        Some("png") => {
+            let mut buffer = vec![0u8; size.0 as usize * size.1 as usize * 3];
+            {
+                let root = BitMapBackend::with_buffer(&mut buffer, size).into_drawing_area();
+                root.fill(&WHITE).map_err(draw_err)?;
+                figure.draw(&root)?;
+                root.present().map_err(draw_err)?;
+            }
+            image::save_buffer(
+                path,
+                &buffer,
+                size.0,
+                size.1,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|err| write_error(err.to_string()))
+        }
+        Some("svg") => {
+            let mut svg = String::new();
+            {
+                let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+                root.fill(&WHITE).map_err(draw_err)?;
+                figure.draw(&root)?;
+                root.present().map_err(draw_err)?;
+            }
+            std::fs::write(path, svg).map_err(|err| write_error(err.to_string()))
+        }
+        _ => Err(FigureError::Extension(path.display().to_string())),
+    }
+}
+
+/// Fig. 8 of the gaits given, each with its label.
+#[derive(Debug)]
+pub struct Footprint<'a> {
+    pub gaits: Vec<(String, &'a EvaluationMetrics)>,
+}
+
+impl Figure for Footprint<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1200, 90 + 110 * self.gaits.len().max(1) as u32)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError> {
+        footprint(root, &self.gaits)
+    }
+}
+
+/// Fig. 4 of one run.
+#[derive(Debug)]
+pub struct Progress<'a> {
+    pub evaluations: Vec<&'a EvaluationMetrics>,
+    pub title: String,
+}
+
+impl Figure for Progress<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1000, 1100)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError> {
+        progress(root, &self.evaluations, &self.title)
+    }
+}
+
+/// Fig. 5 of many runs.
+#[derive(Debug)]
+pub struct Gaits<'a> {
+    pub runs: Vec<Vec<&'a EvaluationMetrics>>,
+}
+
+impl Figure for Gaits<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1400, 600)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError> {
+        gaits(root, &self.runs)
+    }
+}
+
+const FEET: [&str; 6] = ["LF", "RF", "LC", "RC", "LB", "RB"];
+
+/// Fig. 8: per gait six bands LF RF LC RC LB RB, a line while the foot
+/// touches, short boxes where two or fewer feet touch, tall boxes where only
+/// an unstable triplet does, the unstable percentage on the right; gaits
+/// stacked top to bottom in the order given.
+fn footprint<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    gaits: &[(String, &EvaluationMetrics)],
+) -> Result<(), FigureError> {
+    let (width, height) = root.dim_in_pixel();
+    let (left, right, top) = (70i32, 90i32, 40i32);
+    let band = ((height as i32 - top - 40) / gaits.len().max(1) as i32).max(40);
+    let plot_width = width as i32 - left - right;
+    let title = ("sans-serif", 18).into_font();
+    root.draw(&Text::new(
+        "Footprints: a line while a foot touches; boxes where the robot is statically unstable",
+        (left, 10),
+        title,
+    ))
+    .map_err(draw_err)?;
+    let label = ("sans-serif", 12).into_font();
+    let black = RGBColor(20, 20, 20);
+    for (g, (name, gait)) in gaits.iter().enumerate() {
+        let y0 = top + g as i32 * band;
+        let steps = gait.contacts.len().max(1) as i32;
+        let x = |step: i32| left + step * plot_width / steps;
+        let line_gap = (band - 16) / 7;
+        let line_y = |foot: i32| y0 + 8 + (foot + 1) * line_gap;
+        // Boxes over unstable runs: short for <= 2 feet, tall for triplets.
+        let stabilities: Vec<Stability> = gait.stabilities().collect();
+        let mut step = 0usize;
+        while step < stabilities.len() {
+            let kind = stabilities[step];
+            let mut end = step + 1;
+            while end < stabilities.len() && stabilities[end] == kind {
+                end += 1;
+            }
+            let (top_y, bottom_y) = match kind {
+                Stability::Stable => (0, 0),
+                Stability::FewFeet => (line_y(2) - line_gap / 2, line_y(3) + line_gap / 2),
+                Stability::UnstableTriplet => (line_y(0) - line_gap / 2, line_y(5) + line_gap / 2),
+            };
+            if kind != Stability::Stable {
+                root.draw(&Rectangle::new(
+                    [(x(step as i32), top_y), (x(end as i32), bottom_y)],
+                    ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(1),
+                ))
+                .map_err(draw_err)?;
+            }
+            step = end;
+        }
+        for (foot, foot_name) in FEET.iter().enumerate() {
+            let y = line_y(foot as i32);
+            root.draw(&Text::new(*foot_name, (left - 28, y - 6), label.clone()))
+                .map_err(draw_err)?;
+            let mut step = 0usize;
+            while step < gait.contacts.len() {
+                if gait.contacts[step] >> foot & 1 == 0 {
+                    step += 1;
+                    continue;
+                }
+                let mut end = step + 1;
+                while end < gait.contacts.len() && gait.contacts[end] >> foot & 1 == 1 {
+                    end += 1;
+                }
+                root.draw(&PathElement::new(
+                    vec![(x(step as i32), y), (x(end as i32), y)],
+                    ShapeStyle::from(&black).stroke_width(2),
+                ))
+                .map_err(draw_err)?;
+                step = end;
+            }
+        }
+        root.draw(&Text::new(
+            name.clone(),
+            (4, y0 + 4),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(draw_err)?;
+        let percent = gait
+            .dynamic_fraction
+            .map_or("-".to_owned(), |d| format!("{:.1}%", d * 100.0));
+        root.draw(&Text::new(
+            percent,
+            (left + plot_width + 12, y0 + band / 2 - 8),
+            ("sans-serif", 15).into_font(),
+        ))
+        .map_err(draw_err)?;
+        root.draw(&PathElement::new(
+            vec![(left, y0 + band - 4), (left + plot_width, y0 + band - 4)],
+            ShapeStyle::from(&RGBColor(210, 210, 210)).stroke_width(1),
+        ))
+        .map_err(draw_err)?;
+    }
+    let axis_y = top + gaits.len() as i32 * band + 4;
+    root.draw(&Text::new(
+        "gait steps (25 ms each) after the 10 initialisation steps",
+        (left, axis_y),
+        label,
+    ))
+    .map_err(draw_err)?;
+    Ok(())
+}
+
+/// One generation's best: fitness, cycle period and dynamic fraction of the
+/// best genome evaluated up to it (the shielded top five keep it).
+fn best_per_generation<'a>(
+    evaluations: &[&'a EvaluationMetrics],
+) -> Vec<(u32, &'a EvaluationMetrics)> {
+    let mut sorted: Vec<&EvaluationMetrics> =
+        evaluations.iter().copied().filter(|e| e.ok).collect();
+    sorted.sort_by_key(|e| (e.generation, e.evaluation_id));
+    let mut best: Option<&EvaluationMetrics> = None;
+    let mut out: Vec<(u32, &EvaluationMetrics)> = Vec::new();
+    for evaluation in sorted {
+        if best.is_none_or(|b| evaluation.fitness > b.fitness) {
+            best = Some(evaluation);
+        }
+        if let Some(b) = best {
+            match out.last_mut() {
+                Some(last) if last.0 == evaluation.generation => last.1 = b,
+                _ => out.push((evaluation.generation, b)),
+            }
+        }
+    }
+    out
+}
+
+type Metric = fn(&EvaluationMetrics) -> Option<f64>;
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if lo > hi {
+        (0.0, 1.0)
+    } else if (hi - lo).abs() < 1e-12 {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        let pad = (hi - lo) * 0.05;
+        (lo - pad, hi + pad)
+    }
+}
+
+/// Fig. 4: (a) fitness of every evaluated genome with the best per
+/// generation joined by a line, (b) cycle period, (c) dynamic fraction.
+fn progress<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    evaluations: &[&EvaluationMetrics],
+    title: &str,
+) -> Result<(), FigureError> {
+    let panels: [(&str, &str, Metric); 3] = [
+        ("a", "fitness (m)", |e| Some(e.fitness)),
+        ("b", "cycle period (steps)", |e| {
+            e.cycle_period.map(f64::from)
+        }),
+        ("c", "dynamic fraction", |e| e.dynamic_fraction),
+    ];
+    let best = best_per_generation(evaluations);
+    let last_generation = evaluations.iter().map(|e| e.generation).max().unwrap_or(0);
+    let (header, body) = root.split_vertically(30);
+    header
+        .draw(&Text::new(
+            title.to_owned(),
+            (60, 6),
+            ("sans-serif", 18).into_font(),
+        ))
+        .map_err(draw_err)?;
+    for (area, (letter, label, metric)) in body.split_evenly((3, 1)).iter().zip(panels) {
+        let points: Vec<(f64, f64)> = evaluations
+            .iter()
+            .filter(|e| e.ok)
+            .filter_map(|e| metric(e).map(|v| (f64::from(e.generation), v)))
+            .collect();
+        let (lo, hi) = range(points.iter().map(|p| p.1));
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .caption(format!("{letter}: {label}"), ("sans-serif", 15))
+            .build_cartesian_2d(-0.5f64..f64::from(last_generation) + 0.5, lo..hi)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("generation")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_desc(label)
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(draw_err)?;
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .map(|&p| Circle::new(p, 2, RGBColor(70, 110, 200).filled())),
+            )
+            .map_err(draw_err)?;
+        let line: Vec<(f64, f64)> = best
+            .iter()
+            .filter_map(|(g, e)| metric(e).map(|v| (f64::from(*g), v)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(
+                line,
+                ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(2),
+            ))
+            .map_err(draw_err)?;
+    }
+    Ok(())
+}
+
+/// Fig. 5: (a) cycle period against fitness, (b) dynamic fraction against
+/// fitness, for every gait of every run given (one colour per run).
+fn gaits<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    runs: &[Vec<&EvaluationMetrics>],
+) -> Result<(), FigureError> {
+    let panels: [(&str, &str, Metric); 2] = [
+        ("a", "cycle period (steps)", |e| {
+            e.cycle_period.map(f64::from)
+        }),
+        ("b", "dynamic fraction", |e| e.dynamic_fraction),
+    ];
+    let all: Vec<&EvaluationMetrics> = runs.iter().flatten().copied().filter(|e| e.ok).collect();
+    let (fit_lo, fit_hi) = range(all.iter().map(|e| e.fitness));
+    for (area, (letter, label, metric)) in root.split_evenly((1, 2)).iter().zip(panels) {
+        let (lo, hi) = range(all.iter().filter_map(|e| metric(e)));
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(60)
+            .caption(
+                format!("{letter}: {label} against fitness"),
+                ("sans-serif", 16),
+            )
+            .build_cartesian_2d(fit_lo..fit_hi, lo..hi)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("fitness (m)")
+            .y_desc(label)
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(draw_err)?;
+        for (i, run) in runs.iter().enumerate() {
+            let color = Palette99::pick(i).mix(0.8);
+            chart
+                .draw_series(
+                    run.iter()
+                        .filter(|e| e.ok)
+                        .filter_map(|e| metric(e).map(|v| (e.fitness, v)))
+                        .map(|p| Circle::new(p, 2, color.filled())),
+                )
+                .map_err(draw_err)?;
+        }
+    }
+    Ok(())
+}

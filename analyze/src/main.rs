@@ -1,0 +1,31 @@
+//! `analyze`: analyses of Nonaped records. Thin: definitions in `cli`,
+//! one function per subcommand in `commands`, logic in the library.
+
+mod cli;
+mod commands;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    let result = match cli.command {
+        cli::Command::DynamicFraction(args) => commands::dynamic_fraction(args),
+        cli::Command::Footprint(args) => commands::footprint(args),
+        cli::Command::Progress(args) => commands::progress(args),
+        cli::Command::Gaits(args) => commands::gaits(args),
+        cli::Command::Summary(args) => commands::summary(args),
+        cli::Command::Export(args) => commands::export(args),
+        cli::Command::Urdf(args) => commands::urdf(args),
+    };
+    match result {
+        Ok(commands::Outcome::Complete) => ExitCode::SUCCESS,
+        // 3: finished with data loss (a record that was never finalised).
+        Ok(commands::Outcome::DataLoss) => ExitCode::from(3),
+        Err(err) => {
+            eprintln!("Error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

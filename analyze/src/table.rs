@@ -1,0 +1,141 @@
+//! The dynamic-fraction table as a polars DataFrame, and its outputs: an
+//! aligned table for a terminal, CSV, JSON (an array of rows) or Parquet.
+
+use std::io::Write;
+
+use polars::prelude::*;
+
+use crate::evaluations::EvaluationMetrics;
+
+/// Output formats of a table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Aligned columns, for reading.
+    Table,
+    Csv,
+    Json,
+    Parquet,
+}
+
+/// One row per evaluation: run, evaluation_id, generation, genome_id,
+/// fitness, cycle_period, dynamic_fraction, dynamic_fraction_support.
+pub fn dynamic_fraction_frame(rows: &[&EvaluationMetrics]) -> PolarsResult<DataFrame> {
+    DataFrame::new_infer_height(vec![
+        Column::new(
+            "run".into(),
+            rows.iter().map(|r| r.run.as_str()).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "evaluation_id".into(),
+            rows.iter().map(|r| r.evaluation_id).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "generation".into(),
+            rows.iter().map(|r| r.generation).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "genome_id".into(),
+            rows.iter().map(|r| r.genome_id).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "fitness".into(),
+            rows.iter().map(|r| r.fitness).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "cycle_period".into(),
+            rows.iter().map(|r| r.cycle_period).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "dynamic_fraction".into(),
+            rows.iter().map(|r| r.dynamic_fraction).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "dynamic_fraction_support".into(),
+            rows.iter()
+                .map(|r| r.dynamic_fraction_support)
+                .collect::<Vec<_>>(),
+        ),
+    ])
+}
+
+/// Writes `frame` to `out` in `format`.
+pub fn write_frame(
+    frame: &mut DataFrame,
+    format: Format,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    match format {
+        Format::Table => write_aligned(frame, out)?,
+        Format::Csv => CsvWriter::new(out).finish(frame)?,
+        Format::Json => JsonWriter::new(out)
+            .with_json_format(JsonFormat::Json)
+            .finish(frame)?,
+        Format::Parquet => {
+            ParquetWriter::new(out).finish(frame)?;
+        }
+    }
+    Ok(())
+}
+
+fn cell(column: &Column, row: usize) -> String {
+    match column.get(row) {
+        Ok(AnyValue::Null) | Err(_) => "-".to_owned(),
+        Ok(AnyValue::Float64(v)) => format!("{v:.4}"),
+        Ok(AnyValue::String(s)) => s.to_owned(),
+        Ok(value) => value.to_string(),
+    }
+}
+
+/// Every row, columns padded to their widest cell; numbers right-aligned.
+pub fn write_aligned(frame: &DataFrame, out: &mut dyn Write) -> std::io::Result<()> {
+    let columns = frame.columns();
+    let cells: Vec<Vec<String>> = columns
+        .iter()
+        .map(|column| (0..frame.height()).map(|row| cell(column, row)).collect())
+        .collect();
+    let widths: Vec<usize> = columns
+        .iter()
+        .zip(&cells)
+        .map(|(column, cells)| {
+            cells
+                .iter()
+                .map(String::len)
+                .chain([column.name().len()])
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
+    let numeric: Vec<bool> = columns
+        .iter()
+        .map(|c| c.dtype().is_primitive_numeric())
+        .collect();
+    let line = |values: Vec<&str>| -> String {
+        values
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                if numeric[i] {
+                    format!("{v:>width$}", width = widths[i])
+                } else {
+                    format!("{v:<width$}", width = widths[i])
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("  ")
+            .trim_end()
+            .to_owned()
+    };
+    writeln!(
+        out,
+        "{}",
+        line(columns.iter().map(|c| c.name().as_str()).collect())
+    )?;
+    for row in 0..frame.height() {
+        writeln!(
+            out,
+            "{}",
+            line(cells.iter().map(|c| c[row].as_str()).collect())
+        )?;
+    }
+    Ok(())
+}

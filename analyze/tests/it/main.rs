@@ -1,0 +1,536 @@
+//! `analyze` on real records: its numbers against a second computation
+//! written here, its figures decoded, its errors and exit codes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use nonaped_capture::{Robot, RobotParams, SimRobot};
+use nonaped_evolve::run::{run_message, run_metadata};
+use nonaped_evolve::{GaConfig, RunSettings, evolve};
+use nonaped_schemas::recording::ReadOptions;
+use nonaped_schemas::{Recorder, Recording, Topic, proto};
+
+fn analyze(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_analyze"))
+        .args(args)
+        .output()
+        .expect("analyze runs")
+}
+
+fn s(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+/// A small real run: 8 genomes, 3 generations, recorded as `evolve` does.
+fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
+    let path = dir.join(name);
+    let settings = RunSettings {
+        seed,
+        generations: 3,
+        ga: GaConfig {
+            population_size: 8,
+            pairs_per_generation: 6,
+            shielded: 2,
+            ..GaConfig::default()
+        },
+        threads: 2,
+    };
+    let params = RobotParams::default();
+    let mut robot = SimRobot::new(params.clone()).expect("robot");
+    let run = run_message(&settings, robot.kind(), "evolve", params.to_toml_string());
+    let mut recorder = Recorder::create(&path, false, &run_metadata(&run, "test")).expect("create");
+    recorder.write(Topic::Run, 0, &run).expect("run");
+    evolve(&settings, &mut robot, &mut recorder, &mut |_| {}).expect("run");
+    recorder.finish().expect("finish");
+    path
+}
+
+/// Section 3's unstable contact sets, listed out: two or fewer feet, the
+/// left three, the right three, and the four corners.
+fn unstable_by_enumeration(contact: &[bool]) -> bool {
+    let on: Vec<&str> = ["LF", "RF", "LC", "RC", "LB", "RB"]
+        .iter()
+        .zip(contact)
+        .filter(|(_, c)| **c)
+        .map(|(n, _)| *n)
+        .collect();
+    let unstable_triplets: [[&str; 3]; 6] = [
+        ["LF", "LC", "LB"],
+        ["RF", "RC", "RB"],
+        ["LF", "RF", "LC"],
+        ["LF", "RF", "RC"],
+        ["LC", "LB", "RB"],
+        ["RC", "LB", "RB"],
+    ];
+    on.len() <= 2
+        || (on.len() == 3
+            && unstable_triplets
+                .iter()
+                .any(|t| t.iter().all(|f| on.contains(f))))
+}
+
+/// Outside the convex hull, by brute force: some line through two feet has
+/// every foot on one side and the point strictly on the other; fewer than
+/// three non-collinear feet hold nothing up.
+fn outside_by_brute_force(p: [f64; 2], feet: &[[f64; 2]]) -> bool {
+    let side = |a: [f64; 2], b: [f64; 2], q: [f64; 2]| {
+        (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])
+    };
+    let area = feet.iter().enumerate().any(|(i, a)| {
+        feet.iter()
+            .enumerate()
+            .any(|(j, b)| j != i && feet.iter().any(|c| side(*a, *b, *c).abs() > 1e-12))
+    });
+    if !area {
+        return true;
+    }
+    for (i, a) in feet.iter().enumerate() {
+        for (j, b) in feet.iter().enumerate() {
+            if i == j || (a[0] == b[0] && a[1] == b[1]) {
+                continue;
+            }
+            let all_left = feet.iter().all(|c| side(*a, *b, *c) >= -1e-12);
+            if all_left && side(*a, *b, p) < -1e-12 {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+fn rotate(q: &nonaped_schemas::foxglove_messages::Quaternion, v: [f64; 3]) -> [f64; 3] {
+    // As a rotation matrix, a different route from the analysis code's.
+    let (x, y, z, w) = (q.x, q.y, q.z, q.w);
+    let m = [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ];
+    std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
+}
+
+#[test]
+fn recomputed_dynamic_fractions_match_an_independent_computation() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 4);
+    let recording = Recording::read(
+        &path,
+        ReadOptions {
+            steps: true,
+            transforms: true,
+        },
+    )
+    .expect("reads");
+    let robot = recording.robot.clone().expect("robot");
+    let mut expected: BTreeMap<u64, (u32, u32, u32)> = BTreeMap::new();
+    for (sample, tf) in recording.sensors.iter().zip(&recording.transforms) {
+        if sample.step < 10 {
+            continue;
+        }
+        let entry = expected.entry(sample.evaluation_id).or_default();
+        entry.0 += 1;
+        entry.1 += u32::from(unstable_by_enumeration(&sample.foot_contact[..6]));
+        let feet: Vec<[f64; 2]> = robot
+            .feet
+            .iter()
+            .zip(&sample.foot_contact)
+            .filter(|(_, c)| **c)
+            .map(|(foot, _)| {
+                let t = &tf.transforms[foot.body_index as usize];
+                let p = foot.position_m.as_ref().expect("foot");
+                let w = rotate(t.rotation.as_ref().expect("q"), [p.x, p.y, p.z]);
+                let o = t.translation.as_ref().expect("t");
+                [o.x + w[0], o.y + w[1]]
+            })
+            .collect();
+        let com = sample.center_of_mass_m.as_ref().expect("com");
+        entry.2 += u32::from(outside_by_brute_force([com.x, com.y], &feet));
+    }
+    let output = analyze(&["dynamic-fraction", s(&path), "--format", "json"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json rows");
+    assert_eq!(rows.len(), recording.evaluations.len());
+    let genomes: BTreeMap<u64, &proto::Genome> =
+        recording.genomes.iter().map(|g| (g.id, g)).collect();
+    let mut some_unstable = false;
+    for (row, evaluation) in rows.iter().zip(&recording.evaluations) {
+        let (steps, unstable, outside) = expected[&evaluation.id];
+        assert_eq!(steps, 200);
+        assert_eq!(row["evaluation_id"], evaluation.id);
+        assert_eq!(row["generation"], evaluation.generation);
+        assert_eq!(row["genome_id"], evaluation.genome_id);
+        assert_eq!(row["fitness"].as_f64(), Some(evaluation.fitness));
+        assert_eq!(
+            row["cycle_period"],
+            genomes[&evaluation.genome_id].cycle_period
+        );
+        assert_eq!(row["run"], s(&path));
+        let fraction = row["dynamic_fraction"].as_f64().expect("fraction");
+        assert!(
+            (fraction - f64::from(unstable) / 200.0).abs() < 1e-12,
+            "evaluation {}",
+            evaluation.id
+        );
+        let support = row["dynamic_fraction_support"]
+            .as_f64()
+            .expect("support fraction");
+        assert!(
+            (support - f64::from(outside) / 200.0).abs() < 1e-12,
+            "evaluation {}",
+            evaluation.id
+        );
+        some_unstable |= unstable > 0 || outside > 0;
+    }
+    assert!(
+        some_unstable,
+        "no unstable step at all: the check would be empty"
+    );
+}
+
+#[test]
+fn table_csv_and_parquet_outputs_hold_the_same_rows_and_filters_select() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 8);
+    let table = analyze(&["dynamic-fraction", s(&path)]);
+    assert!(table.status.success());
+    let text = String::from_utf8_lossy(&table.stdout);
+    let header = text.lines().next().expect("header");
+    for column in [
+        "run",
+        "evaluation_id",
+        "generation",
+        "genome_id",
+        "fitness",
+        "cycle_period",
+        "dynamic_fraction",
+        "dynamic_fraction_support",
+    ] {
+        assert!(header.contains(column), "{column} missing: {header}");
+    }
+    let csv = analyze(&["dynamic-fraction", s(&path), "--format", "csv"]);
+    let csv = String::from_utf8_lossy(&csv.stdout).to_string();
+    assert_eq!(csv.lines().count(), text.lines().count());
+    let parquet = dir.path().join("df.parquet");
+    assert!(
+        analyze(&[
+            "dynamic-fraction",
+            s(&path),
+            "--format",
+            "parquet",
+            "-o",
+            s(&parquet)
+        ])
+        .status
+        .success()
+    );
+    assert_eq!(&std::fs::read(&parquet).expect("parquet")[..4], b"PAR1");
+    let refused = analyze(&["dynamic-fraction", s(&path), "--format", "parquet"]);
+    assert_eq!(refused.status.code(), Some(1));
+
+    let best = analyze(&[
+        "dynamic-fraction",
+        s(&path),
+        "--format",
+        "json",
+        "--best",
+        "3",
+    ]);
+    let best: Vec<serde_json::Value> = serde_json::from_slice(&best.stdout).expect("json");
+    assert_eq!(best.len(), 3);
+    let all: Vec<serde_json::Value> = serde_json::from_slice(
+        &analyze(&["dynamic-fraction", s(&path), "--format", "json"]).stdout,
+    )
+    .expect("json");
+    let mut fitness: Vec<f64> = all
+        .iter()
+        .map(|r| r["fitness"].as_f64().expect("f"))
+        .collect();
+    fitness.sort_by(|a, b| b.total_cmp(a));
+    let mut top: Vec<f64> = best
+        .iter()
+        .map(|r| r["fitness"].as_f64().expect("f"))
+        .collect();
+    top.sort_by(|a, b| b.total_cmp(a));
+    assert_eq!(top, fitness[..3]);
+    let generation = analyze(&[
+        "dynamic-fraction",
+        s(&path),
+        "--format",
+        "json",
+        "--generation",
+        "1",
+    ]);
+    let generation: Vec<serde_json::Value> =
+        serde_json::from_slice(&generation.stdout).expect("json");
+    assert!(!generation.is_empty() && generation.iter().all(|r| r["generation"] == 1));
+    let one = analyze(&[
+        "dynamic-fraction",
+        s(&path),
+        "--format",
+        "json",
+        "--evaluation",
+        "2",
+    ]);
+    let one: Vec<serde_json::Value> = serde_json::from_slice(&one.stdout).expect("json");
+    assert_eq!(one.len(), 1);
+    assert_eq!(one[0]["evaluation_id"], 2);
+
+    // Two files: rows of both, read in parallel, in the order given.
+    let other = record_run(dir.path(), "other.mcap", 9);
+    let both = analyze(&["dynamic-fraction", s(&path), s(&other), "--format", "json"]);
+    let both: Vec<serde_json::Value> = serde_json::from_slice(&both.stdout).expect("json");
+    assert_eq!(both.first().expect("rows")["run"], s(&path));
+    assert_eq!(both.last().expect("rows")["run"], s(&other));
+}
+
+fn assert_png(path: &Path, size: (u32, u32)) {
+    let image = image::open(path).expect("PNG decodes").to_rgb8();
+    assert_eq!(image.dimensions(), size, "{}", path.display());
+    let inked = image.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+    let share = inked as f64 / f64::from(size.0 * size.1);
+    assert!(
+        share > 0.01,
+        "{} is nearly blank ({share:.4} inked)",
+        path.display()
+    );
+}
+
+fn assert_svg(path: &Path) {
+    let text = std::fs::read_to_string(path).expect("svg");
+    let document = roxmltree::Document::parse(&text).expect("SVG parses as XML");
+    assert_eq!(document.root_element().tag_name().name(), "svg");
+    assert!(document.descendants().count() > 50);
+}
+
+#[test]
+fn every_figure_is_drawn_as_png_and_svg() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 6);
+    let other = record_run(dir.path(), "other.mcap", 7);
+    for extension in ["png", "svg"] {
+        let out = |name: &str| dir.path().join(format!("{name}.{extension}"));
+        let runs: [Vec<String>; 4] = [
+            vec![
+                "footprint".into(),
+                s(&path).into(),
+                "--best".into(),
+                "3".into(),
+                "-o".into(),
+                s(&out("fig8")).into(),
+            ],
+            vec![
+                "footprint".into(),
+                s(&path).into(),
+                "--evaluation".into(),
+                "1".into(),
+                "--evaluation".into(),
+                "4".into(),
+                "-o".into(),
+                s(&out("fig8ids")).into(),
+            ],
+            vec![
+                "progress".into(),
+                s(&path).into(),
+                "-o".into(),
+                s(&out("fig4")).into(),
+            ],
+            vec![
+                "gaits".into(),
+                s(&path).into(),
+                s(&other).into(),
+                "-o".into(),
+                s(&out("fig5")).into(),
+            ],
+        ];
+        for args in &runs {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            let output = analyze(&args);
+            assert!(
+                output.status.success(),
+                "{args:?}: {}",
+                String::from_utf8_lossy(&output.stderr)
+            );
+        }
+        if extension == "png" {
+            assert_png(&out("fig8"), (1200, 90 + 110 * 3));
+            assert_png(&out("fig8ids"), (1200, 90 + 110 * 2));
+            assert_png(&out("fig4"), (1000, 1100));
+            assert_png(&out("fig5"), (1400, 600));
+        } else {
+            for name in ["fig8", "fig8ids", "fig4", "fig5"] {
+                assert_svg(&out(name));
+            }
+        }
+    }
+    let bad = analyze(&["progress", s(&path), "-o", s(&dir.path().join("fig.jpg"))]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains(".png or .svg"));
+}
+
+#[test]
+fn summary_export_and_urdf_describe_the_record() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 5);
+    let summary = analyze(&["summary", s(&path)]);
+    assert!(summary.status.success());
+    let text = String::from_utf8_lossy(&summary.stdout);
+    for needle in [
+        "state:        finished",
+        "seed 5",
+        "/sensors",
+        "/robot_description",
+        "best:",
+        "best genome:",
+    ] {
+        assert!(text.contains(needle), "{needle} missing:\n{text}");
+    }
+    let out = dir.path().join("tables");
+    let export = analyze(&["export", s(&path), "--parquet", s(&out)]);
+    assert!(
+        export.status.success(),
+        "{}",
+        String::from_utf8_lossy(&export.stderr)
+    );
+    for table in ["genomes", "evaluations", "valve_commands", "sensor_samples"] {
+        let bytes = std::fs::read(out.join(format!("{table}.parquet"))).expect("table written");
+        assert_eq!(&bytes[..4], b"PAR1");
+    }
+    let recording = Recording::read(&path, ReadOptions::default()).expect("reads");
+    let rows = format!(
+        "sensor_samples.parquet: {} rows",
+        recording.evaluations.len() * 210
+    );
+    assert!(String::from_utf8_lossy(&export.stdout).contains(&rows));
+    let urdf = analyze(&["urdf", s(&path)]);
+    let urdf = String::from_utf8_lossy(&urdf.stdout).to_string();
+    let document = roxmltree::Document::parse(&urdf).expect("URDF parses");
+    let links: Vec<&str> = document
+        .descendants()
+        .filter(|n| n.has_tag_name("link"))
+        .filter_map(|n| n.attribute("name"))
+        .collect();
+    assert_eq!(links.len(), 28);
+    assert!(
+        links.contains(&"world") && links.contains(&"front") && links.contains(&"actuator12_rod")
+    );
+}
+
+fn assert_error(output: &Output, code: i32, needle: &str) {
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(code), "{stderr}");
+    assert!(stderr.contains(needle), "{needle:?} not in {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn bad_records_get_clear_errors_and_killed_ones_exit_3() {
+    let dir = tempfile::tempdir().expect("dir");
+    let text = dir.path().join("notes.mcap");
+    std::fs::write(&text, "not a record").expect("write");
+    assert_error(
+        &analyze(&["dynamic-fraction", s(&text)]),
+        1,
+        "is not an MCAP file",
+    );
+
+    // An MCAP written by another tool: valid, but no /run.
+    let foreign = dir.path().join("foreign.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&foreign).expect("create"));
+        let mut writer = mcap::Writer::new(file).expect("writer");
+        let schema = writer
+            .add_schema("Other", "jsonschema", b"{}")
+            .expect("schema");
+        let channel = writer
+            .add_channel(schema, "/camera", "json", &Default::default())
+            .expect("channel");
+        writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: 1,
+                    log_time: 1,
+                    publish_time: 1,
+                },
+                b"{}",
+            )
+            .expect("message");
+        writer.finish().expect("finish");
+    }
+    assert_error(
+        &analyze(&["summary", s(&foreign)]),
+        1,
+        "is not a Nonaped record",
+    );
+
+    // A record from a newer version of the format.
+    let newer = dir.path().join("newer.mcap");
+    {
+        let mut recorder = Recorder::create(&newer, false, &Default::default()).expect("create");
+        let run = proto::Run {
+            schema_version: 99,
+            ..Default::default()
+        };
+        recorder.write(Topic::Run, 0, &run).expect("run");
+        recorder.finish().expect("finish");
+    }
+    assert_error(
+        &analyze(&["dynamic-fraction", s(&newer)]),
+        1,
+        "schema version 99, newer",
+    );
+
+    let path = record_run(dir.path(), "run.mcap", 3);
+    assert_error(
+        &analyze(&["dynamic-fraction", s(&path), "--evaluation", "999"]),
+        1,
+        "has no evaluation 999",
+    );
+    assert_error(
+        &analyze(&[
+            "footprint",
+            s(&path),
+            "--evaluation",
+            "999",
+            "-o",
+            s(&dir.path().join("f.png")),
+        ]),
+        1,
+        "has no evaluation 999",
+    );
+    assert_eq!(analyze(&["dynamic-fraction"]).status.code(), Some(2));
+
+    // Killed: a prefix of the record. Analysed up to the cut, with a warning, exit 3.
+    let bytes = std::fs::read(&path).expect("read");
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
+    let recovered = Recording::read(&cut, ReadOptions::default()).expect("reads");
+    let output = analyze(&["dynamic-fraction", s(&cut), "--format", "json"]);
+    assert_error(&output, 3, "was not finished by its writer");
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json");
+    assert!(!rows.is_empty());
+    assert_eq!(rows.len(), recovered.evaluations.len());
+    let ids: Vec<u64> = rows
+        .iter()
+        .map(|r| r["evaluation_id"].as_u64().expect("id"))
+        .collect();
+    let expected: Vec<u64> = recovered.evaluations.iter().map(|e| e.id).collect();
+    assert_eq!(ids, expected);
+}
