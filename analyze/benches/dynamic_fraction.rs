@@ -11,10 +11,9 @@ use std::time::Instant;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nonaped_analyze::analyze_record;
-use nonaped_capture::{Robot, RobotParams, SimRobot};
-use nonaped_evolve::run::{run_message, run_metadata};
-use nonaped_evolve::{GaConfig, RunSettings, evolve};
-use nonaped_schemas::{Recorder, Topic};
+use nonaped_capture::RobotParams;
+use nonaped_evolve::run::record_sim_run;
+use nonaped_evolve::{GaConfig, RunSettings};
 
 const DECODE_ALL: &str = r#"
 import sys
@@ -35,13 +34,7 @@ fn large_record(path: &Path, generations: u32) {
         ga: GaConfig::default(),
         threads: 2,
     };
-    let params = RobotParams::default();
-    let mut robot = SimRobot::new(params.clone()).expect("robot");
-    let run = run_message(&settings, robot.kind(), "evolve", params.to_toml_string());
-    let mut recorder = Recorder::create(path, true, &run_metadata(&run, "bench")).expect("create");
-    recorder.write(Topic::Run, 0, &run).expect("run");
-    evolve(&settings, &mut robot, &mut recorder, &mut |_| {}).expect("evolve");
-    recorder.finish().expect("finish");
+    record_sim_run(path, &settings, &RobotParams::default(), true).expect("run recorded");
 }
 
 fn dynamic_fraction(c: &mut Criterion) {

@@ -61,6 +61,8 @@ pub enum RunError {
     Threads { threads: usize, message: String },
     #[error("cannot resume: {0}")]
     Resume(String),
+    #[error(transparent)]
+    Params(#[from] nonaped_capture::ParamsError),
 }
 
 /// Where a run stands, reported after each generation.
@@ -463,6 +465,24 @@ pub fn evolve_from<W: Write + Seek>(
         evaluations: counters.evaluations,
         generations: settings.generations,
     })
+}
+
+/// Runs `settings` on the simulated robot with `params` and records the
+/// whole run to `path` (an existing file is refused unless `overwrite`):
+/// what `evolve --record` does, without the progress display.
+pub fn record_sim_run(
+    path: &std::path::Path,
+    settings: &RunSettings,
+    params: &nonaped_capture::RobotParams,
+    overwrite: bool,
+) -> Result<RunSummary, RunError> {
+    let mut robot = nonaped_capture::SimRobot::new(params.clone())?;
+    let run = run_message(settings, robot.kind(), "evolve", params.to_toml_string());
+    let mut recorder = Recorder::create(path, overwrite, &run_metadata(&run, "record_sim_run"))?;
+    recorder.write(Topic::Run, 0, &run)?;
+    let summary = evolve(settings, &mut robot, &mut recorder, &mut |_| {})?;
+    recorder.finish()?;
+    Ok(summary)
 }
 
 /// Evaluates one genome and records it the same way a run does.

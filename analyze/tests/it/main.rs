@@ -5,9 +5,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use nonaped_capture::{Robot, RobotParams, SimRobot};
-use nonaped_evolve::run::{run_message, run_metadata};
-use nonaped_evolve::{GaConfig, RunSettings, evolve};
+use nonaped_capture::RobotParams;
+use nonaped_evolve::run::record_sim_run;
+use nonaped_evolve::{GaConfig, RunSettings};
 use nonaped_schemas::recording::ReadOptions;
 use nonaped_schemas::{Recorder, Recording, Topic, proto};
 
@@ -36,13 +36,7 @@ fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
         },
         threads: 2,
     };
-    let params = RobotParams::default();
-    let mut robot = SimRobot::new(params.clone()).expect("robot");
-    let run = run_message(&settings, robot.kind(), "evolve", params.to_toml_string());
-    let mut recorder = Recorder::create(&path, false, &run_metadata(&run, "test")).expect("create");
-    recorder.write(Topic::Run, 0, &run).expect("run");
-    evolve(&settings, &mut robot, &mut recorder, &mut |_| {}).expect("run");
-    recorder.finish().expect("finish");
+    record_sim_run(&path, &settings, &RobotParams::default(), false).expect("run recorded");
     path
 }
 

@@ -2,10 +2,10 @@
 
 use std::path::Path;
 
-use nonaped_capture::{Robot, RobotParams, SimRobot};
-use nonaped_evolve::run::{run_message, run_metadata};
-use nonaped_evolve::{GaConfig, RunSettings, RunSummary, evolve};
-use nonaped_schemas::{RawMessage, RecordReader, Recorder, Topic};
+use nonaped_capture::RobotParams;
+use nonaped_evolve::run::record_sim_run;
+use nonaped_evolve::{GaConfig, RunSettings, RunSummary};
+use nonaped_schemas::{RawMessage, RecordReader};
 
 /// A run small enough for a test: 8 genomes, 3 generations.
 pub fn small_settings(seed: u64, threads: usize) -> RunSettings {
@@ -24,15 +24,7 @@ pub fn small_settings(seed: u64, threads: usize) -> RunSettings {
 
 /// Runs `settings` on the default simulated robot, recording to `path`.
 pub fn record_run(path: &Path, settings: &RunSettings) -> RunSummary {
-    let params = RobotParams::default();
-    let mut robot = SimRobot::new(params.clone()).expect("default parameters are valid");
-    let run = run_message(settings, robot.kind(), "evolve", params.to_toml_string());
-    let mut recorder =
-        Recorder::create(path, false, &run_metadata(&run, "test")).expect("record created");
-    recorder.write(Topic::Run, 0, &run).expect("run written");
-    let summary = evolve(settings, &mut robot, &mut recorder, &mut |_| {}).expect("run completes");
-    recorder.finish().expect("record finished");
-    summary
+    record_sim_run(path, settings, &RobotParams::default(), false).expect("run recorded")
 }
 
 /// Every message of a record, in file order.
