@@ -244,24 +244,8 @@ fn touching_feet_xy(
             let t = transform.translation.as_ref()?;
             let q = transform.rotation.as_ref()?;
             let p = foot.position_m.as_ref()?;
-            let world = rotate([q.x, q.y, q.z, q.w], [p.x, p.y, p.z]);
+            let world = nonaped_schemas::rotate([q.x, q.y, q.z, q.w], [p.x, p.y, p.z]);
             Some([t.x + world[0], t.y + world[1]])
         })
         .collect()
-}
-
-/// `p` turned by unit quaternion `q` (x, y, z, w): p + 2w(v×p) + 2v×(v×p).
-pub fn rotate(q: [f64; 4], p: [f64; 3]) -> [f64; 3] {
-    let [x, y, z, w] = q;
-    let c = |a: [f64; 3], b: [f64; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    };
-    let v = [x, y, z];
-    let t = c(v, p).map(|e| 2.0 * e);
-    let u = c(v, t);
-    std::array::from_fn(|i| p[i] + w * t[i] + u[i])
 }

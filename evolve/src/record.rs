@@ -57,22 +57,6 @@ pub fn write_robot<W: Write + Seek>(
     )
 }
 
-/// `p` turned by unit quaternion `q` (x, y, z, w).
-fn rotate(q: [f64; 4], p: [f64; 3]) -> [f64; 3] {
-    let [x, y, z, w] = q;
-    // t = 2 q_vec x p; p' = p + w t + q_vec x t
-    let t = [
-        2.0 * (y * p[2] - z * p[1]),
-        2.0 * (z * p[0] - x * p[2]),
-        2.0 * (x * p[1] - y * p[0]),
-    ];
-    [
-        p[0] + w * t[0] + (y * t[2] - z * t[1]),
-        p[1] + w * t[1] + (z * t[0] - x * t[2]),
-        p[2] + w * t[2] + (x * t[1] - y * t[0]),
-    ]
-}
-
 /// `/robot/points`: the nine feet (green touching, grey lifted), the marker
 /// (red) and the centre of mass (yellow), in `world`, for raw playback.
 fn points(
@@ -96,7 +80,7 @@ fn points(
             .position_m
             .as_ref()
             .map_or([0.0; 3], |p| [p.x, p.y, p.z]);
-        let turned = rotate(pose.rotation, local);
+        let turned = nonaped_schemas::rotate(pose.rotation, local);
         let world = std::array::from_fn(|i| pose.position_m[i] + turned[i]);
         push(
             world,

@@ -53,9 +53,39 @@ pub const TRIAL_STEPS: u32 = INIT_STEPS + GAIT_STEPS;
 /// One control step: 25 ms, in simulation and on hardware.
 pub const CONTROL_STEP_NS: u64 = 25_000_000;
 
+/// `p` (in a body's frame) turned by unit quaternion `q` (x, y, z, w), as
+/// a recorded pose turns a body-frame point (a foot, the marker) into the
+/// world: p + 2w(v×p) + 2v×(v×p).
+pub fn rotate(q: [f64; 4], p: [f64; 3]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let t = cross([x, y, z], p).map(|e| 2.0 * e);
+    let u = cross([x, y, z], t);
+    std::array::from_fn(|i| p[i] + w * t[i] + u[i])
+}
+
 impl proto::Vector3 {
     /// A vector from its components.
     pub fn new(x: f64, y: f64, z: f64) -> Self {
         Self { x, y, z }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn rotate_turns_by_the_quaternion() {
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        // A quarter turn about z takes x to y; a half turn about x takes y to -y.
+        let r = super::rotate([0.0, 0.0, half, half], [1.0, 0.0, 0.0]);
+        assert!((r[0]).abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12 && r[2].abs() < 1e-12);
+        let r = super::rotate([1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 2.0]);
+        assert!(r[0].abs() < 1e-12 && (r[1] + 1.0).abs() < 1e-12 && (r[2] + 2.0).abs() < 1e-12);
     }
 }
