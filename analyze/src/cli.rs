@@ -37,6 +37,16 @@ pub enum Command {
     Export(ExportArgs),
     /// The robot as built, as a URDF (for ROS, Foxglove or MuJoCo).
     Urdf(UrdfArgs),
+    /// Play evaluations back in Rerun: the robot in 3D (sections, actuators
+    /// coloured by valve state, feet by contact, the marker and its trail,
+    /// the centre of mass over the support polygon), actuator extensions and
+    /// valve bits as series, foot contacts and valve states as lanes,
+    /// fitness and dynamic fraction per evaluation; timelines `sim_time` and
+    /// `evaluation`. Without --save or --connect, spawns the viewer (the
+    /// `rerun` executable on PATH: `pip install rerun-sdk==0.36.3`).
+    ///
+    /// The raw record plays back without this too: `rerun run.mcap`.
+    View(ViewArgs),
 }
 
 #[derive(Debug, Args)]
@@ -133,4 +143,35 @@ pub struct UrdfArgs {
     /// Write to this file instead of standard output.
     #[arg(short, long, value_name = "PATH")]
     pub output: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("destination").args(["save", "spawn", "connect"])))]
+pub struct ViewArgs {
+    /// The record.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Only these evaluations (ids as on /evaluation); all by default.
+    #[arg(long, value_name = "ID", conflicts_with = "best")]
+    pub evaluation: Vec<u64>,
+    /// Only evaluations of these generations.
+    #[arg(long, value_name = "G")]
+    pub generation: Vec<u32>,
+    /// Only the fittest evaluation, or the K fittest.
+    #[arg(long, value_name = "K", num_args = 0..=1, default_missing_value = "1")]
+    pub best: Option<usize>,
+    /// Write the recording to this .rrd file (open it with `rerun FILE.rrd`).
+    #[arg(long, value_name = "RRD")]
+    pub save: Option<PathBuf>,
+    /// Start a viewer and stream to it (the default).
+    #[arg(long)]
+    pub spawn: bool,
+    /// Stream to a running viewer or server.
+    #[arg(
+        long,
+        value_name = "URL",
+        num_args = 0..=1,
+        default_missing_value = "rerun+http://127.0.0.1:9876/proxy"
+    )]
+    pub connect: Option<String>,
 }

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use crate::cli::{
     DynamicFractionArgs, ExportArgs, FigureArgs, FootprintArgs, GaitsArgs, Selection, SummaryArgs,
-    UrdfArgs,
+    UrdfArgs, ViewArgs,
 };
 
 /// Whether some input was cut off.
@@ -309,4 +309,63 @@ pub fn urdf(args: UrdfArgs) -> anyhow::Result<Outcome> {
     } else {
         Outcome::DataLoss
     })
+}
+
+pub fn view(args: ViewArgs) -> anyhow::Result<Outcome> {
+    use nonaped_analyze::view::{self, Destination};
+
+    let (analyses, outcome) = load(std::slice::from_ref(&args.file))?;
+    let analysis = &analyses[0];
+    if analysis.robot.is_none() {
+        anyhow::bail!("{} has no /robot description to draw", args.file.display());
+    }
+    let selection = Selection {
+        generation: args.generation,
+        evaluation: args.evaluation,
+        best: args.best,
+    };
+    let chosen: BTreeSet<u64> = select(analysis, &selection)?
+        .into_iter()
+        .map(|e| e.evaluation_id)
+        .collect();
+    if chosen.is_empty() {
+        anyhow::bail!("{}: no evaluation to show", args.file.display());
+    }
+    let destination = match (args.save, args.connect) {
+        (Some(path), _) => Destination::Save(path),
+        (None, Some(url)) => Destination::Connect(url),
+        (None, None) => Destination::Spawn,
+    };
+    let total = chosen.len();
+    let mut last_report = std::time::Instant::now();
+    let report = view::view(analysis, &chosen, &destination, |done| {
+        if done == total || last_report.elapsed() >= std::time::Duration::from_secs(2) {
+            eprintln!("sent {done}/{total} evaluations");
+            last_report = std::time::Instant::now();
+        }
+    })
+    .map_err(|err| match (&destination, err) {
+        (Destination::Spawn, view::ViewError::Rerun(err)) => anyhow::anyhow!(
+            "cannot start the Rerun viewer ({err}); install it with `pip install rerun-sdk==0.36.3`, or write a file with --save out.rrd"
+        ),
+        (_, err) => err.into(),
+    })?;
+    match &destination {
+        Destination::Save(path) => eprintln!(
+            "wrote {} ({} evaluations, {} steps); open it with `rerun {}`",
+            path.display(),
+            report.evaluations,
+            report.steps,
+            path.display()
+        ),
+        Destination::Spawn => eprintln!(
+            "sent {} evaluations ({} steps) to the viewer",
+            report.evaluations, report.steps
+        ),
+        Destination::Connect(url) => eprintln!(
+            "sent {} evaluations ({} steps) to {url}",
+            report.evaluations, report.steps
+        ),
+    }
+    Ok(outcome)
 }

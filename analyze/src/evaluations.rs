@@ -9,12 +9,12 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use nonaped_schemas::foxglove_messages as fox;
 use nonaped_schemas::{
     Completion, INIT_STEPS, ReadError, RecordReader, SCHEMA_VERSION, Topic, proto,
 };
 use prost::Message;
 
+use crate::geometry::RobotGeometry;
 use crate::stability::{self, GROUND_FEET, Stability};
 
 /// One evaluation's recomputed metrics.
@@ -77,6 +77,11 @@ pub enum AnalyzeError {
     },
     #[error("{path} is not a Nonaped record: its first message is on {topic}, not /run")]
     NotNonaped { path: PathBuf, topic: String },
+    #[error("{path}: cannot decode a message on /tf: {source}")]
+    Transforms {
+        path: PathBuf,
+        source: crate::geometry::DecodeError,
+    },
     #[error("{path} is not a Nonaped record (no /run message)")]
     Empty { path: PathBuf },
     #[error(
@@ -115,15 +120,17 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
     let mut reader = RecordReader::open(path)?;
     let mut run: Option<proto::Run> = None;
     let mut robot: Option<proto::RobotDescription> = None;
+    let mut geometry: Option<RobotGeometry> = None;
+    let mut poses = Vec::new();
     let mut genomes = BTreeMap::new();
     let mut generations = Vec::new();
     let mut evaluations = Vec::new();
-    let mut message_counts: BTreeMap<String, u64> = BTreeMap::new();
+    let mut counts: HashMap<std::sync::Arc<str>, u64> = HashMap::new();
     let mut open: HashMap<u64, Accumulator> = HashMap::new();
     let mut pending: Option<PendingSample> = None;
     let run_name = path.display().to_string();
     while let Some(message) = reader.next_message()? {
-        *message_counts.entry(message.topic.to_string()).or_default() += 1;
+        *counts.entry(message.topic.clone()).or_default() += 1;
         let topic = message.contract_topic();
         if run.is_none() && topic != Some(Topic::Run) {
             return Err(AnalyzeError::NotNonaped {
@@ -132,7 +139,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
             });
         }
         let Some(topic) = topic else { continue };
-        let data = message.data.as_slice();
+        let data = &message.data[..];
         match topic {
             Topic::Run => {
                 let decoded: proto::Run = decode(path, topic, data)?;
@@ -144,7 +151,13 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
                 }
                 run = Some(decoded);
             }
-            Topic::Robot => robot = Some(decode(path, topic, data)?),
+            Topic::Robot => {
+                let description: proto::RobotDescription = decode(path, topic, data)?;
+                let built = RobotGeometry::new(&description);
+                poses = built.pose_buffer();
+                geometry = Some(built);
+                robot = Some(description);
+            }
             Topic::Genome => {
                 let genome: proto::Genome = decode(path, topic, data)?;
                 genomes.insert(genome.id, genome);
@@ -172,14 +185,20 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
                 }
             }
             Topic::Tf => {
-                let (Some(sample), Some(robot)) = (pending.take(), robot.as_ref()) else {
+                let (Some(sample), Some(geometry)) = (pending.take(), geometry.as_ref()) else {
                     continue;
                 };
                 if sample.log_time_ns != message.log_time_ns {
                     continue;
                 }
-                let transforms: fox::FrameTransforms = decode(path, topic, data)?;
-                let feet = touching_feet_xy(robot, &transforms, sample.contact_bits);
+                geometry
+                    .pose_reader()
+                    .read(data, &mut poses)
+                    .map_err(|source| AnalyzeError::Transforms {
+                        path: path.to_owned(),
+                        source,
+                    })?;
+                let feet = geometry.touching_feet_xy(&poses, sample.contact_bits);
                 let acc = open.entry(sample.evaluation_id).or_default();
                 acc.support_steps += 1;
                 acc.support_unstable +=
@@ -208,6 +227,10 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
             _ => {}
         }
     }
+    let message_counts = counts
+        .into_iter()
+        .map(|(topic, n)| (topic.to_string(), n))
+        .collect();
     let run = run.ok_or_else(|| AnalyzeError::Empty {
         path: path.to_owned(),
     })?;
@@ -222,30 +245,4 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
         message_counts,
         bytes_read: reader.bytes_read(),
     })
-}
-
-/// Ground positions (x, y) of the touching feet, from the section poses.
-fn touching_feet_xy(
-    robot: &proto::RobotDescription,
-    transforms: &fox::FrameTransforms,
-    bits: u16,
-) -> Vec<[f64; 2]> {
-    robot
-        .feet
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| bits >> i & 1 == 1)
-        .filter_map(|(_, foot)| {
-            let body = robot.bodies.get(foot.body_index as usize)?;
-            let transform = transforms
-                .transforms
-                .iter()
-                .find(|t| t.child_frame_id == body.name)?;
-            let t = transform.translation.as_ref()?;
-            let q = transform.rotation.as_ref()?;
-            let p = foot.position_m.as_ref()?;
-            let world = nonaped_schemas::rotate([q.x, q.y, q.z, q.w], [p.x, p.y, p.z]);
-            Some([t.x + world[0], t.y + world[1]])
-        })
-        .collect()
 }

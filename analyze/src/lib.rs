@@ -9,7 +9,9 @@
 pub mod evaluations;
 pub mod export;
 pub mod figures;
+pub mod geometry;
 pub mod stability;
 pub mod table;
+pub mod view;
 
 pub use evaluations::{AnalyzeError, EvaluationMetrics, RecordAnalysis, analyze_record};

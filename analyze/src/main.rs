@@ -18,6 +18,7 @@ fn main() -> ExitCode {
         cli::Command::Summary(args) => commands::summary(args),
         cli::Command::Export(args) => commands::export(args),
         cli::Command::Urdf(args) => commands::urdf(args),
+        cli::Command::View(args) => commands::view(args),
     };
     match result {
         Ok(commands::Outcome::Complete) => ExitCode::SUCCESS,

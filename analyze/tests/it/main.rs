@@ -11,6 +11,8 @@ use nonaped_evolve::{GaConfig, RunSettings};
 use nonaped_schemas::recording::ReadOptions;
 use nonaped_schemas::{Recorder, Recording, Topic, proto};
 
+mod viewer;
+
 fn analyze(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_analyze"))
         .args(args)
