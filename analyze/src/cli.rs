@@ -174,4 +174,7 @@ pub struct ViewArgs {
         default_missing_value = "rerun+http://127.0.0.1:9876/proxy"
     )]
     pub connect: Option<String>,
+    /// Seconds a viewer (--spawn, --connect) gets to take the recording.
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    pub timeout: f64,
 }

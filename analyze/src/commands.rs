@@ -336,9 +336,13 @@ pub fn view(args: ViewArgs) -> anyhow::Result<Outcome> {
         (None, Some(url)) => Destination::Connect(url),
         (None, None) => Destination::Spawn,
     };
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        anyhow::bail!("--timeout must be a positive number of seconds");
+    }
+    let timeout = std::time::Duration::from_secs_f64(args.timeout);
     let total = chosen.len();
     let mut last_report = std::time::Instant::now();
-    let report = view::view(analysis, &chosen, &destination, |done| {
+    let report = view::view(analysis, &chosen, &destination, timeout, |done| {
         if done == total || last_report.elapsed() >= std::time::Duration::from_secs(2) {
             eprintln!("sent {done}/{total} evaluations");
             last_report = std::time::Instant::now();
@@ -347,6 +351,9 @@ pub fn view(args: ViewArgs) -> anyhow::Result<Outcome> {
     .map_err(|err| match (&destination, err) {
         (Destination::Spawn, view::ViewError::Rerun(err)) => anyhow::anyhow!(
             "cannot start the Rerun viewer ({err}); install it with `pip install rerun-sdk==0.36.3`, or write a file with --save out.rrd"
+        ),
+        (Destination::Connect(url), view::ViewError::Rerun(err)) => anyhow::anyhow!(
+            "cannot stream to {url} ({err}); a viewer's address looks like rerun+http://127.0.0.1:9876/proxy"
         ),
         (_, err) => err.into(),
     })?;

@@ -24,6 +24,17 @@ fn main() -> ExitCode {
         Ok(commands::Outcome::Complete) => ExitCode::SUCCESS,
         // 3: finished with data loss (a record that was never finalised).
         Ok(commands::Outcome::DataLoss) => ExitCode::from(3),
+        // The reader of our output went away (`analyze summary … | head`):
+        // nothing more to say.
+        Err(err)
+            if err.chain().any(|cause| {
+                cause
+                    .downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(err) => {
             eprintln!("Error: {err:#}");
             ExitCode::FAILURE

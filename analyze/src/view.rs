@@ -81,6 +81,8 @@ pub enum ViewError {
     Serialization(#[from] rerun::SerializationError),
     #[error("rerun: cannot deliver the recording: {0}")]
     Flush(#[from] rerun::sink::SinkFlushError),
+    #[error("the viewer did not take the recording within {0:?}; is it running at that address?")]
+    Timeout(std::time::Duration),
 }
 
 type Result<T, E = ViewError> = std::result::Result<T, E>;
@@ -232,10 +234,14 @@ fn stream(destination: &Destination, recording_name: &str) -> Result<RecordingSt
 }
 
 /// Plays the chosen evaluations of an analysed record back into Rerun.
+///
+/// A viewer (spawned or connected) gets `timeout` to take everything; a
+/// file is written to the end.
 pub fn view(
     analysis: &RecordAnalysis,
     selected: &BTreeSet<u64>,
     destination: &Destination,
+    timeout: std::time::Duration,
     mut progress: impl FnMut(usize),
 ) -> Result<ViewReport> {
     let robot = analysis
@@ -351,7 +357,20 @@ pub fn view(
         // without their `/evaluation` they are not a finished trial.
         open.clear();
     }
-    rec.flush_blocking()?;
+    match destination {
+        Destination::Save(_) => rec.flush_blocking()?,
+        Destination::Spawn | Destination::Connect(_) => {
+            if let Err(err) = rec.flush_with_timeout(timeout) {
+                // Dropping the stream would wait for the unreachable viewer
+                // for ever; the process is about to end anyway.
+                std::mem::forget(rec);
+                return Err(match err {
+                    rerun::sink::SinkFlushError::Timeout => ViewError::Timeout(timeout),
+                    err => ViewError::Flush(err),
+                });
+            }
+        }
+    }
     Ok(report)
 }
 

@@ -138,6 +138,34 @@ fn view_refuses_bad_requests_clearly() {
     let refused = analyze(&["view", s(&not_mcap), "--save", s(&out)]);
     assert_eq!(refused.status.code(), Some(1));
     assert!(text(&refused).contains("not an MCAP"), "{}", text(&refused));
+    // No viewer there: a clear error after the timeout, not a hang.
+    let port = TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port();
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let nobody = analyze(&[
+        "view",
+        s(&path),
+        "--best",
+        "--connect",
+        &url,
+        "--timeout",
+        "2",
+    ]);
+    assert_eq!(nobody.status.code(), Some(1), "{}", text(&nobody));
+    assert!(
+        text(&nobody).contains("did not take the recording within 2s"),
+        "{}",
+        text(&nobody)
+    );
+    let bad_url = analyze(&["view", s(&path), "--connect", "localhost:9876"]);
+    assert_eq!(bad_url.status.code(), Some(1), "{}", text(&bad_url));
+    assert!(
+        text(&bad_url).contains("looks like rerun+http://127.0.0.1:9876/proxy"),
+        "{}",
+        text(&bad_url)
+    );
 }
 
 #[test]
@@ -170,7 +198,8 @@ struct Viewer {
 }
 
 impl Viewer {
-    fn open(file: &Path) -> Viewer {
+    /// A viewer showing `file`, or waiting for a connection.
+    fn open(file: Option<&Path>) -> Viewer {
         let port = TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .expect("free port")
@@ -182,8 +211,8 @@ impl Viewer {
                 &port.to_string(),
                 "--window-size",
                 "1280x800",
-                s(file),
             ])
+            .args(file.map(s))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -295,7 +324,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
         None => dir.path().join(name),
     };
 
-    let mut viewer = Viewer::open(&empty);
+    let mut viewer = Viewer::open(Some(&empty));
     let started = Instant::now();
     let baseline = viewer.screenshot_when(&shot_path("empty.png"), |_| {
         if started.elapsed() > Duration::from_secs(8) {
@@ -317,7 +346,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
     );
 
     // The rich playback: the 3D view fills the left 55 % of the window.
-    let mut viewer = Viewer::open(&rich);
+    let mut viewer = Viewer::open(Some(&rich));
     viewer.screenshot_when(&shot_path("view.png"), |shot| {
         let (orange, red) = (count(shot, 0.5, push_orange), count(shot, 0.5, marker_red));
         if shot.dimensions() == baseline.dimensions() && orange > 150 && red > 150 {
@@ -331,7 +360,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
     drop(viewer);
 
     // The raw record, as `rerun run.mcap` shows it: the URDF placed by /tf.
-    let mut viewer = Viewer::open(&path);
+    let mut viewer = Viewer::open(Some(&path));
     viewer.screenshot_when(&shot_path("raw.png"), |shot| {
         let (blue, red) = (
             count(shot, 1.0, cylinder_blue),
@@ -342,6 +371,32 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
         } else {
             Err(format!(
                 "{blue} blue (actuator cylinders) and {red} red (marker) pixels"
+            ))
+        }
+    });
+}
+
+#[test]
+fn view_streams_to_a_running_viewer() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 25);
+    let mut viewer = Viewer::open(None);
+    // The viewer's gRPC server takes a moment to listen; the SDK retries.
+    std::thread::sleep(Duration::from_secs(3));
+    let output = analyze(&["view", s(&path), "--best", "--connect", &viewer.url]);
+    assert!(output.status.success(), "{}", text(&output));
+    assert!(
+        text(&output).contains(&format!("sent 1 evaluations (210 steps) to {}", viewer.url)),
+        "{}",
+        text(&output)
+    );
+    viewer.screenshot_when(&dir.path().join("connected.png"), |shot| {
+        let (orange, red) = (count(shot, 0.5, push_orange), count(shot, 0.5, marker_red));
+        if orange > 150 && red > 150 {
+            Ok(())
+        } else {
+            Err(format!(
+                "{orange} orange and {red} red pixels in the 3D view"
             ))
         }
     });
