@@ -616,11 +616,7 @@ impl Painter<'_> {
             "robot/center_of_mass",
             self.timelines(&sample_times, id),
             rerun::Points3D::update_fields()
-                .with_positions(
-                    samples
-                        .iter()
-                        .flat_map(|s| [f32x3(s.com), [s.com[0] as f32, s.com[1] as f32, 0.0]]),
-                )
+                .with_positions(samples.iter().flat_map(com_over_ground))
                 .with_radii(std::iter::repeat_n([0.03f32, 0.015], n).flatten())
                 .with_colors(std::iter::repeat_n([COM_COLOR, COM_COLOR], n).flatten())
                 .columns(std::iter::repeat_n(2, n))?,
@@ -629,11 +625,7 @@ impl Painter<'_> {
             "robot/center_of_mass/drop",
             self.timelines(&sample_times, id),
             rerun::LineStrips3D::update_fields()
-                .with_strips(
-                    samples
-                        .iter()
-                        .map(|s| vec![f32x3(s.com), [s.com[0] as f32, s.com[1] as f32, 0.0]]),
-                )
+                .with_strips(samples.iter().map(|s| com_over_ground(s).to_vec()))
                 .with_radii(std::iter::repeat_n(0.002f32, n))
                 .with_colors(std::iter::repeat_n(COM_COLOR, n))
                 .columns_of_unit_batches()?,
@@ -854,6 +846,12 @@ impl Painter<'_> {
         )?;
         Ok(())
     }
+}
+
+/// The centre of mass and its ground projection.
+fn com_over_ground(s: &Sample) -> [[f32; 3]; 2] {
+    let com = f32x3(s.com);
+    [com, [com[0], com[1], 0.0]]
 }
 
 /// The rows where a value changes, with the first.
