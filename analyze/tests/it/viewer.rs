@@ -110,6 +110,16 @@ fn view_saves_recordings_rerun_verifies_with_every_part_of_the_robot() {
         std::fs::metadata(&best).expect("best.rrd").len()
             < std::fs::metadata(&all).expect("all.rrd").len()
     );
+
+    // A record whose writer was killed: played up to the cut, exit 3.
+    let bytes = std::fs::read(&path).expect("record");
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("cut record");
+    let cut_rrd = dir.path().join("cut.rrd");
+    let output = analyze(&["view", s(&cut), "--save", s(&cut_rrd)]);
+    assert_eq!(output.status.code(), Some(3), "{}", text(&output));
+    assert!(text(&output).contains("was not finished by its writer"));
+    assert_verified(&cut_rrd);
 }
 
 #[test]
