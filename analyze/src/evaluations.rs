@@ -45,6 +45,14 @@ impl EvaluationMetrics {
     }
 }
 
+/// A sample's foot contacts as a word (bit i = foot i, order of `/sensors`).
+pub fn contact_bits(foot_contact: &[bool]) -> u16 {
+    foot_contact
+        .iter()
+        .enumerate()
+        .fold(0u16, |bits, (i, &c)| bits | (u16::from(c) << i))
+}
+
 /// The six ground feet of a contact word.
 pub fn ground_feet(bits: u16) -> [bool; GROUND_FEET] {
     std::array::from_fn(|i| bits >> i & 1 == 1)
@@ -107,7 +115,11 @@ struct PendingSample {
     com_xy: [f64; 2],
 }
 
-fn decode<M: Message + Default>(path: &Path, topic: Topic, data: &[u8]) -> Result<M, AnalyzeError> {
+pub(crate) fn decode<M: Message + Default>(
+    path: &Path,
+    topic: Topic,
+    data: &[u8],
+) -> Result<M, AnalyzeError> {
     M::decode(data).map_err(|source| AnalyzeError::Decode {
         path: path.to_owned(),
         topic: topic.name(),
@@ -125,12 +137,10 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
     let mut genomes = BTreeMap::new();
     let mut generations = Vec::new();
     let mut evaluations = Vec::new();
-    let mut counts: HashMap<std::sync::Arc<str>, u64> = HashMap::new();
     let mut open: HashMap<u64, Accumulator> = HashMap::new();
     let mut pending: Option<PendingSample> = None;
     let run_name = path.display().to_string();
     while let Some(message) = reader.next_message()? {
-        *counts.entry(message.topic.clone()).or_default() += 1;
         let topic = message.contract_topic();
         if run.is_none() && topic != Some(Topic::Run) {
             return Err(AnalyzeError::NotNonaped {
@@ -164,11 +174,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
             }
             Topic::Sensors => {
                 let sample: proto::SensorSample = decode(path, topic, data)?;
-                let bits = sample
-                    .foot_contact
-                    .iter()
-                    .enumerate()
-                    .fold(0u16, |bits, (i, &c)| bits | (u16::from(c) << i));
+                let bits = contact_bits(&sample.foot_contact);
                 let com = sample.center_of_mass_m.unwrap_or_default();
                 pending = None;
                 if sample.step >= INIT_STEPS && sample.foot_contact.len() >= GROUND_FEET {
@@ -227,10 +233,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
             _ => {}
         }
     }
-    let message_counts = counts
-        .into_iter()
-        .map(|(topic, n)| (topic.to_string(), n))
-        .collect();
+    let message_counts = reader.message_counts();
     let run = run.ok_or_else(|| AnalyzeError::Empty {
         path: path.to_owned(),
     })?;

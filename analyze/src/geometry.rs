@@ -7,7 +7,7 @@
 //! transforms whose child frame is one of the wanted bodies, skipping the
 //! rest without allocating.
 
-use nonaped_schemas::proto;
+use nonaped_schemas::{proto, xyz as v3};
 
 /// A `/tf` message that is not valid protobuf.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -187,10 +187,6 @@ pub struct RobotGeometry {
     /// Per actuator: both anchors.
     actuators: Vec<Option<[Fixed; 2]>>,
     marker: Option<Fixed>,
-}
-
-fn v3(v: Option<&proto::Vector3>) -> [f64; 3] {
-    v.map(|v| [v.x, v.y, v.z]).unwrap_or_default()
 }
 
 impl RobotGeometry {

@@ -17,16 +17,17 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::PathBuf;
 
 use nonaped_schemas::{
-    ACTUATOR_COUNT, Completion, FOOT_NAMES, RecordReader, Topic, VALVE_COUNT, proto,
+    ACTUATOR_COUNT, FOOT_NAMES, RecordReader, Topic, VALVE_COUNT, proto, xyz as v3,
 };
-use prost::Message;
 use rerun::blueprint::{
     Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial3DView, StateTimelineView, Tabs,
     TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
 use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
 
-use crate::evaluations::{EvaluationMetrics, RecordAnalysis, ground_feet};
+use crate::evaluations::{
+    AnalyzeError, EvaluationMetrics, RecordAnalysis, contact_bits, decode, ground_feet,
+};
 use crate::geometry::{Pose, RobotGeometry};
 use crate::stability::{self, Stability};
 
@@ -62,17 +63,8 @@ pub struct ViewReport {
 pub enum ViewError {
     #[error(transparent)]
     Read(#[from] nonaped_schemas::ReadError),
-    #[error("{path}: cannot decode a message on {topic}: {source}")]
-    Decode {
-        path: PathBuf,
-        topic: &'static str,
-        source: prost::DecodeError,
-    },
-    #[error("{path}: cannot decode a message on /tf: {source}")]
-    Transforms {
-        path: PathBuf,
-        source: crate::geometry::DecodeError,
-    },
+    #[error(transparent)]
+    Decode(#[from] AnalyzeError),
     #[error("{0} has no /robot description to draw")]
     NoRobot(PathBuf),
     #[error("rerun: {0}")]
@@ -168,14 +160,6 @@ struct Trial {
     /// (log time, step, valve word) of each command.
     valves: Vec<(u64, u32, u32)>,
     samples: Vec<Sample>,
-}
-
-fn decode<M: Message + Default>(path: &std::path::Path, topic: Topic, data: &[u8]) -> Result<M> {
-    M::decode(data).map_err(|source| ViewError::Decode {
-        path: path.to_owned(),
-        topic: topic.name(),
-        source,
-    })
 }
 
 /// The default layout: the robot on the left; contacts, valve states and
@@ -294,13 +278,7 @@ pub fn view(
                 let sample: proto::SensorSample = decode(path, topic, data)?;
                 waiting_tf = None;
                 if selected.contains(&sample.evaluation_id) {
-                    let v =
-                        |v: Option<proto::Vector3>| v.map(|v| [v.x, v.y, v.z]).unwrap_or_default();
-                    let contacts = sample
-                        .foot_contact
-                        .iter()
-                        .enumerate()
-                        .fold(0u16, |bits, (i, &c)| bits | (u16::from(c) << i));
+                    let contacts = contact_bits(&sample.foot_contact);
                     open.entry(sample.evaluation_id)
                         .or_default()
                         .samples
@@ -309,8 +287,8 @@ pub fn view(
                             step: sample.step,
                             contacts,
                             extension_m: sample.actuator_extension_m,
-                            com: v(sample.center_of_mass_m),
-                            marker: v(sample.marker_m),
+                            com: v3(sample.center_of_mass_m.as_ref()),
+                            marker: v3(sample.marker_m.as_ref()),
                             poses: None,
                         });
                     waiting_tf = Some((sample.evaluation_id, message.log_time_ns));
@@ -327,7 +305,7 @@ pub fn view(
                 geometry
                     .pose_reader()
                     .read(data, &mut poses)
-                    .map_err(|source| ViewError::Transforms {
+                    .map_err(|source| AnalyzeError::Transforms {
                         path: path.to_owned(),
                         source,
                     })?;
@@ -352,11 +330,9 @@ pub fn view(
             _ => {}
         }
     }
-    if reader.completion() == Some(Completion::Truncated) {
-        // The samples of the evaluation the writer was in are not shown:
-        // without their `/evaluation` they are not a finished trial.
-        open.clear();
-    }
+    // Samples still in `open` belong to the evaluation a killed writer was
+    // in: without their `/evaluation` they are not a finished trial, and are
+    // not shown.
     match destination {
         Destination::Save(_) => rec.flush_blocking()?,
         Destination::Spawn | Destination::Connect(_) => {
@@ -383,10 +359,6 @@ struct Painter<'a> {
 
 fn f32x3(p: [f64; 3]) -> [f32; 3] {
     p.map(|c| c as f32)
-}
-
-fn v3(v: Option<&proto::Vector3>) -> [f64; 3] {
-    v.map(|v| [v.x, v.y, v.z]).unwrap_or_default()
 }
 
 impl Painter<'_> {

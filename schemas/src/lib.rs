@@ -77,6 +77,12 @@ impl proto::Vector3 {
     }
 }
 
+/// The components of an optional message field; an absent vector is zero,
+/// as proto3 reads it.
+pub fn xyz(v: Option<&proto::Vector3>) -> [f64; 3] {
+    v.map_or([0.0; 3], |v| [v.x, v.y, v.z])
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

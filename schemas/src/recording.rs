@@ -140,6 +140,8 @@ pub struct RecordReader {
     schemas: HashMap<u16, Arc<str>>,
     channels: HashMap<u16, ChannelInfo>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Messages handed out so far, per topic.
+    counts: HashMap<Arc<str>, u64>,
     bytes_read: Arc<AtomicU64>,
     completion: Option<Completion>,
     failed: bool,
@@ -335,6 +337,7 @@ impl RecordReader {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             metadata: BTreeMap::new(),
+            counts: HashMap::new(),
             bytes_read,
             completion: None,
             failed: false,
@@ -349,6 +352,14 @@ impl RecordReader {
     /// Metadata records seen so far, by name.
     pub fn metadata(&self) -> &BTreeMap<String, BTreeMap<String, String>> {
         &self.metadata
+    }
+
+    /// Messages handed out so far, per topic.
+    pub fn message_counts(&self) -> BTreeMap<String, u64> {
+        self.counts
+            .iter()
+            .map(|(topic, &n)| (topic.to_string(), n))
+            .collect()
     }
 
     /// Bytes read from the file so far (the reading thread runs a few
@@ -383,6 +394,7 @@ impl RecordReader {
             let Some(channel) = self.channels.get(&channel_id) else {
                 return Ok(None);
             };
+            *self.counts.entry(channel.topic.clone()).or_insert(0) += 1;
             let data = match whole {
                 Some((bytes, start)) => bytes.slice(start + MESSAGE_HEADER_LEN..start + body.len()),
                 None => Bytes::copy_from_slice(&body[MESSAGE_HEADER_LEN..]),
@@ -577,9 +589,7 @@ impl Recording {
         let mut evaluations = Vec::new();
         let mut generations = Vec::new();
         let mut checkpoints = Vec::new();
-        let mut counts: HashMap<Arc<str>, u64> = HashMap::new();
         while let Some(message) = reader.next_message()? {
-            *counts.entry(message.topic.clone()).or_insert(0) += 1;
             let Some(topic) = message.contract_topic() else {
                 continue;
             };
@@ -629,10 +639,7 @@ impl Recording {
             }
         }
         let completion = reader.completion().unwrap_or(Completion::Truncated);
-        let message_counts = counts
-            .into_iter()
-            .map(|(topic, n)| (topic.to_string(), n))
-            .collect();
+        let message_counts = reader.message_counts();
         let run = run.ok_or_else(|| ReadError::NotNonaped {
             path: path.to_owned(),
         })?;
@@ -755,6 +762,10 @@ mod tests {
             read.push((message.log_time_ns, message.data.to_vec()));
         }
         assert_eq!(read, written);
+        assert_eq!(
+            reader.message_counts(),
+            BTreeMap::from([("/valves".to_owned(), 3 * 210)])
+        );
         assert_eq!(reader.completion(), Some(Completion::Finished));
         assert_eq!(reader.bytes_read(), std::fs::metadata(&path).unwrap().len());
         // Exhausted stays exhausted.

@@ -25,10 +25,6 @@ fn rpy_from_z(d: [f64; 3]) -> [f64; 3] {
     [0.0, pitch, yaw]
 }
 
-fn v(p: &Option<proto::Vector3>) -> [f64; 3] {
-    p.as_ref().map_or([0.0; 3], |p| [p.x, p.y, p.z])
-}
-
 /// The URDF of a robot description.
 pub fn urdf(robot: &proto::RobotDescription) -> String {
     let mut out = String::new();
@@ -55,7 +51,7 @@ pub fn urdf(robot: &proto::RobotDescription) -> String {
     let marker = robot
         .marker
         .as_ref()
-        .map(|m| (m.body_index as usize, v(&m.position_m)));
+        .map(|m| (m.body_index as usize, crate::xyz(m.position_m.as_ref())));
     for (index, body) in robot.bodies.iter().enumerate() {
         let (material_name, _) = material(body.kind(), &body.name);
         let _ = writeln!(out, r#"  <link name="{}">"#, body.name);
@@ -65,7 +61,10 @@ pub fn urdf(robot: &proto::RobotDescription) -> String {
             body.mass_kg
         );
         for shape in &body.shapes {
-            let (a, b) = (v(&shape.a_m), v(&shape.b_m));
+            let (a, b) = (
+                crate::xyz(shape.a_m.as_ref()),
+                crate::xyz(shape.b_m.as_ref()),
+            );
             let r = shape.radius_m;
             let is_marker = marker.is_some_and(|(i, p)| i == index && p == a);
             let shape_material = if is_marker {
