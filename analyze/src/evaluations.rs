@@ -127,6 +127,22 @@ pub(crate) fn decode<M: Message + Default>(
     })
 }
 
+/// The poses `geometry` needs out of one encoded `/tf` message.
+pub(crate) fn read_poses(
+    geometry: &RobotGeometry,
+    path: &Path,
+    data: &[u8],
+    poses: &mut [Option<crate::geometry::Pose>],
+) -> Result<(), AnalyzeError> {
+    geometry
+        .pose_reader()
+        .read(data, poses)
+        .map_err(|source| AnalyzeError::Transforms {
+            path: path.to_owned(),
+            source,
+        })
+}
+
 /// Reads a record and recomputes each evaluation's metrics.
 pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
     let mut reader = RecordReader::open(path)?;
@@ -197,13 +213,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, AnalyzeError> {
                 if sample.log_time_ns != message.log_time_ns {
                     continue;
                 }
-                geometry
-                    .pose_reader()
-                    .read(data, &mut poses)
-                    .map_err(|source| AnalyzeError::Transforms {
-                        path: path.to_owned(),
-                        source,
-                    })?;
+                read_poses(geometry, path, data, &mut poses)?;
                 let feet = geometry.touching_feet_xy(&poses, sample.contact_bits);
                 let acc = open.entry(sample.evaluation_id).or_default();
                 acc.support_steps += 1;

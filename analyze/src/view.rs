@@ -26,7 +26,7 @@ use rerun::blueprint::{
 use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
 
 use crate::evaluations::{
-    AnalyzeError, EvaluationMetrics, RecordAnalysis, contact_bits, decode, ground_feet,
+    AnalyzeError, EvaluationMetrics, RecordAnalysis, contact_bits, decode, ground_feet, read_poses,
 };
 use crate::geometry::{Pose, RobotGeometry};
 use crate::stability::{self, Stability};
@@ -302,13 +302,7 @@ pub fn view(
                     continue;
                 }
                 let mut poses = geometry.pose_buffer();
-                geometry
-                    .pose_reader()
-                    .read(data, &mut poses)
-                    .map_err(|source| AnalyzeError::Transforms {
-                        path: path.to_owned(),
-                        source,
-                    })?;
+                read_poses(&geometry, path, data, &mut poses)?;
                 if let Some(last) = open.get_mut(&id).and_then(|t| t.samples.last_mut()) {
                     last.poses = Some(poses);
                 }
