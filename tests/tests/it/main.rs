@@ -3,6 +3,7 @@
 //! Python MCAP reader. One test binary, as STYLE.md asks.
 
 mod determinism;
+mod fixture;
 mod interop;
 mod resume;
 mod round_trip;
