@@ -10,10 +10,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use nonaped_analyze::analyze_record;
-use nonaped_capture::RobotParams;
-use nonaped_evolve::run::record_sim_run;
-use nonaped_evolve::{GaConfig, RunSettings};
+use nonaped_analyze::metrics::analyze_record;
+use nonaped_evolve::session::record_sim_run;
+use nonaped_evolve::settings::RunSettings;
 
 const DECODE_ALL: &str = r#"
 import sys
@@ -31,10 +30,9 @@ fn large_record(path: &Path, generations: u32) {
     let settings = RunSettings {
         seed: 1,
         generations,
-        ga: GaConfig::default(),
-        threads: 2,
+        ..RunSettings::default()
     };
-    record_sim_run(path, &settings, &RobotParams::default(), true).expect("run recorded");
+    record_sim_run(path, &settings, 2, true).expect("run recorded");
 }
 
 fn dynamic_fraction(c: &mut Criterion) {

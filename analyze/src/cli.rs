@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
+use nonaped_analyze::metrics::Selection;
 use nonaped_analyze::table::Format;
 
 /// Analyse Nonaped records: recompute the paper's dynamic fractions and
@@ -50,7 +51,7 @@ pub enum Command {
 }
 
 #[derive(Debug, Args)]
-pub struct Selection {
+pub struct SelectionArgs {
     /// Only evaluations of these generations.
     #[arg(long, value_name = "G")]
     pub generation: Vec<u32>,
@@ -60,6 +61,17 @@ pub struct Selection {
     /// Only the K fittest evaluations of each record.
     #[arg(long, value_name = "K")]
     pub best: Option<usize>,
+}
+
+impl SelectionArgs {
+    /// The evaluations these flags pick.
+    pub fn selection(&self) -> Selection {
+        Selection {
+            generations: self.generation.clone(),
+            evaluations: self.evaluation.clone(),
+            best: self.best,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -74,7 +86,7 @@ pub struct DynamicFractionArgs {
     #[arg(short, long, value_name = "PATH")]
     pub output: Option<PathBuf>,
     #[command(flatten)]
-    pub selection: Selection,
+    pub selection: SelectionArgs,
 }
 
 #[derive(Debug, Args)]

@@ -1,15 +1,41 @@
 //! `analyze export`: a record's genomes, evaluations, valve commands and
-//! sensor samples as Parquet tables.
+//! sensor samples as Parquet tables, read in one pass. Genome rows and
+//! lineage are list columns.
 
 use std::path::Path;
 
-use nonaped_schemas::{FOOT_NAMES, Recording};
+use nonaped_schemas::contract::{ACTUATOR_COUNT, FOOT_COUNT, FOOT_NAMES, StepSample};
+use nonaped_schemas::{
+    Completion, EvaluationRecord, ReadError, RecordEvent, RecordStream, StreamOptions, proto,
+};
 use polars::prelude::*;
 
-/// Tables written: path and row count.
+/// Errors of exporting a record.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error("cannot create {path}")]
+    Create {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot build or write the {table} table")]
+    Table {
+        table: &'static str,
+        source: PolarsError,
+    },
+}
+
+/// What was written.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Exported {
+    /// Each table's path and row count.
     pub tables: Vec<(String, usize)>,
+    /// How the record ended; a cut-off record is exported up to the cut.
+    pub completion: Completion,
+    /// Evaluations exported.
+    pub evaluations: usize,
 }
 
 fn col<T: ?Sized, V>(name: &str, values: V) -> Column
@@ -19,188 +45,262 @@ where
     Column::new(name.into(), values)
 }
 
+/// A list cell.
+fn list<T: ?Sized, V>(values: V) -> Series
+where
+    Series: NamedFrom<V, T>,
+{
+    Series::new(PlSmallStr::EMPTY, values)
+}
+
+/// `genomes.parquet`: a row per evaluated genome.
+#[derive(Default)]
+struct Genomes {
+    genome_id: Vec<u64>,
+    generation: Vec<u32>,
+    cycle_period: Vec<u32>,
+    slot: Vec<u32>,
+    origin: Vec<&'static str>,
+    parent_ids: Vec<Series>,
+    operations: Vec<Series>,
+    init: Vec<Series>,
+    switch_a: Vec<Series>,
+    switch_b: Vec<Series>,
+}
+
+impl Genomes {
+    fn push(&mut self, g: &proto::Genome) {
+        self.genome_id.push(g.id);
+        self.generation.push(g.generation);
+        self.cycle_period.push(g.cycle_period);
+        self.slot.push(g.slot);
+        self.origin.push(g.origin().as_str_name());
+        self.parent_ids.push(list(g.parent_ids.as_slice()));
+        self.operations.push(list(g.operations.as_slice()));
+        self.init.push(list(g.init.as_slice()));
+        self.switch_a.push(list(g.switch_a.as_slice()));
+        self.switch_b.push(list(g.switch_b.as_slice()));
+    }
+
+    fn frame(self) -> PolarsResult<DataFrame> {
+        DataFrame::new_infer_height(vec![
+            col("genome_id", self.genome_id),
+            col("generation", self.generation),
+            col("cycle_period", self.cycle_period),
+            col("slot", self.slot),
+            col("origin", self.origin),
+            col("parent_ids", self.parent_ids),
+            col("operations", self.operations),
+            col("init", self.init),
+            col("switch_a", self.switch_a),
+            col("switch_b", self.switch_b),
+        ])
+    }
+}
+
+/// `evaluations.parquet`: a row per evaluation.
+#[derive(Default)]
+struct Evaluations {
+    evaluation_id: Vec<u64>,
+    genome_id: Vec<u64>,
+    generation: Vec<u32>,
+    slot: Vec<u32>,
+    fitness: Vec<f64>,
+    fitness_kind: Vec<&'static str>,
+    status: Vec<&'static str>,
+    displacement_m: [Vec<Option<f64>>; 3],
+    steps: Vec<u32>,
+    error: Vec<String>,
+}
+
+impl Evaluations {
+    fn push(&mut self, e: &proto::Evaluation) {
+        self.evaluation_id.push(e.id);
+        self.genome_id.push(e.genome_id);
+        self.generation.push(e.generation);
+        self.slot.push(e.slot);
+        self.fitness.push(e.fitness);
+        self.fitness_kind.push(e.fitness_kind().as_str_name());
+        self.status.push(e.status().as_str_name());
+        let d = e.displacement_m.map(|d| [d.x, d.y, d.z]);
+        for (axis, column) in self.displacement_m.iter_mut().enumerate() {
+            column.push(d.map(|d| d[axis]));
+        }
+        self.steps.push(e.steps);
+        self.error.push(e.error.clone());
+    }
+
+    fn frame(self) -> PolarsResult<DataFrame> {
+        let [x, y, z] = self.displacement_m;
+        DataFrame::new_infer_height(vec![
+            col("evaluation_id", self.evaluation_id),
+            col("genome_id", self.genome_id),
+            col("generation", self.generation),
+            col("slot", self.slot),
+            col("fitness", self.fitness),
+            col("fitness_kind", self.fitness_kind),
+            col("status", self.status),
+            col("displacement_x_m", x),
+            col("displacement_y_m", y),
+            col("displacement_z_m", z),
+            col("steps", self.steps),
+            col("error", self.error),
+        ])
+    }
+}
+
+/// `valve_commands.parquet`: a row per control step.
+#[derive(Default)]
+struct ValveCommands {
+    evaluation_id: Vec<u64>,
+    step: Vec<u32>,
+    time_ns: Vec<u64>,
+    valves: Vec<u32>,
+}
+
+impl ValveCommands {
+    fn push(&mut self, c: &proto::ValveCommand) {
+        self.evaluation_id.push(c.evaluation_id);
+        self.step.push(c.step);
+        self.time_ns.push(c.time_ns);
+        self.valves.push(c.valves);
+    }
+
+    fn frame(self) -> PolarsResult<DataFrame> {
+        DataFrame::new_infer_height(vec![
+            col("evaluation_id", self.evaluation_id),
+            col("step", self.step),
+            col("time_ns", self.time_ns),
+            col("valves", self.valves),
+        ])
+    }
+}
+
+/// `sensor_samples.parquet`: a row per control step, a column per foot,
+/// actuator and coordinate.
+#[derive(Default)]
+struct SensorSamples {
+    evaluation_id: Vec<u64>,
+    step: Vec<u32>,
+    time_ns: Vec<u64>,
+    contact: [Vec<bool>; FOOT_COUNT],
+    extension_m: [Vec<f64>; ACTUATOR_COUNT],
+    com_m: [Vec<f64>; 3],
+    marker_m: [Vec<f64>; 3],
+}
+
+impl SensorSamples {
+    fn push(&mut self, evaluation_id: u64, s: &StepSample) {
+        self.evaluation_id.push(evaluation_id);
+        self.step.push(s.step);
+        self.time_ns.push(s.time_ns);
+        for (column, &c) in self.contact.iter_mut().zip(&s.foot_contact) {
+            column.push(c);
+        }
+        for (column, &e) in self.extension_m.iter_mut().zip(&s.actuator_extension_m) {
+            column.push(e);
+        }
+        for axis in 0..3 {
+            self.com_m[axis].push(s.center_of_mass_m[axis]);
+            self.marker_m[axis].push(s.marker_m[axis]);
+        }
+    }
+
+    fn frame(self) -> PolarsResult<DataFrame> {
+        let mut columns = vec![
+            col("evaluation_id", self.evaluation_id),
+            col("step", self.step),
+            col("time_ns", self.time_ns),
+        ];
+        for (foot, values) in FOOT_NAMES.iter().zip(self.contact) {
+            columns.push(col(&format!("contact_{foot}"), values));
+        }
+        for (k, values) in self.extension_m.into_iter().enumerate() {
+            columns.push(col(&format!("extension_{}_m", k + 1), values));
+        }
+        let axes = ["x", "y", "z"];
+        for (axis, values) in axes.iter().zip(self.com_m) {
+            columns.push(col(&format!("com_{axis}_m"), values));
+        }
+        for (axis, values) in axes.iter().zip(self.marker_m) {
+            columns.push(col(&format!("marker_{axis}_m"), values));
+        }
+        DataFrame::new_infer_height(columns)
+    }
+}
+
+/// All four tables, filled an evaluation at a time.
+#[derive(Default)]
+struct Tables {
+    genomes: Genomes,
+    evaluations: Evaluations,
+    valves: ValveCommands,
+    sensors: SensorSamples,
+}
+
+impl Tables {
+    fn push(&mut self, record: &EvaluationRecord) {
+        if let Some(genome) = &record.genome {
+            self.genomes.push(genome);
+        }
+        self.evaluations.push(&record.evaluation);
+        for stamped in &record.commands {
+            self.valves.push(&stamped.command);
+        }
+        for stamped in &record.samples {
+            self.sensors.push(record.evaluation.id, &stamped.sample);
+        }
+    }
+}
+
 /// Writes `genomes.parquet`, `evaluations.parquet`, `valve_commands.parquet`
-/// and `sensor_samples.parquet` into `dir`.
-pub fn export_parquet(recording: &Recording, dir: &Path) -> anyhow::Result<Exported> {
-    std::fs::create_dir_all(dir)?;
-    let g = &recording.genomes;
-    let genomes = DataFrame::new_infer_height(vec![
-        col("genome_id", g.iter().map(|g| g.id).collect::<Vec<_>>()),
-        col(
-            "generation",
-            g.iter().map(|g| g.generation).collect::<Vec<_>>(),
+/// and `sensor_samples.parquet` of the record at `path` into `dir`.
+pub fn export_parquet(path: &Path, dir: &Path) -> Result<Exported, ExportError> {
+    let mut stream = RecordStream::open(path, StreamOptions::STEPS)?;
+    let mut tables = Tables::default();
+    let mut evaluations = 0;
+    for event in stream.by_ref() {
+        if let RecordEvent::Evaluation(record) = event {
+            tables.push(&record);
+            evaluations += 1;
+        }
+    }
+    let completion = stream.into_end().completion;
+    std::fs::create_dir_all(dir).map_err(|source| ExportError::Create {
+        path: dir.to_owned(),
+        source,
+    })?;
+    let table = |table: &'static str| move |source| ExportError::Table { table, source };
+    let frames = [
+        ("genomes", tables.genomes.frame().map_err(table("genomes"))?),
+        (
+            "evaluations",
+            tables.evaluations.frame().map_err(table("evaluations"))?,
         ),
-        col(
-            "cycle_period",
-            g.iter().map(|g| g.cycle_period).collect::<Vec<_>>(),
+        (
+            "valve_commands",
+            tables.valves.frame().map_err(table("valve_commands"))?,
         ),
-        col("slot", g.iter().map(|g| g.slot).collect::<Vec<_>>()),
-        col(
-            "origin",
-            g.iter()
-                .map(|g| g.origin().as_str_name())
-                .collect::<Vec<_>>(),
+        (
+            "sensor_samples",
+            tables.sensors.frame().map_err(table("sensor_samples"))?,
         ),
-        col(
-            "parent_ids",
-            g.iter()
-                .map(|g| {
-                    g.parent_ids
-                        .iter()
-                        .map(u64::to_string)
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                })
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "operations",
-            g.iter().map(|g| g.operations.join(" ")).collect::<Vec<_>>(),
-        ),
-        col(
-            "init",
-            g.iter()
-                .map(|g| {
-                    g.init
-                        .iter()
-                        .map(u32::to_string)
-                        .collect::<Vec<_>>()
-                        .join("")
-                })
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "switch_a",
-            g.iter()
-                .map(|g| {
-                    g.switch_a
-                        .iter()
-                        .map(u32::to_string)
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                })
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "switch_b",
-            g.iter()
-                .map(|g| {
-                    g.switch_b
-                        .iter()
-                        .map(u32::to_string)
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                })
-                .collect::<Vec<_>>(),
-        ),
-    ])?;
-    let e = &recording.evaluations;
-    let vec3 = |v: &Option<nonaped_schemas::proto::Vector3>, i: usize| {
-        v.as_ref().map(|v| [v.x, v.y, v.z][i])
-    };
-    let evaluations = DataFrame::new_infer_height(vec![
-        col("evaluation_id", e.iter().map(|e| e.id).collect::<Vec<_>>()),
-        col(
-            "genome_id",
-            e.iter().map(|e| e.genome_id).collect::<Vec<_>>(),
-        ),
-        col(
-            "generation",
-            e.iter().map(|e| e.generation).collect::<Vec<_>>(),
-        ),
-        col("slot", e.iter().map(|e| e.slot).collect::<Vec<_>>()),
-        col("fitness", e.iter().map(|e| e.fitness).collect::<Vec<_>>()),
-        col(
-            "status",
-            e.iter()
-                .map(|e| e.status().as_str_name())
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "displacement_x_m",
-            e.iter()
-                .map(|e| vec3(&e.displacement_m, 0))
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "displacement_y_m",
-            e.iter()
-                .map(|e| vec3(&e.displacement_m, 1))
-                .collect::<Vec<_>>(),
-        ),
-        col(
-            "displacement_z_m",
-            e.iter()
-                .map(|e| vec3(&e.displacement_m, 2))
-                .collect::<Vec<_>>(),
-        ),
-        col("steps", e.iter().map(|e| e.steps).collect::<Vec<_>>()),
-        col(
-            "error",
-            e.iter().map(|e| e.error.as_str()).collect::<Vec<_>>(),
-        ),
-    ])?;
-    let v = &recording.valves;
-    let valves = DataFrame::new_infer_height(vec![
-        col(
-            "evaluation_id",
-            v.iter().map(|v| v.evaluation_id).collect::<Vec<_>>(),
-        ),
-        col("step", v.iter().map(|v| v.step).collect::<Vec<_>>()),
-        col("time_ns", v.iter().map(|v| v.time_ns).collect::<Vec<_>>()),
-        col("valves", v.iter().map(|v| v.valves).collect::<Vec<_>>()),
-    ])?;
-    let s = &recording.sensors;
-    let mut columns = vec![
-        col(
-            "evaluation_id",
-            s.iter().map(|s| s.evaluation_id).collect::<Vec<_>>(),
-        ),
-        col("step", s.iter().map(|s| s.step).collect::<Vec<_>>()),
-        col("time_ns", s.iter().map(|s| s.time_ns).collect::<Vec<_>>()),
     ];
-    for (i, foot) in FOOT_NAMES.iter().enumerate() {
-        columns.push(col(
-            &format!("contact_{foot}"),
-            s.iter()
-                .map(|s| s.foot_contact.get(i).copied())
-                .collect::<Vec<_>>(),
-        ));
+    let mut written = Vec::new();
+    for (name, mut frame) in frames {
+        let out = dir.join(format!("{name}.parquet"));
+        let file = std::fs::File::create(&out).map_err(|source| ExportError::Create {
+            path: out.clone(),
+            source,
+        })?;
+        ParquetWriter::new(file)
+            .finish(&mut frame)
+            .map_err(table(name))?;
+        written.push((out.display().to_string(), frame.height()));
     }
-    for k in 0..nonaped_schemas::ACTUATOR_COUNT {
-        columns.push(col(
-            &format!("extension_{}_m", k + 1),
-            s.iter()
-                .map(|s| s.actuator_extension_m.get(k).copied())
-                .collect::<Vec<_>>(),
-        ));
-    }
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        columns.push(col(
-            &format!("com_{axis}_m"),
-            s.iter()
-                .map(|s| vec3(&s.center_of_mass_m, i))
-                .collect::<Vec<_>>(),
-        ));
-    }
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        columns.push(col(
-            &format!("marker_{axis}_m"),
-            s.iter().map(|s| vec3(&s.marker_m, i)).collect::<Vec<_>>(),
-        ));
-    }
-    let sensors = DataFrame::new_infer_height(columns)?;
-    let mut tables = Vec::new();
-    for (name, mut frame) in [
-        ("genomes", genomes),
-        ("evaluations", evaluations),
-        ("valve_commands", valves),
-        ("sensor_samples", sensors),
-    ] {
-        let path = dir.join(format!("{name}.parquet"));
-        let file = std::fs::File::create(&path)?;
-        ParquetWriter::new(file).finish(&mut frame)?;
-        tables.push((path.display().to_string(), frame.height()));
-    }
-    Ok(Exported { tables })
+    Ok(Exported {
+        tables: written,
+        completion,
+        evaluations,
+    })
 }

@@ -8,7 +8,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use crate::evaluations::EvaluationMetrics;
+use crate::metrics::EvaluationMetrics;
 use crate::stability::Stability;
 
 /// Font every figure draws its text in (ab_glyph finds no system fonts).

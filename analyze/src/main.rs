@@ -1,5 +1,5 @@
 //! `analyze`: analyses of Nonaped records. Thin: definitions in `cli`,
-//! one function per subcommand in `commands`, logic in the library.
+//! one module per subcommand in `commands`, logic in the library.
 
 mod cli;
 mod commands;
@@ -11,14 +11,14 @@ use clap::Parser;
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
-        cli::Command::DynamicFraction(args) => commands::dynamic_fraction(args),
-        cli::Command::Footprint(args) => commands::footprint(args),
-        cli::Command::Progress(args) => commands::progress(args),
-        cli::Command::Gaits(args) => commands::gaits(args),
-        cli::Command::Summary(args) => commands::summary(args),
-        cli::Command::Export(args) => commands::export(args),
-        cli::Command::Urdf(args) => commands::urdf(args),
-        cli::Command::View(args) => commands::view(args),
+        cli::Command::DynamicFraction(args) => commands::dynamic_fraction::run(args),
+        cli::Command::Footprint(args) => commands::footprint::run(args),
+        cli::Command::Progress(args) => commands::progress::run(args),
+        cli::Command::Gaits(args) => commands::gaits::run(args),
+        cli::Command::Summary(args) => commands::summary::run(args),
+        cli::Command::Export(args) => commands::export::run(args),
+        cli::Command::Urdf(args) => commands::urdf::run(args),
+        cli::Command::View(args) => commands::view::run(args),
     };
     match result {
         Ok(commands::Outcome::Complete) => ExitCode::SUCCESS,

@@ -1,7 +1,7 @@
 //! Static stability of a control step (section 3, Eq. 1, Fig. 8).
 
-/// The six ground feet in record order: LF RF LC RC LB RB.
-pub const GROUND_FEET: usize = 6;
+use glam::DVec2;
+use nonaped_schemas::contract::GROUND_FEET;
 
 /// Fig. 8's classes of a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -58,7 +58,7 @@ pub fn dynamic_fraction(steps: impl IntoIterator<Item = Stability>) -> Option<f6
 /// projection of the centre of mass outside the support polygon (the convex
 /// hull) of the touching feet? Fewer than three feet (or collinear ones)
 /// support nothing. A point on the polygon's edge counts as inside.
-pub fn com_outside_support(com_xy: [f64; 2], feet_xy: &[[f64; 2]]) -> bool {
+pub fn com_outside_support(com_xy: DVec2, feet_xy: &[DVec2]) -> bool {
     let hull = convex_hull(feet_xy);
     if hull.len() < 3 {
         return true;
@@ -70,22 +70,23 @@ pub fn com_outside_support(com_xy: [f64; 2], feet_xy: &[[f64; 2]]) -> bool {
     })
 }
 
-fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+/// Positive when `o`, `a`, `b` turn counter-clockwise.
+fn cross(o: DVec2, a: DVec2, b: DVec2) -> f64 {
+    (a - o).perp_dot(b - o)
 }
 
 /// Counter-clockwise convex hull without collinear points (Andrew's monotone chain).
-pub fn convex_hull(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut sorted: Vec<[f64; 2]> = points.to_vec();
-    sorted.sort_by(|p, q| p[0].total_cmp(&q[0]).then(p[1].total_cmp(&q[1])));
+pub fn convex_hull(points: &[DVec2]) -> Vec<DVec2> {
+    let mut sorted: Vec<DVec2> = points.to_vec();
+    sorted.sort_by(|p, q| p.x.total_cmp(&q.x).then(p.y.total_cmp(&q.y)));
     sorted.dedup();
     if sorted.len() < 3 {
         return sorted;
     }
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * sorted.len());
+    let mut hull: Vec<DVec2> = Vec::with_capacity(2 * sorted.len());
     for pass in 0..2 {
         let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+        let iter: Box<dyn Iterator<Item = &DVec2>> = if pass == 0 {
             Box::new(sorted.iter())
         } else {
             Box::new(sorted.iter().rev())
@@ -185,28 +186,36 @@ mod tests {
         assert_eq!(dynamic_fraction([]), None);
     }
 
+    fn points<const N: usize>(xy: [[f64; 2]; N]) -> Vec<DVec2> {
+        xy.map(DVec2::from).to_vec()
+    }
+
+    fn outside(com: [f64; 2], feet: &[DVec2]) -> bool {
+        com_outside_support(DVec2::from(com), feet)
+    }
+
     #[test]
     fn support_polygon_on_hand_built_cases() {
-        let square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
-        assert!(!com_outside_support([0.5, 0.5], &square));
-        assert!(com_outside_support([1.5, 0.5], &square));
-        assert!(com_outside_support([-0.01, 0.5], &square));
+        let square = points([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]);
+        assert!(!outside([0.5, 0.5], &square));
+        assert!(outside([1.5, 0.5], &square));
+        assert!(outside([-0.01, 0.5], &square));
         // On an edge and on a corner: inside.
-        assert!(!com_outside_support([1.0, 0.5], &square));
-        assert!(!com_outside_support([0.0, 0.0], &square));
+        assert!(!outside([1.0, 0.5], &square));
+        assert!(!outside([0.0, 0.0], &square));
         // The order of the feet does not matter; an inner foot changes nothing.
-        let shuffled = [[1.0, 1.0], [0.0, 0.0], [0.3, 0.6], [0.0, 1.0], [1.0, 0.0]];
-        assert!(!com_outside_support([0.9, 0.1], &shuffled));
+        let shuffled = points([[1.0, 1.0], [0.0, 0.0], [0.3, 0.6], [0.0, 1.0], [1.0, 0.0]]);
+        assert!(!outside([0.9, 0.1], &shuffled));
         // A triangle: the centroid is inside, a point past its hypotenuse outside.
-        let triangle = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
-        assert!(!com_outside_support([0.3, 0.3], &triangle));
-        assert!(com_outside_support([0.6, 0.6], &triangle));
+        let triangle = points([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]);
+        assert!(!outside([0.3, 0.3], &triangle));
+        assert!(outside([0.6, 0.6], &triangle));
         // Two feet or collinear feet support nothing.
-        assert!(com_outside_support([0.5, 0.0], &[[0.0, 0.0], [1.0, 0.0]]));
-        assert!(com_outside_support(
+        assert!(outside([0.5, 0.0], &points([[0.0, 0.0], [1.0, 0.0]])));
+        assert!(outside(
             [0.5, 0.0],
-            &[[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]]
+            &points([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
         ));
-        assert!(com_outside_support([0.0, 0.0], &[]));
+        assert!(outside([0.0, 0.0], &[]));
     }
 }

@@ -5,7 +5,7 @@ use std::io::Write;
 
 use polars::prelude::*;
 
-use crate::evaluations::EvaluationMetrics;
+use crate::metrics::EvaluationMetrics;
 
 /// Output formats of a table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -58,12 +58,21 @@ pub fn dynamic_fraction_frame(rows: &[&EvaluationMetrics]) -> PolarsResult<DataF
     ])
 }
 
+/// A table that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum TableError {
+    #[error("cannot write the table")]
+    Polars(#[from] PolarsError),
+    #[error("cannot write the table")]
+    Io(#[from] std::io::Error),
+}
+
 /// Writes `frame` to `out` in `format`.
 pub fn write_frame(
     frame: &mut DataFrame,
     format: Format,
     out: &mut dyn Write,
-) -> anyhow::Result<()> {
+) -> Result<(), TableError> {
     match format {
         Format::Table => write_aligned(frame, out)?,
         Format::Csv => CsvWriter::new(out).finish(frame)?,

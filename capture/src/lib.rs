@@ -1,17 +1,13 @@
-//! Everything that produces Nonaped samples: the [`Robot`] trait, the
-//! robot's geometry and parameter set, and the rapier3d simulation.
+//! Everything that produces Nonaped samples: the [`robot::Robot`] trait,
+//! the robot's parameter set ([`params`]) and geometry ([`model`]), and the
+//! rapier3d simulation ([`sim`]).
 //!
-//! Depends on the record format (`nonaped-schemas`) and rapier3d; never on
-//! the GA (`nonaped-evolve`) or the analysis stack.
+//! Samples, trials and schedules are the record contract's types
+//! (`nonaped_schemas::contract`), so that whatever produces them can write
+//! records without the GA. Depends on the record format and rapier3d; never
+//! on the GA (`nonaped-evolve`) or the analysis stack.
 
 pub mod model;
 pub mod params;
 pub mod robot;
 pub mod sim;
-
-pub use model::RobotModel;
-pub use params::{ParamsError, RobotParams};
-pub use robot::{
-    BodyPose, Robot, RobotError, ScheduleError, StepSample, Trial, ValvePair, ValveSchedule,
-};
-pub use sim::SimRobot;

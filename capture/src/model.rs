@@ -1,6 +1,6 @@
 //! The robot as built, computed from a [`RobotParams`]: three triangular
 //! sections with nine legs and twelve two-rod actuators forming two Stewart
-//! platforms (section 2 of the paper; DESIGN.md, "Robot model").
+//! platforms (section 2 of the paper; docs/design.md, "The robot").
 //!
 //! Pure geometry in f64, shared by the simulation and the `/robot` record.
 //!
@@ -11,12 +11,11 @@
 //! section (rotated 60 degrees), so that all twelve actuators have the same
 //! contracted length and no two of them cross.
 
+use glam::{DQuat, DVec3};
+use nonaped_schemas::contract::{ACTUATOR_COUNT, FOOT_COUNT, FOOT_NAMES};
 use nonaped_schemas::proto;
 
 use crate::params::RobotParams;
-
-/// A 3-vector in metres.
-pub type Vec3 = [f64; 3];
 
 /// Number of rigid bodies: three sections and 24 rods (the paper's 27 parts).
 pub const BODY_COUNT: usize = 27;
@@ -37,11 +36,11 @@ pub const BACK: usize = 2;
 pub struct SectionModel {
     pub name: &'static str,
     pub mass_kg: f64,
-    pub rest_position_m: Vec3,
+    pub rest_position_m: DVec3,
     /// Foot centres: left lower, right lower, upper.
-    pub feet_m: [Vec3; 3],
+    pub feet_m: [DVec3; 3],
     /// Frame corners, the inner ends of the legs.
-    pub corners_m: [Vec3; 3],
+    pub corners_m: [DVec3; 3],
     /// Payload sphere (centre section only): mass.
     pub payload_kg: f64,
 }
@@ -54,9 +53,9 @@ pub struct ActuatorModel {
     pub section_a: usize,
     pub section_b: usize,
     /// Anchor in section a's frame.
-    pub anchor_a_m: Vec3,
+    pub anchor_a_m: DVec3,
     /// Anchor in section b's frame.
-    pub anchor_b_m: Vec3,
+    pub anchor_b_m: DVec3,
     /// Body index of the rod ball-jointed to section a (the cylinder).
     pub rod_a: usize,
     /// Body index of the rod ball-jointed to section b (the piston rod).
@@ -64,11 +63,11 @@ pub struct ActuatorModel {
     /// Distance between the anchors at rest, all pistons contracted.
     pub contracted_length_m: f64,
     /// Unit vector from anchor a to anchor b at rest, world frame.
-    pub rest_axis: Vec3,
+    pub rest_axis: DVec3,
     /// World position of anchor a at rest.
-    pub rest_anchor_a_m: Vec3,
+    pub rest_anchor_a_m: DVec3,
     /// World position of anchor b at rest.
-    pub rest_anchor_b_m: Vec3,
+    pub rest_anchor_b_m: DVec3,
     /// Length of each rod's capsule segment.
     pub rod_length_m: f64,
 }
@@ -80,7 +79,7 @@ pub struct RobotModel {
     pub sections: [SectionModel; SECTION_COUNT],
     pub actuators: Vec<ActuatorModel>,
     /// Marker position in the front section's frame.
-    pub marker_m: Vec3,
+    pub marker_m: DVec3,
 }
 
 /// Foot `i` (record order LF RF LC RC LB RB UF UC UB) as (section, index in
@@ -126,14 +125,14 @@ impl RobotModel {
         let top = g.section_height_m - r;
         let centroid_z = (r + r + top) / 3.0;
         let feet_local = [
-            [0.0, half, r - centroid_z],
-            [0.0, -half, r - centroid_z],
-            [0.0, 0.0, top - centroid_z],
+            DVec3::new(0.0, half, r - centroid_z),
+            DVec3::new(0.0, -half, r - centroid_z),
+            DVec3::new(0.0, 0.0, top - centroid_z),
         ];
         let corners_local = feet_local.map(|foot| {
-            let length = norm(foot);
+            let length = foot.length();
             let shrink = (length - g.leg_length_m).max(0.0) / length;
-            scale(foot, shrink)
+            foot * shrink
         });
         let xs = [g.section_spacing_m, 0.0, -g.section_spacing_m];
         let sections: [SectionModel; SECTION_COUNT] = std::array::from_fn(|s| SectionModel {
@@ -143,7 +142,7 @@ impl RobotModel {
             } else {
                 m.edge_section_kg
             },
-            rest_position_m: [xs[s], 0.0, centroid_z],
+            rest_position_m: DVec3::new(xs[s], 0.0, centroid_z),
             feet_m: feet_local,
             corners_m: corners_local,
             payload_kg: if s == CENTER { m.payload_kg } else { 0.0 },
@@ -154,8 +153,9 @@ impl RobotModel {
         let corner_angles = [90f64, 210.0, 330.0].map(f64::to_radians);
         let delta = g.anchor_pair_half_angle_rad;
         let sixty = 60f64.to_radians();
-        let at = |radius: f64, angle: f64| [0.0, radius * angle.cos(), radius * angle.sin()];
-        let mut actuators = Vec::with_capacity(nonaped_schemas::ACTUATOR_COUNT);
+        let at =
+            |radius: f64, angle: f64| DVec3::new(0.0, radius * angle.cos(), radius * angle.sin());
+        let mut actuators = Vec::with_capacity(ACTUATOR_COUNT);
         // Platform 0: front (corner anchors) to centre (edge anchors);
         // platform 1: centre (edge anchors) to back (corner anchors).
         for (platform, (section_a, section_b)) in
@@ -171,10 +171,10 @@ impl RobotModel {
                         (edge, corner)
                     };
                     let k = actuators.len();
-                    let world_a = add(sections[section_a].rest_position_m, anchor_a);
-                    let world_b = add(sections[section_b].rest_position_m, anchor_b);
-                    let span = sub(world_b, world_a);
-                    let length = norm(span);
+                    let world_a = sections[section_a].rest_position_m + anchor_a;
+                    let world_b = sections[section_b].rest_position_m + anchor_b;
+                    let span = world_b - world_a;
+                    let length = span.length();
                     let side_name = if side > 0.0 { "ccw" } else { "cw" };
                     let corner_name = ["upper", "left", "right"][i];
                     actuators.push(ActuatorModel {
@@ -189,7 +189,7 @@ impl RobotModel {
                         rod_a: rod_body(k, false),
                         rod_b: rod_body(k, true),
                         contracted_length_m: length,
-                        rest_axis: scale(span, 1.0 / length),
+                        rest_axis: span * (1.0 / length),
                         rest_anchor_a_m: world_a,
                         rest_anchor_b_m: world_b,
                         // Cylinder and piston rod overlap by a tenth of the
@@ -200,11 +200,11 @@ impl RobotModel {
             }
         }
         let upper_foot = feet_local[2];
-        let marker_m = [
-            upper_foot[0],
-            upper_foot[1],
-            upper_foot[2] + r + g.marker_radius_m,
-        ];
+        let marker_m = DVec3::new(
+            upper_foot.x,
+            upper_foot.y,
+            upper_foot.z + r + g.marker_radius_m,
+        );
         RobotModel {
             params: params.clone(),
             sections,
@@ -224,28 +224,28 @@ impl RobotModel {
         self.params.mass.actuator_kg / 2.0
     }
 
-    /// Rotation (x, y, z, w) taking the body x axis onto actuator `k`'s rest axis.
-    pub fn rod_rest_rotation(&self, k: usize) -> [f64; 4] {
-        rotation_arc([1.0, 0.0, 0.0], self.actuators[k].rest_axis)
+    /// Rotation taking the body x axis onto actuator `k`'s rest axis.
+    pub fn rod_rest_rotation(&self, k: usize) -> DQuat {
+        DQuat::from_rotation_arc(DVec3::X, self.actuators[k].rest_axis)
     }
 
     /// The `/robot` description of the robot as built.
     pub fn description(&self) -> proto::RobotDescription {
         let g = &self.params.geometry;
-        let v = |p: Vec3| proto::Vector3::new(p[0], p[1], p[2]);
-        let quat = |q: [f64; 4]| proto::Quaternion {
-            x: q[0],
-            y: q[1],
-            z: q[2],
-            w: q[3],
+        let v = proto::Vector3::from;
+        let quat = |q: DQuat| proto::Quaternion {
+            x: q.x,
+            y: q.y,
+            z: q.z,
+            w: q.w,
         };
-        let capsule = |a: Vec3, b: Vec3, radius_m: f64| proto::Shape {
+        let capsule = |a: DVec3, b: DVec3, radius_m: f64| proto::Shape {
             kind: proto::ShapeKind::Capsule as i32,
             a_m: Some(v(a)),
             b_m: Some(v(b)),
             radius_m,
         };
-        let sphere = |c: Vec3, radius_m: f64| proto::Shape {
+        let sphere = |c: DVec3, radius_m: f64| proto::Shape {
             kind: proto::ShapeKind::Sphere as i32,
             a_m: Some(v(c)),
             b_m: Some(v(c)),
@@ -261,7 +261,7 @@ impl RobotModel {
                 shapes.push(sphere(section.feet_m[i], g.foot_radius_m));
             }
             if section.payload_kg > 0.0 {
-                shapes.push(sphere([0.0; 3], g.payload_radius_m));
+                shapes.push(sphere(DVec3::ZERO, g.payload_radius_m));
             }
             if s == FRONT {
                 shapes.push(sphere(self.marker_m, g.marker_radius_m));
@@ -272,31 +272,39 @@ impl RobotModel {
                 mass_kg: section.mass_kg,
                 shapes,
                 rest_position_m: Some(v(section.rest_position_m)),
-                rest_rotation: Some(quat([0.0, 0.0, 0.0, 1.0])),
+                rest_rotation: Some(quat(DQuat::IDENTITY)),
             });
         }
         for (k, actuator) in self.actuators.iter().enumerate() {
             let rotation = quat(self.rod_rest_rotation(k));
             let length = actuator.rod_length_m;
             for (end_b, origin, tip) in [
-                (false, actuator.rest_anchor_a_m, [length, 0.0, 0.0]),
-                (true, actuator.rest_anchor_b_m, [-length, 0.0, 0.0]),
+                (
+                    false,
+                    actuator.rest_anchor_a_m,
+                    DVec3::new(length, 0.0, 0.0),
+                ),
+                (
+                    true,
+                    actuator.rest_anchor_b_m,
+                    DVec3::new(-length, 0.0, 0.0),
+                ),
             ] {
                 bodies.push(proto::Body {
                     name: body_name(rod_body(k, end_b)),
                     kind: proto::BodyKind::Rod as i32,
                     mass_kg: self.rod_mass_kg(),
-                    shapes: vec![capsule([0.0; 3], tip, g.rod_radius_m)],
+                    shapes: vec![capsule(DVec3::ZERO, tip, g.rod_radius_m)],
                     rest_position_m: Some(v(origin)),
                     rest_rotation: Some(rotation),
                 });
             }
         }
-        let feet = (0..nonaped_schemas::FOOT_COUNT)
+        let feet = (0..FOOT_COUNT)
             .map(|foot| {
                 let (section, index) = foot_location(foot);
                 proto::Foot {
-                    name: nonaped_schemas::FOOT_NAMES[foot].to_owned(),
+                    name: FOOT_NAMES[foot].to_owned(),
                     body_index: section as u32,
                     position_m: Some(v(self.sections[section].feet_m[index])),
                     radius_m: g.foot_radius_m,
@@ -338,52 +346,6 @@ impl RobotModel {
     }
 }
 
-pub(crate) fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-pub(crate) fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(crate) fn scale(a: Vec3, s: f64) -> Vec3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-pub(crate) fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-pub(crate) fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-/// The shortest rotation (x, y, z, w) taking unit vector `from` onto unit vector `to`.
-fn rotation_arc(from: Vec3, to: Vec3) -> [f64; 4] {
-    let c = cross(from, to);
-    let w = 1.0 + dot(from, to);
-    if w < 1e-9 {
-        // Opposite vectors: half a turn about any axis perpendicular to `from`.
-        let axis = if from[0].abs() < 0.9 {
-            cross(from, [1.0, 0.0, 0.0])
-        } else {
-            cross(from, [0.0, 1.0, 0.0])
-        };
-        let n = norm(axis);
-        return [axis[0] / n, axis[1] / n, axis[2] / n, 0.0];
-    }
-    let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + w * w).sqrt();
-    [c[0] / n, c[1] / n, c[2] / n, w / n]
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -409,7 +371,7 @@ mod tests {
         let (mut min, mut max) = ([f64::MAX; 3], [f64::MIN; 3]);
         for section in &model.sections {
             for foot in section.feet_m {
-                let p = add(section.rest_position_m, foot);
+                let p = (section.rest_position_m + foot).to_array();
                 for axis in 0..3 {
                     min[axis] = min[axis].min(p[axis] - r);
                     max[axis] = max[axis].max(p[axis] + r);
@@ -443,12 +405,13 @@ mod tests {
         let model = model();
         for platform in model.actuators.chunks(6) {
             for end in [0, 1] {
-                let mut anchors: Vec<Vec3> = platform
+                let mut anchors: Vec<[f64; 3]> = platform
                     .iter()
                     .map(|a| if end == 0 { a.anchor_a_m } else { a.anchor_b_m })
+                    .map(|p| p.to_array())
                     .collect();
                 anchors.sort_by(|p, q| p.partial_cmp(q).expect("finite"));
-                anchors.dedup_by(|p, q| norm(sub(*p, *q)) < 1e-9);
+                anchors.dedup_by(|p, q| DVec3::from(*p).distance(DVec3::from(*q)) < 1e-9);
                 assert_eq!(anchors.len(), 6);
             }
         }
@@ -458,15 +421,15 @@ mod tests {
     fn rod_rotation_maps_x_onto_the_actuator_axis() {
         let model = model();
         for k in 0..12 {
-            let [x, y, z, w] = model.rod_rest_rotation(k);
-            // Rotate (1, 0, 0) by the quaternion.
-            let rotated = [
+            let [x, y, z, w] = model.rod_rest_rotation(k).to_array();
+            // Rotate (1, 0, 0) by the quaternion, as its rotation matrix's first column.
+            let rotated = DVec3::new(
                 1.0 - 2.0 * (y * y + z * z),
                 2.0 * (x * y + w * z),
                 2.0 * (x * z - w * y),
-            ];
+            );
             let axis = model.actuators[k].rest_axis;
-            assert!(norm(sub(rotated, axis)) < 1e-9, "actuator {k}");
+            assert!(rotated.distance(axis) < 1e-9, "actuator {k}");
         }
     }
 }

@@ -199,7 +199,7 @@ impl Default for SolverParams {
 /// A parameter outside its range, or a file that does not parse.
 #[derive(Debug, thiserror::Error)]
 pub enum ParamsError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Read {
         path: std::path::PathBuf,
         source: std::io::Error,

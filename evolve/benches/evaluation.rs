@@ -7,8 +7,10 @@
 use std::io::Cursor;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use nonaped_capture::{RobotParams, SimRobot};
-use nonaped_evolve::{GaConfig, RunSettings, evolve};
+use nonaped_capture::params::RobotParams;
+use nonaped_capture::sim::SimRobot;
+use nonaped_evolve::run::evolve;
+use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::Recorder;
 use rand::SeedableRng;
 
@@ -45,13 +47,13 @@ fn generation(c: &mut Criterion) {
                     let settings = RunSettings {
                         seed: 7,
                         generations: 1,
-                        ga: GaConfig::default(),
-                        threads,
+                        ..RunSettings::default()
                     };
                     let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
                     let mut recorder = Recorder::new(Cursor::new(Vec::new()), &Default::default())
                         .expect("recorder");
-                    evolve(&settings, &mut robot, &mut recorder, &mut |_| {}).expect("generation");
+                    evolve(&settings, &mut robot, &mut recorder, threads, &mut |_| {})
+                        .expect("generation");
                     recorder.finish().expect("finish")
                 })
             },

@@ -10,6 +10,9 @@ use clap::{Args, Parser, Subcommand};
 /// Without a subcommand, runs the paper's experiment in simulation: a
 /// population of 30 genomes, 22 pairs a generation, the top 5 shielded,
 /// each genome a 210-step trial in the rapier3d model of the robot.
+///
+/// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
+/// loss (a record that was cut off or damaged, used up to the loss).
 #[derive(Debug, Parser)]
 #[command(name = "evolve", version, args_conflicts_with_subcommands = true)]
 pub struct Cli {
@@ -25,6 +28,9 @@ pub enum Command {
     Replay(ReplayArgs),
     /// Print the best genome of a record as JSON.
     Best(BestArgs),
+    /// Print the settings of a run (seed, generations, GA, robot
+    /// parameters) as TOML, for a file that `--settings` reads back.
+    Settings(PrintSettingsArgs),
 }
 
 #[derive(Debug, Args)]
@@ -40,20 +46,36 @@ pub struct RunArgs {
     /// uninterrupted run gives. Takes seed, GA sizes and robot parameters
     /// from the record.
     #[arg(long, value_name = "RUN.mcap", conflicts_with_all = [
-        "seed", "config", "population", "pairs", "shielded",
+        "settings", "seed", "config", "population", "pairs", "shielded",
         "crossover_probability", "min_mutations", "max_mutations",
     ])]
     pub resume: Option<PathBuf>,
-    /// Seed of the run's random generator; a seed reproduces a run bit for bit.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Threads evaluating trials (default: all cores); results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub settings: SettingsArgs,
+}
+
+/// What decides a run: a settings file, or the flags (the paper's values
+/// by default).
+#[derive(Debug, Args)]
+pub struct SettingsArgs {
+    /// Read the run's settings from this file (TOML, or JSON when it ends
+    /// in .json; see `evolve settings`). --seed and --generations override it.
+    #[arg(long, value_name = "RUN.toml", conflicts_with_all = [
+        "config", "population", "pairs", "shielded",
+        "crossover_probability", "min_mutations", "max_mutations",
+    ])]
+    pub settings: Option<PathBuf>,
+    /// Seed of the run's random generator; a seed reproduces a run bit for
+    /// bit [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Generations to evaluate, the initial one included [default: 30, or
     /// the resumed run's].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub generations: Option<u32>,
-    /// Threads evaluating trials (default: all cores); results do not depend on it.
-    #[arg(long)]
-    pub threads: Option<usize>,
     #[command(flatten)]
     pub robot: RobotArgs,
     /// Genomes in the population.
@@ -79,7 +101,8 @@ pub struct RunArgs {
 #[derive(Debug, Args)]
 pub struct RobotArgs {
     /// Robot parameters to override, as TOML (tables geometry, mass,
-    /// actuator, contact, solver); unknown keys are refused.
+    /// actuator, contact, solver; docs/design.md lists every key); unknown
+    /// keys are refused.
     #[arg(long, value_name = "PARAMS.toml")]
     pub config: Option<PathBuf>,
 }
@@ -104,4 +127,16 @@ pub struct BestArgs {
     /// A record written by `evolve` (finished or cut off).
     #[arg(value_name = "RUN.mcap")]
     pub record: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct PrintSettingsArgs {
+    #[command(flatten)]
+    pub settings: SettingsArgs,
+    /// Print JSON instead of TOML.
+    #[arg(long)]
+    pub json: bool,
+    /// Write to this file instead of standard output.
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
 }

@@ -1,75 +1,16 @@
 //! The genetic algorithm of section 2, with our reading of its ambiguous
-//! parts written down in DESIGN.md ("Genetic algorithm").
+//! parts written down in docs/design.md ("Genetic algorithm").
 //!
 //! Every random draw is made here, on one generator, in a fixed order, so
-//! a seed reproduces a run whatever the number of threads evaluating.
+//! a seed reproduces a run whatever the number of threads evaluating. The
+//! genomes are the record contract's, whose invariants every operator keeps
+//! by building its results with [`Genome::clamped`].
 
-use nonaped_schemas::{VALVE_COUNT, proto};
+use nonaped_schemas::contract::{
+    GaConfig, Genome, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD, VALVE_COUNT,
+};
+use nonaped_schemas::proto;
 use rand::Rng;
-
-use crate::genome::{Genome, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
-
-/// Sizes and rates; the defaults are the paper's.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GaConfig {
-    pub population_size: usize,
-    pub pairs_per_generation: usize,
-    pub shielded: usize,
-    pub crossover_probability: f64,
-    pub min_mutations: u32,
-    pub max_mutations: u32,
-}
-
-impl Default for GaConfig {
-    fn default() -> Self {
-        GaConfig {
-            population_size: 30,
-            pairs_per_generation: 22,
-            shielded: 5,
-            crossover_probability: 0.5,
-            min_mutations: 1,
-            max_mutations: 3,
-        }
-    }
-}
-
-/// GA sizes that cannot work.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum GaConfigError {
-    #[error("population size {0} must be at least 2")]
-    Population(usize),
-    #[error("{shielded} shielded genomes must be fewer than the population of {population}")]
-    Shielded { shielded: usize, population: usize },
-    #[error("crossover probability {0} must be in [0, 1]")]
-    Crossover(f64),
-    #[error("mutations per copy {min}..={max} must satisfy 1 <= min <= max")]
-    Mutations { min: u32, max: u32 },
-}
-
-impl GaConfig {
-    /// Checks the sizes.
-    pub fn validate(&self) -> Result<(), GaConfigError> {
-        if self.population_size < 2 {
-            return Err(GaConfigError::Population(self.population_size));
-        }
-        if self.shielded >= self.population_size {
-            return Err(GaConfigError::Shielded {
-                shielded: self.shielded,
-                population: self.population_size,
-            });
-        }
-        if !(0.0..=1.0).contains(&self.crossover_probability) {
-            return Err(GaConfigError::Crossover(self.crossover_probability));
-        }
-        if self.min_mutations == 0 || self.min_mutations > self.max_mutations {
-            return Err(GaConfigError::Mutations {
-                min: self.min_mutations,
-                max: self.max_mutations,
-            });
-        }
-        Ok(())
-    }
-}
 
 /// Section 2: an initial genome draws its own period in [10, 100], row 1
 /// uniform in [1, c-1], row 2 = c - row 1, row 0 uniform bits.
@@ -77,7 +18,7 @@ pub fn random_genome(rng: &mut impl Rng) -> Genome {
     let period = rng.random_range(MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD);
     let switch_a = std::array::from_fn(|_| rng.random_range(1..period));
     let init = std::array::from_fn(|_| rng.random_bool(0.5));
-    Genome::from_parts(init, switch_a, period)
+    Genome::clamped(init, switch_a, period)
 }
 
 /// A switch time moved to another period: `round(a * to / from)` clamped
@@ -91,7 +32,7 @@ pub fn rescale_switch(a: u32, from: u32, to: u32) -> u32 {
 pub fn rescale(genome: &Genome, to: u32) -> Genome {
     let from = genome.cycle_period();
     let switch_a = genome.switch_a().map(|a| rescale_switch(a, from, to));
-    Genome::from_parts(*genome.init(), switch_a, to)
+    Genome::clamped(*genome.init(), switch_a, to)
 }
 
 /// Crossover at column `k` (section 2): columns 0..=k of `first` go into
@@ -113,8 +54,8 @@ pub fn crossover(first: &Genome, second: &Genome, k: usize) -> (Genome, Genome) 
         }
     }
     (
-        Genome::from_parts(init1, a1, c1),
-        Genome::from_parts(init2, a2, c2),
+        Genome::clamped(init1, a1, c1),
+        Genome::clamped(init2, a2, c2),
     )
 }
 
@@ -173,7 +114,7 @@ impl Mutation {
             Mutation::FlipBit(valve) => {
                 let mut init = *genome.init();
                 init[valve] = !init[valve];
-                Genome::from_parts(init, *genome.switch_a(), c)
+                Genome::clamped(init, *genome.switch_a(), c)
             }
             Mutation::SwitchTime { valve, change } => {
                 let mut a = *genome.switch_a();
@@ -182,7 +123,7 @@ impl Mutation {
                     SwitchMove::Later => (a[valve] + 1).min(c - 1),
                     SwitchMove::Anew(value) => value,
                 };
-                Genome::from_parts(*genome.init(), a, c)
+                Genome::clamped(*genome.init(), a, c)
             }
         }
     }
@@ -508,20 +449,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn config_validation_names_the_problem() {
-        let bad = GaConfig {
-            shielded: 30,
-            ..GaConfig::default()
-        };
-        assert!(
-            bad.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("30 shielded")
-        );
-        assert!(GaConfig::default().validate().is_ok());
     }
 }

@@ -1,14 +1,14 @@
-//! The Nonaped genome, its expansion to valve schedules, the genetic
-//! algorithm, the run loop and its record.
+//! The genetic algorithm of the paper and the run loop around it.
 //!
-//! Data flow: genome → schedule → robot (nonaped-capture) → samples →
-//! record (nonaped-schemas). Never links polars or rerun.
+//! Data flow: settings ([`settings`]) → population ([`ga`], [`state`]) →
+//! genome → schedule (the record contract's `Genome::expand`) → robot
+//! (`nonaped-capture`) → trials run in parallel and recorded in slot order
+//! ([`trials`], [`run`]) → record (`nonaped-schemas`); [`session`] starts,
+//! resumes and finishes a run's record. Never links polars or rerun.
 
 pub mod ga;
-pub mod genome;
-pub mod record;
 pub mod run;
-
-pub use ga::GaConfig;
-pub use genome::{Genome, GenomeError, GenomeJson};
-pub use run::{Progress, RunError, RunSettings, RunState, RunSummary, evolve, evolve_from, replay};
+pub mod session;
+pub mod settings;
+pub mod state;
+mod trials;

@@ -7,16 +7,18 @@ mod commands;
 use std::process::ExitCode;
 
 use clap::Parser;
-use nonaped_evolve::{ga, genome, run};
 
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
         None => commands::run::run(cli.run).map(|()| ExitCode::SUCCESS),
         Some(cli::Command::Replay(args)) => commands::replay::run(args).map(|()| ExitCode::SUCCESS),
-        Some(cli::Command::Best(args)) => commands::best::run(args).map(|completion| {
-            // 3: finished with data loss (the record was never finalised).
-            if completion.is_finished() {
+        Some(cli::Command::Settings(args)) => {
+            commands::settings::run(args).map(|()| ExitCode::SUCCESS)
+        }
+        Some(cli::Command::Best(args)) => commands::best::run(args).map(|finished| {
+            // 3: finished with data loss (the record was cut off or damaged).
+            if finished {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::from(3)

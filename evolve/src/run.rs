@@ -1,73 +1,74 @@
-//! The run loop: evaluate every genome not yet evaluated (in parallel where
-//! the robot allows, results in slot order), record each evaluation, rank,
-//! record the generation, breed, checkpoint; repeat.
+//! The run loop, a generation at a time: evaluate every genome not yet
+//! evaluated (recording each trial as soon as it and every earlier slot are
+//! done), rank and record the generation, breed, checkpoint.
 
-use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
-use nonaped_capture::{Robot, RobotError, Trial, ValveSchedule};
-use nonaped_schemas::{
-    CONTROL_STEP_NS, GAIT_STEPS, INIT_STEPS, RecordError, Recorder, Topic, proto,
+use nonaped_capture::robot::Robot;
+use nonaped_schemas::contract::{
+    Genome, TRIAL_NS, Topic, TrialFailure, TrialResult, ValveSchedule,
 };
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
+use nonaped_schemas::{EvaluationEntry, ReadError, RecordError, Recorder, proto};
 
-use crate::ga::{self, GaConfig, Slot, SlotEvaluation};
-use crate::genome::Genome;
-use crate::record::{EVALUATION_NS, write_evaluation, write_robot};
-
-/// Everything that decides a run besides the robot.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RunSettings {
-    pub seed: u64,
-    pub generations: u32,
-    pub ga: GaConfig,
-    /// Threads evaluating trials; results do not depend on it.
-    pub threads: usize,
-}
-
-impl RunSettings {
-    /// The settings a recorded `/run` was made with, evaluated on `threads`.
-    pub fn from_run(run: &proto::Run, threads: usize) -> Result<RunSettings, RunError> {
-        let ga = run
-            .ga
-            .as_ref()
-            .ok_or_else(|| RunError::Resume("the record's /run has no GA settings".to_owned()))?;
-        Ok(RunSettings {
-            seed: run.seed,
-            generations: ga.generations,
-            ga: GaConfig {
-                population_size: ga.population_size as usize,
-                pairs_per_generation: ga.pairs_per_generation as usize,
-                shielded: ga.shielded as usize,
-                crossover_probability: ga.crossover_probability,
-                min_mutations: ga.min_mutations,
-                max_mutations: ga.max_mutations,
-            },
-            threads,
-        })
-    }
-}
+use crate::ga::{self, Slot, SlotEvaluation};
+use crate::settings::{RunSettings, SettingsError};
+use crate::state::{CheckpointError, RunState, finite};
+use crate::trials;
 
 /// Errors of a run.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error(transparent)]
     Record(#[from] RecordError),
-    #[error("invalid GA settings: {0}")]
-    Config(#[from] ga::GaConfigError),
-    #[error("cannot start {threads} evaluation threads: {message}")]
-    Threads { threads: usize, message: String },
-    #[error("cannot resume: {0}")]
-    Resume(String),
     #[error(transparent)]
-    Params(#[from] nonaped_capture::ParamsError),
+    Read(#[from] ReadError),
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Params(#[from] nonaped_capture::params::ParamsError),
+    #[error("cannot start {threads} evaluation threads")]
+    Threads {
+        threads: usize,
+        source: rayon::ThreadPoolBuildError,
+    },
+    #[error("the checkpoint holds {found} genomes, the run has a population of {expected}")]
+    Population { found: usize, expected: usize },
+    #[error("{0}")]
+    Resume(String),
+    #[error("the run stopped; {path} holds every evaluation before the failure")]
+    Stopped {
+        path: std::path::PathBuf,
+        source: Box<RunError>,
+    },
+    #[error("the run stopped and {path} could not be finished ({finish})")]
+    Unfinished {
+        path: std::path::PathBuf,
+        finish: RecordError,
+        source: Box<RunError>,
+    },
 }
 
-/// Where a run stands, reported after each generation.
+/// How a run is going, reported as it goes.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Progress {
+pub enum Progress {
+    /// A trial was recorded: the `done`-th of the `of` the generation evaluates.
+    Evaluation {
+        generation: u32,
+        done: usize,
+        of: usize,
+        fitness: f64,
+        /// Evaluations of the run so far.
+        evaluations: u64,
+    },
+    /// A generation was ranked, recorded and checkpointed.
+    Generation(GenerationProgress),
+}
+
+/// Where a run stands after a generation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenerationProgress {
     pub generation: u32,
     pub generations: u32,
     pub evaluations: u64,
@@ -85,233 +86,13 @@ pub struct RunSummary {
     pub generations: u32,
 }
 
-/// The `/run` message.
-pub fn run_message(
-    settings: &RunSettings,
-    robot_kind: proto::RobotKind,
-    mode: &str,
-    robot_parameters_toml: String,
-) -> proto::Run {
-    let ga = &settings.ga;
-    proto::Run {
-        schema_version: nonaped_schemas::SCHEMA_VERSION,
-        software_version: env!("CARGO_PKG_VERSION").to_owned(),
-        seed: settings.seed,
-        robot_kind: robot_kind as i32,
-        mode: mode.to_owned(),
-        ga: Some(proto::GaConfig {
-            population_size: ga.population_size as u32,
-            pairs_per_generation: ga.pairs_per_generation as u32,
-            shielded: ga.shielded as u32,
-            crossover_probability: ga.crossover_probability,
-            min_mutations: ga.min_mutations,
-            max_mutations: ga.max_mutations,
-            min_cycle_period: crate::genome::MIN_CYCLE_PERIOD,
-            max_cycle_period: crate::genome::MAX_CYCLE_PERIOD,
-            generations: settings.generations,
-        }),
-        robot_parameters_toml,
-        control_step_ns: CONTROL_STEP_NS,
-        init_steps: INIT_STEPS,
-        gait_steps: GAIT_STEPS,
-        valve_count: nonaped_schemas::VALVE_COUNT as u32,
-        actuator_count: nonaped_schemas::ACTUATOR_COUNT as u32,
-    }
-}
-
-/// The metadata record of a run: configuration, seed, version, robot kind.
-pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String> {
-    let kind = match run.robot_kind() {
-        proto::RobotKind::Sim => "sim",
-        proto::RobotKind::Emulator => "emulator",
-        proto::RobotKind::Hardware => "hardware",
-        proto::RobotKind::Unspecified => "unspecified",
-    };
-    let mut metadata = BTreeMap::new();
-    metadata.insert("seed".to_owned(), run.seed.to_string());
-    metadata.insert("software_version".to_owned(), run.software_version.clone());
-    metadata.insert("robot_kind".to_owned(), kind.to_owned());
-    metadata.insert("mode".to_owned(), run.mode.clone());
-    metadata.insert("schema_version".to_owned(), run.schema_version.to_string());
-    if let Some(ga) = &run.ga {
-        metadata.insert("generations".to_owned(), ga.generations.to_string());
-        metadata.insert("population_size".to_owned(), ga.population_size.to_string());
-        metadata.insert(
-            "pairs_per_generation".to_owned(),
-            ga.pairs_per_generation.to_string(),
-        );
-        metadata.insert("shielded".to_owned(), ga.shielded.to_string());
-        metadata.insert(
-            "crossover_probability".to_owned(),
-            ga.crossover_probability.to_string(),
-        );
-        metadata.insert(
-            "mutations".to_owned(),
-            format!("{}..={}", ga.min_mutations, ga.max_mutations),
-        );
-    }
-    metadata.insert(
-        "robot_parameters".to_owned(),
-        run.robot_parameters_toml.clone(),
-    );
-    metadata.insert("command".to_owned(), command.to_owned());
-    metadata
-}
-
-/// Counters and clock of a run in progress.
-#[derive(Debug, Clone, PartialEq)]
-struct Counters {
-    next_genome_id: u64,
-    next_evaluation_id: u64,
-    clock_ns: u64,
-    evaluations: u64,
-}
-
-/// Everything a run needs to go on from the start of a generation: what a
-/// `/checkpoint` holds.
-#[derive(Debug, Clone)]
-pub struct RunState {
-    next_generation: u32,
-    slots: Vec<Slot>,
-    rng: ChaCha8Rng,
-    counters: Counters,
-}
-
-impl RunState {
-    /// The start of a run: a random population drawn from the seed.
-    pub fn new(settings: &RunSettings) -> RunState {
-        let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-        let slots = ga::initial_population(&settings.ga, &mut rng);
-        RunState {
-            next_generation: 0,
-            slots,
-            rng,
-            counters: Counters {
-                next_genome_id: 1,
-                next_evaluation_id: 1,
-                clock_ns: 0,
-                evaluations: 0,
-            },
-        }
-    }
-
-    /// The state a `/checkpoint` message describes.
-    pub fn from_checkpoint(checkpoint: &proto::Checkpoint) -> Result<RunState, RunError> {
-        let bad = |what: String| RunError::Resume(format!("the checkpoint {what}"));
-        let rng_state = checkpoint
-            .rng
-            .as_ref()
-            .ok_or_else(|| bad("has no generator state".to_owned()))?;
-        if rng_state.algorithm != "ChaCha8" {
-            return Err(bad(format!(
-                "uses generator {:?}, not ChaCha8",
-                rng_state.algorithm
-            )));
-        }
-        let seed: [u8; 32] = rng_state
-            .seed
-            .as_slice()
-            .try_into()
-            .map_err(|_| bad("has a malformed generator seed".to_owned()))?;
-        let word_pos: [u8; 16] = rng_state
-            .word_pos
-            .as_slice()
-            .try_into()
-            .map_err(|_| bad("has a malformed generator position".to_owned()))?;
-        let mut rng = ChaCha8Rng::from_seed(seed);
-        rng.set_stream(rng_state.stream);
-        rng.set_word_pos(u128::from_le_bytes(word_pos));
-        let slots = checkpoint
-            .population
-            .iter()
-            .enumerate()
-            .map(|(i, slot)| {
-                let message = slot
-                    .genome
-                    .as_ref()
-                    .ok_or_else(|| bad(format!("slot {i} has no genome")))?;
-                let genome =
-                    Genome::from_proto(message).map_err(|err| bad(format!("slot {i}: {err}")))?;
-                let evaluation = slot.evaluated.then(|| SlotEvaluation {
-                    genome_id: message.id,
-                    evaluation_id: slot.evaluation_id,
-                    fitness: if slot.status() == proto::EvaluationStatus::Failed {
-                        f64::NEG_INFINITY
-                    } else {
-                        slot.fitness
-                    },
-                });
-                Ok(Slot {
-                    genome,
-                    evaluation,
-                    origin: message.origin(),
-                    parent_ids: message.parent_ids.clone(),
-                    operations: message.operations.clone(),
-                })
-            })
-            .collect::<Result<Vec<Slot>, RunError>>()?;
-        Ok(RunState {
-            next_generation: checkpoint.next_generation,
-            slots,
-            rng,
-            counters: Counters {
-                next_genome_id: checkpoint.next_genome_id,
-                next_evaluation_id: checkpoint.next_evaluation_id,
-                clock_ns: checkpoint.clock_ns,
-                evaluations: checkpoint.total_evaluations,
-            },
-        })
-    }
-
-    /// The generation this state starts.
-    pub fn next_generation(&self) -> u32 {
-        self.next_generation
-    }
-
-    /// Evaluations run before this state.
-    pub fn evaluations(&self) -> u64 {
-        self.counters.evaluations
-    }
-
-    /// Population size.
-    pub fn population_size(&self) -> usize {
-        self.slots.len()
-    }
-}
-
-/// Runs trials of `schedules`, results in order; in parallel when the robot
-/// can be cloned. Each trial gets a robot of its own and builds its own
-/// world, so results do not depend on which thread runs which.
-fn run_trials(
-    robot: &mut dyn Robot,
-    schedules: &[ValveSchedule],
-    pool: &rayon::ThreadPool,
-) -> Vec<Result<Trial, RobotError>> {
-    let clones: Option<Vec<Box<dyn Robot>>> = if pool.current_num_threads() > 1 {
-        schedules.iter().map(|_| robot.try_clone()).collect()
-    } else {
-        None
-    };
-    match clones {
-        Some(robots) => pool.install(|| {
-            robots
-                .into_par_iter()
-                .zip(schedules.par_iter())
-                .map(|(mut robot, schedule)| robot.run_trial(schedule))
-                .collect()
-        }),
-        None => schedules
-            .iter()
-            .map(|schedule| robot.run_trial(schedule))
-            .collect(),
-    }
-}
-
-/// Evolves gaits on `robot`, recording everything on `recorder`.
+/// Evolves gaits on `robot` from the start, recording everything on
+/// `recorder` (after its `/run`), trials on `threads` threads.
 pub fn evolve<W: Write + Seek>(
     settings: &RunSettings,
     robot: &mut dyn Robot,
     recorder: &mut Recorder<W>,
+    threads: usize,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, RunError> {
     evolve_from(
@@ -319,6 +100,7 @@ pub fn evolve<W: Write + Seek>(
         settings,
         robot,
         recorder,
+        threads,
         on_progress,
     )
 }
@@ -330,72 +112,143 @@ pub fn evolve_from<W: Write + Seek>(
     settings: &RunSettings,
     robot: &mut dyn Robot,
     recorder: &mut Recorder<W>,
+    threads: usize,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, RunError> {
-    settings.ga.validate()?;
+    settings.validate()?;
     if state.slots.len() != settings.ga.population_size {
-        return Err(RunError::Resume(format!(
-            "the checkpoint holds {} genomes, the run has a population of {}",
-            state.slots.len(),
-            settings.ga.population_size
-        )));
+        return Err(RunError::Population {
+            found: state.slots.len(),
+            expected: settings.ga.population_size,
+        });
     }
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(settings.threads.max(1))
+        .num_threads(threads.max(1))
         .build()
-        .map_err(|err| RunError::Threads {
-            threads: settings.threads,
-            message: err.to_string(),
-        })?;
-    let RunState {
-        next_generation,
-        mut slots,
-        mut rng,
-        mut counters,
-    } = state;
-    let description = robot.description();
-    write_robot(recorder, counters.clock_ns, &description)?;
-    let mut last_progress = None;
-    for generation in next_generation..settings.generations {
-        let pending: Vec<usize> = (0..slots.len())
-            .filter(|&i| slots[i].evaluation.is_none())
-            .collect();
-        let schedules: Vec<ValveSchedule> =
-            pending.iter().map(|&i| slots[i].genome.expand()).collect();
-        let results = run_trials(robot, &schedules, &pool);
-        for ((&slot_index, schedule), result) in pending.iter().zip(&schedules).zip(&results) {
-            let slot = &mut slots[slot_index];
-            let genome_id = counters.next_genome_id;
-            let evaluation_id = counters.next_evaluation_id;
-            counters.next_genome_id += 1;
-            counters.next_evaluation_id += 1;
-            let message = genome_message(slot, genome_id, generation, slot_index as u32);
-            let evaluation = write_evaluation(
-                recorder,
-                &description,
-                counters.clock_ns,
-                &message,
-                evaluation_id,
-                generation,
-                slot_index as u32,
-                schedule,
-                result,
-            )?;
-            counters.clock_ns += EVALUATION_NS;
-            counters.evaluations += 1;
-            let fitness = if evaluation.status() == proto::EvaluationStatus::Ok {
-                evaluation.fitness
-            } else {
-                f64::NEG_INFINITY
-            };
-            slot.evaluation = Some(SlotEvaluation {
-                genome_id,
-                evaluation_id,
-                fitness,
-            });
+        .map_err(|source| RunError::Threads { threads, source })?;
+    recorder.write_robot(state.counters.clock_ns, &robot.description())?;
+    let mut run = RunLoop {
+        settings,
+        state,
+        recorder,
+        on_progress,
+    };
+    let mut last = None;
+    for generation in run.state.next_generation..settings.generations {
+        let evaluated = run.evaluate(generation, robot, &pool)?;
+        let (progress, best) = run.rank(generation, evaluated)?;
+        run.breed_and_checkpoint(generation)?;
+        (run.on_progress)(&Progress::Generation(progress.clone()));
+        last = Some((progress, best));
+    }
+    let (best_genome_id, best_fitness, best_genome) = match last {
+        Some((progress, best)) => (progress.best_genome_id, progress.best_fitness, best),
+        None => {
+            let order = ga::ranking(&run.state.slots);
+            (0, 0.0, run.state.slots[order[0]].genome.clone())
         }
-        let order = ga::ranking(&slots);
-        let best = slots[order[0]].clone();
+    };
+    Ok(RunSummary {
+        best_genome,
+        best_genome_id,
+        best_fitness,
+        evaluations: run.state.counters.evaluations,
+        generations: settings.generations,
+    })
+}
+
+/// A run between its generations.
+struct RunLoop<'a, W: Write + Seek> {
+    settings: &'a RunSettings,
+    state: RunState,
+    recorder: &'a mut Recorder<W>,
+    on_progress: &'a mut dyn FnMut(&Progress),
+}
+
+impl<W: Write + Seek> RunLoop<'_, W> {
+    /// Evaluates every slot not yet evaluated and records each trial;
+    /// returns how many there were.
+    fn evaluate(
+        &mut self,
+        generation: u32,
+        robot: &mut dyn Robot,
+        pool: &rayon::ThreadPool,
+    ) -> Result<usize, RunError> {
+        let pending: Vec<usize> = (0..self.state.slots.len())
+            .filter(|&i| self.state.slots[i].evaluation.is_none())
+            .collect();
+        let schedules: Vec<ValveSchedule> = pending
+            .iter()
+            .map(|&i| self.state.slots[i].genome.expand())
+            .collect();
+        let kind = robot.fitness_kind();
+        let of = pending.len();
+        trials::run_in_order(robot, &schedules, pool, |n, result| {
+            let result: TrialResult = result.map_err(|err| TrialFailure {
+                kind,
+                error: err.to_string(),
+            });
+            let fitness = self.record(generation, pending[n], &schedules[n], &result)?;
+            (self.on_progress)(&Progress::Evaluation {
+                generation,
+                done: n + 1,
+                of,
+                fitness,
+                evaluations: self.state.counters.evaluations,
+            });
+            Ok::<(), RunError>(())
+        })?;
+        Ok(of)
+    }
+
+    /// Records slot `slot`'s trial as the next evaluation; returns its fitness.
+    fn record(
+        &mut self,
+        generation: u32,
+        slot_index: usize,
+        schedule: &ValveSchedule,
+        result: &TrialResult,
+    ) -> Result<f64, RunError> {
+        let counters = &mut self.state.counters;
+        let genome_id = counters.next_genome_id;
+        let evaluation_id = counters.next_evaluation_id;
+        counters.next_genome_id += 1;
+        counters.next_evaluation_id += 1;
+        let slot = &mut self.state.slots[slot_index];
+        let genome = genome_message(slot, genome_id, generation, slot_index as u32);
+        let evaluation = self.recorder.write_evaluation(&EvaluationEntry {
+            start_ns: counters.clock_ns,
+            evaluation_id,
+            genome: &genome,
+            schedule,
+            result,
+        })?;
+        counters.clock_ns += TRIAL_NS;
+        counters.evaluations += 1;
+        // A failed trial ranks below every completed one.
+        let fitness = if evaluation.status() == proto::EvaluationStatus::Ok {
+            evaluation.fitness
+        } else {
+            f64::NEG_INFINITY
+        };
+        slot.evaluation = Some(SlotEvaluation {
+            genome_id,
+            evaluation_id,
+            fitness,
+        });
+        Ok(evaluation.fitness)
+    }
+
+    /// Ranks the population and records the generation; returns where the
+    /// run stands and the best genome.
+    fn rank(
+        &mut self,
+        generation: u32,
+        evaluated: usize,
+    ) -> Result<(GenerationProgress, Genome), RunError> {
+        let slots = &self.state.slots;
+        let order = ga::ranking(slots);
+        let best = &slots[order[0]];
         let best_evaluation = best.evaluation.unwrap_or(SlotEvaluation {
             genome_id: 0,
             evaluation_id: 0,
@@ -412,110 +265,45 @@ pub fn evolve_from<W: Write + Seek>(
                 .map(|s| s.evaluation.map_or(0, |e| e.genome_id))
                 .collect(),
             fitness,
-            evaluations: pending.len() as u32,
-            total_evaluations: counters.evaluations,
+            evaluations: evaluated as u32,
+            total_evaluations: self.state.counters.evaluations,
             best_cycle_period: best.genome.cycle_period(),
         };
-        recorder.write(Topic::Generation, counters.clock_ns, &summary)?;
-        if generation + 1 < settings.generations {
-            ga::breed(&mut slots, &settings.ga, &mut rng);
-        }
-        recorder.write(
-            Topic::Checkpoint,
-            counters.clock_ns,
-            &checkpoint(
-                &slots,
-                &rng,
-                &counters,
-                generation + 1,
-                settings.generations,
-            ),
-        )?;
-        recorder.flush()?;
-        let progress = Progress {
-            generation,
-            generations: settings.generations,
-            evaluations: counters.evaluations,
-            best_fitness: summary.best_fitness,
-            best_genome_id: summary.best_genome_id,
-        };
-        on_progress(&progress);
-        last_progress = Some((progress, best.genome.clone()));
+        let best_genome = best.genome.clone();
+        self.recorder
+            .write(Topic::Generation, self.state.counters.clock_ns, &summary)?;
+        Ok((
+            GenerationProgress {
+                generation,
+                generations: self.settings.generations,
+                evaluations: self.state.counters.evaluations,
+                best_fitness: summary.best_fitness,
+                best_genome_id: summary.best_genome_id,
+            },
+            best_genome,
+        ))
     }
-    let (progress, best_genome) = match last_progress {
-        Some(last) => last,
-        None => {
-            let order = ga::ranking(&slots);
-            (
-                Progress {
-                    generation: 0,
-                    generations: 0,
-                    evaluations: 0,
-                    best_fitness: 0.0,
-                    best_genome_id: 0,
-                },
-                slots[order[0]].genome.clone(),
-            )
+
+    /// Breeds the next generation (unless this was the last) and records
+    /// the checkpoint it starts from.
+    fn breed_and_checkpoint(&mut self, generation: u32) -> Result<(), RunError> {
+        let settings = self.settings;
+        let state = &mut self.state;
+        if generation + 1 < settings.generations {
+            ga::breed(&mut state.slots, &settings.ga, &mut state.rng);
         }
-    };
-    Ok(RunSummary {
-        best_genome,
-        best_genome_id: progress.best_genome_id,
-        best_fitness: progress.best_fitness,
-        evaluations: counters.evaluations,
-        generations: settings.generations,
-    })
+        state.next_generation = generation + 1;
+        self.recorder.write(
+            Topic::Checkpoint,
+            state.counters.clock_ns,
+            &state.checkpoint(settings.generations),
+        )?;
+        self.recorder.flush()?;
+        Ok(())
+    }
 }
 
-/// Runs `settings` on the simulated robot with `params` and records the
-/// whole run to `path` (an existing file is refused unless `overwrite`):
-/// what `evolve --record` does, without the progress display.
-pub fn record_sim_run(
-    path: &std::path::Path,
-    settings: &RunSettings,
-    params: &nonaped_capture::RobotParams,
-    overwrite: bool,
-) -> Result<RunSummary, RunError> {
-    let mut robot = nonaped_capture::SimRobot::new(params.clone())?;
-    let run = run_message(settings, robot.kind(), "evolve", params.to_toml_string());
-    let mut recorder = Recorder::create(path, overwrite, &run_metadata(&run, "record_sim_run"))?;
-    recorder.write(Topic::Run, 0, &run)?;
-    let summary = evolve(settings, &mut robot, &mut recorder, &mut |_| {})?;
-    recorder.finish()?;
-    Ok(summary)
-}
-
-/// Evaluates one genome and records it the same way a run does.
-pub fn replay<W: Write + Seek>(
-    genome: &Genome,
-    robot: &mut dyn Robot,
-    recorder: &mut Recorder<W>,
-) -> Result<proto::Evaluation, RunError> {
-    let description = robot.description();
-    write_robot(recorder, 0, &description)?;
-    let schedule = genome.expand();
-    let result = robot.run_trial(&schedule);
-    let mut message = genome.to_proto();
-    message.id = 1;
-    message.origin = proto::GenomeOrigin::Given as i32;
-    let evaluation = write_evaluation(
-        recorder,
-        &description,
-        0,
-        &message,
-        1,
-        0,
-        0,
-        &schedule,
-        &result,
-    )?;
-    Ok(evaluation)
-}
-
-fn finite(fitness: f64) -> f64 {
-    if fitness.is_finite() { fitness } else { 0.0 }
-}
-
+/// The `/genome` of a slot's genome, evaluated as genome `id`.
 fn genome_message(slot: &Slot, id: u64, generation: u32, index: u32) -> proto::Genome {
     proto::Genome {
         id,
@@ -528,54 +316,10 @@ fn genome_message(slot: &Slot, id: u64, generation: u32, index: u32) -> proto::G
     }
 }
 
-fn checkpoint(
-    slots: &[Slot],
-    rng: &ChaCha8Rng,
-    counters: &Counters,
-    next_generation: u32,
-    generations: u32,
-) -> proto::Checkpoint {
-    proto::Checkpoint {
-        next_generation,
-        population: slots
-            .iter()
-            .enumerate()
-            .map(|(i, slot)| proto::Slot {
-                genome: Some(proto::Genome {
-                    id: slot.evaluation.map_or(0, |e| e.genome_id),
-                    origin: slot.origin as i32,
-                    parent_ids: slot.parent_ids.clone(),
-                    operations: slot.operations.clone(),
-                    slot: i as u32,
-                    ..slot.genome.to_proto()
-                }),
-                evaluated: slot.evaluation.is_some(),
-                fitness: slot.evaluation.map_or(0.0, |e| finite(e.fitness)),
-                evaluation_id: slot.evaluation.map_or(0, |e| e.evaluation_id),
-                status: match slot.evaluation {
-                    Some(e) if e.fitness.is_finite() => proto::EvaluationStatus::Ok,
-                    Some(_) => proto::EvaluationStatus::Failed,
-                    None => proto::EvaluationStatus::Unspecified,
-                } as i32,
-            })
-            .collect(),
-        rng: Some(proto::RngState {
-            algorithm: "ChaCha8".to_owned(),
-            seed: rng.get_seed().to_vec(),
-            stream: rng.get_stream(),
-            word_pos: rng.get_word_pos().to_le_bytes().to_vec(),
-        }),
-        next_genome_id: counters.next_genome_id,
-        next_evaluation_id: counters.next_evaluation_id,
-        clock_ns: counters.clock_ns,
-        total_evaluations: counters.evaluations,
-        generations,
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use nonaped_capture::{RobotParams, SimRobot};
+    use nonaped_capture::params::RobotParams;
+    use nonaped_capture::sim::SimRobot;
     use rand::SeedableRng;
 
     use crate::ga::random_genome;

@@ -1,16 +1,23 @@
 //! The MCAP writer of a run: chunked, zstd-compressed, fully indexed when
 //! finished, with each channel's FileDescriptorSet embedded as its schema.
 //!
+//! Besides raw messages it writes the record contract's entries: the run,
+//! the robot as built, an evaluation (its genome, the valve commands and
+//! samples of every step, its outcome), a generation and a checkpoint.
+//!
 //! Crash safety: [`Recorder::flush`] closes the open chunk and flushes the
 //! file, so that everything written before it can be read back after a kill
-//! (see [`crate::RecordReader`]). The run loop flushes after every evaluation.
+//! (see [`crate::RecordStream`]); every evaluation ends with a flush.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
-use crate::topics::Topic;
+use crate::contract::{
+    CONTROL_STEP_NS, RobotGeometry, TRIAL_NS, Topic, TrialResult, ValveSchedule, urdf,
+};
+use crate::proto;
 
 /// Chunks are closed at this size even between flushes.
 const CHUNK_SIZE_BYTES: u64 = 4 << 20;
@@ -20,17 +27,24 @@ const CHUNK_SIZE_BYTES: u64 = 4 << 20;
 pub enum RecordError {
     #[error("{path} already exists (pass --force to overwrite it)")]
     Exists { path: PathBuf },
-    #[error("cannot create {path}: {source}")]
+    #[error("cannot create {path}")]
     Create {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("writing the record failed: {0}")]
+    #[error("writing the record failed")]
     Mcap(#[from] mcap::McapError),
-    #[error("writing the record failed: {0}")]
+    #[error("writing the record failed")]
     Io(#[from] std::io::Error),
+    #[error("cannot encode a message on {topic}")]
+    Encode {
+        topic: &'static str,
+        source: prost::EncodeError,
+    },
     #[error("the record is already finished")]
     Finished,
+    #[error("an evaluation with poses needs the robot's description (/robot) before it")]
+    NoRobot,
 }
 
 /// What was written, returned by [`Recorder::finish`].
@@ -42,6 +56,21 @@ pub struct RecorderStats {
     pub bytes: u64,
 }
 
+/// One evaluation, as [`Recorder::write_evaluation`] puts it on the record.
+#[derive(Debug, Clone, Copy)]
+pub struct EvaluationEntry<'a> {
+    /// Log time of its start (its `/genome`).
+    pub start_ns: u64,
+    pub evaluation_id: u64,
+    /// Its `/genome` message, with id, generation, slot and lineage; the
+    /// evaluation takes generation and slot from it.
+    pub genome: &'a proto::Genome,
+    /// The valve words of its steps.
+    pub schedule: &'a ValveSchedule,
+    /// What the robot reported.
+    pub result: &'a TrialResult,
+}
+
 /// Writes a Nonaped record.
 pub struct Recorder<W: Write + Seek> {
     writer: Option<mcap::Writer<W>>,
@@ -49,6 +78,8 @@ pub struct Recorder<W: Write + Seek> {
     sequences: BTreeMap<Topic, u32>,
     stats: RecorderStats,
     buffer: Vec<u8>,
+    /// The robot of the last `/robot`: frame names and foot positions.
+    geometry: Option<RobotGeometry>,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for Recorder<W> {
@@ -117,7 +148,7 @@ impl<W: Write + Seek> Recorder<W> {
             channel_ids.insert(topic, channel_id);
         }
         writer.write_metadata(&mcap::records::Metadata {
-            name: crate::RUN_METADATA_NAME.to_owned(),
+            name: crate::contract::RUN_METADATA_NAME.to_owned(),
             metadata: metadata.clone(),
         })?;
         Ok(Recorder {
@@ -126,6 +157,7 @@ impl<W: Write + Seek> Recorder<W> {
             sequences: BTreeMap::new(),
             stats: RecorderStats::default(),
             buffer: Vec::with_capacity(4096),
+            geometry: None,
         })
     }
 
@@ -140,7 +172,10 @@ impl<W: Write + Seek> Recorder<W> {
         buffer.clear();
         message
             .encode(&mut buffer)
-            .map_err(|err| std::io::Error::other(err.to_string()))?;
+            .map_err(|source| RecordError::Encode {
+                topic: topic.name(),
+                source,
+            })?;
         let result = self.write_encoded(topic, log_time_ns, &buffer);
         self.buffer = buffer;
         result
@@ -167,6 +202,87 @@ impl<W: Write + Seek> Recorder<W> {
         )?;
         *self.stats.messages.entry(topic).or_insert(0) += 1;
         Ok(())
+    }
+
+    /// The run, first: `/run`.
+    pub fn write_run(&mut self, run: &proto::Run) -> Result<(), RecordError> {
+        self.write(Topic::Run, 0, run)
+    }
+
+    /// The robot as built: `/robot` and its URDF on `/robot_description`.
+    /// The evaluations after it name their poses by its bodies.
+    pub fn write_robot(
+        &mut self,
+        log_time_ns: u64,
+        robot: &proto::RobotDescription,
+    ) -> Result<(), RecordError> {
+        self.write(Topic::Robot, log_time_ns, robot)?;
+        self.write_encoded(
+            Topic::RobotDescription,
+            log_time_ns,
+            &urdf::ros2_string_cdr(&urdf::urdf(robot)),
+        )?;
+        self.geometry = Some(RobotGeometry::new(robot));
+        Ok(())
+    }
+
+    /// One evaluation (docs/record.md, "Time"): its genome, then per step
+    /// the valve command at the step's start and the sample (with its poses
+    /// and points, where the robot reported poses) at its end, then the
+    /// `/evaluation` of what the robot reported, which it returns. Flushes,
+    /// so that the evaluation survives a kill.
+    pub fn write_evaluation(
+        &mut self,
+        entry: &EvaluationEntry<'_>,
+    ) -> Result<proto::Evaluation, RecordError> {
+        let start_ns = entry.start_ns;
+        let evaluation_id = entry.evaluation_id;
+        self.write(Topic::Genome, start_ns, entry.genome)?;
+        let samples = entry.result.as_ref().map_or(&[][..], |t| &t.samples[..]);
+        for (step, &valves) in entry.schedule.steps().iter().enumerate() {
+            let step = step as u32;
+            let command_ns = u64::from(step) * CONTROL_STEP_NS;
+            self.write(
+                Topic::Valves,
+                start_ns + command_ns,
+                &proto::ValveCommand {
+                    evaluation_id,
+                    step,
+                    valves,
+                    time_ns: command_ns,
+                },
+            )?;
+            let Some(sample) = samples.get(step as usize) else {
+                continue;
+            };
+            let sample_ns = start_ns + sample.time_ns;
+            self.write(Topic::Sensors, sample_ns, &sample.to_message(evaluation_id))?;
+            if sample.body_poses.is_empty() {
+                continue;
+            }
+            let geometry = self.geometry.take().ok_or(RecordError::NoRobot)?;
+            let written = self
+                .write(
+                    Topic::Tf,
+                    sample_ns,
+                    &crate::contract::transforms_message(
+                        geometry.frames(),
+                        &sample.body_poses,
+                        sample_ns,
+                    ),
+                )
+                .and_then(|()| match geometry.points_message(sample, sample_ns) {
+                    Some(points) => self.write(Topic::RobotPoints, sample_ns, &points),
+                    None => Ok(()),
+                });
+            self.geometry = Some(geometry);
+            written?;
+        }
+        let evaluation =
+            crate::contract::evaluation_message(evaluation_id, entry.genome, entry.result);
+        self.write(Topic::Evaluation, start_ns + TRIAL_NS, &evaluation)?;
+        self.flush()?;
+        Ok(evaluation)
     }
 
     /// Closes the open chunk and flushes the sink: everything written so far

@@ -1,557 +1,15 @@
-//! Reading a record back: a streaming [`RecordReader`] of raw messages with
-//! bounded memory, and [`Recording`], the decoded contents of a run.
-//!
-//! Both read linearly from the start, so a file whose writer was killed (no
-//! summary, no footer, perhaps half a chunk at the end) is read up to the last
-//! complete chunk; [`Completion`] says which kind of file it was.
+//! [`Recording`]: everything a [`RecordStream`] yields, collected.
 
-use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::Read;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender};
-
-use bytes::Bytes;
-
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-use prost::Message;
 
 use crate::proto;
-use crate::topics::Topic;
+use crate::reader::{Completion, ReadError};
+use crate::stream::{EvaluationRecord, RecordEvent, RecordStream, StreamOptions};
 
-/// Errors of reading a record.
-#[derive(Debug, thiserror::Error)]
-pub enum ReadError {
-    #[error("cannot open {path}: {source}")]
-    Open {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("reading {path} failed: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{path} is not an MCAP file ({source})")]
-    NotMcap {
-        path: PathBuf,
-        source: mcap::McapError,
-    },
-    #[error("{path} is corrupt at byte {offset}: {source}")]
-    Corrupt {
-        path: PathBuf,
-        offset: u64,
-        source: mcap::McapError,
-    },
-    #[error("{path}: cannot decode a {schema} message on {topic}: {source}")]
-    Decode {
-        path: PathBuf,
-        topic: String,
-        schema: String,
-        source: prost::DecodeError,
-    },
-    #[error("{path} is not a Nonaped record (no /run message)")]
-    NotNonaped { path: PathBuf },
-    #[error(
-        "{path} is a record of schema version {found}, newer than this build reads ({supported}); upgrade nonaped"
-    )]
-    NewerSchema {
-        path: PathBuf,
-        found: u32,
-        supported: u32,
-    },
-}
-
-/// Whether the record was finalised by its writer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Completion {
-    /// Footer and end magic present: the writer finished the file.
-    Finished,
-    /// The file ends before its footer: the writer was killed or the file was
-    /// cut. Everything up to the last complete chunk was read; the bytes after
-    /// it are lost.
-    Truncated,
-}
-
-impl Completion {
-    /// True when the writer finished the file.
-    pub fn is_finished(self) -> bool {
-        matches!(self, Completion::Finished)
-    }
-}
-
-/// One message as recorded.
-#[derive(Debug, Clone)]
-pub struct RawMessage {
-    pub topic: Arc<str>,
-    pub schema_name: Arc<str>,
-    pub log_time_ns: u64,
-    /// The serialized message: a slice of its chunk, not a copy.
-    pub data: Bytes,
-}
-
-impl RawMessage {
-    /// The contract topic of this message, if it is one.
-    pub fn contract_topic(&self) -> Option<Topic> {
-        Topic::from_name(&self.topic)
-    }
-}
-
-#[derive(Debug)]
-struct ChannelInfo {
-    topic: Arc<str>,
-    schema_name: Arc<str>,
-}
-
-/// What the reading thread hands over, in file order.
-enum Block {
-    /// A record of the data section outside any chunk (schema, channel,
-    /// metadata, or a message of an unchunked file).
-    Record {
-        opcode: u8,
-        body: Vec<u8>,
-    },
-    /// A chunk's records, decompressed and checked against its CRC.
-    Chunk(Bytes),
-    /// The end of the file: after its footer, or cut off before it.
-    End {
-        saw_footer: bool,
-    },
-    Failed(ReadError),
-}
-
-/// Chunks decompressed ahead of the consumer: enough to keep both sides
-/// busy, few enough that memory stays a handful of chunks.
-const BLOCKS_AHEAD: usize = 4;
-
-/// Streams the messages of a record in file order, holding a few chunks at
-/// a time.
-///
-/// A reading thread reads the file, decompresses each chunk and checks its
-/// CRC while the caller decodes the previous one's messages; messages are
-/// slices of their chunk, never copied.
-pub struct RecordReader {
-    path: PathBuf,
-    blocks: Receiver<Block>,
-    chunk: Bytes,
-    position: usize,
-    schemas: HashMap<u16, Arc<str>>,
-    channels: HashMap<u16, ChannelInfo>,
-    metadata: BTreeMap<String, BTreeMap<String, String>>,
-    /// Messages handed out so far, per topic.
-    counts: HashMap<Arc<str>, u64>,
-    bytes_read: Arc<AtomicU64>,
-    completion: Option<Completion>,
-    failed: bool,
-}
-
-impl std::fmt::Debug for RecordReader {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("RecordReader")
-            .field("path", &self.path)
-            .field("bytes_read", &self.bytes_read())
-            .field("completion", &self.completion)
-            .finish_non_exhaustive()
-    }
-}
-
-/// The reading thread: the file's records in order, chunks decompressed.
-struct Producer {
-    path: PathBuf,
-    file: File,
-    reader: LinearReader,
-    bytes_read: Arc<AtomicU64>,
-    saw_record: bool,
-    saw_footer: bool,
-}
-
-impl Producer {
-    fn offset(&self) -> u64 {
-        self.bytes_read.load(Ordering::Relaxed)
-    }
-
-    fn corrupt(&self, source: mcap::McapError) -> ReadError {
-        if self.saw_record {
-            ReadError::Corrupt {
-                path: self.path.clone(),
-                offset: self.offset(),
-                source,
-            }
-        } else {
-            ReadError::NotMcap {
-                path: self.path.clone(),
-                source,
-            }
-        }
-    }
-
-    /// The next block, `None` once the end or a failure has been sent.
-    fn next_block(&mut self) -> Block {
-        loop {
-            let event = match self.reader.next_event() {
-                None => {
-                    return Block::End {
-                        saw_footer: self.saw_footer,
-                    };
-                }
-                Some(Err(source)) => return Block::Failed(self.corrupt(source)),
-                Some(Ok(event)) => event,
-            };
-            match event {
-                LinearReadEvent::ReadRequest(hint) => {
-                    let want = hint.max(256 * 1024);
-                    let buf = self.reader.insert(want);
-                    let n = match read_some(&mut self.file, buf) {
-                        Ok(n) => n,
-                        Err(source) => {
-                            return Block::Failed(ReadError::Io {
-                                path: self.path.clone(),
-                                source,
-                            });
-                        }
-                    };
-                    self.reader.notify_read(n);
-                    self.bytes_read.fetch_add(n as u64, Ordering::Relaxed);
-                    if n == 0 {
-                        // End of file before the reader was done: the
-                        // writer never finished this file.
-                        if !self.saw_record {
-                            return Block::Failed(self.corrupt(mcap::McapError::UnexpectedEof));
-                        }
-                        return Block::End {
-                            saw_footer: self.saw_footer,
-                        };
-                    }
-                }
-                LinearReadEvent::Record { data, opcode } => {
-                    self.saw_record = true;
-                    match opcode {
-                        mcap::records::op::CHUNK => {
-                            let record = match mcap::parse_record(opcode, data) {
-                                Ok(record) => record,
-                                Err(source) => return Block::Failed(self.corrupt(source)),
-                            };
-                            let mcap::records::Record::Chunk { header, data } = record else {
-                                continue;
-                            };
-                            return match decompress(&header, &data) {
-                                Ok(chunk) => Block::Chunk(Bytes::from(chunk)),
-                                Err(source) => Block::Failed(self.corrupt(source)),
-                            };
-                        }
-                        mcap::records::op::FOOTER => self.saw_footer = true,
-                        mcap::records::op::SCHEMA
-                        | mcap::records::op::CHANNEL
-                        | mcap::records::op::METADATA
-                        | mcap::records::op::MESSAGE => {
-                            return Block::Record {
-                                opcode,
-                                body: data.to_vec(),
-                            };
-                        }
-                        _ => {}
-                    }
-                }
-            }
-        }
-    }
-
-    fn run(mut self, blocks: SyncSender<Block>) {
-        loop {
-            let block = self.next_block();
-            let last = matches!(block, Block::End { .. } | Block::Failed(_));
-            // A dropped reader hangs up: stop reading.
-            if blocks.send(block).is_err() || last {
-                return;
-            }
-        }
-    }
-}
-
-/// A chunk's records: decompressed and, when the writer stored one, checked
-/// against the CRC of the uncompressed bytes.
-fn decompress(
-    header: &mcap::records::ChunkHeader,
-    data: &[u8],
-) -> Result<Vec<u8>, mcap::McapError> {
-    let size = usize::try_from(header.uncompressed_size)
-        .map_err(|_| mcap::McapError::ChunkTooLarge(header.uncompressed_size))?;
-    let records = match header.compression.as_str() {
-        "" => data.to_vec(),
-        "zstd" => zstd::bulk::decompress(data, size)
-            .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?,
-        other => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
-    };
-    if records.len() != size {
-        return Err(mcap::McapError::UnexpectedEoc);
-    }
-    if header.uncompressed_crc != 0 {
-        let crc = crc32fast::hash(&records);
-        if crc != header.uncompressed_crc {
-            return Err(mcap::McapError::BadChunkCrc {
-                saved: header.uncompressed_crc,
-                calculated: crc,
-            });
-        }
-    }
-    Ok(records)
-}
-
-/// Bytes of a Message record before its data: channel id, sequence, log
-/// time, publish time.
-const MESSAGE_HEADER_LEN: usize = 2 + 4 + 8 + 8;
-
-impl RecordReader {
-    /// Opens a record for streaming.
-    pub fn open(path: &Path) -> Result<Self, ReadError> {
-        let file = File::open(path).map_err(|source| ReadError::Open {
-            path: path.to_owned(),
-            source,
-        })?;
-        // Chunks come whole; the reading thread decompresses them itself.
-        let options = LinearReaderOptions::default().with_emit_chunks(true);
-        let bytes_read = Arc::new(AtomicU64::new(0));
-        let producer = Producer {
-            path: path.to_owned(),
-            file,
-            reader: LinearReader::new_with_options(options),
-            bytes_read: bytes_read.clone(),
-            saw_record: false,
-            saw_footer: false,
-        };
-        let (sender, blocks) = std::sync::mpsc::sync_channel(BLOCKS_AHEAD);
-        std::thread::Builder::new()
-            .name("nonaped-read".into())
-            .spawn(move || producer.run(sender))
-            .map_err(|source| ReadError::Io {
-                path: path.to_owned(),
-                source,
-            })?;
-        Ok(RecordReader {
-            path: path.to_owned(),
-            blocks,
-            chunk: Bytes::new(),
-            position: 0,
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            metadata: BTreeMap::new(),
-            counts: HashMap::new(),
-            bytes_read,
-            completion: None,
-            failed: false,
-        })
-    }
-
-    /// How the file ended; `None` until the stream is exhausted.
-    pub fn completion(&self) -> Option<Completion> {
-        self.completion
-    }
-
-    /// Metadata records seen so far, by name.
-    pub fn metadata(&self) -> &BTreeMap<String, BTreeMap<String, String>> {
-        &self.metadata
-    }
-
-    /// Messages handed out so far, per topic.
-    pub fn message_counts(&self) -> BTreeMap<String, u64> {
-        self.counts
-            .iter()
-            .map(|(topic, &n)| (topic.to_string(), n))
-            .collect()
-    }
-
-    /// Bytes read from the file so far (the reading thread runs a few
-    /// chunks ahead of the messages handed out).
-    pub fn bytes_read(&self) -> u64 {
-        self.bytes_read.load(Ordering::Relaxed)
-    }
-
-    fn corrupt(&self, source: mcap::McapError) -> ReadError {
-        ReadError::Corrupt {
-            path: self.path.clone(),
-            offset: self.bytes_read(),
-            source,
-        }
-    }
-
-    /// Takes in one record; a message comes back as a slice of `whole`
-    /// when it is one of its own (a chunk), else copied.
-    fn record(
-        &mut self,
-        opcode: u8,
-        body: &[u8],
-        whole: Option<(&Bytes, usize)>,
-    ) -> Result<Option<RawMessage>, ReadError> {
-        if opcode == mcap::records::op::MESSAGE {
-            if body.len() < MESSAGE_HEADER_LEN {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let channel_id = u16::from_le_bytes([body[0], body[1]]);
-            let mut log_time = [0u8; 8];
-            log_time.copy_from_slice(&body[6..14]);
-            let Some(channel) = self.channels.get(&channel_id) else {
-                return Ok(None);
-            };
-            *self.counts.entry(channel.topic.clone()).or_insert(0) += 1;
-            let data = match whole {
-                Some((bytes, start)) => bytes.slice(start + MESSAGE_HEADER_LEN..start + body.len()),
-                None => Bytes::copy_from_slice(&body[MESSAGE_HEADER_LEN..]),
-            };
-            return Ok(Some(RawMessage {
-                topic: channel.topic.clone(),
-                schema_name: channel.schema_name.clone(),
-                log_time_ns: u64::from_le_bytes(log_time),
-                data,
-            }));
-        }
-        let record = mcap::parse_record(opcode, body).map_err(|source| self.corrupt(source))?;
-        match record {
-            mcap::records::Record::Schema { header, .. } => {
-                self.schemas
-                    .insert(header.id, Arc::from(header.name.as_str()));
-            }
-            mcap::records::Record::Channel(channel) => {
-                let schema_name = self
-                    .schemas
-                    .get(&channel.schema_id)
-                    .cloned()
-                    .unwrap_or_else(|| Arc::from(""));
-                self.channels.insert(
-                    channel.id,
-                    ChannelInfo {
-                        topic: Arc::from(channel.topic.as_str()),
-                        schema_name,
-                    },
-                );
-            }
-            mcap::records::Record::Metadata(metadata) => {
-                self.metadata.insert(metadata.name, metadata.metadata);
-            }
-            _ => {}
-        }
-        Ok(None)
-    }
-
-    /// The next message of the current chunk, `None` when it is used up.
-    fn next_in_chunk(&mut self) -> Result<Option<RawMessage>, ReadError> {
-        while self.position < self.chunk.len() {
-            let rest = &self.chunk[self.position..];
-            if rest.len() < 9 {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let opcode = rest[0];
-            let mut len = [0u8; 8];
-            len.copy_from_slice(&rest[1..9]);
-            let len = usize::try_from(u64::from_le_bytes(len)).unwrap_or(usize::MAX);
-            if len > rest.len() - 9 {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let start = self.position + 9;
-            self.position = start + len;
-            let chunk = self.chunk.clone();
-            if let Some(message) =
-                self.record(opcode, &chunk[start..start + len], Some((&chunk, start)))?
-            {
-                return Ok(Some(message));
-            }
-        }
-        Ok(None)
-    }
-
-    /// The next message, or `None` at the end of the file (finished or cut).
-    pub fn next_message(&mut self) -> Result<Option<RawMessage>, ReadError> {
-        if self.failed || self.completion.is_some() {
-            return Ok(None);
-        }
-        loop {
-            match self.next_in_chunk() {
-                Ok(Some(message)) => return Ok(Some(message)),
-                Ok(None) => {}
-                Err(err) => {
-                    self.failed = true;
-                    return Err(err);
-                }
-            }
-            let block = match self.blocks.recv() {
-                Ok(block) => block,
-                Err(_) => {
-                    self.failed = true;
-                    return Err(ReadError::Io {
-                        path: self.path.clone(),
-                        source: std::io::Error::other("the reading thread stopped"),
-                    });
-                }
-            };
-            match block {
-                Block::Chunk(chunk) => {
-                    self.chunk = chunk;
-                    self.position = 0;
-                }
-                Block::Record { opcode, body } => match self.record(opcode, &body, None) {
-                    Ok(Some(message)) => return Ok(Some(message)),
-                    Ok(None) => {}
-                    Err(err) => {
-                        self.failed = true;
-                        return Err(err);
-                    }
-                },
-                Block::End { saw_footer } => {
-                    self.completion = Some(if saw_footer {
-                        Completion::Finished
-                    } else {
-                        Completion::Truncated
-                    });
-                    return Ok(None);
-                }
-                Block::Failed(err) => {
-                    self.failed = true;
-                    return Err(err);
-                }
-            }
-        }
-    }
-}
-
-impl Iterator for RecordReader {
-    type Item = Result<RawMessage, ReadError>;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        self.next_message().transpose()
-    }
-}
-
-fn read_some(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
-    loop {
-        match file.read(buf) {
-            Err(err) if err.kind() == std::io::ErrorKind::Interrupted => continue,
-            other => return other,
-        }
-    }
-}
-
-/// Which topics [`Recording::read`] keeps.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct ReadOptions {
-    /// Keep the per-step `/valves` and `/sensors` messages.
-    pub steps: bool,
-    /// Keep the per-step `/tf` messages (large: 27 transforms a step).
-    pub transforms: bool,
-}
-
-impl ReadOptions {
-    /// Everything but the transforms.
-    pub fn with_steps() -> Self {
-        ReadOptions {
-            steps: true,
-            transforms: false,
-        }
-    }
-}
-
-/// The decoded contents of a Nonaped record.
-#[derive(Debug, Clone)]
+/// The decoded contents of a record: what one pass yields, kept. For a
+/// large record prefer the stream, which holds an evaluation at a time.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Recording {
     pub path: PathBuf,
     pub completion: Completion,
@@ -559,142 +17,69 @@ pub struct Recording {
     pub metadata: BTreeMap<String, String>,
     pub run: proto::Run,
     pub robot: Option<proto::RobotDescription>,
-    pub genomes: Vec<proto::Genome>,
-    pub valves: Vec<proto::ValveCommand>,
-    pub sensors: Vec<proto::SensorSample>,
-    pub transforms: Vec<foxglove::messages::FrameTransforms>,
-    pub evaluations: Vec<proto::Evaluation>,
+    /// Complete evaluations, in record order.
+    pub evaluations: Vec<EvaluationRecord>,
     pub generations: Vec<proto::Generation>,
     pub checkpoints: Vec<proto::Checkpoint>,
-    /// Messages read per topic name, including those not kept.
+    /// Messages read per topic name, including those not decoded.
     pub message_counts: BTreeMap<String, u64>,
-    /// Per-step messages whose evaluation has no `/evaluation` message: the
-    /// tail of an evaluation cut off by a kill. They are not kept.
+    /// Per-step messages of an evaluation whose `/evaluation` never came
+    /// (the tail of a trial cut off by a kill); not kept.
     pub dropped_step_messages: u64,
 }
 
 impl Recording {
-    /// Reads and decodes a record, finished or cut off.
-    ///
-    /// Of a cut-off record, only evaluations whose `/evaluation` message was
-    /// read are kept, with their per-step messages.
-    pub fn read(path: &Path, options: ReadOptions) -> Result<Recording, ReadError> {
-        let mut reader = RecordReader::open(path)?;
-        let mut run = None;
+    /// Reads a record, finished, cut off or damaged.
+    pub fn read(path: &Path, options: StreamOptions) -> Result<Recording, ReadError> {
+        let mut stream = RecordStream::open(path, options)?;
         let mut robot = None;
-        let mut genomes = Vec::new();
-        let mut valves = Vec::new();
-        let mut sensors = Vec::new();
-        let mut transforms = Vec::new();
         let mut evaluations = Vec::new();
         let mut generations = Vec::new();
         let mut checkpoints = Vec::new();
-        while let Some(message) = reader.next_message()? {
-            let Some(topic) = message.contract_topic() else {
-                continue;
-            };
-            let decode_error = |source| ReadError::Decode {
-                path: path.to_owned(),
-                topic: message.topic.to_string(),
-                schema: message.schema_name.to_string(),
-                source,
-            };
-            let bytes = &message.data[..];
-            match topic {
-                Topic::Run => {
-                    let decoded = proto::Run::decode(bytes).map_err(decode_error)?;
-                    if decoded.schema_version > crate::SCHEMA_VERSION {
-                        return Err(ReadError::NewerSchema {
-                            path: path.to_owned(),
-                            found: decoded.schema_version,
-                            supported: crate::SCHEMA_VERSION,
-                        });
-                    }
-                    run = Some(decoded);
-                }
-                Topic::Robot => {
-                    robot = Some(proto::RobotDescription::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Genome => genomes.push(proto::Genome::decode(bytes).map_err(decode_error)?),
-                Topic::Valves if options.steps => {
-                    valves.push(proto::ValveCommand::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Sensors if options.steps => {
-                    sensors.push(proto::SensorSample::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Tf if options.transforms => transforms.push(
-                    foxglove::messages::FrameTransforms::decode(bytes).map_err(decode_error)?,
-                ),
-                Topic::Evaluation => {
-                    evaluations.push(proto::Evaluation::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Generation => {
-                    generations.push(proto::Generation::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Checkpoint => {
-                    checkpoints.push(proto::Checkpoint::decode(bytes).map_err(decode_error)?)
-                }
-                Topic::Valves | Topic::Sensors | Topic::Tf => {}
-                Topic::RobotDescription | Topic::RobotPoints => {}
+        for event in stream.by_ref() {
+            match event {
+                RecordEvent::Robot(description) => robot = Some(description),
+                RecordEvent::Evaluation(evaluation) => evaluations.push(*evaluation),
+                RecordEvent::Generation(generation) => generations.push(generation),
+                RecordEvent::Checkpoint(checkpoint) => checkpoints.push(checkpoint),
             }
         }
-        let completion = reader.completion().unwrap_or(Completion::Truncated);
-        let message_counts = reader.message_counts();
-        let run = run.ok_or_else(|| ReadError::NotNonaped {
-            path: path.to_owned(),
-        })?;
-        let metadata = reader
-            .metadata()
-            .get(crate::RUN_METADATA_NAME)
-            .cloned()
-            .unwrap_or_default();
-
-        // Keep only complete evaluations: per-step messages of an evaluation
-        // whose /evaluation never made it to disk are dropped.
-        let complete: std::collections::BTreeSet<u64> =
-            evaluations.iter().map(|evaluation| evaluation.id).collect();
-        let before = valves.len() + sensors.len();
-        valves.retain(|v| complete.contains(&v.evaluation_id));
-        sensors.retain(|s| complete.contains(&s.evaluation_id));
-        let dropped_step_messages = (before - valves.len() - sensors.len()) as u64;
-
+        let run = stream.run().clone();
+        let metadata = stream.metadata().clone();
+        let end = stream.into_end();
         Ok(Recording {
             path: path.to_owned(),
-            completion,
+            completion: end.completion,
             metadata,
             run,
             robot,
-            genomes,
-            valves,
-            sensors,
-            transforms,
             evaluations,
             generations,
             checkpoints,
-            message_counts,
-            dropped_step_messages,
+            message_counts: end.message_counts,
+            dropped_step_messages: end.dropped_step_messages,
         })
     }
 
-    /// The evaluation with the highest fitness (the first of equals).
-    pub fn best_evaluation(&self) -> Option<&proto::Evaluation> {
+    /// The completed evaluation with the highest fitness (the first of equals).
+    pub fn best_evaluation(&self) -> Option<&EvaluationRecord> {
         self.evaluations
             .iter()
-            .filter(|e| e.status() == proto::EvaluationStatus::Ok)
-            .fold(None, |best: Option<&proto::Evaluation>, e| match best {
-                Some(b) if b.fitness >= e.fitness => Some(b),
+            .filter(|e| e.evaluation.status() == proto::EvaluationStatus::Ok)
+            .fold(None, |best: Option<&EvaluationRecord>, e| match best {
+                Some(b) if b.evaluation.fitness >= e.evaluation.fitness => Some(b),
                 _ => Some(e),
             })
     }
 
     /// The fittest genome the record knows of, with its fitness: the best
-    /// completed evaluation on `/evaluation`, or a fitter genome of the last
-    /// checkpoint's population (a resumed record starts with genomes that
-    /// were evaluated in the record it resumed).
+    /// completed evaluation's, or a fitter genome of the last checkpoint's
+    /// population (a resumed record starts with genomes that were evaluated
+    /// in the record it resumed).
     pub fn best_genome(&self) -> Option<(&proto::Genome, f64)> {
         let evaluated = self
             .best_evaluation()
-            .and_then(|e| self.genome(e.genome_id).map(|g| (g, e.fitness)));
+            .and_then(|e| e.genome.as_ref().map(|g| (g, e.evaluation.fitness)));
         let carried = self.checkpoints.last().and_then(|checkpoint| {
             checkpoint
                 .population
@@ -716,109 +101,11 @@ impl Recording {
         }
     }
 
-    /// The genome of a given id.
+    /// The genome of a given id, as recorded with its evaluation.
     pub fn genome(&self, id: u64) -> Option<&proto::Genome> {
-        self.genomes.iter().find(|genome| genome.id == id)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::Recorder;
-
-    /// A record of three chunks of valve commands (evaluation = chunk).
-    fn write_record(path: &Path) -> Vec<(u64, Vec<u8>)> {
-        let mut recorder = Recorder::create(path, false, &BTreeMap::new()).unwrap();
-        let mut written = Vec::new();
-        for evaluation in 0..3u64 {
-            for step in 0..210u32 {
-                let message = proto::ValveCommand {
-                    evaluation_id: evaluation,
-                    step,
-                    valves: step * 7919 % (1 << 24),
-                    time_ns: u64::from(step) * 25_000_000,
-                };
-                let t = evaluation * 1_000_000_000 + u64::from(step);
-                recorder.write(Topic::Valves, t, &message).unwrap();
-                written.push((t, message.encode_to_vec()));
-            }
-            recorder.flush().unwrap();
-        }
-        recorder.finish().unwrap();
-        written
-    }
-
-    #[test]
-    fn messages_come_back_in_order_with_their_bytes() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("r.mcap");
-        let written = write_record(&path);
-        let mut reader = RecordReader::open(&path).unwrap();
-        let mut read = Vec::new();
-        while let Some(message) = reader.next_message().unwrap() {
-            assert_eq!(&*message.topic, "/valves");
-            assert_eq!(&*message.schema_name, "nonaped.v1.ValveCommand");
-            read.push((message.log_time_ns, message.data.to_vec()));
-        }
-        assert_eq!(read, written);
-        assert_eq!(
-            reader.message_counts(),
-            BTreeMap::from([("/valves".to_owned(), 3 * 210)])
-        );
-        assert_eq!(reader.completion(), Some(Completion::Finished));
-        assert_eq!(reader.bytes_read(), std::fs::metadata(&path).unwrap().len());
-        // Exhausted stays exhausted.
-        assert!(reader.next_message().unwrap().is_none());
-    }
-
-    #[test]
-    fn a_damaged_chunk_is_reported_not_read() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("r.mcap");
-        write_record(&path);
-        let mut bytes = std::fs::read(&path).unwrap();
-        // Flip bits in the middle of the first chunk's compressed data.
-        let chunk = bytes
-            .windows(5)
-            .position(|w| w[0] == mcap::records::op::CHUNK && w[1..5] != [0; 4])
-            .unwrap();
-        // Chunk body: start, end, uncompressed size, CRC, compression
-        // string, compressed size, data.
-        let header = chunk + 9;
-        let word = |at: usize, n: usize| {
-            bytes[at..at + n]
-                .iter()
-                .rev()
-                .fold(0usize, |v, &b| v << 8 | usize::from(b))
-        };
-        let compression_len = word(header + 28, 4);
-        let size_at = header + 32 + compression_len;
-        let compressed = word(size_at, 8);
-        let at = size_at + 8 + compressed / 2;
-        bytes[at] ^= 0x5A;
-        bytes[at + 1] ^= 0xA5;
-        std::fs::write(&path, &bytes).unwrap();
-        let mut reader = RecordReader::open(&path).unwrap();
-        let err = loop {
-            match reader.next_message() {
-                Ok(Some(_)) => continue,
-                Ok(None) => panic!("a damaged chunk read as if whole"),
-                Err(err) => break err,
-            }
-        };
-        assert!(matches!(err, ReadError::Corrupt { .. }), "{err}");
-        assert!(reader.next_message().unwrap().is_none());
-    }
-
-    #[test]
-    fn dropping_a_reader_early_stops_its_thread() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("r.mcap");
-        write_record(&path);
-        for _ in 0..50 {
-            let mut reader = RecordReader::open(&path).unwrap();
-            assert!(reader.next_message().unwrap().is_some());
-        }
+        self.evaluations
+            .iter()
+            .filter_map(|e| e.genome.as_ref())
+            .find(|genome| genome.id == id)
     }
 }

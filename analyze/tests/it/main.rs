@@ -5,11 +5,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use nonaped_capture::RobotParams;
-use nonaped_evolve::run::record_sim_run;
-use nonaped_evolve::{GaConfig, RunSettings};
-use nonaped_schemas::recording::ReadOptions;
-use nonaped_schemas::{Recorder, Recording, Topic, proto};
+use nonaped_evolve::session::record_sim_run;
+use nonaped_evolve::settings::RunSettings;
+use nonaped_schemas::contract::{GaConfig, Topic};
+use nonaped_schemas::foxglove_messages::FrameTransforms;
+use nonaped_schemas::{RecordReader, Recorder, Recording, StreamOptions, proto};
+use prost::Message;
 
 mod viewer;
 
@@ -36,9 +37,9 @@ fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
             shielded: 2,
             ..GaConfig::default()
         },
-        threads: 2,
+        ..RunSettings::default()
     };
-    record_sim_run(&path, &settings, &RobotParams::default(), false).expect("run recorded");
+    record_sim_run(&path, &settings, 2, false).expect("run recorded");
     path
 }
 
@@ -122,17 +123,23 @@ fn rotate(q: &nonaped_schemas::foxglove_messages::Quaternion, v: [f64; 3]) -> [f
 fn recomputed_dynamic_fractions_match_an_independent_computation() {
     let dir = tempfile::tempdir().expect("dir");
     let path = record_run(dir.path(), "run.mcap", 4);
-    let recording = Recording::read(
-        &path,
-        ReadOptions {
-            steps: true,
-            transforms: true,
-        },
-    )
-    .expect("reads");
+    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
     let robot = recording.robot.clone().expect("robot");
+    // The samples and poses as recorded, decoded whole, each /tf after its
+    // /sensors.
+    let mut sensors: Vec<proto::SensorSample> = Vec::new();
+    let mut transforms: Vec<FrameTransforms> = Vec::new();
+    for message in RecordReader::open(&path).expect("opens") {
+        let message = message.expect("reads");
+        match &*message.topic {
+            "/sensors" => sensors.push(proto::SensorSample::decode(message.data).expect("decodes")),
+            "/tf" => transforms.push(FrameTransforms::decode(message.data).expect("decodes")),
+            _ => {}
+        }
+    }
+    assert_eq!(sensors.len(), transforms.len());
     let mut expected: BTreeMap<u64, (u32, u32, u32)> = BTreeMap::new();
-    for (sample, tf) in recording.sensors.iter().zip(&recording.transforms) {
+    for (sample, tf) in sensors.iter().zip(&transforms) {
         if sample.step < 10 {
             continue;
         }
@@ -163,10 +170,9 @@ fn recomputed_dynamic_fractions_match_an_independent_computation() {
     );
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json rows");
     assert_eq!(rows.len(), recording.evaluations.len());
-    let genomes: BTreeMap<u64, &proto::Genome> =
-        recording.genomes.iter().map(|g| (g.id, g)).collect();
     let mut some_unstable = false;
-    for (row, evaluation) in rows.iter().zip(&recording.evaluations) {
+    for (row, record) in rows.iter().zip(&recording.evaluations) {
+        let evaluation = &record.evaluation;
         let (steps, unstable, outside) = expected[&evaluation.id];
         assert_eq!(steps, 200);
         assert_eq!(row["evaluation_id"], evaluation.id);
@@ -175,7 +181,7 @@ fn recomputed_dynamic_fractions_match_an_independent_computation() {
         assert_eq!(row["fitness"].as_f64(), Some(evaluation.fitness));
         assert_eq!(
             row["cycle_period"],
-            genomes[&evaluation.genome_id].cycle_period
+            record.genome.as_ref().expect("genome").cycle_period
         );
         assert_eq!(row["run"], s(&path));
         let fraction = row["dynamic_fraction"].as_f64().expect("fraction");
@@ -408,7 +414,7 @@ fn summary_export_and_urdf_describe_the_record() {
         let bytes = std::fs::read(out.join(format!("{table}.parquet"))).expect("table written");
         assert_eq!(&bytes[..4], b"PAR1");
     }
-    let recording = Recording::read(&path, ReadOptions::default()).expect("reads");
+    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
     let rows = format!(
         "sensor_samples.parquet: {} rows",
         recording.evaluations.len() * 210
@@ -517,7 +523,7 @@ fn bad_records_get_clear_errors_and_killed_ones_exit_3() {
     let bytes = std::fs::read(&path).expect("read");
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
-    let recovered = Recording::read(&cut, ReadOptions::default()).expect("reads");
+    let recovered = Recording::read(&cut, StreamOptions::SUMMARY).expect("reads");
     let output = analyze(&["dynamic-fraction", s(&cut), "--format", "json"]);
     assert_error(&output, 3, "was not finished by its writer");
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json");
@@ -527,6 +533,10 @@ fn bad_records_get_clear_errors_and_killed_ones_exit_3() {
         .iter()
         .map(|r| r["evaluation_id"].as_u64().expect("id"))
         .collect();
-    let expected: Vec<u64> = recovered.evaluations.iter().map(|e| e.id).collect();
+    let expected: Vec<u64> = recovered
+        .evaluations
+        .iter()
+        .map(|e| e.evaluation.id)
+        .collect();
     assert_eq!(ids, expected);
 }

@@ -5,6 +5,7 @@
 //! recording.
 
 use std::net::TcpListener;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -24,6 +25,39 @@ fn rerun_cli() -> PathBuf {
     let python = python();
     let bin = python.parent().expect("python's folder");
     bin.join("rerun")
+}
+
+/// The viewer binary itself: `rerun` is a Python wrapper that starts it as
+/// a child and would leave it running when killed.
+fn rerun_viewer() -> PathBuf {
+    let output = Command::new(python())
+        .args([
+            "-c",
+            "import os, rerun_cli; print(os.path.join(os.path.dirname(rerun_cli.__file__), 'rerun'))",
+        ])
+        .output()
+        .expect("python runs");
+    assert!(output.status.success(), "{}", text(&output));
+    let path = PathBuf::from(String::from_utf8_lossy(&output.stdout).trim());
+    assert!(path.is_file(), "no viewer binary at {}", path.display());
+    path
+}
+
+/// Processes whose process group is `group`, from /proc.
+fn processes_in_group(group: u32) -> Vec<u32> {
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|entry| {
+            let pid: u32 = entry.ok()?.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // pid (comm) state ppid pgrp …; comm may hold spaces and parentheses.
+            let after = &stat[stat.rfind(')')? + 1..];
+            let pgrp: u32 = after.split_whitespace().nth(2)?.parse().ok()?;
+            (pgrp == group).then_some(pid)
+        })
+        .collect()
 }
 
 fn rerun(args: &[&str]) -> Output {
@@ -201,10 +235,12 @@ fn rerun_converts_the_raw_record_without_a_warning() {
     }
 }
 
-/// A headless viewer on a free port, stopped when dropped.
+/// A headless viewer on a free port, in a process group of its own,
+/// stopped (the whole group) when closed or dropped.
 struct Viewer {
     child: Child,
     url: String,
+    stopped: bool,
 }
 
 impl Viewer {
@@ -214,7 +250,8 @@ impl Viewer {
             .and_then(|l| l.local_addr())
             .expect("free port")
             .port();
-        let child = Command::new(rerun_cli())
+        let child = Command::new(rerun_viewer())
+            .process_group(0)
             .args([
                 "--headless",
                 "--port",
@@ -230,6 +267,7 @@ impl Viewer {
         Viewer {
             child,
             url: format!("rerun+http://127.0.0.1:{port}/proxy"),
+            stopped: false,
         }
     }
 
@@ -271,12 +309,42 @@ impl Viewer {
         }
         panic!("no acceptable screenshot within two minutes: {last}");
     }
+
+    fn kill(&mut self) {
+        if std::mem::replace(&mut self.stopped, true) {
+            return;
+        }
+        // The group's id is the viewer's pid; `kill -- -PGID` ends every
+        // process the viewer started too.
+        let group = self.child.id();
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{group}")])
+            .stderr(Stdio::null())
+            .status();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Stops the viewer and checks that nothing it started lives on.
+    fn close(mut self) {
+        let group = self.child.id();
+        self.kill();
+        let start = Instant::now();
+        let mut left = processes_in_group(group);
+        while !left.is_empty() && start.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(100));
+            left = processes_in_group(group);
+        }
+        assert!(
+            left.is_empty(),
+            "the viewer's processes {left:?} outlived it"
+        );
+    }
 }
 
 impl Drop for Viewer {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill();
     }
 }
 
@@ -343,7 +411,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
             Err("still starting".into())
         }
     });
-    drop(viewer);
+    viewer.close();
     let (empty_orange, empty_red, empty_blue) = (
         count(&baseline, 1.0, push_orange),
         count(&baseline, 1.0, marker_red),
@@ -367,7 +435,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
             ))
         }
     });
-    drop(viewer);
+    viewer.close();
 
     // The raw record, as `rerun run.mcap` shows it: the URDF placed by /tf.
     let mut viewer = Viewer::open(Some(&path));
@@ -384,6 +452,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
             ))
         }
     });
+    viewer.close();
 }
 
 #[test]
@@ -410,4 +479,5 @@ fn view_streams_to_a_running_viewer() {
             ))
         }
     });
+    viewer.close();
 }

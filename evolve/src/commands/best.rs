@@ -1,25 +1,29 @@
 //! `evolve best run.mcap`: the best genome of a record, as JSON.
 
-use nonaped_schemas::recording::ReadOptions;
-use nonaped_schemas::{Completion, Recording};
+use nonaped_schemas::contract::Genome;
+use nonaped_schemas::{Completion, Recording, StreamOptions};
 
 use crate::cli::BestArgs;
-use crate::genome::Genome;
 
-/// Exit status: printed, and whether the record was cut off.
-pub fn run(args: BestArgs) -> anyhow::Result<Completion> {
-    let recording = Recording::read(&args.record, ReadOptions::default())?;
+/// Prints the best genome; says whether the whole record was read.
+pub fn run(args: BestArgs) -> anyhow::Result<bool> {
+    let recording = Recording::read(&args.record, StreamOptions::SUMMARY)?;
     let Some((message, _fitness)) = recording.best_genome() else {
         anyhow::bail!("{} holds no completed evaluation", args.record.display());
     };
     let genome = Genome::from_proto(message)?;
-    println!("{}", serde_json::to_string(&genome.to_json())?);
-    if !recording.completion.is_finished() {
-        eprintln!(
-            "warning: {} was not finished by its writer; best of the {} evaluations before the cut",
-            args.record.display(),
-            recording.evaluations.len()
-        );
+    println!("{}", genome.to_json_string());
+    let evaluations = recording.evaluations.len();
+    match &recording.completion {
+        Completion::Finished => {}
+        Completion::Truncated => eprintln!(
+            "warning: {} was not finished by its writer; best of the {evaluations} evaluations before the cut",
+            args.record.display()
+        ),
+        damaged @ Completion::Damaged { .. } => eprintln!(
+            "warning: {} is {damaged}; best of the {evaluations} evaluations before the damage",
+            args.record.display()
+        ),
     }
-    Ok(recording.completion)
+    Ok(recording.completion.is_finished())
 }

@@ -3,53 +3,53 @@
 pub mod best;
 pub mod replay;
 pub mod run;
+pub mod settings;
 
-use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
-use std::path::Path;
+use anyhow::Context;
+use nonaped_capture::params::RobotParams;
+use nonaped_evolve::settings::RunSettings;
+use nonaped_schemas::contract::GaConfig;
 
-use nonaped_capture::{RobotParams, SimRobot};
-use nonaped_schemas::Recorder;
+use crate::cli::{RobotArgs, SettingsArgs};
 
-use crate::cli::RobotArgs;
-
-/// The simulated robot with the parameters of `--config`, if given.
-pub fn sim_robot(args: &RobotArgs) -> anyhow::Result<(SimRobot, RobotParams)> {
-    let params = match &args.config {
+/// The robot parameters of `--config`, or the defaults.
+pub fn robot_params(args: &RobotArgs) -> anyhow::Result<RobotParams> {
+    Ok(match &args.config {
         Some(path) => RobotParams::from_toml_file(path)?,
         None => RobotParams::default(),
-    };
-    let robot = SimRobot::new(params.clone())?;
-    Ok((robot, params))
+    })
 }
 
-/// Creates the record, refusing an existing file unless `force`.
-pub fn create_record(
-    path: &Path,
-    force: bool,
-    metadata: &BTreeMap<String, String>,
-) -> anyhow::Result<Recorder<BufWriter<File>>> {
-    Ok(Recorder::create(path, force, metadata)?)
+/// The settings the flags describe: a settings file with --seed and
+/// --generations over it, or the flags.
+pub fn settings(args: &SettingsArgs) -> anyhow::Result<RunSettings> {
+    let mut settings = match &args.settings {
+        Some(path) => RunSettings::from_file(path)
+            .with_context(|| format!("cannot use the settings in {}", path.display()))?,
+        None => RunSettings {
+            robot: robot_params(&args.robot)?,
+            ga: GaConfig {
+                population_size: args.population,
+                pairs_per_generation: args.pairs,
+                shielded: args.shielded,
+                crossover_probability: args.crossover_probability,
+                min_mutations: args.min_mutations,
+                max_mutations: args.max_mutations,
+            },
+            ..RunSettings::default()
+        },
+    };
+    if let Some(seed) = args.seed {
+        settings.seed = seed;
+    }
+    if let Some(generations) = args.generations {
+        settings.generations = generations;
+    }
+    settings.validate()?;
+    Ok(settings)
 }
 
 /// The command line as typed, for the record's metadata.
 pub fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")
-}
-
-/// Bytes in a human unit.
-pub fn human_bytes(bytes: u64) -> String {
-    const UNITS: [&str; 4] = ["B", "KiB", "MiB", "GiB"];
-    let mut value = bytes as f64;
-    let mut unit = 0;
-    while value >= 1024.0 && unit + 1 < UNITS.len() {
-        value /= 1024.0;
-        unit += 1;
-    }
-    if unit == 0 {
-        format!("{bytes} B")
-    } else {
-        format!("{value:.1} {}", UNITS[unit])
-    }
 }

@@ -16,7 +16,7 @@ fn same_seed_gives_byte_identical_messages_twice_and_with_one_or_two_threads() {
         .iter()
         .map(|(threads, name)| {
             let path = dir.path().join(format!("{name}.mcap"));
-            record_run(&path, &small_settings(42, *threads));
+            record_run(&path, &small_settings(42), *threads);
             payloads(&path)
         })
         .collect();
@@ -24,7 +24,7 @@ fn same_seed_gives_byte_identical_messages_twice_and_with_one_or_two_threads() {
     assert!(runs[0] == runs[1], "two runs of one seed differ");
     assert!(runs[0] == runs[2], "one and two threads differ");
     let other = dir.path().join("other.mcap");
-    record_run(&other, &small_settings(43, 2));
+    record_run(&other, &small_settings(43), 2);
     assert!(
         payloads(&other) != runs[0],
         "another seed gives the same run"

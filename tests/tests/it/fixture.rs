@@ -112,12 +112,12 @@ fn urdf_tokens(cdr: &[u8]) -> Vec<Result<f64, String>> {
 fn the_record_of_a_seed_is_the_committed_fixture() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    let mut settings = support::small_settings(7, 1);
+    let mut settings = support::small_settings(7);
     settings.generations = 2;
     settings.ga.population_size = 4;
     settings.ga.pairs_per_generation = 2;
     settings.ga.shielded = 1;
-    support::record_run(&path, &settings);
+    support::record_run(&path, &settings, 1);
 
     let expected = read(&std::fs::read(FIXTURE).expect("the fixture"));
     let got = read(&std::fs::read(&path).expect("the new record"));

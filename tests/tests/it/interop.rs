@@ -18,7 +18,7 @@ fn python() -> String {
 fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    record_run(&path, &small_settings(3, 2));
+    record_run(&path, &small_settings(3), 2);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/decode_all.py");
     let output = Command::new(python())
         .arg(script)
@@ -43,7 +43,7 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
         .map(|(topic, n)| (topic.clone(), n.as_u64().expect("count")))
         .collect();
     assert_eq!(counts, expected);
-    for topic in nonaped_schemas::Topic::ALL {
+    for topic in nonaped_schemas::contract::Topic::ALL {
         assert!(
             counts.contains_key(topic.name()),
             "{} missing",
@@ -59,7 +59,11 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
     assert_eq!(report["point_counts"], serde_json::json!([11]));
 
     let recording = nonaped_schemas::Recording::read(&path, Default::default()).expect("reads");
-    let ours: Vec<f64> = recording.evaluations.iter().map(|e| e.fitness).collect();
+    let ours: Vec<f64> = recording
+        .evaluations
+        .iter()
+        .map(|e| e.evaluation.fitness)
+        .collect();
     let theirs: Vec<f64> = report["fitness"]
         .as_array()
         .expect("fitness")

@@ -1,10 +1,11 @@
 //! `evolve --resume` from a checkpoint gives what the uninterrupted run gives.
 
-use nonaped_capture::{Robot, RobotParams, SimRobot};
-use nonaped_evolve::run::{run_message, run_metadata};
-use nonaped_evolve::{RunSettings, RunState, evolve_from};
-use nonaped_schemas::recording::ReadOptions;
-use nonaped_schemas::{Recorder, Recording, Topic};
+use nonaped_capture::params::RobotParams;
+use nonaped_capture::sim::SimRobot;
+use nonaped_evolve::session::{RecordOptions, RunPlan, record_run as record_plan};
+use nonaped_evolve::settings::{Mode, RunSettings};
+use nonaped_schemas::contract::Topic;
+use nonaped_schemas::{Recording, StreamOptions};
 
 use crate::support::{messages, record_run, small_settings};
 
@@ -14,46 +15,35 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
     let full_path = dir.path().join("full.mcap");
     let settings = RunSettings {
         generations: 4,
-        ..small_settings(21, 2)
+        ..small_settings(21)
     };
-    record_run(&full_path, &settings);
+    record_run(&full_path, &settings, 2);
     let full = messages(&full_path);
     let bytes = std::fs::read(&full_path).expect("read");
 
     // Kill the writer somewhere in the third generation: keep a prefix.
     let cut_path = dir.path().join("cut.mcap");
     std::fs::write(&cut_path, &bytes[..bytes.len() * 3 / 5]).expect("write prefix");
-    let cut = Recording::read(&cut_path, ReadOptions::default()).expect("reads");
+    let cut = Recording::read(&cut_path, StreamOptions::SUMMARY).expect("reads");
     let checkpoint = cut.checkpoints.last().expect("a checkpoint before the cut");
     assert!(checkpoint.next_generation >= 1 && checkpoint.next_generation < 4);
 
     // Resume as `evolve --resume` does: settings and parameters from the record.
-    let resumed_settings = RunSettings::from_run(&cut.run, 1).expect("settings");
-    assert_eq!(resumed_settings.seed, settings.seed);
-    assert_eq!(resumed_settings.ga, settings.ga);
-    let params = RobotParams::from_toml_str(&cut.run.robot_parameters_toml).expect("params");
-    assert_eq!(params, RobotParams::default());
-    let mut robot = SimRobot::new(params.clone()).expect("robot");
-    let state = RunState::from_checkpoint(checkpoint).expect("state");
+    let plan = RunPlan::resume(&cut_path, None).expect("resumable");
+    assert_eq!(plan.settings.seed, settings.seed);
+    assert_eq!(plan.settings.ga, settings.ga);
+    assert_eq!(plan.settings.robot, RobotParams::default());
+    assert_eq!(plan.mode, Mode::Resume);
+    assert_eq!(plan.state.next_generation(), checkpoint.next_generation);
+    let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
     let rest_path = dir.path().join("rest.mcap");
-    let run = run_message(
-        &resumed_settings,
-        robot.kind(),
-        "resume",
-        params.to_toml_string(),
-    );
-    let mut recorder =
-        Recorder::create(&rest_path, false, &run_metadata(&run, "test")).expect("create");
-    recorder.write(Topic::Run, 0, &run).expect("run");
-    evolve_from(
-        state,
-        &resumed_settings,
-        &mut robot,
-        &mut recorder,
-        &mut |_| {},
-    )
-    .expect("resumes");
-    recorder.finish().expect("finish");
+    let options = RecordOptions {
+        path: rest_path.clone(),
+        overwrite: false,
+        threads: 1,
+        command: "test".to_owned(),
+    };
+    record_plan(plan, &mut robot, &options, &mut |_| {}).expect("resumes");
 
     // The uninterrupted run's messages after that checkpoint...
     let checkpoint_index = full
@@ -80,5 +70,11 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
     assert!(
         got == expected,
         "the resumed run differs from the uninterrupted one"
+    );
+    let resumed = Recording::read(&rest_path, StreamOptions::SUMMARY).expect("reads");
+    assert_eq!(resumed.run.mode, "resume");
+    assert_eq!(
+        resumed.metadata.get("resumed_from").map(String::as_str),
+        cut_path.to_str()
     );
 }

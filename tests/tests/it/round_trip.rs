@@ -3,8 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use nonaped_schemas::recording::ReadOptions;
-use nonaped_schemas::{Completion, Recording, proto};
+use nonaped_schemas::foxglove_messages::FrameTransforms;
+use nonaped_schemas::{Completion, RecordReader, Recording, StreamOptions, proto};
+use prost::Message;
 
 use crate::support::{record_run, small_settings};
 
@@ -26,31 +27,17 @@ fn expected_valves(genome: &proto::Genome, step: u32) -> u32 {
 fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    let summary = record_run(&path, &small_settings(11, 2));
-    let recording = Recording::read(&path, ReadOptions::with_steps()).expect("reads");
+    let summary = record_run(&path, &small_settings(11), 2);
+    let recording = Recording::read(&path, StreamOptions::STEPS).expect("reads");
     assert_eq!(recording.completion, Completion::Finished);
     assert_eq!(recording.evaluations.len() as u64, summary.evaluations);
     assert!(recording.evaluations.len() >= 8);
 
-    let genomes: BTreeMap<u64, &proto::Genome> =
-        recording.genomes.iter().map(|g| (g.id, g)).collect();
-    let mut valves: BTreeMap<u64, Vec<&proto::ValveCommand>> = BTreeMap::new();
-    for command in &recording.valves {
-        valves
-            .entry(command.evaluation_id)
-            .or_default()
-            .push(command);
-    }
-    let mut sensors: BTreeMap<u64, Vec<&proto::SensorSample>> = BTreeMap::new();
-    for sample in &recording.sensors {
-        sensors
-            .entry(sample.evaluation_id)
-            .or_default()
-            .push(sample);
-    }
-    for evaluation in &recording.evaluations {
+    for record in &recording.evaluations {
+        let evaluation = &record.evaluation;
         assert_eq!(evaluation.status(), proto::EvaluationStatus::Ok);
-        let genome = genomes[&evaluation.genome_id];
+        let genome = record.genome.as_ref().expect("its genome");
+        assert_eq!(genome.id, evaluation.genome_id);
         assert!(
             genome
                 .switch_a
@@ -58,11 +45,13 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
                 .zip(&genome.switch_b)
                 .all(|(a, b)| a + b == genome.cycle_period)
         );
-        let commands = &valves[&evaluation.id];
-        let samples = &sensors[&evaluation.id];
+        let commands = &record.commands;
+        let samples = &record.samples;
         assert_eq!(commands.len(), 210, "evaluation {}", evaluation.id);
         assert_eq!(samples.len(), 210, "evaluation {}", evaluation.id);
         for (step, (command, sample)) in commands.iter().zip(samples.iter()).enumerate() {
+            let (command, sample) = (&command.command, &sample.sample);
+            assert_eq!(command.evaluation_id, evaluation.id);
             assert_eq!(command.step as usize, step);
             assert_eq!(sample.step as usize, step);
             assert_eq!(
@@ -74,8 +63,8 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
             assert_eq!(sample.foot_contact.len(), 9);
             assert_eq!(sample.actuator_extension_m.len(), 12);
         }
-        // DESIGN.md: fitness = centre-of-mass x at the end of step 209 minus at step 9.
-        let x = |step: usize| samples[step].center_of_mass_m.as_ref().expect("com").x;
+        // docs/record.md: fitness = centre-of-mass x at the end of step 209 minus at step 9.
+        let x = |step: usize| samples[step].sample.center_of_mass_m.x;
         assert_eq!(
             evaluation.fitness,
             x(209) - x(9),
@@ -87,7 +76,7 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
     let best = recording
         .evaluations
         .iter()
-        .map(|e| e.fitness)
+        .map(|e| e.evaluation.fitness)
         .fold(f64::NEG_INFINITY, f64::max);
     assert_eq!(summary.best_fitness, best);
 }
@@ -96,15 +85,15 @@ fn every_evaluation_has_its_210_commands_and_samples_matching_genome_and_fitness
 fn generations_summarise_the_population_and_checkpoints_can_resume_it() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    let settings = small_settings(5, 1);
-    record_run(&path, &settings);
-    let recording = Recording::read(&path, ReadOptions::default()).expect("reads");
+    let settings = small_settings(5);
+    record_run(&path, &settings, 1);
+    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
     assert_eq!(recording.generations.len(), 3);
     assert_eq!(recording.checkpoints.len(), 3);
     let fitness: BTreeMap<u64, f64> = recording
         .evaluations
         .iter()
-        .map(|e| (e.genome_id, e.fitness))
+        .map(|e| (e.evaluation.genome_id, e.evaluation.fitness))
         .collect();
     for generation in &recording.generations {
         assert_eq!(generation.population.len(), 8);
@@ -145,26 +134,31 @@ fn generations_summarise_the_population_and_checkpoints_can_resume_it() {
 fn transforms_name_every_body_of_the_robot_description_with_unit_quaternions() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    let settings = nonaped_evolve::RunSettings {
+    let settings = nonaped_evolve::settings::RunSettings {
         generations: 1,
-        ..small_settings(2, 1)
+        ..small_settings(2)
     };
-    record_run(&path, &settings);
-    let recording = Recording::read(
-        &path,
-        ReadOptions {
-            steps: true,
-            transforms: true,
-        },
-    )
-    .expect("reads");
+    record_run(&path, &settings, 1);
+    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
     let robot = recording.robot.as_ref().expect("/robot");
     assert_eq!(robot.bodies.len(), 27);
     let total: f64 = robot.bodies.iter().map(|b| b.mass_kg).sum();
     assert!((total - 8.97).abs() < 1e-9);
     let names: Vec<&str> = robot.bodies.iter().map(|b| b.name.as_str()).collect();
-    assert_eq!(recording.transforms.len(), recording.sensors.len());
-    for (message, sample) in recording.transforms.iter().zip(&recording.sensors) {
+    // The /tf and /sensors messages as recorded, decoded whole.
+    let mut transforms: Vec<FrameTransforms> = Vec::new();
+    let mut samples: Vec<proto::SensorSample> = Vec::new();
+    for message in RecordReader::open(&path).expect("opens") {
+        let message = message.expect("reads");
+        match &*message.topic {
+            "/tf" => transforms.push(FrameTransforms::decode(message.data).expect("decodes")),
+            "/sensors" => samples.push(proto::SensorSample::decode(message.data).expect("decodes")),
+            _ => {}
+        }
+    }
+    assert_eq!(samples.len(), 210 * recording.evaluations.len());
+    assert_eq!(transforms.len(), samples.len());
+    for (message, sample) in transforms.iter().zip(&samples) {
         let children: Vec<&str> = message
             .transforms
             .iter()

@@ -2,13 +2,14 @@
 
 use std::path::Path;
 
-use nonaped_capture::RobotParams;
-use nonaped_evolve::run::record_sim_run;
-use nonaped_evolve::{GaConfig, RunSettings, RunSummary};
+use nonaped_evolve::run::RunSummary;
+use nonaped_evolve::session::record_sim_run;
+use nonaped_evolve::settings::RunSettings;
+use nonaped_schemas::contract::GaConfig;
 use nonaped_schemas::{RawMessage, RecordReader};
 
 /// A run small enough for a test: 8 genomes, 3 generations.
-pub fn small_settings(seed: u64, threads: usize) -> RunSettings {
+pub fn small_settings(seed: u64) -> RunSettings {
     RunSettings {
         seed,
         generations: 3,
@@ -18,13 +19,14 @@ pub fn small_settings(seed: u64, threads: usize) -> RunSettings {
             shielded: 2,
             ..GaConfig::default()
         },
-        threads,
+        ..RunSettings::default()
     }
 }
 
-/// Runs `settings` on the default simulated robot, recording to `path`.
-pub fn record_run(path: &Path, settings: &RunSettings) -> RunSummary {
-    record_sim_run(path, settings, &RobotParams::default(), false).expect("run recorded")
+/// Runs `settings` on the default simulated robot on `threads` threads,
+/// recording to `path`.
+pub fn record_run(path: &Path, settings: &RunSettings, threads: usize) -> RunSummary {
+    record_sim_run(path, settings, threads, false).expect("run recorded")
 }
 
 /// Every message of a record, in file order.

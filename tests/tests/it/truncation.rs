@@ -1,8 +1,8 @@
 //! A record whose writer was killed (simulated by copying a prefix of a
 //! finished file) reads back with every evaluation completed before the cut.
 
-use nonaped_schemas::recording::ReadOptions;
-use nonaped_schemas::{Completion, Recording};
+use nonaped_schemas::contract::TRIAL_NS;
+use nonaped_schemas::{Completion, Recording, StreamOptions};
 
 use crate::support::{record_run, small_settings};
 
@@ -10,9 +10,9 @@ use crate::support::{record_run, small_settings};
 fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
-    record_run(&path, &small_settings(9, 2));
+    record_run(&path, &small_settings(9), 2);
     let bytes = std::fs::read(&path).expect("read");
-    let full = Recording::read(&path, ReadOptions::with_steps()).expect("reads");
+    let full = Recording::read(&path, StreamOptions::STEPS).expect("reads");
 
     // Independently of our reader: the chunk index of the finished file
     // says where each chunk ends and the last log time it holds.
@@ -31,7 +31,7 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
         let cut_path = dir.path().join(format!("cut-{cut}.mcap"));
         std::fs::write(&cut_path, &bytes[..cut]).expect("write prefix");
         let recovered =
-            Recording::read(&cut_path, ReadOptions::with_steps()).expect("reads a cut record");
+            Recording::read(&cut_path, StreamOptions::STEPS).expect("reads a cut record");
         assert_eq!(recovered.completion, Completion::Truncated, "cut at {cut}");
         // Evaluations whose /evaluation message lies in a chunk ending before the cut.
         let last_time = chunks
@@ -43,23 +43,19 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
         let expected: Vec<u64> = full
             .evaluations
             .iter()
-            .filter(|e| (e.id) * nonaped_evolve::record::EVALUATION_NS <= last_time)
-            .map(|e| e.id)
+            .filter(|e| e.evaluation.id * TRIAL_NS <= last_time)
+            .map(|e| e.evaluation.id)
             .collect();
-        let got: Vec<u64> = recovered.evaluations.iter().map(|e| e.id).collect();
+        let got: Vec<u64> = recovered
+            .evaluations
+            .iter()
+            .map(|e| e.evaluation.id)
+            .collect();
         assert_eq!(got, expected, "cut at {cut} of {}", bytes.len());
         assert_eq!(&full.evaluations[..got.len()], &recovered.evaluations[..]);
         for evaluation in &recovered.evaluations {
-            let steps = recovered
-                .sensors
-                .iter()
-                .filter(|s| s.evaluation_id == evaluation.id)
-                .count();
-            let commands = recovered
-                .valves
-                .iter()
-                .filter(|v| v.evaluation_id == evaluation.id)
-                .count();
+            let steps = evaluation.samples.len();
+            let commands = evaluation.commands.len();
             assert_eq!((steps, commands), (210, 210));
         }
     }
@@ -70,10 +66,10 @@ fn a_file_that_is_not_mcap_is_refused_clearly() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("notes.mcap");
     std::fs::write(&path, b"just some text, not a record\n").expect("write");
-    let err = Recording::read(&path, ReadOptions::default()).expect_err("text is refused");
+    let err = Recording::read(&path, StreamOptions::SUMMARY).expect_err("text is refused");
     assert!(err.to_string().contains("not an MCAP file"), "{err}");
     let empty = dir.path().join("empty.mcap");
     std::fs::write(&empty, b"").expect("write");
-    let err = Recording::read(&empty, ReadOptions::default()).expect_err("empty is refused");
+    let err = Recording::read(&empty, StreamOptions::SUMMARY).expect_err("empty is refused");
     assert!(err.to_string().contains("not an MCAP file"), "{err}");
 }

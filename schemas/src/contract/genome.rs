@@ -1,10 +1,15 @@
-//! The genome (section 2, Fig. 3): a 3x24 integer matrix. Row 0 the initial
-//! valve bits, rows 1 and 2 per valve the times `a` and `b` with
+//! The genome (section 2, Fig. 3): a 3 × 24 integer matrix. Row 0 the
+//! initial valve bits, rows 1 and 2 per valve the times `a` and `b` with
 //! `a + b = c`, one cycle period `c` in [10, 100] for all valves.
+//!
+//! Its two outside forms are the `/genome` message and the JSON form
+//! `{"init": [24], "switch_a": [24], "switch_b": [24]}` that `evolve replay`
+//! reads and `evolve best` prints.
 
-use nonaped_capture::ValveSchedule;
-use nonaped_schemas::{GAIT_STEPS, INIT_STEPS, VALVE_COUNT, proto};
 use serde::{Deserialize, Serialize};
+
+use super::{GAIT_STEPS, INIT_STEPS, VALVE_COUNT, ValveSchedule};
+use crate::proto;
 
 /// Shortest cycle period (section 2).
 pub const MIN_CYCLE_PERIOD: u32 = 10;
@@ -38,6 +43,10 @@ pub enum GenomeError {
     PeriodRange(u32),
     #[error("valve {valve}: a = {a} must be in [1, c - 1] = [1, {max}]")]
     Switch { valve: usize, a: u32, max: u32 },
+    #[error("the genome's cycle_period field says {field}, its rows say {rows}")]
+    RecordedPeriod { field: u32, rows: u32 },
+    #[error("{0}; a genome is {{\"init\": [24 × 0/1], \"switch_a\": [24], \"switch_b\": [24]}}")]
+    Json(String),
 }
 
 /// The JSON form, `{"init": [24], "switch_a": [24], "switch_b": [24]}`.
@@ -104,17 +113,18 @@ impl Genome {
         })
     }
 
-    /// Built by the GA's operators, which keep the invariants by construction.
-    pub(crate) fn from_parts(
+    /// The nearest valid genome to these parts: the period clamped to
+    /// [10, 100], then every `a` to [1, c − 1]. The GA's operators build
+    /// their genomes with it; for parts already valid it changes nothing.
+    pub fn clamped(
         init: [bool; VALVE_COUNT],
         switch_a: [u32; VALVE_COUNT],
         cycle_period: u32,
     ) -> Genome {
-        debug_assert!((MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD).contains(&cycle_period));
-        debug_assert!(switch_a.iter().all(|a| (1..cycle_period).contains(a)));
+        let cycle_period = cycle_period.clamp(MIN_CYCLE_PERIOD, MAX_CYCLE_PERIOD);
         Genome {
             init,
-            switch_a,
+            switch_a: switch_a.map(|a| a.clamp(1, cycle_period - 1)),
             cycle_period,
         }
     }
@@ -153,17 +163,20 @@ impl Genome {
         init ^ (s % self.cycle_period < self.switch_a[valve])
     }
 
+    /// The valve word of control step `step`.
+    pub fn valves_at(&self, step: u32) -> u32 {
+        (0..VALVE_COUNT).fold(0u32, |word, valve| {
+            word | u32::from(self.valve_at(valve, step)) << valve
+        })
+    }
+
     /// The 24-bit valve word of each of the 210 control steps.
     pub fn expand(&self) -> ValveSchedule {
         let steps = (0..INIT_STEPS + GAIT_STEPS)
-            .map(|step| {
-                (0..VALVE_COUNT).fold(0u32, |word, valve| {
-                    word | u32::from(self.valve_at(valve, step)) << valve
-                })
-            })
+            .map(|step| self.valves_at(step))
             .collect();
-        ValveSchedule::new(steps)
-            .unwrap_or_else(|_| unreachable!("a genome expands to 210 24-bit words"))
+        // 210 words of 24 bits each: the one shape a schedule has.
+        ValveSchedule::from_valid(steps)
     }
 
     /// The JSON form.
@@ -175,25 +188,38 @@ impl Genome {
         }
     }
 
-    /// Parses and validates the JSON form.
+    /// Validates the JSON form.
     pub fn from_json(json: &GenomeJson) -> Result<Genome, GenomeError> {
         Genome::from_rows(&json.init, &json.switch_a, &json.switch_b)
     }
 
-    /// Reads the genome of a recorded `/genome` message.
+    /// The JSON form as text, on one line.
+    pub fn to_json_string(&self) -> String {
+        // A struct of three integer lists always serialises.
+        serde_json::to_string(&self.to_json()).unwrap_or_default()
+    }
+
+    /// Parses and validates the JSON form's text.
+    pub fn from_json_str(text: &str) -> Result<Genome, GenomeError> {
+        let json: GenomeJson =
+            serde_json::from_str(text).map_err(|err| GenomeError::Json(err.to_string()))?;
+        Genome::from_json(&json)
+    }
+
+    /// Reads the genome of a recorded `/genome` message (or a checkpoint's slot).
     pub fn from_proto(message: &proto::Genome) -> Result<Genome, GenomeError> {
         let genome = Genome::from_rows(&message.init, &message.switch_a, &message.switch_b)?;
         if genome.cycle_period != message.cycle_period {
-            return Err(GenomeError::Period {
-                valve: 1,
-                sum: genome.cycle_period,
-                period: message.cycle_period,
+            return Err(GenomeError::RecordedPeriod {
+                field: message.cycle_period,
+                rows: genome.cycle_period,
             });
         }
         Ok(genome)
     }
 
-    /// The `/genome` message of this genome.
+    /// The `/genome` message of this genome: its rows and cycle period, the
+    /// other fields (id, generation, lineage) left for the caller.
     pub fn to_proto(&self) -> proto::Genome {
         let json = self.to_json();
         proto::Genome {
@@ -207,8 +233,26 @@ impl Genome {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Any valid genome.
+    pub(crate) fn arb_genome() -> impl Strategy<Value = Genome> {
+        (MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD)
+            .prop_flat_map(|c| {
+                (
+                    Just(c),
+                    proptest::collection::vec(1..c, VALVE_COUNT),
+                    proptest::collection::vec(any::<bool>(), VALVE_COUNT),
+                )
+            })
+            .prop_map(|(c, a, init)| {
+                let b: Vec<u32> = a.iter().map(|a| c - a).collect();
+                let init: Vec<u32> = init.into_iter().map(u32::from).collect();
+                Genome::from_rows(&init, &a, &b).expect("valid by construction")
+            })
+    }
 
     /// Fig. 3's example genome: valve 1 (init 1, a = 24, b = 36), valve 2
     /// (init 0, a = 1, b = 59), valve 3 (0, 30, 30), valve 24 (1, 15, 45).
@@ -250,7 +294,7 @@ mod tests {
         assert!(!genome.valve_at(0, 94 - 1) && genome.valve_at(0, 95 - 1));
         assert!(genome.valve_at(0, 130 - 1), "valve 1 at 130t");
         assert!(!genome.valve_at(1, 130 - 1), "valve 2 at 130t");
-        // DESIGN.md: valve 2 is on at 11 and 71 and off at 12 and 72.
+        // docs/design.md: valve 2 is on at 11 and 71 and off at 12 and 72.
         let schedule = genome.expand();
         for (step, on) in [(11, true), (71, true), (12, false), (72, false)] {
             assert_eq!(
@@ -272,14 +316,6 @@ mod tests {
         }
         // At the first gait step every valve is the inverse of its init bit.
         assert_eq!(steps[10], !steps[9] & 0xFF_FFFF);
-    }
-
-    #[test]
-    fn json_round_trips() {
-        let genome = fig3();
-        let text = serde_json::to_string(&genome.to_json()).expect("serialises");
-        let back: GenomeJson = serde_json::from_str(&text).expect("parses");
-        assert_eq!(Genome::from_json(&back).expect("valid"), genome);
     }
 
     #[test]
@@ -325,5 +361,52 @@ mod tests {
         );
         let huge = vec![u32::MAX; 24];
         assert!(Genome::from_rows(&init, &huge, &huge).is_err());
+        assert!(matches!(
+            Genome::from_json_str("init = 3"),
+            Err(GenomeError::Json(_))
+        ));
+        assert!(matches!(
+            Genome::from_json_str(r#"{"init": [], "switch_a": [], "switch_b": [], "c": 3}"#),
+            Err(GenomeError::Json(_))
+        ));
+        let mut message = fig3().to_proto();
+        message.cycle_period = 61;
+        assert_eq!(
+            Genome::from_proto(&message),
+            Err(GenomeError::RecordedPeriod {
+                field: 61,
+                rows: 60
+            })
+        );
+    }
+
+    #[test]
+    fn clamping_gives_the_nearest_valid_genome() {
+        let genome = Genome::clamped([true; 24], [0; 24], 5);
+        assert_eq!(genome.cycle_period(), MIN_CYCLE_PERIOD);
+        assert_eq!(genome.switch_a(), &[1; 24]);
+        let genome = Genome::clamped([false; 24], [500; 24], 250);
+        assert_eq!(genome.cycle_period(), MAX_CYCLE_PERIOD);
+        assert_eq!(genome.switch_a(), &[99; 24]);
+        assert_eq!(
+            Genome::clamped(*fig3().init(), *fig3().switch_a(), 60),
+            fig3()
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn genome_json_and_message_round_trip(genome in arb_genome()) {
+            let text = genome.to_json_string();
+            prop_assert_eq!(Genome::from_json_str(&text).expect("parses"), genome.clone());
+            // The text is the documented form, whatever wrote it.
+            let value: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+            prop_assert_eq!(value["switch_b"].as_array().map(Vec::len), Some(24));
+            let message = genome.to_proto();
+            prop_assert_eq!(Genome::from_proto(&message).expect("valid"), genome.clone());
+            let bytes = prost::Message::encode_to_vec(&message);
+            let decoded = <proto::Genome as prost::Message>::decode(bytes.as_slice()).expect("decodes");
+            prop_assert_eq!(Genome::from_proto(&decoded).expect("valid"), genome);
+        }
     }
 }

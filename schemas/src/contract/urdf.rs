@@ -6,6 +6,9 @@
 
 use std::fmt::Write;
 
+use glam::DVec3;
+
+use super::dvec3;
 use crate::proto;
 
 /// Colours of the bodies: sections grey, cylinders blue, piston rods silver.
@@ -18,10 +21,10 @@ fn material(kind: proto::BodyKind, name: &str) -> (&'static str, &'static str) {
 }
 
 /// Roll, pitch, yaw turning the z axis onto unit vector `d`.
-fn rpy_from_z(d: [f64; 3]) -> [f64; 3] {
+fn rpy_from_z(d: DVec3) -> [f64; 3] {
     // Rotation about y by pitch then about z by yaw: z -> (sin p cos y, sin p sin y, cos p).
-    let pitch = d[2].clamp(-1.0, 1.0).acos();
-    let yaw = d[1].atan2(d[0]);
+    let pitch = d.z.clamp(-1.0, 1.0).acos();
+    let yaw = d.y.atan2(d.x);
     [0.0, pitch, yaw]
 }
 
@@ -51,7 +54,7 @@ pub fn urdf(robot: &proto::RobotDescription) -> String {
     let marker = robot
         .marker
         .as_ref()
-        .map(|m| (m.body_index as usize, crate::xyz(m.position_m.as_ref())));
+        .map(|m| (m.body_index as usize, dvec3(m.position_m.as_ref())));
     for (index, body) in robot.bodies.iter().enumerate() {
         let (material_name, _) = material(body.kind(), &body.name);
         let _ = writeln!(out, r#"  <link name="{}">"#, body.name);
@@ -61,10 +64,7 @@ pub fn urdf(robot: &proto::RobotDescription) -> String {
             body.mass_kg
         );
         for shape in &body.shapes {
-            let (a, b) = (
-                crate::xyz(shape.a_m.as_ref()),
-                crate::xyz(shape.b_m.as_ref()),
-            );
+            let (a, b) = (dvec3(shape.a_m.as_ref()), dvec3(shape.b_m.as_ref()));
             let r = shape.radius_m;
             let is_marker = marker.is_some_and(|(i, p)| i == index && p == a);
             let shape_material = if is_marker {
@@ -78,29 +78,23 @@ pub fn urdf(robot: &proto::RobotDescription) -> String {
             };
             match shape.kind() {
                 proto::ShapeKind::Capsule => {
-                    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                    let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    let length = a.distance(b);
                     if length <= 0.0 {
                         continue;
                     }
-                    let unit = [d[0] / length, d[1] / length, d[2] / length];
-                    let [roll, pitch, yaw] = rpy_from_z(unit);
-                    let mid = [
-                        (a[0] + b[0]) / 2.0,
-                        (a[1] + b[1]) / 2.0,
-                        (a[2] + b[2]) / 2.0,
-                    ];
+                    let [roll, pitch, yaw] = rpy_from_z((b - a) / length);
+                    let mid = (a + b) / 2.0;
                     let _ = writeln!(
                         out,
                         r#"    <visual><origin xyz="{} {} {}" rpy="{roll} {pitch} {yaw}"/><geometry><cylinder radius="{r}" length="{length}"/></geometry><material name="{shape_material}"/></visual>"#,
-                        mid[0], mid[1], mid[2]
+                        mid.x, mid.y, mid.z
                     );
                 }
                 _ => {
                     let _ = writeln!(
                         out,
                         r#"    <visual><origin xyz="{} {} {}" rpy="0 0 0"/><geometry><sphere radius="{r}"/></geometry><material name="{shape_material}"/></visual>"#,
-                        a[0], a[1], a[2]
+                        a.x, a.y, a.z
                     );
                 }
             }
@@ -148,7 +142,7 @@ mod tests {
             [0.6, 0.0, 0.8],
             [0.36, 0.48, 0.8],
         ] {
-            let [_, p, y] = rpy_from_z(d);
+            let [_, p, y] = rpy_from_z(DVec3::from_array(d));
             let turned = [p.sin() * y.cos(), p.sin() * y.sin(), p.cos()];
             for i in 0..3 {
                 assert!((turned[i] - d[i]).abs() < 1e-12, "{d:?} -> {turned:?}");

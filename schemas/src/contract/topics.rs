@@ -1,4 +1,4 @@
-//! Topic names and message types of the record contract (DESIGN.md, "The record").
+//! Topic names and message types of the record (docs/record.md, "Topics").
 //!
 //! Users' notebooks and other tools read records by these names: never rename.
 

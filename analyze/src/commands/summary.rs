@@ -1,0 +1,99 @@
+//! `analyze summary`: a record's configuration, channels, state and best
+//! evaluation.
+
+use std::io::Write;
+
+use nonaped_analyze::metrics::{EvaluationMetrics, by_fitness};
+use nonaped_schemas::Completion;
+use nonaped_schemas::contract::Genome;
+
+use super::{Outcome, load_one};
+use crate::cli::SummaryArgs;
+
+pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
+    let (analysis, outcome) = load_one(&args.file)?;
+    let run = &analysis.run;
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "record:       {} ({} bytes)",
+        args.file.display(),
+        analysis.bytes_read
+    )?;
+    writeln!(
+        out,
+        "state:        {}",
+        match &analysis.completion {
+            Completion::Finished => "finished".to_owned(),
+            Completion::Truncated =>
+                "recovered: the writer never finished it; read up to the cut".to_owned(),
+            Completion::Damaged { offset, what } =>
+                format!("recovered: damaged at byte {offset} ({what}); read up to the damage"),
+        }
+    )?;
+    writeln!(
+        out,
+        "run:          {} on {:?}, seed {}, software {}, schema {}",
+        run.mode,
+        run.robot_kind(),
+        run.seed,
+        run.software_version,
+        run.schema_version
+    )?;
+    if let Some(ga) = &run.ga {
+        writeln!(
+            out,
+            "GA:           population {}, {} pairs a generation, top {} shielded, crossover {}, {}..={} mutations, {} generations",
+            ga.population_size,
+            ga.pairs_per_generation,
+            ga.shielded,
+            ga.crossover_probability,
+            ga.min_mutations,
+            ga.max_mutations,
+            ga.generations
+        )?;
+    }
+    writeln!(
+        out,
+        "trial:        {} + {} steps of {} ms",
+        run.init_steps,
+        run.gait_steps,
+        run.control_step_ns / 1_000_000
+    )?;
+    writeln!(out, "generations:  {} recorded", analysis.generations.len())?;
+    writeln!(out, "evaluations:  {}", analysis.evaluations.len())?;
+    writeln!(out, "channels:")?;
+    for (topic, count) in &analysis.message_counts {
+        writeln!(out, "  {topic:<20} {count:>10}")?;
+    }
+    let best = analysis
+        .evaluations
+        .iter()
+        .filter(|e| e.ok)
+        .min_by(|a, b| by_fitness(a, b));
+    if let Some(best) = best {
+        write_best(&mut out, best)?;
+        let genome = analysis
+            .genomes
+            .get(&best.genome_id)
+            .and_then(|g| Genome::from_proto(g).ok());
+        if let Some(genome) = genome {
+            writeln!(out, "best genome:  {}", genome.to_json_string())?;
+        }
+    }
+    Ok(outcome)
+}
+
+fn write_best(out: &mut dyn Write, best: &EvaluationMetrics) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "best:         evaluation {} (generation {}, genome {}): fitness {:.4} m, cycle period {}, dynamic fraction {}",
+        best.evaluation_id,
+        best.generation,
+        best.genome_id,
+        best.fitness,
+        best.cycle_period.map_or("-".to_owned(), |c| c.to_string()),
+        best.dynamic_fraction
+            .map_or("-".to_owned(), |d| format!("{d:.3}"))
+    )
+}

@@ -1,0 +1,326 @@
+//! `analyze view`: a record played back in Rerun, richer than the raw
+//! record (`rerun run.mcap`) shows it.
+//!
+//! The robot in 3D ([`scene`]: sections placed by `/tf`, actuators as lines
+//! coloured by their valve pair's state, feet coloured by contact, the
+//! marker and its trail, the centre of mass over the support polygon of the
+//! touching feet), foot contacts, stability and valve states as lanes
+//! ([`lanes`]), actuator extensions and valve bits as time series and per
+//! evaluation its fitness, dynamic fractions and genome ([`plots`]), in a
+//! default layout ([`blueprint`]). Two timelines: `sim_time` (the record's
+//! log time: simulated time laid end to end, or wall-clock time on
+//! hardware) and `evaluation`.
+//!
+//! The record is read once: each chosen evaluation is sent as columns
+//! (Arrow chunks) when its `/evaluation` arrives, so memory stays one
+//! evaluation however long the run; for `--best K` the K fittest so far are
+//! held and sent at the end.
+
+mod blueprint;
+mod lanes;
+mod plots;
+mod scene;
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nonaped_schemas::contract::RobotGeometry;
+use nonaped_schemas::{
+    Completion, EvaluationRecord, ReadError, RecordEvent, RecordStream, StreamOptions, proto,
+};
+use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
+
+use crate::metrics::{EvaluationMetrics, MissingEvaluations, Selection, by_fitness};
+
+/// The application id of every recording `analyze view` makes, the one
+/// `rerun mcap convert --application-id nonaped` gives the raw record too.
+pub const APPLICATION_ID: &str = "nonaped";
+
+/// The timeline of the record's log time.
+pub const SIM_TIME: &str = "sim_time";
+/// The timeline of evaluation ids.
+pub const EVALUATION: &str = "evaluation";
+
+/// Where the playback goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Destination {
+    /// An `.rrd` file.
+    Save(PathBuf),
+    /// A new viewer from the `rerun` executable on PATH.
+    Spawn,
+    /// A running viewer (or server) at this gRPC URL.
+    Connect(String),
+}
+
+/// What was sent.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ViewReport {
+    pub evaluations: usize,
+    pub steps: u64,
+    /// How the record ended; a cut-off record plays up to the cut.
+    pub completion: Completion,
+}
+
+/// Errors of `analyze view`.
+#[derive(Debug, thiserror::Error)]
+pub enum ViewError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error(transparent)]
+    Missing(#[from] MissingEvaluations),
+    #[error("{0} has no /robot description to draw")]
+    NoRobot(PathBuf),
+    #[error("{0}: no evaluation to show")]
+    Nothing(PathBuf),
+    #[error("rerun")]
+    Rerun(#[from] rerun::RecordingStreamError),
+    #[error("rerun")]
+    Serialization(#[from] rerun::SerializationError),
+    #[error("rerun: cannot deliver the recording")]
+    Flush(#[from] rerun::sink::SinkFlushError),
+    #[error("the viewer did not take the recording within {0:?}; is it running at that address?")]
+    Timeout(Duration),
+}
+
+type Result<T, E = ViewError> = std::result::Result<T, E>;
+
+/// Plays the evaluations of the record at `path` that `selection` picks
+/// back into Rerun. A viewer (spawned or connected) gets `timeout` to take
+/// everything; a file is written to the end. `progress` hears how many
+/// evaluations were sent.
+pub fn view(
+    path: &Path,
+    selection: &Selection,
+    destination: &Destination,
+    timeout: Duration,
+    mut progress: impl FnMut(usize),
+) -> Result<ViewReport> {
+    let mut stream = RecordStream::open(path, StreamOptions::ALL)?;
+    let wall_clock = stream.run().robot_kind() == proto::RobotKind::Hardware;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string());
+    let run = path.display().to_string();
+    let mut painter: Option<Painter> = None;
+    let mut robot: Option<(proto::RobotDescription, RobotGeometry)> = None;
+    let mut seen = BTreeSet::new();
+    // For --best K: the K fittest so far, fittest first.
+    let mut fittest: Vec<(EvaluationMetrics, Box<EvaluationRecord>)> = Vec::new();
+    let mut report = (0usize, 0u64);
+    let mut paint = |painter: &mut Option<Painter>,
+                     robot: &Option<(proto::RobotDescription, RobotGeometry)>,
+                     metrics: &EvaluationMetrics,
+                     record: &EvaluationRecord|
+     -> Result<()> {
+        let (description, geometry) = robot
+            .as_ref()
+            .ok_or_else(|| ViewError::NoRobot(path.to_owned()))?;
+        if painter.is_none() {
+            *painter = Some(Painter::new(
+                destination,
+                &name,
+                description,
+                geometry,
+                wall_clock,
+            )?);
+        }
+        if let Some(painter) = painter {
+            painter.trial(metrics, record)?;
+        }
+        report.0 += 1;
+        report.1 += record.samples.len() as u64;
+        progress(report.0);
+        Ok(())
+    };
+    for event in stream.by_ref() {
+        match event {
+            RecordEvent::Robot(description) => {
+                let geometry = RobotGeometry::new(&description);
+                robot = Some((description, geometry));
+            }
+            RecordEvent::Evaluation(record) => {
+                let metrics = EvaluationMetrics::of(&record, robot.as_ref().map(|(_, g)| g), &run);
+                seen.insert(metrics.evaluation_id);
+                if !selection.admits(&metrics) {
+                    continue;
+                }
+                match selection.best {
+                    None => paint(&mut painter, &robot, &metrics, &record)?,
+                    Some(k) if metrics.ok => {
+                        let at = fittest.partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
+                        if at < k {
+                            fittest.insert(at, (metrics, record));
+                            fittest.truncate(k);
+                        }
+                    }
+                    Some(_) => {}
+                }
+            }
+            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) => {}
+        }
+    }
+    let completion = stream.into_end().completion;
+    // The fittest, in record order.
+    fittest.sort_by_key(|(m, _)| m.evaluation_id);
+    for (metrics, record) in &fittest {
+        paint(&mut painter, &robot, metrics, record)?;
+    }
+    let missing = selection.missing(&seen);
+    let Some(painter) = painter else {
+        return Err(if missing.is_empty() {
+            ViewError::Nothing(path.to_owned())
+        } else {
+            MissingEvaluations {
+                path: path.to_owned(),
+                missing,
+            }
+            .into()
+        });
+    };
+    painter.finish(destination, timeout)?;
+    if !missing.is_empty() {
+        return Err(MissingEvaluations {
+            path: path.to_owned(),
+            missing,
+        }
+        .into());
+    }
+    Ok(ViewReport {
+        evaluations: report.0,
+        steps: report.1,
+        completion,
+    })
+}
+
+/// A recording stream with the robot it draws.
+struct Painter {
+    rec: RecordingStream,
+    robot: proto::RobotDescription,
+    geometry: RobotGeometry,
+    wall_clock: bool,
+}
+
+fn f32x3(p: glam::DVec3) -> [f32; 3] {
+    p.as_vec3().to_array()
+}
+
+impl Painter {
+    /// Opens the stream with the default layout and logs what never changes.
+    fn new(
+        destination: &Destination,
+        recording_name: &str,
+        robot: &proto::RobotDescription,
+        geometry: &RobotGeometry,
+        wall_clock: bool,
+    ) -> Result<Painter> {
+        let builder = RecordingStreamBuilder::new(APPLICATION_ID)
+            .recording_name(recording_name)
+            .with_default_blueprint(blueprint::blueprint());
+        let rec = match destination {
+            Destination::Save(path) => builder.save(path)?,
+            Destination::Spawn => builder.spawn()?,
+            Destination::Connect(url) => builder.connect_grpc_opts(url.clone())?,
+        };
+        let painter = Painter {
+            rec,
+            robot: robot.clone(),
+            geometry: geometry.clone(),
+            wall_clock,
+        };
+        // A component logged static hides its temporal values, so what
+        // changes is never logged here (the feet's colours come per step).
+        scene::statics(&painter)?;
+        lanes::statics(&painter)?;
+        plots::statics(&painter)?;
+        Ok(painter)
+    }
+
+    fn time(&self, log_times_ns: impl Iterator<Item = u64>) -> TimeColumn {
+        let nanos = log_times_ns.map(|t| i64::try_from(t).unwrap_or(i64::MAX));
+        if self.wall_clock {
+            TimeColumn::new_timestamp_nanos_since_epoch(SIM_TIME, nanos)
+        } else {
+            TimeColumn::new_duration_nanos(SIM_TIME, nanos)
+        }
+    }
+
+    /// Both timelines for rows at these log times of evaluation `evaluation`.
+    fn timelines(&self, log_times_ns: &[u64], evaluation: u64) -> [TimeColumn; 2] {
+        let id = i64::try_from(evaluation).unwrap_or(i64::MAX);
+        [
+            self.time(log_times_ns.iter().copied()),
+            TimeColumn::new_sequence(EVALUATION, std::iter::repeat_n(id, log_times_ns.len())),
+        ]
+    }
+
+    /// One evaluation, as columns.
+    fn trial(&self, metrics: &EvaluationMetrics, record: &EvaluationRecord) -> Result<()> {
+        let sample_times: Vec<u64> = record.samples.iter().map(|s| s.log_time_ns).collect();
+        let Some(&first_ns) = sample_times
+            .first()
+            .or(record.commands.first().map(|c| &c.log_time_ns))
+        else {
+            return Ok(());
+        };
+        let last_ns = sample_times.last().copied().unwrap_or(first_ns);
+        plots::evaluation(self, metrics, record.genome.as_ref(), first_ns, last_ns)?;
+        if !record.commands.is_empty() {
+            lanes::valves(self, metrics.evaluation_id, &record.commands)?;
+            plots::valve_bits(self, metrics.evaluation_id, &record.commands)?;
+        }
+        if record.samples.is_empty() {
+            return Ok(());
+        }
+        lanes::contacts(self, metrics.evaluation_id, &record.samples)?;
+        plots::extensions(self, metrics.evaluation_id, &record.samples)?;
+        scene::trial(self, metrics.evaluation_id, record)
+    }
+
+    /// Delivers everything: to the end of the file, or to the viewer within
+    /// `timeout`.
+    fn finish(self, destination: &Destination, timeout: Duration) -> Result<()> {
+        match destination {
+            Destination::Save(_) => self.rec.flush_blocking()?,
+            Destination::Spawn | Destination::Connect(_) => {
+                if let Err(err) = self.rec.flush_with_timeout(timeout) {
+                    // Dropping the stream would wait for the unreachable viewer
+                    // for ever; the process is about to end anyway.
+                    std::mem::forget(self.rec);
+                    return Err(match err {
+                        rerun::sink::SinkFlushError::Timeout => ViewError::Timeout(timeout),
+                        err => ViewError::Flush(err),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The rows where a value changes, with the first.
+fn changes<T: PartialEq + Copy>(values: impl Iterator<Item = (u64, T)>) -> Vec<(u64, T)> {
+    let mut out: Vec<(u64, T)> = Vec::new();
+    for (t, value) in values {
+        if out.last().is_none_or(|&(_, last)| last != value) {
+            out.push((t, value));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn changes_keep_the_first_row_and_each_change() {
+        let rows = [(0, 'a'), (1, 'a'), (2, 'b'), (3, 'b'), (4, 'a')];
+        assert_eq!(
+            changes(rows.into_iter()),
+            vec![(0, 'a'), (2, 'b'), (4, 'a')]
+        );
+        assert!(changes(std::iter::empty::<(u64, u8)>()).is_empty());
+    }
+}

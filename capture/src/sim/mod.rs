@@ -1,0 +1,292 @@
+//! The rapier3d simulation of the robot (section 2, "The Simulated Robot").
+//!
+//! 27 rigid bodies: three sections (frame tubes, legs and feet as capsules
+//! and spheres) and 24 rods. Each rod is ball-jointed to a section; the two
+//! rods of an actuator are joined by a prismatic joint along the actuator.
+//! Only the robot's colliders and the ground interact.
+//!
+//! The actuator's force (push 47.1 N, pull 39.6 N, the lock's hold, passive
+//! seal friction) and the end stops of its 100 mm stroke act along the
+//! prismatic joint's axis, which is the line between the actuator's two
+//! anchors. We solve them where they end up, between the two sections'
+//! anchors, so the rods follow through their ball and prismatic joints
+//! without carrying the load: routing 47 N through 28 g rods as prismatic
+//! motors and limits does not converge in rapier's iterative solver (with
+//! every actuator locked the robot crept 2 cm in 5 s and the end stops gave
+//! 17 mm).
+//!
+//! The valve pair is the motor, and the extended end stop the upper limit,
+//! of a distance joint between the anchors (rapier's coupled linear axes, as
+//! in its rope joint). That limit holds the far end only, so the contracted
+//! end stop is a contact: a sphere on section a centred on anchor a touches a
+//! small sphere on section b at anchor b exactly at the contracted length,
+//! and the contact solver keeps them from coming closer. Each actuator's pair
+//! has a collision group of its own, so a stop sphere touches nothing else.
+//!
+//! Valve pairs as motors on the anchor distance: push and pull are velocity
+//! motors towards the air flow's top speed capped at their force; lock a
+//! capped position motor at the extension it had when it locked; passive a
+//! zero-velocity motor capped at the seal friction.
+//!
+//! Every trial builds a fresh world in the rest pose, so results depend on
+//! the schedule alone, whatever thread runs it; `enhanced-determinism` makes
+//! them bit-identical across runs.
+//!
+//! The world is built in three parts, in this order (the order bodies,
+//! colliders and joints are inserted is part of what makes a run
+//! reproducible): the ground ([`ground`]), the three sections with their
+//! frames, legs and feet ([`sections`]), and the twelve actuators with their
+//! rods, joints, motors and end stops ([`actuators`]); [`world`] steps it and
+//! samples it.
+
+mod actuators;
+mod ground;
+mod sections;
+mod world;
+
+use std::sync::Arc;
+
+use nonaped_schemas::contract::{Fitness, TRIAL_STEPS, Trial, ValveSchedule};
+use nonaped_schemas::proto;
+
+use crate::model::RobotModel;
+use crate::params::{ParamsError, RobotParams};
+use crate::robot::{Robot, RobotError};
+use world::SimWorld;
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct SimRobot {
+    model: Arc<RobotModel>,
+}
+
+impl SimRobot {
+    /// A simulated robot with a validated parameter set.
+    pub fn new(params: RobotParams) -> Result<SimRobot, ParamsError> {
+        params.validate()?;
+        Ok(SimRobot {
+            model: Arc::new(RobotModel::new(&params)),
+        })
+    }
+
+    /// The geometry it simulates.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// Runs one trial in a fresh world; its fitness is the centre of mass's
+    /// forward displacement over the gait (section 2).
+    pub fn simulate(&self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
+        let mut world = SimWorld::build(&self.model);
+        let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
+        for (step, &valves) in schedule.steps().iter().enumerate() {
+            let step = step as u32;
+            world.set_valves(valves);
+            world.step();
+            let sample = world.sample(step);
+            if !world::is_finite(&sample) {
+                return Err(RobotError::Diverged { step });
+            }
+            samples.push(sample);
+        }
+        let fitness = Fitness::center_of_mass_displacement(&samples).ok_or_else(|| {
+            RobotError::Failure(format!(
+                "a trial of {} steps has no gait to measure",
+                samples.len()
+            ))
+        })?;
+        Ok(Trial { samples, fitness })
+    }
+}
+
+impl Robot for SimRobot {
+    fn kind(&self) -> proto::RobotKind {
+        proto::RobotKind::Sim
+    }
+
+    fn fitness_kind(&self) -> proto::FitnessKind {
+        proto::FitnessKind::ComDisplacementM
+    }
+
+    fn description(&self) -> proto::RobotDescription {
+        self.model.description()
+    }
+
+    fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
+        self.simulate(schedule)
+    }
+
+    fn try_clone(&self) -> Option<Box<dyn Robot>> {
+        Some(Box::new(self.clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nonaped_schemas::contract::{ACTUATOR_COUNT, GAIT_STEPS, INIT_STEPS, ValvePair};
+    use rand::{Rng, SeedableRng};
+
+    fn robot() -> SimRobot {
+        SimRobot::new(RobotParams::default()).expect("defaults valid")
+    }
+
+    fn constant(valves: u32) -> ValveSchedule {
+        ValveSchedule::constant(valves).expect("valid")
+    }
+
+    /// Every actuator in the same valve-pair state.
+    fn all(pair: ValvePair) -> u32 {
+        pair.everywhere()
+    }
+
+    fn worst_overrun_m(trial: &Trial, stroke_m: f64) -> f64 {
+        trial
+            .samples
+            .iter()
+            .flat_map(|s| s.actuator_extension_m)
+            .map(|e| (-e).max(e - stroke_m).max(0.0))
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn passive_robot_settles_and_stays_put_within_2_mm_and_half_a_mm_a_second() {
+        let trial = robot().simulate(&constant(0)).expect("trial runs");
+        let start = trial.samples[0].center_of_mass_m;
+        let mut worst = 0.0f64;
+        for sample in &trial.samples {
+            let d = sample.center_of_mass_m.distance(start);
+            worst = worst.max(d);
+        }
+        let last = &trial.samples[trial.samples.len() - 1];
+        let late = &trial.samples[trial.samples.len() - 41];
+        let drift = last.center_of_mass_m.distance(late.center_of_mass_m);
+        println!(
+            "passive: worst centre-of-mass excursion {:.3} mm, last second drift {:.4} mm",
+            worst * 1e3,
+            drift * 1e3
+        );
+        assert!(worst < 2e-3, "centre of mass moved {worst} m");
+        assert!(drift < 5e-4, "still moving: {drift} m over the last second");
+        // Resting on its six lower feet, none of the upper ones.
+        assert_eq!(&last.foot_contact[..6], &[true; 6]);
+        assert_eq!(&last.foot_contact[6..], &[false; 3]);
+    }
+
+    #[test]
+    fn pushing_extends_to_the_end_stop_and_pulling_retracts_to_it() {
+        let robot = robot();
+        let stroke = robot.model().params.actuator.stroke_m;
+        let push = robot
+            .simulate(&constant(all(ValvePair::Push)))
+            .expect("push");
+        let pushed = push.samples.last().expect("samples").actuator_extension_m;
+        let overrun_push = worst_overrun_m(&push, stroke);
+        for (k, e) in pushed.iter().enumerate() {
+            assert!(
+                (e - stroke).abs() < 5e-3,
+                "actuator {k} at {e} m after pushing"
+            );
+        }
+        // Push for 100 steps, then pull.
+        let mut steps = vec![all(ValvePair::Push); 100];
+        steps.extend(vec![all(ValvePair::Pull); 110]);
+        let pull = robot
+            .simulate(&ValveSchedule::new(steps).expect("valid"))
+            .expect("pull");
+        let overrun_pull = worst_overrun_m(&pull, stroke);
+        let pulled = pull.samples.last().expect("samples").actuator_extension_m;
+        for (k, e) in pulled.iter().enumerate() {
+            assert!(e.abs() < 5e-3, "actuator {k} at {e} m after pulling");
+        }
+        println!(
+            "end stops: worst overrun {:.2} mm pushing, {:.2} mm pulling",
+            overrun_push * 1e3,
+            overrun_pull * 1e3
+        );
+        assert!(overrun_push.max(overrun_pull) < 5e-3);
+    }
+
+    #[test]
+    fn one_actuator_pushing_extends_only_it_beyond_the_others() {
+        let robot = robot();
+        let mut steps = vec![0u32; INIT_STEPS as usize];
+        steps.extend(vec![0b01; GAIT_STEPS as usize]);
+        let trial = robot
+            .simulate(&ValveSchedule::new(steps).expect("valid"))
+            .expect("trial");
+        let before = trial.samples[INIT_STEPS as usize - 1].actuator_extension_m[0];
+        let after = trial.samples[(INIT_STEPS + 20) as usize].actuator_extension_m[0];
+        assert!(
+            after > before + 0.02,
+            "actuator 1 went from {before} to {after}"
+        );
+    }
+
+    #[test]
+    fn locked_actuators_hold_their_extension() {
+        let robot = robot();
+        // Push for 8 steps to mid-stroke, then lock everything.
+        let mut steps = vec![all(ValvePair::Push); 4];
+        steps.extend(vec![all(ValvePair::Lock); 206]);
+        let trial = robot
+            .simulate(&ValveSchedule::new(steps).expect("valid"))
+            .expect("trial");
+        let at_lock = trial.samples[5].actuator_extension_m;
+        let end = trial.samples[209].actuator_extension_m;
+        for k in 0..ACTUATOR_COUNT {
+            assert!(
+                (end[k] - at_lock[k]).abs() < 3e-3,
+                "actuator {k}: {} m at lock, {} m at the end",
+                at_lock[k],
+                end[k]
+            );
+        }
+    }
+
+    #[test]
+    fn long_random_schedules_stay_finite_and_within_bounds() {
+        let robot = robot();
+        let stroke = robot.model().params.actuator.stroke_m;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut worst = 0.0f64;
+        for _ in 0..4 {
+            // Valves change every step: the harshest schedule there is.
+            let steps = (0..TRIAL_STEPS)
+                .map(|_| rng.random_range(0..1u32 << 24))
+                .collect();
+            let trial = robot
+                .simulate(&ValveSchedule::new(steps).expect("valid"))
+                .expect("no divergence");
+            worst = worst.max(worst_overrun_m(&trial, stroke));
+            for sample in &trial.samples {
+                let [x, y, z] = sample.center_of_mass_m.to_array();
+                assert!(
+                    x.abs() < 5.0 && y.abs() < 5.0 && (0.0..2.0).contains(&z),
+                    "{x} {y} {z}"
+                );
+            }
+        }
+        // Every valve drawn anew every step: harsher than any genome, whose
+        // valves switch twice a cycle of at least 10 steps (tested in
+        // nonaped-evolve).
+        println!(
+            "every-step random valves: worst end-stop overrun {:.2} mm",
+            worst * 1e3
+        );
+        assert!(worst < 5e-3, "overrun {worst} m");
+    }
+
+    #[test]
+    fn the_same_schedule_gives_bit_identical_samples() {
+        let robot = robot();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let steps: Vec<u32> = (0..TRIAL_STEPS)
+            .map(|_| rng.random_range(0..1u32 << 24))
+            .collect();
+        let schedule = ValveSchedule::new(steps).expect("valid");
+        let a = robot.simulate(&schedule).expect("a");
+        let b = robot.clone().simulate(&schedule).expect("b");
+        assert_eq!(a, b);
+    }
+}

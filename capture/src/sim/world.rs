@@ -1,0 +1,165 @@
+//! One trial's rapier3d world: built in the rest pose, driven a control
+//! step at a time, sampled at the end of each.
+
+use glam::DVec3;
+use nonaped_schemas::contract::{
+    ACTUATOR_COUNT, CONTROL_STEP_NS, FOOT_COUNT, Pose, StepSample, ValvePair,
+};
+use rapier3d::prelude::*;
+
+use super::{actuators, ground, sections};
+use crate::model::{self, BODY_COUNT, RobotModel};
+
+/// The robot's colliders touch the ground and nothing else of the robot.
+pub(super) const ROBOT_GROUP: Group = Group::GROUP_1;
+pub(super) const GROUND_GROUP: Group = Group::GROUP_2;
+
+/// Collision groups of the robot's colliders: ground only.
+pub(super) fn robot_groups() -> InteractionGroups {
+    InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And)
+}
+
+pub(super) struct SimWorld<'m> {
+    model: &'m RobotModel,
+    physics: PhysicsWorld,
+    /// Every body, in `/robot` order: sections, then each actuator's rods.
+    bodies: Vec<RigidBodyHandle>,
+    /// Per actuator, the distance joint between its anchors.
+    strokes: Vec<ImpulseJointHandle>,
+    feet: [ColliderHandle; FOOT_COUNT],
+    ground: ColliderHandle,
+    /// Per actuator, the valve pair its motor was last set for.
+    pairs: [Option<ValvePair>; ACTUATOR_COUNT],
+}
+
+impl<'m> SimWorld<'m> {
+    /// A world with the robot at rest on the ground.
+    pub(super) fn build(model: &'m RobotModel) -> SimWorld<'m> {
+        let solver = &model.params.solver;
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = Vector::new(0.0, 0.0, -(solver.gravity_m_per_s2 as f32));
+        let parameters = &mut physics.integration_parameters;
+        parameters.dt = (CONTROL_STEP_NS as f64 * 1e-9 / f64::from(solver.substeps)) as f32;
+        parameters.num_solver_iterations = solver.solver_iterations as usize;
+        parameters.num_internal_pgs_iterations = solver.pgs_iterations as usize;
+        parameters.warmstart_joints = solver.warmstart_joints;
+        parameters.normalized_allowed_linear_error = solver.allowed_penetration_m as f32;
+        parameters.contact_softness.natural_frequency = solver.contact_natural_frequency_hz as f32;
+
+        let ground = ground::insert(&mut physics, &model.params.contact);
+        let (mut bodies, feet) = sections::insert(&mut physics, model);
+        let strokes = actuators::insert(&mut physics, model, &mut bodies);
+        debug_assert_eq!(bodies.len(), BODY_COUNT);
+        SimWorld {
+            model,
+            physics,
+            bodies,
+            strokes,
+            feet,
+            ground,
+            pairs: [None; ACTUATOR_COUNT],
+        }
+    }
+
+    /// Sets every actuator's motor from its valve pair.
+    pub(super) fn set_valves(&mut self, valves: u32) {
+        for k in 0..ACTUATOR_COUNT {
+            let pair = ValvePair::of(valves, k);
+            if self.pairs[k] == Some(pair) {
+                continue;
+            }
+            let extension = self.extension(k);
+            if let Some(joint) = self.physics.impulse_joints.get_mut(self.strokes[k], true) {
+                actuators::set_motor(
+                    &mut joint.data,
+                    pair,
+                    &self.model.params.actuator,
+                    self.model.actuators[k].contracted_length_m,
+                    extension,
+                );
+                self.pairs[k] = Some(pair);
+            }
+        }
+    }
+
+    /// One control step: the physics substeps of 25 ms.
+    pub(super) fn step(&mut self) {
+        for _ in 0..self.model.params.solver.substeps {
+            self.physics.step();
+        }
+    }
+
+    /// World anchor points of actuator `k`.
+    fn anchors(&self, k: usize) -> [Vector; 2] {
+        let actuator = &self.model.actuators[k];
+        [
+            (actuator.section_a, actuator.anchor_a_m),
+            (actuator.section_b, actuator.anchor_b_m),
+        ]
+        .map(|(section, anchor)| self.pose(section).transform_point(anchor.as_vec3()))
+    }
+
+    fn pose(&self, body: usize) -> &rapier3d::math::Pose {
+        self.physics.bodies[self.bodies[body]].position()
+    }
+
+    /// Actuator `k`'s extension from fully contracted: anchor distance less
+    /// the contracted length.
+    fn extension(&self, k: usize) -> f64 {
+        let [point_a, point_b] = self.anchors(k);
+        f64::from((point_b - point_a).length()) - self.model.actuators[k].contracted_length_m
+    }
+
+    fn foot_touches(&self, foot: usize) -> bool {
+        let threshold = self.model.params.contact.contact_threshold_m as f32;
+        self.physics
+            .narrow_phase
+            .contact_pair(self.ground, self.feet[foot])
+            .is_some_and(|pair| {
+                pair.manifolds()
+                    .iter()
+                    .flat_map(|manifold| manifold.points.iter())
+                    .any(|point| point.dist <= threshold)
+            })
+    }
+
+    /// The state at the end of control step `step`.
+    pub(super) fn sample(&self, step: u32) -> StepSample {
+        let mut mass = 0.0f64;
+        let mut weighted = DVec3::ZERO;
+        let mut body_poses = Vec::with_capacity(BODY_COUNT);
+        for &handle in &self.bodies {
+            let body = &self.physics.bodies[handle];
+            let m = f64::from(body.mass());
+            weighted += body.center_of_mass().as_dvec3() * m;
+            mass += m;
+            let pose = body.position();
+            body_poses.push(Pose {
+                translation_m: pose.translation.as_dvec3(),
+                rotation: pose.rotation.as_dquat(),
+            });
+        }
+        let marker = self
+            .pose(model::FRONT)
+            .transform_point(self.model.marker_m.as_vec3());
+        StepSample {
+            step,
+            time_ns: u64::from(step + 1) * CONTROL_STEP_NS,
+            foot_contact: std::array::from_fn(|foot| self.foot_touches(foot)),
+            actuator_extension_m: std::array::from_fn(|k| self.extension(k)),
+            center_of_mass_m: weighted / mass,
+            marker_m: marker.as_dvec3(),
+            body_poses,
+        }
+    }
+}
+
+/// No NaN or infinity anywhere in the sample: the physics held.
+pub(super) fn is_finite(sample: &StepSample) -> bool {
+    sample.center_of_mass_m.is_finite()
+        && sample.actuator_extension_m.iter().all(|v| v.is_finite())
+        && sample
+            .body_poses
+            .iter()
+            .all(|p| p.translation_m.is_finite() && p.rotation.is_finite())
+}

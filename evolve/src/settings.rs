@@ -1,0 +1,338 @@
+//! Everything that decides a run: seed, generations, the GA's settings and
+//! the robot's parameters, as one value that is written to and read from
+//! TOML or JSON (a study manifest's runs are these) and recorded on `/run`.
+//!
+//! How many threads evaluate is not among them: results do not depend on it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use nonaped_capture::params::{ParamsError, RobotParams};
+use nonaped_schemas::contract::{
+    ACTUATOR_COUNT, CONTROL_STEP_NS, GAIT_STEPS, GaConfig, GaConfigError, INIT_STEPS,
+    SCHEMA_VERSION, VALVE_COUNT,
+};
+use nonaped_schemas::proto;
+use serde::{Deserialize, Serialize};
+
+/// Default number of generations (section 3: the simulated runs).
+pub const DEFAULT_GENERATIONS: u32 = 30;
+
+/// Everything that decides a run besides the robot it runs on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSettings {
+    /// Seed of the run's generator; a seed reproduces a run bit for bit.
+    pub seed: u64,
+    /// Generations to evaluate, the initial one included.
+    #[serde(default = "default_generations")]
+    pub generations: u32,
+    #[serde(default)]
+    pub ga: GaConfig,
+    /// The simulated robot's parameters (docs/design.md, "Parameters").
+    #[serde(default)]
+    pub robot: RobotParams,
+}
+
+fn default_generations() -> u32 {
+    DEFAULT_GENERATIONS
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        RunSettings {
+            seed: 1,
+            generations: DEFAULT_GENERATIONS,
+            ga: GaConfig::default(),
+            robot: RobotParams::default(),
+        }
+    }
+}
+
+/// Settings that cannot be read or cannot work.
+#[derive(Debug, thiserror::Error)]
+pub enum SettingsError {
+    #[error("cannot read {path}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error("invalid GA settings")]
+    Ga(#[from] GaConfigError),
+    #[error("invalid robot parameters")]
+    Robot(#[from] ParamsError),
+    #[error("generations must be at least 1")]
+    Generations,
+    #[error("the record's /run has no GA settings")]
+    NoGa,
+    #[error("seed {0} is larger than TOML's integers hold (2^63 - 1); write the settings as JSON")]
+    TomlSeed(u64),
+    #[error("cannot write the settings as TOML: {0}")]
+    Toml(String),
+}
+
+/// What a run does, as `/run` records it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// A run from its first generation.
+    Evolve,
+    /// A run continued from a checkpoint of another record.
+    Resume,
+    /// One given genome.
+    Replay,
+}
+
+impl Mode {
+    /// The name on `/run`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Evolve => "evolve",
+            Mode::Resume => "resume",
+            Mode::Replay => "replay",
+        }
+    }
+}
+
+impl RunSettings {
+    /// Checks that the run can work.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        if self.generations == 0 {
+            return Err(SettingsError::Generations);
+        }
+        self.ga.validate()?;
+        self.robot.validate()?;
+        Ok(())
+    }
+
+    /// The settings as TOML. TOML's integers are signed 64-bit: a seed
+    /// above 2^63 − 1 is written only as JSON.
+    pub fn to_toml_string(&self) -> Result<String, SettingsError> {
+        if i64::try_from(self.seed).is_err() {
+            return Err(SettingsError::TomlSeed(self.seed));
+        }
+        toml::to_string(self).map_err(|err| SettingsError::Toml(err.to_string()))
+    }
+
+    /// Settings from TOML text: `seed` is required, everything else
+    /// defaults to the paper's values; unknown keys are refused.
+    pub fn from_toml_str(text: &str) -> Result<RunSettings, SettingsError> {
+        let settings: RunSettings = toml::from_str(text).map_err(|err| SettingsError::Parse {
+            path: "<settings>".into(),
+            message: err.message().to_owned(),
+        })?;
+        settings.validate()?;
+        Ok(settings)
+    }
+
+    /// The settings as JSON.
+    pub fn to_json_string(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Settings from JSON text, as from TOML.
+    pub fn from_json_str(text: &str) -> Result<RunSettings, SettingsError> {
+        let settings: RunSettings =
+            serde_json::from_str(text).map_err(|err| SettingsError::Parse {
+                path: "<settings>".into(),
+                message: err.to_string(),
+            })?;
+        settings.validate()?;
+        Ok(settings)
+    }
+
+    /// Reads a settings file: JSON when its name ends in `.json`, else TOML.
+    pub fn from_file(path: &Path) -> Result<RunSettings, SettingsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SettingsError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let json = path.extension().is_some_and(|e| e == "json");
+        let parsed = if json {
+            RunSettings::from_json_str(&text)
+        } else {
+            RunSettings::from_toml_str(&text)
+        };
+        parsed.map_err(|err| match err {
+            SettingsError::Parse { message, .. } => SettingsError::Parse {
+                path: path.to_owned(),
+                message,
+            },
+            other => other,
+        })
+    }
+
+    /// The settings a recorded `/run` was made with.
+    pub fn from_run(run: &proto::Run) -> Result<RunSettings, SettingsError> {
+        let (ga, generations) = GaConfig::from_proto(run.ga.as_ref().ok_or(SettingsError::NoGa)?)?;
+        let robot = RobotParams::from_toml_str(&run.robot_parameters_toml)?;
+        Ok(RunSettings {
+            seed: run.seed,
+            generations,
+            ga,
+            robot,
+        })
+    }
+
+    /// The `/run` message of a run with these settings.
+    pub fn run_message(&self, robot_kind: proto::RobotKind, mode: Mode) -> proto::Run {
+        proto::Run {
+            schema_version: SCHEMA_VERSION,
+            software_version: env!("CARGO_PKG_VERSION").to_owned(),
+            seed: self.seed,
+            robot_kind: robot_kind as i32,
+            mode: mode.name().to_owned(),
+            ga: Some(self.ga.to_proto(self.generations)),
+            robot_parameters_toml: self.robot.to_toml_string(),
+            control_step_ns: CONTROL_STEP_NS,
+            init_steps: INIT_STEPS,
+            gait_steps: GAIT_STEPS,
+            valve_count: VALVE_COUNT as u32,
+            actuator_count: ACTUATOR_COUNT as u32,
+        }
+    }
+}
+
+/// The metadata record of a run: configuration, seed, version, robot kind,
+/// and the command that made it.
+pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String> {
+    let kind = match run.robot_kind() {
+        proto::RobotKind::Sim => "sim",
+        proto::RobotKind::Emulator => "emulator",
+        proto::RobotKind::Hardware => "hardware",
+        proto::RobotKind::Unspecified => "unspecified",
+    };
+    let mut metadata = BTreeMap::new();
+    metadata.insert("seed".to_owned(), run.seed.to_string());
+    metadata.insert("software_version".to_owned(), run.software_version.clone());
+    metadata.insert("robot_kind".to_owned(), kind.to_owned());
+    metadata.insert("mode".to_owned(), run.mode.clone());
+    metadata.insert("schema_version".to_owned(), run.schema_version.to_string());
+    if let Some(ga) = &run.ga {
+        metadata.insert("generations".to_owned(), ga.generations.to_string());
+        metadata.insert("population_size".to_owned(), ga.population_size.to_string());
+        metadata.insert(
+            "pairs_per_generation".to_owned(),
+            ga.pairs_per_generation.to_string(),
+        );
+        metadata.insert("shielded".to_owned(), ga.shielded.to_string());
+        metadata.insert(
+            "crossover_probability".to_owned(),
+            ga.crossover_probability.to_string(),
+        );
+        metadata.insert(
+            "mutations".to_owned(),
+            format!("{}..={}", ga.min_mutations, ga.max_mutations),
+        );
+    }
+    metadata.insert(
+        "robot_parameters".to_owned(),
+        run.robot_parameters_toml.clone(),
+    );
+    metadata.insert("command".to_owned(), command.to_owned());
+    metadata
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn arb_settings() -> impl Strategy<Value = RunSettings> {
+        (
+            0..=i64::MAX as u64,
+            1u32..10_000,
+            (2usize..200, 0usize..200, 0.0f64..=1.0, 1u32..4, 0u32..4),
+            (0.1f64..5.0, 1u32..20, 0.0f64..2.0, 0.0f64..10.0),
+        )
+            .prop_map(
+                |(
+                    seed,
+                    generations,
+                    (population, pairs, crossover, min, extra),
+                    (friction, substeps, stroke_scale, push),
+                )| {
+                    let mut robot = RobotParams::default();
+                    robot.contact.ground_friction = friction;
+                    robot.solver.substeps = substeps;
+                    robot.actuator.stroke_m = 0.05 + 0.05 * stroke_scale;
+                    robot.actuator.push_force_n = push * 10.0;
+                    RunSettings {
+                        seed,
+                        generations,
+                        ga: GaConfig {
+                            population_size: population,
+                            pairs_per_generation: pairs,
+                            shielded: population / 3,
+                            crossover_probability: crossover,
+                            min_mutations: min,
+                            max_mutations: min + extra,
+                        },
+                        robot,
+                    }
+                },
+            )
+    }
+
+    proptest! {
+        #[test]
+        fn settings_round_trip_through_toml_json_and_the_run_message(settings in arb_settings()) {
+            let toml = settings.to_toml_string().expect("writes");
+            prop_assert_eq!(RunSettings::from_toml_str(&toml).expect("TOML"), settings.clone());
+            prop_assert_eq!(RunSettings::from_json_str(&settings.to_json_string()).expect("JSON"), settings.clone());
+            let run = settings.run_message(proto::RobotKind::Sim, Mode::Evolve);
+            prop_assert_eq!(RunSettings::from_run(&run).expect("from /run"), settings);
+        }
+    }
+
+    #[test]
+    fn a_file_names_what_it_sets_and_defaults_the_rest() {
+        let settings = RunSettings::from_toml_str(
+            "seed = 9\n[ga]\npopulation_size = 12\n[robot.contact]\nground_friction = 0.5\n",
+        )
+        .expect("parses");
+        assert_eq!(settings.seed, 9);
+        assert_eq!(settings.generations, DEFAULT_GENERATIONS);
+        assert_eq!(settings.ga.population_size, 12);
+        assert_eq!(settings.ga.pairs_per_generation, 22);
+        assert_eq!(settings.robot.contact.ground_friction, 0.5);
+        assert_eq!(settings.robot.actuator, RobotParams::default().actuator);
+    }
+
+    #[test]
+    fn bad_settings_are_refused_naming_what_is_wrong() {
+        let unknown = RunSettings::from_toml_str("seed = 1\nsede = 2\n").unwrap_err();
+        assert!(unknown.to_string().contains("sede"), "{unknown}");
+        let missing = RunSettings::from_toml_str("generations = 3\n").unwrap_err();
+        assert!(missing.to_string().contains("seed"), "{missing}");
+        let shielded =
+            RunSettings::from_toml_str("seed = 1\n[ga]\npopulation_size = 4\nshielded = 4\n")
+                .unwrap_err();
+        assert!(matches!(
+            shielded,
+            SettingsError::Ga(GaConfigError::Shielded { .. })
+        ));
+        let robot =
+            RunSettings::from_toml_str("seed = 1\n[robot.solver]\nsubsteps = 0\n").unwrap_err();
+        assert!(matches!(robot, SettingsError::Robot(_)), "{robot}");
+        let zero = RunSettings::from_json_str(r#"{"seed": 1, "generations": 0}"#).unwrap_err();
+        assert!(matches!(zero, SettingsError::Generations));
+        // The largest seeds fit JSON, not TOML.
+        let huge = RunSettings {
+            seed: u64::MAX,
+            ..RunSettings::default()
+        };
+        assert!(matches!(
+            huge.to_toml_string(),
+            Err(SettingsError::TomlSeed(u64::MAX))
+        ));
+        assert_eq!(
+            RunSettings::from_json_str(&huge.to_json_string()).expect("JSON"),
+            huge
+        );
+    }
+}

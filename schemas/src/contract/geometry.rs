@@ -1,0 +1,254 @@
+//! The robot as built (`/robot`) placed by its poses: its bodies' frame
+//! names, and its feet, actuator anchors and marker in the world.
+
+use glam::{DVec2, DVec3};
+
+use super::dvec3;
+use super::sample::timestamp;
+use super::{Pose, StepSample, WORLD_FRAME};
+use crate::foxglove_messages as fox;
+use crate::proto;
+
+/// A point fixed in a body: (body index, position in the body's frame).
+type Fixed = (usize, DVec3);
+
+/// The parts of a robot that analyses and views place in the world, each
+/// fixed in one body, and the names of the bodies' frames on `/tf`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotGeometry {
+    frames: Vec<String>,
+    sections: Vec<usize>,
+    /// Per foot of the description.
+    feet: Vec<Option<Fixed>>,
+    /// Per actuator: both anchors.
+    actuators: Vec<Option<[Fixed; 2]>>,
+    marker: Option<Fixed>,
+}
+
+impl RobotGeometry {
+    /// The geometry of a robot description. Parts fixed in a body the
+    /// description does not have are left out.
+    pub fn new(robot: &proto::RobotDescription) -> RobotGeometry {
+        let bodies = robot.bodies.len();
+        let fixed = |body: u32, p: Option<&proto::Vector3>| {
+            let body = body as usize;
+            (body < bodies).then(|| (body, dvec3(p)))
+        };
+        RobotGeometry {
+            frames: robot.bodies.iter().map(|b| b.name.clone()).collect(),
+            sections: robot
+                .bodies
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| b.kind() == proto::BodyKind::Section)
+                .map(|(i, _)| i)
+                .collect(),
+            feet: robot
+                .feet
+                .iter()
+                .map(|f| fixed(f.body_index, f.position_m.as_ref()))
+                .collect(),
+            actuators: robot
+                .actuators
+                .iter()
+                .map(|a| {
+                    Some([
+                        fixed(a.section_a, a.anchor_a_m.as_ref())?,
+                        fixed(a.section_b, a.anchor_b_m.as_ref())?,
+                    ])
+                })
+                .collect(),
+            marker: robot
+                .marker
+                .as_ref()
+                .and_then(|m| fixed(m.body_index, m.position_m.as_ref())),
+        }
+    }
+
+    /// The bodies' frame names (the child frames on `/tf`, the URDF's
+    /// links), in `/robot` order.
+    pub fn frames(&self) -> &[String] {
+        &self.frames
+    }
+
+    /// Indices of the section bodies.
+    pub fn sections(&self) -> &[usize] {
+        &self.sections
+    }
+
+    /// Foot `i` (order of `/robot`'s feet) in the world, placed by `poses`
+    /// (one per body, in `/robot` order).
+    pub fn foot(&self, poses: &[Pose], i: usize) -> Option<DVec3> {
+        place(poses, (*self.feet.get(i)?)?)
+    }
+
+    /// The body foot `i` is fixed in.
+    pub fn foot_body(&self, i: usize) -> Option<usize> {
+        self.feet.get(i).copied().flatten().map(|(body, _)| body)
+    }
+
+    /// Both anchors of actuator `k` in the world.
+    pub fn actuator(&self, poses: &[Pose], k: usize) -> Option<[DVec3; 2]> {
+        let [a, b] = (*self.actuators.get(k)?)?;
+        Some([place(poses, a)?, place(poses, b)?])
+    }
+
+    /// The marker in the world.
+    pub fn marker(&self, poses: &[Pose]) -> Option<DVec3> {
+        place(poses, self.marker?)
+    }
+
+    /// Ground positions (x, y) of the feet whose bit is set in `bits`.
+    pub fn touching_feet_xy(&self, poses: &[Pose], bits: u16) -> Vec<DVec2> {
+        (0..self.feet.len())
+            .filter(|i| bits >> i & 1 == 1)
+            .filter_map(|i| self.foot(poses, i))
+            .map(|p| p.truncate())
+            .collect()
+    }
+
+    /// `/robot/points` of a sample with poses: the feet (green touching,
+    /// grey lifted), the marker (red) and the centre of mass (yellow), in
+    /// `world`, for raw playback. `None` without poses.
+    pub fn points_message(&self, sample: &StepSample, log_time_ns: u64) -> Option<fox::PointCloud> {
+        use fox::packed_element_field::NumericType;
+        if sample.body_poses.is_empty() {
+            return None;
+        }
+        let mut data = Vec::with_capacity(16 * (self.feet.len() + 2));
+        let mut push = |p: DVec3, rgba: [u8; 4]| {
+            for c in p.to_array() {
+                data.extend_from_slice(&(c as f32).to_le_bytes());
+            }
+            data.extend_from_slice(&rgba);
+        };
+        for (i, &touching) in sample.foot_contact.iter().enumerate() {
+            let Some(foot) = self.foot(&sample.body_poses, i) else {
+                continue;
+            };
+            let rgba = if touching {
+                [40, 200, 60, 255]
+            } else {
+                [150, 150, 150, 255]
+            };
+            push(foot, rgba);
+        }
+        push(sample.marker_m, [230, 30, 30, 255]);
+        push(sample.center_of_mass_m, [250, 210, 20, 255]);
+        let field = |name: &str, offset: u32, kind: NumericType| fox::PackedElementField {
+            name: name.to_owned(),
+            offset,
+            r#type: kind as i32,
+        };
+        Some(fox::PointCloud {
+            timestamp: Some(timestamp(log_time_ns)),
+            frame_id: WORLD_FRAME.to_owned(),
+            pose: Some(fox::Pose {
+                position: Some(fox::Vector3 {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                }),
+                // A zero quaternion blanks Rerun's 3D view: always a unit one.
+                orientation: Some(fox::Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                }),
+            }),
+            point_stride: 16,
+            fields: vec![
+                field("x", 0, NumericType::Float32),
+                field("y", 4, NumericType::Float32),
+                field("z", 8, NumericType::Float32),
+                field("red", 12, NumericType::Uint8),
+                field("green", 13, NumericType::Uint8),
+                field("blue", 14, NumericType::Uint8),
+                field("alpha", 15, NumericType::Uint8),
+            ],
+            data: data.into(),
+        })
+    }
+}
+
+fn place(poses: &[Pose], (body, p): Fixed) -> Option<DVec3> {
+    Some(poses.get(body)?.apply(p))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DQuat;
+
+    fn description() -> proto::RobotDescription {
+        let v = |x, y, z| Some(proto::Vector3 { x, y, z });
+        proto::RobotDescription {
+            bodies: vec![
+                proto::Body {
+                    name: "front".into(),
+                    kind: proto::BodyKind::Section as i32,
+                    ..Default::default()
+                },
+                proto::Body {
+                    name: "rod".into(),
+                    kind: proto::BodyKind::Rod as i32,
+                    ..Default::default()
+                },
+            ],
+            feet: vec![
+                proto::Foot {
+                    body_index: 0,
+                    position_m: v(0.0, 0.5, 0.0),
+                    ..Default::default()
+                },
+                proto::Foot {
+                    body_index: 7,
+                    ..Default::default()
+                },
+            ],
+            actuators: vec![proto::Actuator {
+                section_a: 0,
+                anchor_a_m: v(1.0, 0.0, 0.0),
+                section_b: 1,
+                anchor_b_m: v(0.0, 0.0, 1.0),
+                ..Default::default()
+            }],
+            marker: Some(proto::Marker {
+                body_index: 0,
+                position_m: v(0.0, 0.0, 0.1),
+                radius_m: 0.02,
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn parts_are_placed_by_the_pose_of_their_body() {
+        let geometry = RobotGeometry::new(&description());
+        assert_eq!(geometry.frames(), ["front", "rod"]);
+        assert_eq!(geometry.sections(), [0]);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        // Front: a quarter turn about z, 2 m forward; rod: where it is.
+        let poses = [
+            Pose {
+                translation_m: DVec3::new(2.0, 0.0, 0.0),
+                rotation: DQuat::from_xyzw(0.0, 0.0, h, h),
+            },
+            Pose {
+                translation_m: DVec3::ZERO,
+                rotation: DQuat::IDENTITY,
+            },
+        ];
+        let near = |a: Option<DVec3>, b: DVec3| a.is_some_and(|a| a.distance(b) < 1e-12);
+        assert!(near(geometry.foot(&poses, 0), DVec3::new(1.5, 0.0, 0.0)));
+        // A foot of a body the description does not have is left out.
+        assert_eq!(geometry.foot(&poses, 1), None);
+        let [a, b] = geometry.actuator(&poses, 0).expect("both anchors");
+        assert!(near(Some(a), DVec3::new(2.0, 1.0, 0.0)) && near(Some(b), DVec3::Z));
+        assert!(near(geometry.marker(&poses), DVec3::new(2.0, 0.0, 0.1)));
+        assert_eq!(geometry.touching_feet_xy(&poses, 0b11).len(), 1);
+        assert_eq!(geometry.touching_feet_xy(&poses, 0b10).len(), 0);
+        assert_eq!(geometry.foot(&poses[..0], 0), None);
+    }
+}

@@ -1,0 +1,85 @@
+//! The record contract: what the messages of a record mean, and the one
+//! place where the project's values become messages and messages become
+//! values again (docs/record.md is its reference for users).
+//!
+//! - sizes and timing of a trial, feet and valves ([`TRIAL_STEPS`],
+//!   [`FOOT_NAMES`], …) and the topics ([`Topic`]);
+//! - valve words and schedules ([`ValvePair`], [`ValveSchedule`]);
+//! - genomes with their JSON and `/genome` forms ([`Genome`]);
+//! - the GA's settings and their `/run` form ([`GaConfig`]);
+//! - samples, poses and trials ([`StepSample`], [`Pose`], [`Trial`]) and
+//!   their `/sensors`, `/tf` and `/robot/points` forms;
+//! - the robot as built placed by its poses, with the frame names of its
+//!   description ([`RobotGeometry`]), and its URDF ([`urdf`]).
+//!
+//! Nothing here does I/O; the writer ([`crate::Recorder`]) and the reader
+//! ([`crate::RecordStream`]) are built on it.
+
+mod ga;
+mod genome;
+mod geometry;
+mod sample;
+mod topics;
+pub mod urdf;
+mod valves;
+
+pub use ga::{GaConfig, GaConfigError};
+pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
+pub use geometry::RobotGeometry;
+pub(crate) use sample::decode_poses;
+pub use sample::{
+    ContractError, Fitness, Pose, StepSample, Trial, TrialFailure, TrialResult, contact_bits,
+    evaluation_message, transforms_message,
+};
+pub use topics::Topic;
+pub use valves::{ScheduleError, ValvePair, ValveSchedule};
+
+/// Version of the record format this build writes and the newest it reads.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Name of the MCAP metadata record that carries the run's configuration.
+pub const RUN_METADATA_NAME: &str = "nonaped.run";
+
+/// Number of valves: two per actuator.
+pub const VALVE_COUNT: usize = 24;
+/// Number of actuators.
+pub const ACTUATOR_COUNT: usize = 12;
+/// Number of feet, in the order of [`FOOT_NAMES`].
+pub const FOOT_COUNT: usize = 9;
+/// Feet in record order (Fig. 8's six ground feet first, then the upper three).
+pub const FOOT_NAMES: [&str; FOOT_COUNT] = ["LF", "RF", "LC", "RC", "LB", "RB", "UF", "UC", "UB"];
+/// The ground feet, LF RF LC RC LB RB: the first six of [`FOOT_NAMES`].
+pub const GROUND_FEET: usize = 6;
+/// Initialisation steps before the gait (section 2).
+pub const INIT_STEPS: u32 = 10;
+/// Gait steps of an evaluation (section 2).
+pub const GAIT_STEPS: u32 = 200;
+/// Control steps of one evaluation.
+pub const TRIAL_STEPS: u32 = INIT_STEPS + GAIT_STEPS;
+/// One control step: 25 ms, in simulation and on hardware.
+pub const CONTROL_STEP_NS: u64 = 25_000_000;
+/// One trial on the record's clock: 210 control steps.
+pub const TRIAL_NS: u64 = TRIAL_STEPS as u64 * CONTROL_STEP_NS;
+/// The parent frame of every pose on `/tf` and of `/robot/points`.
+pub const WORLD_FRAME: &str = "world";
+
+impl From<crate::proto::Vector3> for glam::DVec3 {
+    fn from(v: crate::proto::Vector3) -> Self {
+        glam::DVec3::new(v.x, v.y, v.z)
+    }
+}
+
+impl From<glam::DVec3> for crate::proto::Vector3 {
+    fn from(v: glam::DVec3) -> Self {
+        crate::proto::Vector3 {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
+    }
+}
+
+/// An optional message vector; absent is zero, as proto3 reads it.
+pub(crate) fn dvec3(v: Option<&crate::proto::Vector3>) -> glam::DVec3 {
+    v.map_or(glam::DVec3::ZERO, |&v| v.into())
+}

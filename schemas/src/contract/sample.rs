@@ -1,0 +1,435 @@
+//! Samples, poses and trials: what a robot reports of one trial, and their
+//! messages (`/sensors`, `/tf`, `/evaluation`).
+
+use bytes::Bytes;
+use glam::{DQuat, DVec3};
+
+use super::dvec3;
+use super::{ACTUATOR_COUNT, FOOT_COUNT, INIT_STEPS, TRIAL_STEPS, WORLD_FRAME};
+use crate::foxglove_messages as fox;
+use crate::proto;
+
+/// Where a body is: a point `p` of the body's frame is at
+/// `translation_m + rotation * p` in the world (world_from_body).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub translation_m: DVec3,
+    /// A unit quaternion.
+    pub rotation: DQuat,
+}
+
+impl Pose {
+    /// Where the body-frame point `p` is in the world.
+    ///
+    /// The rotation is `p + w·t + v × t` with `t = 2 v × p` (v the
+    /// quaternion's vector part), not glam's `rotation * p`: the two agree
+    /// for exactly unit quaternions, but the simulation's are unit only to
+    /// float32 precision, where they differ by up to 3e-8 m at a foot, and
+    /// this is the form every record's `/robot/points` was drawn with.
+    pub fn apply(&self, p: DVec3) -> DVec3 {
+        let v = self.rotation.xyz();
+        let t = v.cross(p) * 2.0;
+        self.translation_m + (p + t * self.rotation.w + v.cross(t))
+    }
+}
+
+/// The state at the end of one control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepSample {
+    pub step: u32,
+    /// Time since the start of the trial, at the end of this step.
+    pub time_ns: u64,
+    /// LF RF LC RC LB RB UF UC UB.
+    pub foot_contact: [bool; FOOT_COUNT],
+    /// Measured from fully contracted.
+    pub actuator_extension_m: [f64; ACTUATOR_COUNT],
+    pub center_of_mass_m: DVec3,
+    pub marker_m: DVec3,
+    /// Every body's pose, in `/robot` order; empty where the robot cannot
+    /// tell (hardware) or the reader was not asked for them.
+    pub body_poses: Vec<Pose>,
+}
+
+/// A message that does not follow the record contract.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ContractError {
+    #[error("a /sensors message of step {step} has {count} foot contacts, expected {FOOT_COUNT}")]
+    FootContacts { step: u32, count: usize },
+    #[error(
+        "a /sensors message of step {step} has {count} actuator extensions, expected {ACTUATOR_COUNT}"
+    )]
+    Extensions { step: u32, count: usize },
+}
+
+/// Foot contacts as a word: bit i is foot i, in `/sensors` order.
+pub fn contact_bits(foot_contact: &[bool]) -> u16 {
+    foot_contact
+        .iter()
+        .enumerate()
+        .fold(0u16, |bits, (i, &c)| bits | (u16::from(c) << i))
+}
+
+impl StepSample {
+    /// The feet's contacts as a word (bit i = foot i).
+    pub fn contact_bits(&self) -> u16 {
+        contact_bits(&self.foot_contact)
+    }
+
+    /// The `/sensors` message of this sample in evaluation `evaluation_id`.
+    pub fn to_message(&self, evaluation_id: u64) -> proto::SensorSample {
+        proto::SensorSample {
+            evaluation_id,
+            step: self.step,
+            foot_contact: self.foot_contact.to_vec(),
+            actuator_extension_m: self.actuator_extension_m.to_vec(),
+            center_of_mass_m: Some(self.center_of_mass_m.into()),
+            marker_m: Some(self.marker_m.into()),
+            time_ns: self.time_ns,
+        }
+    }
+
+    /// The sample of a `/sensors` message, without poses (they are on `/tf`).
+    pub fn from_message(message: &proto::SensorSample) -> Result<StepSample, ContractError> {
+        let step = message.step;
+        let foot_contact = message.foot_contact.as_slice().try_into().map_err(|_| {
+            ContractError::FootContacts {
+                step,
+                count: message.foot_contact.len(),
+            }
+        })?;
+        let actuator_extension_m =
+            message
+                .actuator_extension_m
+                .as_slice()
+                .try_into()
+                .map_err(|_| ContractError::Extensions {
+                    step,
+                    count: message.actuator_extension_m.len(),
+                })?;
+        Ok(StepSample {
+            step,
+            time_ns: message.time_ns,
+            foot_contact,
+            actuator_extension_m,
+            center_of_mass_m: dvec3(message.center_of_mass_m.as_ref()),
+            marker_m: dvec3(message.marker_m.as_ref()),
+            body_poses: Vec::new(),
+        })
+    }
+}
+
+/// A foxglove timestamp of a log time.
+pub(crate) fn timestamp(time_ns: u64) -> fox::Timestamp {
+    fox::Timestamp::new(
+        u32::try_from(time_ns / 1_000_000_000).unwrap_or(u32::MAX),
+        (time_ns % 1_000_000_000) as u32,
+    )
+}
+
+/// The `/tf` message of `poses` (one per body, named by `frames`, the
+/// bodies' names in `/robot` order), stamped with its log time.
+pub fn transforms_message(
+    frames: &[String],
+    poses: &[Pose],
+    log_time_ns: u64,
+) -> fox::FrameTransforms {
+    let stamp = timestamp(log_time_ns);
+    fox::FrameTransforms {
+        transforms: frames
+            .iter()
+            .zip(poses)
+            .map(|(frame, pose)| fox::FrameTransform {
+                timestamp: Some(stamp),
+                parent_frame_id: WORLD_FRAME.to_owned(),
+                child_frame_id: frame.clone(),
+                translation: Some(fox::Vector3 {
+                    x: pose.translation_m.x,
+                    y: pose.translation_m.y,
+                    z: pose.translation_m.z,
+                }),
+                rotation: Some(fox::Quaternion {
+                    x: pose.rotation.x,
+                    y: pose.rotation.y,
+                    z: pose.rotation.z,
+                    w: pose.rotation.w,
+                }),
+            })
+            .collect(),
+    }
+}
+
+/// `foxglove.FrameTransforms` with only the fields a pose needs: prost
+/// skips the timestamps and parent frames, and the frame names stay slices
+/// of the record's buffer.
+#[derive(Clone, PartialEq, prost::Message)]
+struct TransformPoses {
+    #[prost(message, repeated, tag = "1")]
+    transforms: Vec<TransformPose>,
+}
+
+#[derive(Clone, PartialEq, prost::Message)]
+struct TransformPose {
+    #[prost(bytes = "bytes", tag = "3")]
+    child_frame_id: Bytes,
+    #[prost(message, optional, tag = "4")]
+    translation: Option<proto::Vector3>,
+    #[prost(message, optional, tag = "5")]
+    rotation: Option<proto::Quaternion>,
+}
+
+/// The poses of `frames`, in that order, out of an encoded `/tf` message;
+/// `None` when it lacks one of them.
+pub(crate) fn decode_poses(
+    data: Bytes,
+    frames: &[String],
+) -> Result<Option<Vec<Pose>>, prost::DecodeError> {
+    let message: TransformPoses = prost::Message::decode(data)?;
+    let pose = |t: &TransformPose| {
+        let q = t.rotation.unwrap_or_default();
+        Pose {
+            translation_m: dvec3(t.translation.as_ref()),
+            rotation: DQuat::from_xyzw(q.x, q.y, q.z, q.w),
+        }
+    };
+    let mut poses = Vec::with_capacity(frames.len());
+    for (i, frame) in frames.iter().enumerate() {
+        // Our writer lists the bodies in order; another may not.
+        let found = match message.transforms.get(i) {
+            Some(t) if t.child_frame_id == frame.as_bytes() => Some(t),
+            _ => message
+                .transforms
+                .iter()
+                .find(|t| t.child_frame_id == frame.as_bytes()),
+        };
+        match found {
+            Some(t) => poses.push(pose(t)),
+            None => return Ok(None),
+        }
+    }
+    Ok(Some(poses))
+}
+
+/// The fitness a robot reports of a trial.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fitness {
+    pub value: f64,
+    pub kind: proto::FitnessKind,
+    /// The centre of mass's displacement over the gait, where the robot knows it.
+    pub displacement_m: Option<DVec3>,
+    /// The marker's displacement over the gait, where the robot knows it.
+    pub marker_displacement_m: Option<DVec3>,
+}
+
+impl Fitness {
+    /// The simulated robot's fitness (section 2): the forward displacement
+    /// of the centre of mass over the gait, from the end of step 9 to the end
+    /// of step 209; `None` without both samples.
+    pub fn center_of_mass_displacement(samples: &[StepSample]) -> Option<Fitness> {
+        let start = samples.get(INIT_STEPS as usize - 1)?;
+        let end = samples.get(TRIAL_STEPS as usize - 1)?;
+        let displacement = end.center_of_mass_m - start.center_of_mass_m;
+        Some(Fitness {
+            value: displacement.x,
+            kind: proto::FitnessKind::ComDisplacementM,
+            displacement_m: Some(displacement),
+            marker_displacement_m: Some(end.marker_m - start.marker_m),
+        })
+    }
+}
+
+/// One completed trial: a sample per control step and its fitness.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    pub samples: Vec<StepSample>,
+    pub fitness: Fitness,
+}
+
+/// A trial that did not complete.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialFailure {
+    /// The kind of fitness the robot measures.
+    pub kind: proto::FitnessKind,
+    /// What went wrong.
+    pub error: String,
+}
+
+/// What a trial came to, as the record writes it.
+pub type TrialResult = Result<Trial, TrialFailure>;
+
+/// The `/evaluation` message of a trial of `genome` (whose generation and
+/// slot it takes), with id `evaluation_id`.
+pub fn evaluation_message(
+    evaluation_id: u64,
+    genome: &proto::Genome,
+    result: &TrialResult,
+) -> proto::Evaluation {
+    let base = proto::Evaluation {
+        id: evaluation_id,
+        genome_id: genome.id,
+        generation: genome.generation,
+        slot: genome.slot,
+        ..Default::default()
+    };
+    match result {
+        Ok(trial) => proto::Evaluation {
+            fitness: trial.fitness.value,
+            displacement_m: trial.fitness.displacement_m.map(proto::Vector3::from),
+            status: proto::EvaluationStatus::Ok as i32,
+            fitness_kind: trial.fitness.kind as i32,
+            steps: trial.samples.len() as u32,
+            marker_displacement_m: trial
+                .fitness
+                .marker_displacement_m
+                .map(proto::Vector3::from),
+            ..base
+        },
+        Err(failure) => proto::Evaluation {
+            fitness: 0.0,
+            status: proto::EvaluationStatus::Failed as i32,
+            fitness_kind: failure.kind as i32,
+            error: failure.error.clone(),
+            ..base
+        },
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn finite() -> impl Strategy<Value = f64> {
+        -1e3f64..1e3
+    }
+
+    fn arb_dvec3() -> impl Strategy<Value = DVec3> {
+        (finite(), finite(), finite()).prop_map(|(x, y, z)| DVec3::new(x, y, z))
+    }
+
+    fn arb_pose() -> impl Strategy<Value = Pose> {
+        (arb_dvec3(), finite(), finite(), finite(), finite()).prop_map(|(t, x, y, z, w)| Pose {
+            translation_m: t,
+            rotation: DQuat::from_xyzw(x, y, z, w),
+        })
+    }
+
+    pub(crate) fn arb_sample(bodies: usize) -> impl Strategy<Value = StepSample> {
+        (
+            0u32..210,
+            any::<u64>(),
+            proptest::array::uniform9(any::<bool>()),
+            proptest::array::uniform12(0.0f64..0.1),
+            arb_dvec3(),
+            arb_dvec3(),
+            proptest::collection::vec(arb_pose(), bodies),
+        )
+            .prop_map(
+                |(step, time_ns, foot_contact, actuator_extension_m, com, marker, body_poses)| {
+                    StepSample {
+                        step,
+                        time_ns,
+                        foot_contact,
+                        actuator_extension_m,
+                        center_of_mass_m: com,
+                        marker_m: marker,
+                        body_poses,
+                    }
+                },
+            )
+    }
+
+    proptest! {
+        #[test]
+        fn a_sample_comes_back_from_its_sensors_and_tf_messages(
+            sample in arb_sample(27),
+            evaluation_id in any::<u64>(),
+            log_time_ns in any::<u64>(),
+        ) {
+            let frames: Vec<String> = (0..27).map(|i| format!("body{i}")).collect();
+            let sensors = prost::Message::encode_to_vec(&sample.to_message(evaluation_id));
+            let tf = prost::Message::encode_to_vec(&transforms_message(&frames, &sample.body_poses, log_time_ns));
+            let message = <proto::SensorSample as prost::Message>::decode(sensors.as_slice()).expect("decodes");
+            prop_assert_eq!(message.evaluation_id, evaluation_id);
+            let mut back = StepSample::from_message(&message).expect("follows the contract");
+            back.body_poses = decode_poses(Bytes::from(tf), &frames).expect("decodes").expect("every frame");
+            prop_assert_eq!(back, sample);
+        }
+    }
+
+    /// The selective decode reads what foxglove's full decode reads,
+    /// whatever the order of the frames and with frames it does not want.
+    #[test]
+    fn poses_decode_as_the_full_message_does() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let pose = |t: [f64; 3], q: [f64; 4]| Pose {
+            translation_m: DVec3::from_array(t),
+            rotation: DQuat::from_array(q),
+        };
+        let frames: Vec<String> = ["front", "center", "actuator1_rod", "back"]
+            .map(String::from)
+            .to_vec();
+        let poses = [
+            pose([0.342, 0.0, 0.21], [0.0, 0.0, 0.0, 1.0]),
+            pose([-0.001, 0.25, 0.0], [0.0, 0.0, h, h]),
+            pose([9.0, 9.0, 9.0], [1.0, 0.0, 0.0, 0.0]),
+            pose(
+                [-0.342, -1e-9, 0.2],
+                [0.1, -0.2, 0.3, 0.927_361_849_549_570_4],
+            ),
+        ];
+        let message = transforms_message(&frames, &poses, 3_025_000_000);
+        let bytes = Bytes::from(prost::Message::encode_to_vec(&message));
+        let full =
+            <fox::FrameTransforms as prost::Message>::decode(bytes.clone()).expect("decodes");
+        let wanted: Vec<String> = ["back", "front", "center"].map(String::from).to_vec();
+        let got = decode_poses(bytes.clone(), &wanted)
+            .expect("decodes")
+            .expect("all there");
+        for (frame, pose) in wanted.iter().zip(&got) {
+            let t = full
+                .transforms
+                .iter()
+                .find(|t| &t.child_frame_id == frame)
+                .expect("in the message");
+            let (p, q) = (t.translation.expect("t"), t.rotation.expect("q"));
+            assert_eq!(pose.translation_m, DVec3::new(p.x, p.y, p.z), "{frame}");
+            assert_eq!(
+                pose.rotation,
+                DQuat::from_xyzw(q.x, q.y, q.z, q.w),
+                "{frame}"
+            );
+            assert_eq!(t.parent_frame_id, WORLD_FRAME);
+        }
+        let missing = ["front".to_owned(), "nowhere".to_owned()];
+        assert_eq!(
+            decode_poses(bytes.clone(), &missing).expect("decodes"),
+            None
+        );
+        assert!(decode_poses(bytes.slice(..bytes.len() - 3), &wanted).is_err());
+    }
+
+    #[test]
+    fn a_pose_turns_then_moves() {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        // 90° about z, then +1 m in x: (1, 0, 0) -> (1, 1, 0).
+        let pose = Pose {
+            translation_m: DVec3::X,
+            rotation: DQuat::from_xyzw(0.0, 0.0, h, h),
+        };
+        assert!(pose.apply(DVec3::X).distance(DVec3::new(1.0, 1.0, 0.0)) < 1e-12);
+    }
+
+    #[test]
+    fn messages_of_the_wrong_shape_are_named() {
+        let message = proto::SensorSample {
+            step: 4,
+            foot_contact: vec![true; 6],
+            actuator_extension_m: vec![0.0; 12],
+            ..Default::default()
+        };
+        assert_eq!(
+            StepSample::from_message(&message),
+            Err(ContractError::FootContacts { step: 4, count: 6 })
+        );
+    }
+}

@@ -1,0 +1,408 @@
+//! One pass over a record: [`RecordStream`] yields the robot, each complete
+//! evaluation (its genome, valve commands and samples with their poses) as
+//! its `/evaluation` arrives, each generation and each checkpoint, holding
+//! only the evaluations still open.
+//!
+//! Everything that reads records is built on it (`Recording`, `analyze`'s
+//! metrics, export and view, `evolve best` and resume), so the rules live
+//! here once: the first message is `/run`, a newer schema is refused, a
+//! sample's poses are the `/tf` at its log time, and the per-step messages
+//! of an evaluation whose `/evaluation` never came (a killed writer) are
+//! dropped. Damage after `/run` (a chunk whose CRC does not match, bytes that
+//! do not decode, a message that breaks the contract) ends the stream like
+//! a cut does: everything before it is yielded, and [`StreamEnd`] says what
+//! was found and where.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use prost::Message;
+
+use crate::contract::{RUN_METADATA_NAME, RobotGeometry, SCHEMA_VERSION, StepSample, Topic};
+use crate::reader::{Completion, RawMessage, ReadError, RecordReader};
+use crate::{contract, proto};
+
+/// What a [`RecordStream`] decodes besides the evaluations, generations
+/// and checkpoints.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StreamOptions {
+    /// The per-step messages: `/valves` and `/sensors`.
+    pub steps: bool,
+    /// With the steps, every body's pose from `/tf`.
+    pub poses: bool,
+}
+
+impl StreamOptions {
+    /// Evaluations, generations and checkpoints only.
+    pub const SUMMARY: StreamOptions = StreamOptions {
+        steps: false,
+        poses: false,
+    };
+    /// With valve commands and samples.
+    pub const STEPS: StreamOptions = StreamOptions {
+        steps: true,
+        poses: false,
+    };
+    /// With valve commands, samples and poses.
+    pub const ALL: StreamOptions = StreamOptions {
+        steps: true,
+        poses: true,
+    };
+}
+
+/// A valve command with its log time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StampedCommand {
+    pub log_time_ns: u64,
+    pub command: proto::ValveCommand,
+}
+
+/// A sample with its log time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StampedSample {
+    pub log_time_ns: u64,
+    pub sample: StepSample,
+}
+
+/// One complete evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvaluationRecord {
+    pub evaluation: proto::Evaluation,
+    /// Log time of its `/evaluation`.
+    pub log_time_ns: u64,
+    /// Its `/genome`, where the record has it.
+    pub genome: Option<proto::Genome>,
+    /// Its `/valves`, in record order (with [`StreamOptions::steps`]).
+    pub commands: Vec<StampedCommand>,
+    /// Its `/sensors`, in record order, each with the poses of its `/tf`
+    /// (with [`StreamOptions::poses`]).
+    pub samples: Vec<StampedSample>,
+}
+
+/// What a record holds, in record order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RecordEvent {
+    /// `/robot`: the robot as built.
+    Robot(proto::RobotDescription),
+    /// An evaluation, once its `/evaluation` is read.
+    Evaluation(Box<EvaluationRecord>),
+    /// `/generation`.
+    Generation(proto::Generation),
+    /// `/checkpoint`.
+    Checkpoint(proto::Checkpoint),
+}
+
+/// How the stream ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StreamEnd {
+    pub completion: Completion,
+    /// Messages read per topic name, including those not decoded.
+    pub message_counts: BTreeMap<String, u64>,
+    pub bytes_read: u64,
+    /// Per-step messages of evaluations whose `/evaluation` never came:
+    /// the tail of a trial cut off by a kill (counted with
+    /// [`StreamOptions::steps`]).
+    pub dropped_step_messages: u64,
+}
+
+/// An evaluation whose `/evaluation` has not come yet.
+#[derive(Debug, Default)]
+struct Open {
+    commands: Vec<StampedCommand>,
+    samples: Vec<StampedSample>,
+}
+
+/// Reads a record in one pass; see the module documentation.
+#[derive(Debug)]
+pub struct RecordStream {
+    path: PathBuf,
+    reader: RecordReader,
+    options: StreamOptions,
+    run: proto::Run,
+    metadata: BTreeMap<String, String>,
+    robot: Option<proto::RobotDescription>,
+    geometry: Option<RobotGeometry>,
+    genomes: HashMap<u64, proto::Genome>,
+    open: HashMap<u64, Open>,
+    /// The last sample, waiting for the `/tf` of its log time.
+    awaiting_poses: Option<(u64, u64)>,
+    end: Option<StreamEnd>,
+}
+
+/// Why reading stopped early: what to report, and where.
+struct Damage {
+    offset: u64,
+    what: String,
+}
+
+impl RecordStream {
+    /// Opens a record and reads up to its `/run`, which must be its first
+    /// message.
+    pub fn open(path: &Path, options: StreamOptions) -> Result<RecordStream, ReadError> {
+        let mut reader = RecordReader::open(path)?;
+        let not_nonaped = |why: String| ReadError::NotNonaped {
+            path: path.to_owned(),
+            why,
+        };
+        let Some(first) = reader.next_message()? else {
+            return Err(not_nonaped("no /run message".to_owned()));
+        };
+        if first.contract_topic() != Some(Topic::Run) {
+            return Err(not_nonaped(format!(
+                "its first message is on {}, not /run",
+                first.topic
+            )));
+        }
+        let run = proto::Run::decode(first.data.clone()).map_err(|source| ReadError::Decode {
+            path: path.to_owned(),
+            topic: first.topic.to_string(),
+            schema: first.schema_name.to_string(),
+            source,
+        })?;
+        if run.schema_version > SCHEMA_VERSION {
+            return Err(ReadError::NewerSchema {
+                path: path.to_owned(),
+                found: run.schema_version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        let metadata = reader
+            .metadata()
+            .get(RUN_METADATA_NAME)
+            .cloned()
+            .unwrap_or_default();
+        Ok(RecordStream {
+            path: path.to_owned(),
+            reader,
+            options,
+            run,
+            metadata,
+            robot: None,
+            geometry: None,
+            genomes: HashMap::new(),
+            open: HashMap::new(),
+            awaiting_poses: None,
+            end: None,
+        })
+    }
+
+    /// The record's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The record's `/run`.
+    pub fn run(&self) -> &proto::Run {
+        &self.run
+    }
+
+    /// The `nonaped.run` metadata record.
+    pub fn metadata(&self) -> &BTreeMap<String, String> {
+        &self.metadata
+    }
+
+    /// The last `/robot` read so far.
+    pub fn robot(&self) -> Option<&proto::RobotDescription> {
+        self.robot.as_ref()
+    }
+
+    /// Bytes read from the file so far, for progress.
+    pub fn bytes_read(&self) -> u64 {
+        self.reader.bytes_read()
+    }
+
+    /// How the stream ended; `None` until it has.
+    pub fn end(&self) -> Option<&StreamEnd> {
+        self.end.as_ref()
+    }
+
+    /// Reads what is left (discarding it) and says how the record ended.
+    pub fn into_end(mut self) -> StreamEnd {
+        while self.next().is_some() {}
+        self.end.take().unwrap_or_else(|| StreamEnd {
+            completion: Completion::Truncated,
+            message_counts: BTreeMap::new(),
+            bytes_read: 0,
+            dropped_step_messages: 0,
+        })
+    }
+
+    fn finish(&mut self, completion: Completion) {
+        let dropped = self
+            .open
+            .drain()
+            .map(|(_, open)| (open.commands.len() + open.samples.len()) as u64)
+            .sum();
+        self.genomes.clear();
+        self.end = Some(StreamEnd {
+            completion,
+            message_counts: self.reader.message_counts(),
+            bytes_read: self.reader.bytes_read(),
+            dropped_step_messages: dropped,
+        });
+    }
+
+    fn decode<M: Message + Default>(&self, message: &RawMessage) -> Result<M, Damage> {
+        M::decode(message.data.clone()).map_err(|err| Damage {
+            offset: self.reader.bytes_read(),
+            what: format!(
+                "cannot decode a {} message on {}: {err}",
+                message.schema_name, message.topic
+            ),
+        })
+    }
+
+    /// Takes in one message; an event when it completes one.
+    fn take(&mut self, message: RawMessage) -> Result<Option<RecordEvent>, Damage> {
+        let Some(topic) = message.contract_topic() else {
+            return Ok(None);
+        };
+        let steps = self.options.steps;
+        match topic {
+            Topic::Robot => {
+                let robot: proto::RobotDescription = self.decode(&message)?;
+                self.geometry = Some(RobotGeometry::new(&robot));
+                self.robot = Some(robot.clone());
+                return Ok(Some(RecordEvent::Robot(robot)));
+            }
+            Topic::Genome => {
+                let genome: proto::Genome = self.decode(&message)?;
+                self.genomes.insert(genome.id, genome);
+            }
+            Topic::Valves if steps => {
+                let command: proto::ValveCommand = self.decode(&message)?;
+                self.open
+                    .entry(command.evaluation_id)
+                    .or_default()
+                    .commands
+                    .push(StampedCommand {
+                        log_time_ns: message.log_time_ns,
+                        command,
+                    });
+            }
+            Topic::Sensors if steps => {
+                let sensors: proto::SensorSample = self.decode(&message)?;
+                let sample = StepSample::from_message(&sensors).map_err(|err| Damage {
+                    offset: self.reader.bytes_read(),
+                    what: err.to_string(),
+                })?;
+                self.open
+                    .entry(sensors.evaluation_id)
+                    .or_default()
+                    .samples
+                    .push(StampedSample {
+                        log_time_ns: message.log_time_ns,
+                        sample,
+                    });
+                self.awaiting_poses = Some((sensors.evaluation_id, message.log_time_ns));
+            }
+            Topic::Tf if steps && self.options.poses => self.take_poses(&message)?,
+            Topic::Evaluation => {
+                let evaluation: proto::Evaluation = self.decode(&message)?;
+                let open = self.open.remove(&evaluation.id).unwrap_or_default();
+                let genome = self.genomes.remove(&evaluation.genome_id);
+                return Ok(Some(RecordEvent::Evaluation(Box::new(EvaluationRecord {
+                    evaluation,
+                    log_time_ns: message.log_time_ns,
+                    genome,
+                    commands: open.commands,
+                    samples: open.samples,
+                }))));
+            }
+            Topic::Generation => return Ok(Some(RecordEvent::Generation(self.decode(&message)?))),
+            Topic::Checkpoint => return Ok(Some(RecordEvent::Checkpoint(self.decode(&message)?))),
+            Topic::Run
+            | Topic::Valves
+            | Topic::Sensors
+            | Topic::Tf
+            | Topic::RobotDescription
+            | Topic::RobotPoints => {}
+        }
+        Ok(None)
+    }
+
+    /// A `/tf` gives its poses to the sample of the same log time.
+    fn take_poses(&mut self, message: &RawMessage) -> Result<(), Damage> {
+        let Some((evaluation_id, log_time_ns)) = self.awaiting_poses.take() else {
+            return Ok(());
+        };
+        let Some(geometry) = self.geometry.as_ref() else {
+            return Ok(());
+        };
+        if log_time_ns != message.log_time_ns {
+            return Ok(());
+        }
+        let poses =
+            contract::decode_poses(message.data.clone(), geometry.frames()).map_err(|err| {
+                Damage {
+                    offset: self.reader.bytes_read(),
+                    what: format!("cannot decode a foxglove.FrameTransforms on /tf: {err}"),
+                }
+            })?;
+        if let (Some(poses), Some(last)) = (
+            poses,
+            self.open
+                .get_mut(&evaluation_id)
+                .and_then(|open| open.samples.last_mut()),
+        ) {
+            last.sample.body_poses = poses;
+        }
+        Ok(())
+    }
+}
+
+impl Iterator for RecordStream {
+    type Item = RecordEvent;
+
+    fn next(&mut self) -> Option<RecordEvent> {
+        while self.end.is_none() {
+            let message = match self.reader.next_message() {
+                Ok(Some(message)) => message,
+                Ok(None) => {
+                    let completion = self
+                        .reader
+                        .completion()
+                        .cloned()
+                        .unwrap_or(Completion::Truncated);
+                    self.finish(completion);
+                    return None;
+                }
+                Err(err) => {
+                    let offset = match &err {
+                        ReadError::Corrupt { offset, .. } => *offset,
+                        _ => self.reader.bytes_read(),
+                    };
+                    self.finish(Completion::Damaged {
+                        offset,
+                        what: error_chain(&err),
+                    });
+                    return None;
+                }
+            };
+            match self.take(message) {
+                Ok(Some(event)) => return Some(event),
+                Ok(None) => {}
+                Err(damage) => {
+                    self.finish(Completion::Damaged {
+                        offset: damage.offset,
+                        what: damage.what,
+                    });
+                    return None;
+                }
+            }
+        }
+        None
+    }
+}
+
+/// An error with its causes, as one line.
+fn error_chain(err: &dyn std::error::Error) -> String {
+    let mut text = err.to_string();
+    let mut source = err.source();
+    while let Some(cause) = source {
+        text.push_str(": ");
+        text.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    text
+}
