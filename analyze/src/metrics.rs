@@ -115,7 +115,7 @@ pub struct RecordAnalysis {
 
 /// Reads a record and recomputes each evaluation's metrics.
 pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
-    let mut stream = RecordStream::open(path, StreamOptions::ALL)?;
+    let mut stream = RecordStream::open(path, StreamOptions::PARTS)?;
     let run_name = path.display().to_string();
     let mut robot: Option<proto::RobotDescription> = None;
     let mut geometry = None;

@@ -118,22 +118,7 @@ impl RobotModel {
     pub fn new(params: &RobotParams) -> RobotModel {
         let g = &params.geometry;
         let m = &params.mass;
-        let r = g.foot_radius_m;
-        // Feet: the section's outer envelope is width x height (Table 1), the
-        // feet spheres touch its corners.
-        let half = g.section_width_m / 2.0 - r;
-        let top = g.section_height_m - r;
-        let centroid_z = (r + r + top) / 3.0;
-        let feet_local = [
-            DVec3::new(0.0, half, r - centroid_z),
-            DVec3::new(0.0, -half, r - centroid_z),
-            DVec3::new(0.0, 0.0, top - centroid_z),
-        ];
-        let corners_local = feet_local.map(|foot| {
-            let length = foot.length();
-            let shrink = (length - g.leg_length_m).max(0.0) / length;
-            foot * shrink
-        });
+        let (feet_local, corners_local, centroid_z) = section_frame(params);
         let xs = [g.section_spacing_m, 0.0, -g.section_spacing_m];
         let sections: [SectionModel; SECTION_COUNT] = std::array::from_fn(|s| SectionModel {
             name: SECTION_NAMES[s],
@@ -147,63 +132,12 @@ impl RobotModel {
             corners_m: corners_local,
             payload_kg: if s == CENTER { m.payload_kg } else { 0.0 },
         });
-
-        // Corner directions of a section, radians in the y-z plane: upper,
-        // lower left, lower right (Fig. 1: the robot rests on a long side).
-        let corner_angles = [90f64, 210.0, 330.0].map(f64::to_radians);
-        let delta = g.anchor_pair_half_angle_rad;
-        let sixty = 60f64.to_radians();
-        let at =
-            |radius: f64, angle: f64| DVec3::new(0.0, radius * angle.cos(), radius * angle.sin());
-        let mut actuators = Vec::with_capacity(ACTUATOR_COUNT);
-        // Platform 0: front (corner anchors) to centre (edge anchors);
-        // platform 1: centre (edge anchors) to back (corner anchors).
-        for (platform, (section_a, section_b)) in
-            [(FRONT, CENTER), (CENTER, BACK)].into_iter().enumerate()
-        {
-            for (i, &theta) in corner_angles.iter().enumerate() {
-                for side in [1.0f64, -1.0] {
-                    let corner = at(g.corner_anchor_radius_m, theta + side * delta);
-                    let edge = at(g.edge_anchor_radius_m, theta + side * (sixty - delta));
-                    let (anchor_a, anchor_b) = if platform == 0 {
-                        (corner, edge)
-                    } else {
-                        (edge, corner)
-                    };
-                    let k = actuators.len();
-                    let world_a = sections[section_a].rest_position_m + anchor_a;
-                    let world_b = sections[section_b].rest_position_m + anchor_b;
-                    let span = world_b - world_a;
-                    let length = span.length();
-                    let side_name = if side > 0.0 { "ccw" } else { "cw" };
-                    let corner_name = ["upper", "left", "right"][i];
-                    actuators.push(ActuatorModel {
-                        name: format!(
-                            "{}-{} {corner_name} {side_name}",
-                            SECTION_NAMES[section_a], SECTION_NAMES[section_b]
-                        ),
-                        section_a,
-                        section_b,
-                        anchor_a_m: anchor_a,
-                        anchor_b_m: anchor_b,
-                        rod_a: rod_body(k, false),
-                        rod_b: rod_body(k, true),
-                        contracted_length_m: length,
-                        rest_axis: span * (1.0 / length),
-                        rest_anchor_a_m: world_a,
-                        rest_anchor_b_m: world_b,
-                        // Cylinder and piston rod overlap by a tenth of the
-                        // contracted length at full stroke.
-                        rod_length_m: 0.55 * (length + params.actuator.stroke_m),
-                    });
-                }
-            }
-        }
+        let actuators = actuators(params, &sections);
         let upper_foot = feet_local[2];
         let marker_m = DVec3::new(
             upper_foot.x,
             upper_foot.y,
-            upper_foot.z + r + g.marker_radius_m,
+            upper_foot.z + g.foot_radius_m + g.marker_radius_m,
         );
         RobotModel {
             params: params.clone(),
@@ -232,73 +166,10 @@ impl RobotModel {
     /// The `/robot` description of the robot as built.
     pub fn description(&self) -> proto::RobotDescription {
         let g = &self.params.geometry;
-        let v = proto::Vector3::from;
-        let quat = |q: DQuat| proto::Quaternion {
-            x: q.x,
-            y: q.y,
-            z: q.z,
-            w: q.w,
-        };
-        let capsule = |a: DVec3, b: DVec3, radius_m: f64| proto::Shape {
-            kind: proto::ShapeKind::Capsule as i32,
-            a_m: Some(v(a)),
-            b_m: Some(v(b)),
-            radius_m,
-        };
-        let sphere = |c: DVec3, radius_m: f64| proto::Shape {
-            kind: proto::ShapeKind::Sphere as i32,
-            a_m: Some(v(c)),
-            b_m: Some(v(c)),
-            radius_m,
-        };
-        let mut bodies = Vec::with_capacity(BODY_COUNT);
-        for (s, section) in self.sections.iter().enumerate() {
-            let mut shapes = Vec::new();
-            for (i, corner) in section.corners_m.iter().enumerate() {
-                let next = section.corners_m[(i + 1) % 3];
-                shapes.push(capsule(*corner, next, g.frame_tube_radius_m));
-                shapes.push(capsule(*corner, section.feet_m[i], g.frame_tube_radius_m));
-                shapes.push(sphere(section.feet_m[i], g.foot_radius_m));
-            }
-            if section.payload_kg > 0.0 {
-                shapes.push(sphere(DVec3::ZERO, g.payload_radius_m));
-            }
-            if s == FRONT {
-                shapes.push(sphere(self.marker_m, g.marker_radius_m));
-            }
-            bodies.push(proto::Body {
-                name: body_name(s),
-                kind: proto::BodyKind::Section as i32,
-                mass_kg: section.mass_kg,
-                shapes,
-                rest_position_m: Some(v(section.rest_position_m)),
-                rest_rotation: Some(quat(DQuat::IDENTITY)),
-            });
-        }
-        for (k, actuator) in self.actuators.iter().enumerate() {
-            let rotation = quat(self.rod_rest_rotation(k));
-            let length = actuator.rod_length_m;
-            for (end_b, origin, tip) in [
-                (
-                    false,
-                    actuator.rest_anchor_a_m,
-                    DVec3::new(length, 0.0, 0.0),
-                ),
-                (
-                    true,
-                    actuator.rest_anchor_b_m,
-                    DVec3::new(-length, 0.0, 0.0),
-                ),
-            ] {
-                bodies.push(proto::Body {
-                    name: body_name(rod_body(k, end_b)),
-                    kind: proto::BodyKind::Rod as i32,
-                    mass_kg: self.rod_mass_kg(),
-                    shapes: vec![capsule(DVec3::ZERO, tip, g.rod_radius_m)],
-                    rest_position_m: Some(v(origin)),
-                    rest_rotation: Some(rotation),
-                });
-            }
+        let mut bodies: Vec<proto::Body> =
+            (0..SECTION_COUNT).map(|s| self.section_body(s)).collect();
+        for k in 0..self.actuators.len() {
+            bodies.extend(self.rod_bodies(k));
         }
         let feet = (0..FOOT_COUNT)
             .map(|foot| {
@@ -306,7 +177,7 @@ impl RobotModel {
                 proto::Foot {
                     name: FOOT_NAMES[foot].to_owned(),
                     body_index: section as u32,
-                    position_m: Some(v(self.sections[section].feet_m[index])),
+                    position_m: Some(self.sections[section].feet_m[index].into()),
                     radius_m: g.foot_radius_m,
                 }
             })
@@ -318,9 +189,9 @@ impl RobotModel {
             .map(|(k, a)| proto::Actuator {
                 index: k as u32,
                 section_a: a.section_a as u32,
-                anchor_a_m: Some(v(a.anchor_a_m)),
+                anchor_a_m: Some(a.anchor_a_m.into()),
                 section_b: a.section_b as u32,
-                anchor_b_m: Some(v(a.anchor_b_m)),
+                anchor_b_m: Some(a.anchor_b_m.into()),
                 rod_a: a.rod_a as u32,
                 rod_b: a.rod_b as u32,
                 contracted_length_m: a.contracted_length_m,
@@ -337,12 +208,192 @@ impl RobotModel {
             actuators,
             marker: Some(proto::Marker {
                 body_index: FRONT as u32,
-                position_m: Some(v(self.marker_m)),
+                position_m: Some(self.marker_m.into()),
                 radius_m: g.marker_radius_m,
             }),
             total_mass_kg: self.total_mass_kg(),
             ground_friction: self.params.contact.ground_friction,
         }
+    }
+
+    /// Section `s` as a body: per corner a frame tube, a leg and a foot,
+    /// the payload of the centre section and the marker of the front one.
+    fn section_body(&self, s: usize) -> proto::Body {
+        let g = &self.params.geometry;
+        let section = &self.sections[s];
+        let mut shapes = Vec::new();
+        for (i, corner) in section.corners_m.iter().enumerate() {
+            let next = section.corners_m[(i + 1) % 3];
+            shapes.push(capsule(*corner, next, g.frame_tube_radius_m));
+            shapes.push(capsule(*corner, section.feet_m[i], g.frame_tube_radius_m));
+            shapes.push(sphere(section.feet_m[i], g.foot_radius_m));
+        }
+        if section.payload_kg > 0.0 {
+            shapes.push(sphere(DVec3::ZERO, g.payload_radius_m));
+        }
+        if s == FRONT {
+            shapes.push(sphere(self.marker_m, g.marker_radius_m));
+        }
+        proto::Body {
+            name: body_name(s),
+            kind: proto::BodyKind::Section as i32,
+            mass_kg: section.mass_kg,
+            shapes,
+            rest_position_m: Some(section.rest_position_m.into()),
+            rest_rotation: Some(quaternion(DQuat::IDENTITY)),
+        }
+    }
+
+    /// Actuator `k`'s cylinder and piston rod as bodies, each a capsule
+    /// from its anchor along the actuator.
+    fn rod_bodies(&self, k: usize) -> [proto::Body; 2] {
+        let actuator = &self.actuators[k];
+        let rotation = quaternion(self.rod_rest_rotation(k));
+        let length = actuator.rod_length_m;
+        let body = |end_b: bool, origin: DVec3, tip: f64| proto::Body {
+            name: body_name(rod_body(k, end_b)),
+            kind: proto::BodyKind::Rod as i32,
+            mass_kg: self.rod_mass_kg(),
+            shapes: vec![capsule(
+                DVec3::ZERO,
+                DVec3::new(tip, 0.0, 0.0),
+                self.params.geometry.rod_radius_m,
+            )],
+            rest_position_m: Some(origin.into()),
+            rest_rotation: Some(rotation),
+        };
+        [
+            body(false, actuator.rest_anchor_a_m, length),
+            body(true, actuator.rest_anchor_b_m, -length),
+        ]
+    }
+}
+
+fn quaternion(q: DQuat) -> proto::Quaternion {
+    proto::Quaternion {
+        x: q.x,
+        y: q.y,
+        z: q.z,
+        w: q.w,
+    }
+}
+
+fn capsule(a: DVec3, b: DVec3, radius_m: f64) -> proto::Shape {
+    proto::Shape {
+        kind: proto::ShapeKind::Capsule as i32,
+        a_m: Some(a.into()),
+        b_m: Some(b.into()),
+        radius_m,
+    }
+}
+
+fn sphere(center: DVec3, radius_m: f64) -> proto::Shape {
+    proto::Shape {
+        kind: proto::ShapeKind::Sphere as i32,
+        a_m: Some(center.into()),
+        b_m: Some(center.into()),
+        radius_m,
+    }
+}
+
+/// A section's feet and frame corners in its own frame (origin at the
+/// centroid of its foot triangle), and that centroid's height at rest.
+fn section_frame(params: &RobotParams) -> ([DVec3; 3], [DVec3; 3], f64) {
+    let g = &params.geometry;
+    let r = g.foot_radius_m;
+    // Feet: the section's outer envelope is width x height (Table 1), the
+    // feet spheres touch its corners.
+    let half = g.section_width_m / 2.0 - r;
+    let top = g.section_height_m - r;
+    let centroid_z = (r + r + top) / 3.0;
+    let feet = [
+        DVec3::new(0.0, half, r - centroid_z),
+        DVec3::new(0.0, -half, r - centroid_z),
+        DVec3::new(0.0, 0.0, top - centroid_z),
+    ];
+    let corners = feet.map(|foot| {
+        let length = foot.length();
+        let shrink = (length - g.leg_length_m).max(0.0) / length;
+        foot * shrink
+    });
+    (feet, corners, centroid_z)
+}
+
+/// The twelve actuators: per Stewart platform, per corner of the edge
+/// section, the pair of actuators either side of it.
+fn actuators(params: &RobotParams, sections: &[SectionModel; SECTION_COUNT]) -> Vec<ActuatorModel> {
+    let g = &params.geometry;
+    // Corner directions of a section, radians in the y-z plane: upper,
+    // lower left, lower right (Fig. 1: the robot rests on a long side).
+    let corner_angles = [90f64, 210.0, 330.0].map(f64::to_radians);
+    let delta = g.anchor_pair_half_angle_rad;
+    let sixty = 60f64.to_radians();
+    let at = |radius: f64, angle: f64| DVec3::new(0.0, radius * angle.cos(), radius * angle.sin());
+    let mut actuators = Vec::with_capacity(ACTUATOR_COUNT);
+    // Platform 0: front (corner anchors) to centre (edge anchors);
+    // platform 1: centre (edge anchors) to back (corner anchors).
+    for (platform, (section_a, section_b)) in
+        [(FRONT, CENTER), (CENTER, BACK)].into_iter().enumerate()
+    {
+        for (i, &theta) in corner_angles.iter().enumerate() {
+            for side in [1.0f64, -1.0] {
+                let corner = at(g.corner_anchor_radius_m, theta + side * delta);
+                let edge = at(g.edge_anchor_radius_m, theta + side * (sixty - delta));
+                let anchors = if platform == 0 {
+                    [corner, edge]
+                } else {
+                    [edge, corner]
+                };
+                let side_name = if side > 0.0 { "ccw" } else { "cw" };
+                let corner_name = ["upper", "left", "right"][i];
+                let name = format!(
+                    "{}-{} {corner_name} {side_name}",
+                    SECTION_NAMES[section_a], SECTION_NAMES[section_b]
+                );
+                let k = actuators.len();
+                actuators.push(actuator(
+                    params,
+                    sections,
+                    k,
+                    name,
+                    [section_a, section_b],
+                    anchors,
+                ));
+            }
+        }
+    }
+    actuators
+}
+
+/// Actuator `k` between the anchors `anchor_a` of section `section_a` and
+/// `anchor_b` of section `section_b`, at rest.
+fn actuator(
+    params: &RobotParams,
+    sections: &[SectionModel; SECTION_COUNT],
+    k: usize,
+    name: String,
+    [section_a, section_b]: [usize; 2],
+    [anchor_a, anchor_b]: [DVec3; 2],
+) -> ActuatorModel {
+    let world_a = sections[section_a].rest_position_m + anchor_a;
+    let world_b = sections[section_b].rest_position_m + anchor_b;
+    let span = world_b - world_a;
+    let length = span.length();
+    ActuatorModel {
+        name,
+        section_a,
+        section_b,
+        anchor_a_m: anchor_a,
+        anchor_b_m: anchor_b,
+        rod_a: rod_body(k, false),
+        rod_b: rod_body(k, true),
+        contracted_length_m: length,
+        rest_axis: span * (1.0 / length),
+        rest_anchor_a_m: world_a,
+        rest_anchor_b_m: world_b,
+        // Cylinder and piston rod overlap by a tenth of the contracted
+        // length at full stroke.
+        rod_length_m: 0.55 * (length + params.actuator.stroke_m),
     }
 }
 

@@ -26,7 +26,7 @@ pub use reader::{Completion, RawMessage, ReadError, RecordReader};
 pub use recorder::{EvaluationEntry, RecordError, Recorder, RecorderStats};
 pub use recording::Recording;
 pub use stream::{
-    EvaluationRecord, RecordEvent, RecordStream, StampedCommand, StampedSample, StreamEnd,
+    EvaluationRecord, PoseSet, RecordEvent, RecordStream, StampedCommand, StampedSample, StreamEnd,
     StreamOptions,
 };
 

@@ -104,24 +104,36 @@ impl std::fmt::Display for Completion {
 /// One message as recorded.
 #[derive(Debug, Clone)]
 pub struct RawMessage {
-    pub topic: Arc<str>,
-    pub schema_name: Arc<str>,
+    channel: Arc<Channel>,
     pub log_time_ns: u64,
     /// The serialized message: a slice of its chunk, not a copy.
     pub data: Bytes,
 }
 
 impl RawMessage {
+    /// Its channel's topic.
+    pub fn topic(&self) -> &str {
+        &self.channel.topic
+    }
+
+    /// Its channel's schema name.
+    pub fn schema_name(&self) -> &str {
+        &self.channel.schema_name
+    }
+
     /// The contract topic of this message, if it is one.
     pub fn contract_topic(&self) -> Option<Topic> {
-        Topic::from_name(&self.topic)
+        self.channel.contract
     }
 }
 
+/// A channel of the record, as its messages refer to it.
 #[derive(Debug)]
-struct ChannelInfo {
-    topic: Arc<str>,
-    schema_name: Arc<str>,
+struct Channel {
+    topic: String,
+    schema_name: String,
+    /// The record contract's topic of that name, looked up once.
+    contract: Option<Topic>,
 }
 
 /// What the reading thread hands over, in file order.
@@ -132,8 +144,12 @@ enum Block {
         opcode: u8,
         body: Vec<u8>,
     },
-    /// A chunk's records, decompressed and checked against its CRC.
-    Chunk(Bytes),
+    /// A chunk's records, decompressed and checked against its CRC by a
+    /// worker; `offset` is where the reading thread had got to when it read it.
+    Chunk {
+        offset: u64,
+        records: Receiver<Result<Vec<u8>, mcap::McapError>>,
+    },
     /// The end of the file: after its footer, or cut off before it.
     End {
         saw_footer: bool,
@@ -141,26 +157,30 @@ enum Block {
     Failed(ReadError),
 }
 
-/// Chunks decompressed ahead of the consumer: enough to keep both sides
-/// busy, few enough that memory stays a handful of chunks.
+/// Chunks read ahead of the consumer: enough to keep every thread busy, few
+/// enough that memory stays a handful of chunks.
 const BLOCKS_AHEAD: usize = 4;
 
 /// Streams the messages of a record in file order, holding a few chunks at
 /// a time.
 ///
-/// A reading thread reads the file, decompresses each chunk and checks its
-/// CRC while the caller decodes the previous one's messages; messages are
-/// slices of their chunk, never copied.
+/// A reading thread reads the file and hands each chunk to a few
+/// decompressing threads, which also check its CRC, while the caller decodes
+/// the messages of an earlier one; chunks come back in file order and
+/// messages are slices of their chunk, never copied. Decompression is most
+/// of the work of reading a record: on two cores, two decompressing threads
+/// read one in half the time one does.
 pub struct RecordReader {
     path: PathBuf,
     blocks: Receiver<Block>,
     chunk: Bytes,
     position: usize,
-    schemas: HashMap<u16, Arc<str>>,
-    channels: HashMap<u16, ChannelInfo>,
+    schemas: HashMap<u16, String>,
+    /// By channel id.
+    channels: Vec<Option<Arc<Channel>>>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
-    /// Messages handed out so far, per topic.
-    counts: HashMap<Arc<str>, u64>,
+    /// Messages handed out so far, by channel id.
+    counts: Vec<u64>,
     bytes_read: Arc<AtomicU64>,
     completion: Option<Completion>,
     failed: bool,
@@ -176,7 +196,8 @@ impl std::fmt::Debug for RecordReader {
     }
 }
 
-/// The reading thread: the file's records in order, chunks decompressed.
+/// The reading thread: the file's records in order, chunks sent to be
+/// decompressed.
 struct Producer {
     path: PathBuf,
     file: File,
@@ -184,6 +205,46 @@ struct Producer {
     bytes_read: Arc<AtomicU64>,
     saw_record: bool,
     saw_footer: bool,
+    decompressors: SyncSender<Job>,
+}
+
+/// A chunk for a decompressing thread, and where its records go.
+struct Job {
+    compression: String,
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    data: Vec<u8>,
+    done: SyncSender<Result<Vec<u8>, mcap::McapError>>,
+}
+
+/// Decompressing threads: as many as the machine has cores, up to four.
+/// They end when the reading thread drops its end of `jobs`.
+fn start_decompressors(path: &Path) -> Result<SyncSender<Job>, ReadError> {
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get().clamp(1, 4));
+    let (sender, jobs) = std::sync::mpsc::sync_channel::<Job>(BLOCKS_AHEAD);
+    let jobs = Arc::new(std::sync::Mutex::new(jobs));
+    for _ in 0..workers {
+        let jobs = jobs.clone();
+        std::thread::Builder::new()
+            .name("nonaped-unzstd".into())
+            .spawn(move || {
+                let mut zstd = zstd::bulk::Decompressor::new().ok();
+                loop {
+                    let job = match jobs.lock() {
+                        Ok(jobs) => jobs.recv(),
+                        Err(_) => return,
+                    };
+                    let Ok(job) = job else { return };
+                    // A reader that went away no longer wants the records.
+                    let _ = job.done.send(decompress(&job, zstd.as_mut()));
+                }
+            })
+            .map_err(|source| ReadError::Io {
+                path: path.to_owned(),
+                source,
+            })?;
+    }
+    Ok(sender)
 }
 
 impl Producer {
@@ -255,9 +316,25 @@ impl Producer {
                             let mcap::records::Record::Chunk { header, data } = record else {
                                 continue;
                             };
-                            return match decompress(&header, &data) {
-                                Ok(chunk) => Block::Chunk(Bytes::from(chunk)),
-                                Err(source) => Block::Failed(self.corrupt(source)),
+                            let (done, records) = std::sync::mpsc::sync_channel(1);
+                            let job = Job {
+                                compression: header.compression,
+                                uncompressed_size: header.uncompressed_size,
+                                uncompressed_crc: header.uncompressed_crc,
+                                data: data.into_owned(),
+                                done,
+                            };
+                            if self.decompressors.send(job).is_err() {
+                                return Block::Failed(ReadError::Io {
+                                    path: self.path.clone(),
+                                    source: std::io::Error::other(
+                                        "the decompressing threads stopped",
+                                    ),
+                                });
+                            }
+                            return Block::Chunk {
+                                offset: self.offset(),
+                                records,
                             };
                         }
                         mcap::records::op::FOOTER => self.saw_footer = true,
@@ -292,25 +369,28 @@ impl Producer {
 /// A chunk's records: decompressed and, when the writer stored one, checked
 /// against the CRC of the uncompressed bytes.
 fn decompress(
-    header: &mcap::records::ChunkHeader,
-    data: &[u8],
+    job: &Job,
+    zstd: Option<&mut zstd::bulk::Decompressor<'static>>,
 ) -> Result<Vec<u8>, mcap::McapError> {
-    let size = usize::try_from(header.uncompressed_size)
-        .map_err(|_| mcap::McapError::ChunkTooLarge(header.uncompressed_size))?;
-    let records = match header.compression.as_str() {
-        "" => data.to_vec(),
-        "zstd" => zstd::bulk::decompress(data, size)
-            .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?,
-        other => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
+    let size = usize::try_from(job.uncompressed_size)
+        .map_err(|_| mcap::McapError::ChunkTooLarge(job.uncompressed_size))?;
+    let unzstd = |result: std::io::Result<Vec<u8>>| {
+        result.map_err(|e| mcap::McapError::DecompressionError(e.to_string()))
+    };
+    let records = match (job.compression.as_str(), zstd) {
+        ("", _) => job.data.clone(),
+        ("zstd", Some(zstd)) => unzstd(zstd.decompress(&job.data, size))?,
+        ("zstd", None) => unzstd(zstd::bulk::decompress(&job.data, size))?,
+        (other, _) => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
     };
     if records.len() != size {
         return Err(mcap::McapError::UnexpectedEoc);
     }
-    if header.uncompressed_crc != 0 {
+    if job.uncompressed_crc != 0 {
         let crc = crc32fast::hash(&records);
-        if crc != header.uncompressed_crc {
+        if crc != job.uncompressed_crc {
             return Err(mcap::McapError::BadChunkCrc {
-                saved: header.uncompressed_crc,
+                saved: job.uncompressed_crc,
                 calculated: crc,
             });
         }
@@ -339,6 +419,7 @@ impl RecordReader {
             bytes_read: bytes_read.clone(),
             saw_record: false,
             saw_footer: false,
+            decompressors: start_decompressors(path)?,
         };
         let (sender, blocks) = std::sync::mpsc::sync_channel(BLOCKS_AHEAD);
         std::thread::Builder::new()
@@ -354,9 +435,9 @@ impl RecordReader {
             chunk: Bytes::new(),
             position: 0,
             schemas: HashMap::new(),
-            channels: HashMap::new(),
+            channels: Vec::new(),
             metadata: BTreeMap::new(),
-            counts: HashMap::new(),
+            counts: Vec::new(),
             bytes_read,
             completion: None,
             failed: false,
@@ -375,10 +456,13 @@ impl RecordReader {
 
     /// Messages handed out so far, per topic.
     pub fn message_counts(&self) -> BTreeMap<String, u64> {
-        self.counts
-            .iter()
-            .map(|(topic, &n)| (topic.to_string(), n))
-            .collect()
+        let mut counts = BTreeMap::new();
+        for (channel, &n) in self.channels.iter().zip(&self.counts) {
+            if let Some(channel) = channel.as_ref().filter(|_| n > 0) {
+                *counts.entry(channel.topic.clone()).or_insert(0) += n;
+            }
+        }
+        counts
     }
 
     /// Bytes read from the file so far (the reading thread runs a few
@@ -395,62 +479,65 @@ impl RecordReader {
         }
     }
 
-    /// Takes in one record; a message comes back as a slice of `whole`
-    /// when it is one of its own (a chunk), else copied.
-    fn record(
+    /// The message of a Message record's `body`: its data a slice of
+    /// `whole` when the body is one (a chunk's), else a copy. `None` for a
+    /// channel the record never defined.
+    fn message(
         &mut self,
-        opcode: u8,
         body: &[u8],
         whole: Option<(&Bytes, usize)>,
     ) -> Result<Option<RawMessage>, ReadError> {
-        if opcode == mcap::records::op::MESSAGE {
-            if body.len() < MESSAGE_HEADER_LEN {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let channel_id = u16::from_le_bytes([body[0], body[1]]);
-            let mut log_time = [0u8; 8];
-            log_time.copy_from_slice(&body[6..14]);
-            let Some(channel) = self.channels.get(&channel_id) else {
-                return Ok(None);
-            };
-            *self.counts.entry(channel.topic.clone()).or_insert(0) += 1;
-            let data = match whole {
-                Some((bytes, start)) => bytes.slice(start + MESSAGE_HEADER_LEN..start + body.len()),
-                None => Bytes::copy_from_slice(&body[MESSAGE_HEADER_LEN..]),
-            };
-            return Ok(Some(RawMessage {
-                topic: channel.topic.clone(),
-                schema_name: channel.schema_name.clone(),
-                log_time_ns: u64::from_le_bytes(log_time),
-                data,
-            }));
+        if body.len() < MESSAGE_HEADER_LEN {
+            return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
         }
+        let id = usize::from(u16::from_le_bytes([body[0], body[1]]));
+        let mut log_time = [0u8; 8];
+        log_time.copy_from_slice(&body[6..14]);
+        let Some(Some(channel)) = self.channels.get(id) else {
+            return Ok(None);
+        };
+        self.counts[id] += 1;
+        let data = match whole {
+            Some((bytes, start)) => bytes.slice(start + MESSAGE_HEADER_LEN..start + body.len()),
+            None => Bytes::copy_from_slice(&body[MESSAGE_HEADER_LEN..]),
+        };
+        Ok(Some(RawMessage {
+            channel: channel.clone(),
+            log_time_ns: u64::from_le_bytes(log_time),
+            data,
+        }))
+    }
+
+    /// Takes in one record other than a message: schemas, channels and
+    /// metadata are kept, the rest passed over.
+    fn other(&mut self, opcode: u8, body: &[u8]) -> Result<(), ReadError> {
         let record = mcap::parse_record(opcode, body).map_err(|source| self.corrupt(source))?;
         match record {
             mcap::records::Record::Schema { header, .. } => {
-                self.schemas
-                    .insert(header.id, Arc::from(header.name.as_str()));
+                self.schemas.insert(header.id, header.name);
             }
             mcap::records::Record::Channel(channel) => {
-                let schema_name = self
-                    .schemas
-                    .get(&channel.schema_id)
-                    .cloned()
-                    .unwrap_or_else(|| Arc::from(""));
-                self.channels.insert(
-                    channel.id,
-                    ChannelInfo {
-                        topic: Arc::from(channel.topic.as_str()),
-                        schema_name,
-                    },
-                );
+                let id = usize::from(channel.id);
+                if self.channels.len() <= id {
+                    self.channels.resize(id + 1, None);
+                    self.counts.resize(id + 1, 0);
+                }
+                self.channels[id] = Some(Arc::new(Channel {
+                    contract: Topic::from_name(&channel.topic),
+                    schema_name: self
+                        .schemas
+                        .get(&channel.schema_id)
+                        .cloned()
+                        .unwrap_or_default(),
+                    topic: channel.topic,
+                }));
             }
             mcap::records::Record::Metadata(metadata) => {
                 self.metadata.insert(metadata.name, metadata.metadata);
             }
             _ => {}
         }
-        Ok(None)
+        Ok(())
     }
 
     /// The next message of the current chunk, `None` when it is used up.
@@ -469,10 +556,17 @@ impl RecordReader {
             }
             let start = self.position + 9;
             self.position = start + len;
-            let chunk = self.chunk.clone();
-            if let Some(message) =
-                self.record(opcode, &chunk[start..start + len], Some((&chunk, start)))?
-            {
+            // The chunk is taken out while its records are read, so that
+            // its messages are slices of it without another reference.
+            let chunk = std::mem::take(&mut self.chunk);
+            let body = &chunk[start..start + len];
+            let result = if opcode == mcap::records::op::MESSAGE {
+                self.message(body, Some((&chunk, start)))
+            } else {
+                self.other(opcode, body).map(|()| None)
+            };
+            self.chunk = chunk;
+            if let Some(message) = result? {
                 return Ok(Some(message));
             }
         }
@@ -504,18 +598,42 @@ impl RecordReader {
                 }
             };
             match block {
-                Block::Chunk(chunk) => {
-                    self.chunk = chunk;
-                    self.position = 0;
-                }
-                Block::Record { opcode, body } => match self.record(opcode, &body, None) {
-                    Ok(Some(message)) => return Ok(Some(message)),
-                    Ok(None) => {}
-                    Err(err) => {
+                Block::Chunk { offset, records } => match records.recv() {
+                    Ok(Ok(records)) => {
+                        self.chunk = Bytes::from(records);
+                        self.position = 0;
+                    }
+                    Ok(Err(source)) => {
                         self.failed = true;
-                        return Err(err);
+                        return Err(ReadError::Corrupt {
+                            path: self.path.clone(),
+                            offset,
+                            source,
+                        });
+                    }
+                    Err(_) => {
+                        self.failed = true;
+                        return Err(ReadError::Io {
+                            path: self.path.clone(),
+                            source: std::io::Error::other("a decompressing thread stopped"),
+                        });
                     }
                 },
+                Block::Record { opcode, body } => {
+                    let result = if opcode == mcap::records::op::MESSAGE {
+                        self.message(&body, None)
+                    } else {
+                        self.other(opcode, &body).map(|()| None)
+                    };
+                    match result {
+                        Ok(Some(message)) => return Ok(Some(message)),
+                        Ok(None) => {}
+                        Err(err) => {
+                            self.failed = true;
+                            return Err(err);
+                        }
+                    }
+                }
                 Block::End { saw_footer } => {
                     self.completion = Some(if saw_footer {
                         Completion::Finished
@@ -586,8 +704,8 @@ mod tests {
         let mut reader = RecordReader::open(&path).unwrap();
         let mut read = Vec::new();
         while let Some(message) = reader.next_message().unwrap() {
-            assert_eq!(&*message.topic, "/valves");
-            assert_eq!(&*message.schema_name, "nonaped.v1.ValveCommand");
+            assert_eq!(message.topic(), "/valves");
+            assert_eq!(message.schema_name(), "nonaped.v1.ValveCommand");
             read.push((message.log_time_ns, message.data.to_vec()));
         }
         assert_eq!(read, written);

@@ -28,25 +28,45 @@ use crate::{contract, proto};
 pub struct StreamOptions {
     /// The per-step messages: `/valves` and `/sensors`.
     pub steps: bool,
-    /// With the steps, every body's pose from `/tf`.
-    pub poses: bool,
+    /// With the steps, which bodies' poses to read from `/tf`.
+    pub poses: PoseSet,
+}
+
+/// The bodies whose poses a [`RecordStream`] reads.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum PoseSet {
+    /// None.
+    #[default]
+    None,
+    /// The sections and the bodies the feet, actuator anchors and marker
+    /// are fixed in ([`RobotGeometry::parts`]): all that places the robot's
+    /// feet, actuators, marker and support polygon. A `/tf` lists 27 bodies;
+    /// the others are skipped undecoded.
+    Parts,
+    /// Every body.
+    Every,
 }
 
 impl StreamOptions {
     /// Evaluations, generations and checkpoints only.
     pub const SUMMARY: StreamOptions = StreamOptions {
         steps: false,
-        poses: false,
+        poses: PoseSet::None,
     };
     /// With valve commands and samples.
     pub const STEPS: StreamOptions = StreamOptions {
         steps: true,
-        poses: false,
+        poses: PoseSet::None,
     };
-    /// With valve commands, samples and poses.
+    /// With valve commands, samples and the poses of the robot's parts.
+    pub const PARTS: StreamOptions = StreamOptions {
+        steps: true,
+        poses: PoseSet::Parts,
+    };
+    /// With valve commands, samples and every body's pose.
     pub const ALL: StreamOptions = StreamOptions {
         steps: true,
-        poses: true,
+        poses: PoseSet::Every,
     };
 }
 
@@ -122,6 +142,8 @@ pub struct RecordStream {
     metadata: BTreeMap<String, String>,
     robot: Option<proto::RobotDescription>,
     geometry: Option<RobotGeometry>,
+    /// The bodies whose poses are read, in `/robot` order.
+    wanted_poses: Vec<usize>,
     genomes: HashMap<u64, proto::Genome>,
     open: HashMap<u64, Open>,
     /// The last sample, waiting for the `/tf` of its log time.
@@ -150,13 +172,13 @@ impl RecordStream {
         if first.contract_topic() != Some(Topic::Run) {
             return Err(not_nonaped(format!(
                 "its first message is on {}, not /run",
-                first.topic
+                first.topic()
             )));
         }
         let run = proto::Run::decode(first.data.clone()).map_err(|source| ReadError::Decode {
             path: path.to_owned(),
-            topic: first.topic.to_string(),
-            schema: first.schema_name.to_string(),
+            topic: first.topic().to_owned(),
+            schema: first.schema_name().to_owned(),
             source,
         })?;
         if run.schema_version > SCHEMA_VERSION {
@@ -179,6 +201,7 @@ impl RecordStream {
             metadata,
             robot: None,
             geometry: None,
+            wanted_poses: Vec::new(),
             genomes: HashMap::new(),
             open: HashMap::new(),
             awaiting_poses: None,
@@ -247,7 +270,8 @@ impl RecordStream {
             offset: self.reader.bytes_read(),
             what: format!(
                 "cannot decode a {} message on {}: {err}",
-                message.schema_name, message.topic
+                message.schema_name(),
+                message.topic()
             ),
         })
     }
@@ -261,7 +285,13 @@ impl RecordStream {
         match topic {
             Topic::Robot => {
                 let robot: proto::RobotDescription = self.decode(&message)?;
-                self.geometry = Some(RobotGeometry::new(&robot));
+                let geometry = RobotGeometry::new(&robot);
+                self.wanted_poses = match self.options.poses {
+                    PoseSet::None => Vec::new(),
+                    PoseSet::Parts => geometry.parts().to_vec(),
+                    PoseSet::Every => (0..robot.bodies.len()).collect(),
+                };
+                self.geometry = Some(geometry);
                 self.robot = Some(robot.clone());
                 return Ok(Some(RecordEvent::Robot(robot)));
             }
@@ -296,7 +326,9 @@ impl RecordStream {
                     });
                 self.awaiting_poses = Some((sensors.evaluation_id, message.log_time_ns));
             }
-            Topic::Tf if steps && self.options.poses => self.take_poses(&message)?,
+            Topic::Tf if steps && self.options.poses != PoseSet::None => {
+                self.take_poses(&message)?
+            }
             Topic::Evaluation => {
                 let evaluation: proto::Evaluation = self.decode(&message)?;
                 let open = self.open.remove(&evaluation.id).unwrap_or_default();
@@ -333,12 +365,11 @@ impl RecordStream {
             return Ok(());
         }
         let poses =
-            contract::decode_poses(message.data.clone(), geometry.frames()).map_err(|err| {
-                Damage {
+            contract::decode_poses(message.data.clone(), geometry.frames(), &self.wanted_poses)
+                .map_err(|err| Damage {
                     offset: self.reader.bytes_read(),
                     what: format!("cannot decode a foxglove.FrameTransforms on /tf: {err}"),
-                }
-            })?;
+                })?;
         if let (Some(poses), Some(last)) = (
             poses,
             self.open

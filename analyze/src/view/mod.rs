@@ -94,60 +94,42 @@ pub fn view(
     selection: &Selection,
     destination: &Destination,
     timeout: Duration,
-    mut progress: impl FnMut(usize),
+    progress: impl FnMut(usize),
 ) -> Result<ViewReport> {
-    let mut stream = RecordStream::open(path, StreamOptions::ALL)?;
-    let wall_clock = stream.run().robot_kind() == proto::RobotKind::Hardware;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| path.display().to_string());
+    let mut stream = RecordStream::open(path, StreamOptions::PARTS)?;
+    let mut playback = Playback {
+        path,
+        destination,
+        name: path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| path.display().to_string()),
+        wall_clock: stream.run().robot_kind() == proto::RobotKind::Hardware,
+        robot: None,
+        painter: None,
+        evaluations: 0,
+        steps: 0,
+        progress,
+    };
     let run = path.display().to_string();
-    let mut painter: Option<Painter> = None;
-    let mut robot: Option<(proto::RobotDescription, RobotGeometry)> = None;
     let mut seen = BTreeSet::new();
     // For --best K: the K fittest so far, fittest first.
     let mut fittest: Vec<(EvaluationMetrics, Box<EvaluationRecord>)> = Vec::new();
-    let mut report = (0usize, 0u64);
-    let mut paint = |painter: &mut Option<Painter>,
-                     robot: &Option<(proto::RobotDescription, RobotGeometry)>,
-                     metrics: &EvaluationMetrics,
-                     record: &EvaluationRecord|
-     -> Result<()> {
-        let (description, geometry) = robot
-            .as_ref()
-            .ok_or_else(|| ViewError::NoRobot(path.to_owned()))?;
-        if painter.is_none() {
-            *painter = Some(Painter::new(
-                destination,
-                &name,
-                description,
-                geometry,
-                wall_clock,
-            )?);
-        }
-        if let Some(painter) = painter {
-            painter.trial(metrics, record)?;
-        }
-        report.0 += 1;
-        report.1 += record.samples.len() as u64;
-        progress(report.0);
-        Ok(())
-    };
     for event in stream.by_ref() {
         match event {
             RecordEvent::Robot(description) => {
                 let geometry = RobotGeometry::new(&description);
-                robot = Some((description, geometry));
+                playback.robot = Some((description, geometry));
             }
             RecordEvent::Evaluation(record) => {
-                let metrics = EvaluationMetrics::of(&record, robot.as_ref().map(|(_, g)| g), &run);
+                let geometry = playback.robot.as_ref().map(|(_, g)| g);
+                let metrics = EvaluationMetrics::of(&record, geometry, &run);
                 seen.insert(metrics.evaluation_id);
                 if !selection.admits(&metrics) {
                     continue;
                 }
                 match selection.best {
-                    None => paint(&mut painter, &robot, &metrics, &record)?,
+                    None => playback.paint(&metrics, &record)?,
                     Some(k) if metrics.ok => {
                         let at = fittest.partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
                         if at < k {
@@ -165,33 +147,69 @@ pub fn view(
     // The fittest, in record order.
     fittest.sort_by_key(|(m, _)| m.evaluation_id);
     for (metrics, record) in &fittest {
-        paint(&mut painter, &robot, metrics, record)?;
+        playback.paint(metrics, record)?;
     }
     let missing = selection.missing(&seen);
-    let Some(painter) = painter else {
+    let missing_error = |missing: Vec<u64>| MissingEvaluations {
+        path: path.to_owned(),
+        missing,
+    };
+    let Some(painter) = playback.painter else {
         return Err(if missing.is_empty() {
             ViewError::Nothing(path.to_owned())
         } else {
-            MissingEvaluations {
-                path: path.to_owned(),
-                missing,
-            }
-            .into()
+            missing_error(missing).into()
         });
     };
     painter.finish(destination, timeout)?;
     if !missing.is_empty() {
-        return Err(MissingEvaluations {
-            path: path.to_owned(),
-            missing,
-        }
-        .into());
+        return Err(missing_error(missing).into());
     }
     Ok(ViewReport {
-        evaluations: report.0,
-        steps: report.1,
+        evaluations: playback.evaluations,
+        steps: playback.steps,
         completion,
     })
+}
+
+/// The chosen evaluations on their way to Rerun; the stream opens with the
+/// first of them.
+struct Playback<'a, F> {
+    path: &'a Path,
+    destination: &'a Destination,
+    name: String,
+    wall_clock: bool,
+    robot: Option<(proto::RobotDescription, RobotGeometry)>,
+    painter: Option<Painter>,
+    evaluations: usize,
+    steps: u64,
+    progress: F,
+}
+
+impl<F: FnMut(usize)> Playback<'_, F> {
+    fn paint(&mut self, metrics: &EvaluationMetrics, record: &EvaluationRecord) -> Result<()> {
+        let painter = match &mut self.painter {
+            Some(painter) => painter,
+            None => {
+                let (description, geometry) = self
+                    .robot
+                    .as_ref()
+                    .ok_or_else(|| ViewError::NoRobot(self.path.to_owned()))?;
+                self.painter.insert(Painter::new(
+                    self.destination,
+                    &self.name,
+                    description,
+                    geometry,
+                    self.wall_clock,
+                )?)
+            }
+        };
+        painter.trial(metrics, record)?;
+        self.evaluations += 1;
+        self.steps += record.samples.len() as u64;
+        (self.progress)(self.evaluations);
+        Ok(())
+    }
 }
 
 /// A recording stream with the robot it draws.

@@ -136,24 +136,34 @@ pub(super) fn trial(painter: &Painter, id: u64, record: &EvaluationRecord) -> Re
 /// Section poses, foot colours, actuator lines and the support polygon:
 /// everything placed by `/tf` (absent on hardware, which has no poses).
 fn bodies(painter: &Painter, id: u64, record: &EvaluationRecord) -> Result<()> {
-    let rec = &painter.rec;
-    let geometry = &painter.geometry;
     let posed: Vec<&StampedSample> = record
         .samples
         .iter()
-        .filter(|s| s.sample.body_poses.len() == geometry.frames().len())
+        .filter(|s| !s.sample.body_poses.is_empty())
         .collect();
     if posed.is_empty() {
         return Ok(());
     }
     let times: Vec<u64> = posed.iter().map(|s| s.log_time_ns).collect();
-    let n = posed.len();
+    sections(painter, id, &posed, &times)?;
+    actuators(painter, id, record, &posed, &times)?;
+    support(painter, id, &posed, &times)
+}
+
+/// Each section's pose and its feet's colours (touching or not).
+fn sections(painter: &Painter, id: u64, posed: &[&StampedSample], times: &[u64]) -> Result<()> {
+    let rec = &painter.rec;
+    let geometry = &painter.geometry;
     for &section in geometry.sections() {
-        let poses: Vec<Pose> = posed.iter().map(|s| s.sample.body_poses[section]).collect();
+        // The stream reads the sections' poses with every part's.
+        let poses: Vec<Pose> = posed
+            .iter()
+            .map(|s| s.sample.body_poses[section].unwrap_or(Pose::IDENTITY))
+            .collect();
         let frame = &geometry.frames()[section];
         rec.send_columns(
             format!("robot/{frame}"),
-            painter.timelines(&times, id),
+            painter.timelines(times, id),
             rerun::Transform3D::update_fields()
                 .with_many_translation(poses.iter().map(|p| f32x3(p.translation_m)))
                 .with_many_quaternion(
@@ -166,38 +176,51 @@ fn bodies(painter: &Painter, id: u64, record: &EvaluationRecord) -> Result<()> {
         let feet: Vec<usize> = (0..painter.robot.feet.len())
             .filter(|&i| geometry.foot_body(i) == Some(section))
             .collect();
-        if !feet.is_empty() {
-            rec.send_columns(
-                format!("robot/{frame}/feet"),
-                painter.timelines(&times, id),
-                rerun::Points3D::update_fields()
-                    .with_colors(posed.iter().flat_map(|s| {
-                        feet.iter().map(|&i| {
-                            if s.sample.foot_contact.get(i) == Some(&true) {
-                                TOUCH_COLOR
-                            } else {
-                                AIR_COLOR
-                            }
-                        })
-                    }))
-                    .columns(std::iter::repeat_n(feet.len(), n))?,
-            )?;
+        if feet.is_empty() {
+            continue;
         }
+        rec.send_columns(
+            format!("robot/{frame}/feet"),
+            painter.timelines(times, id),
+            rerun::Points3D::update_fields()
+                .with_colors(posed.iter().flat_map(|s| {
+                    feet.iter().map(|&i| {
+                        if s.sample.foot_contact.get(i) == Some(&true) {
+                            TOUCH_COLOR
+                        } else {
+                            AIR_COLOR
+                        }
+                    })
+                }))
+                .columns(std::iter::repeat_n(feet.len(), posed.len()))?,
+        )?;
     }
-    let actuators = painter.robot.actuators.len();
-    // The valve word in force during each sample's step.
+    Ok(())
+}
+
+/// The actuators as lines between their anchors, coloured by the valve
+/// pair in force during each step.
+fn actuators(
+    painter: &Painter,
+    id: u64,
+    record: &EvaluationRecord,
+    posed: &[&StampedSample],
+    times: &[u64],
+) -> Result<()> {
+    let count = painter.robot.actuators.len();
     let command: HashMap<u32, u32> = record
         .commands
         .iter()
         .map(|c| (c.command.step, c.command.valves))
         .collect();
-    rec.send_columns(
+    painter.rec.send_columns(
         "robot/actuators",
-        painter.timelines(&times, id),
+        painter.timelines(times, id),
         rerun::LineStrips3D::update_fields()
             .with_strips(posed.iter().flat_map(|s| {
-                (0..actuators).map(|k| {
-                    geometry
+                (0..count).map(|k| {
+                    painter
+                        .geometry
                         .actuator(&s.sample.body_poses, k)
                         .map(|ends| ends.map(f32x3).to_vec())
                         .unwrap_or_default()
@@ -205,18 +228,24 @@ fn bodies(painter: &Painter, id: u64, record: &EvaluationRecord) -> Result<()> {
             }))
             .with_colors(posed.iter().flat_map(|s| {
                 let bits = command.get(&s.sample.step).copied();
-                (0..actuators)
+                (0..count)
                     .map(move |k| bits.map_or(AIR_COLOR, |bits| pair_color(ValvePair::of(bits, k))))
             }))
-            .columns(std::iter::repeat_n(actuators, n))?,
+            .columns(std::iter::repeat_n(count, posed.len()))?,
     )?;
-    // The support polygon of the touching feet, the one the support rule
-    // of the dynamic fraction uses.
-    let support: Vec<(Vec<[f32; 3]>, u32)> = posed
+    Ok(())
+}
+
+/// The support polygon of the touching feet, the one the support rule of
+/// the dynamic fraction uses: green when the centre of mass is over it.
+fn support(painter: &Painter, id: u64, posed: &[&StampedSample], times: &[u64]) -> Result<()> {
+    let polygons: Vec<(Vec<[f32; 3]>, u32)> = posed
         .iter()
         .map(|s| {
             let sample = &s.sample;
-            let feet = geometry.touching_feet_xy(&sample.body_poses, sample.contact_bits());
+            let feet = painter
+                .geometry
+                .touching_feet_xy(&sample.body_poses, sample.contact_bits());
             let com = sample.center_of_mass_m.truncate();
             let outside = stability::com_outside_support(com, &feet);
             let mut hull: Vec<[f32; 3]> = stability::convex_hull(&feet)
@@ -234,13 +263,13 @@ fn bodies(painter: &Painter, id: u64, record: &EvaluationRecord) -> Result<()> {
             (hull, color)
         })
         .collect();
-    rec.send_columns(
+    painter.rec.send_columns(
         "robot/support_polygon",
-        painter.timelines(&times, id),
+        painter.timelines(times, id),
         rerun::LineStrips3D::update_fields()
-            .with_strips(support.iter().map(|(hull, _)| hull.clone()))
-            .with_colors(support.iter().map(|&(_, color)| color))
-            .with_radii(std::iter::repeat_n(0.005f32, n))
+            .with_strips(polygons.iter().map(|(hull, _)| hull.clone()))
+            .with_colors(polygons.iter().map(|&(_, color)| color))
+            .with_radii(std::iter::repeat_n(0.005f32, posed.len()))
             .columns_of_unit_batches()?,
     )?;
     Ok(())

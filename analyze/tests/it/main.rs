@@ -131,7 +131,7 @@ fn recomputed_dynamic_fractions_match_an_independent_computation() {
     let mut transforms: Vec<FrameTransforms> = Vec::new();
     for message in RecordReader::open(&path).expect("opens") {
         let message = message.expect("reads");
-        match &*message.topic {
+        match message.topic() {
             "/sensors" => sensors.push(proto::SensorSample::decode(message.data).expect("decodes")),
             "/tf" => transforms.push(FrameTransforms::decode(message.data).expect("decodes")),
             _ => {}

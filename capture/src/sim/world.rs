@@ -134,10 +134,10 @@ impl<'m> SimWorld<'m> {
             weighted += body.center_of_mass().as_dvec3() * m;
             mass += m;
             let pose = body.position();
-            body_poses.push(Pose {
+            body_poses.push(Some(Pose {
                 translation_m: pose.translation.as_dvec3(),
                 rotation: pose.rotation.as_dquat(),
-            });
+            }));
         }
         let marker = self
             .pose(model::FRONT)
@@ -161,5 +161,6 @@ pub(super) fn is_finite(sample: &StepSample) -> bool {
         && sample
             .body_poses
             .iter()
+            .flatten()
             .all(|p| p.translation_m.is_finite() && p.rotation.is_finite())
 }

@@ -2,12 +2,13 @@
 //! rest of a recorded run (`--resume`).
 
 use std::io::IsTerminal;
+use std::path::Path;
 use std::time::Instant;
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nonaped_capture::sim::SimRobot;
-use nonaped_evolve::run::Progress;
-use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
+use nonaped_evolve::run::{GenerationProgress, Progress};
+use nonaped_evolve::session::{RecordOptions, Recorded, RunPlan, record_run};
 use nonaped_schemas::Completion;
 
 use crate::cli::RunArgs;
@@ -23,22 +24,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::bail!("--threads must be at least 1");
     }
     let plan = match &args.resume {
-        Some(from) => {
-            let plan = RunPlan::resume(from, args.settings.generations)?;
-            let generation = plan.state.next_generation() + 1;
-            match plan.resumed.as_ref().map(|(_, completion)| completion) {
-                Some(Completion::Truncated) => eprintln!(
-                    "warning: {} was not finished by its writer; resuming from its last checkpoint, generation {generation}",
-                    from.display()
-                ),
-                Some(damaged @ Completion::Damaged { .. }) => eprintln!(
-                    "warning: {} is {damaged}; resuming from its last checkpoint, generation {generation}",
-                    from.display()
-                ),
-                _ => {}
-            }
-            plan
-        }
+        Some(from) => resume(from, args.settings.generations)?,
         None => RunPlan::new(super::settings(&args.settings)?),
     };
     let mut robot = SimRobot::new(plan.settings.robot.clone())?;
@@ -48,76 +34,125 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         threads,
         command: super::command_line(),
     };
-    let generations = plan.settings.generations;
-    let first_generation = plan.state.next_generation();
-    let evaluations_before = plan.state.evaluations();
+    let mut display = Display::new(&plan);
+    let result = record_run(plan, &mut robot, &options, &mut |p| display.show(p));
+    display.bar.finish_and_clear();
+    print_summary(&result?, &display, &path, threads);
+    Ok(())
+}
 
-    let bar = ProgressBar::new(u64::from(generations));
-    bar.set_position(u64::from(first_generation));
-    let interactive = std::io::stderr().is_terminal();
-    if interactive {
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} generation {pos}/{len} [{bar:30}] {msg} ({elapsed})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-    } else {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
+/// The plan that goes on with the run recorded in `from`, with a warning
+/// when that record was not read whole.
+fn resume(from: &Path, generations: Option<u32>) -> anyhow::Result<RunPlan> {
+    let plan = RunPlan::resume(from, generations)?;
+    let generation = plan.state.next_generation() + 1;
+    match plan.resumed.as_ref().map(|(_, completion)| completion) {
+        Some(Completion::Truncated) => eprintln!(
+            "warning: {} was not finished by its writer; resuming from its last checkpoint, generation {generation}",
+            from.display()
+        ),
+        Some(damaged @ Completion::Damaged { .. }) => eprintln!(
+            "warning: {} is {damaged}; resuming from its last checkpoint, generation {generation}",
+            from.display()
+        ),
+        _ => {}
     }
-    let started = Instant::now();
-    let rate = |evaluations: u64| {
-        (evaluations - evaluations_before) as f64 / started.elapsed().as_secs_f64().max(1e-9)
-    };
-    let mut best = String::new();
-    let mut on_progress = |progress: &Progress| match progress {
-        Progress::Evaluation {
-            generation,
-            done,
-            of,
-            evaluations,
-            ..
-        } => bar.set_message(format!(
-            "trial {done}/{of} of generation {}, {best}{:.1} evaluations/s",
-            generation + 1,
-            rate(*evaluations)
-        )),
-        Progress::Generation(progress) => {
-            best = format!(
-                "best {:.4} m (genome {}), ",
-                progress.best_fitness, progress.best_genome_id
+    Ok(plan)
+}
+
+/// Progress on stderr: a bar on a terminal, a line a generation otherwise.
+struct Display {
+    bar: ProgressBar,
+    interactive: bool,
+    started: Instant,
+    evaluations_before: u64,
+    /// The best so far, for the bar's message between generations.
+    best: String,
+}
+
+impl Display {
+    fn new(plan: &RunPlan) -> Display {
+        let bar = ProgressBar::new(u64::from(plan.settings.generations));
+        bar.set_position(u64::from(plan.state.next_generation()));
+        let interactive = std::io::stderr().is_terminal();
+        if interactive {
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} generation {pos}/{len} [{bar:30}] {msg} ({elapsed})",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
             );
-            bar.set_position(u64::from(progress.generation + 1));
-            let message = format!(
-                "{} evaluations, best {:.4} m (genome {}), {:.1} evaluations/s",
-                progress.evaluations,
-                progress.best_fitness,
-                progress.best_genome_id,
-                rate(progress.evaluations)
-            );
-            if interactive {
-                bar.set_message(message);
-            } else {
-                eprintln!(
-                    "generation {}/{}: {message}",
-                    progress.generation + 1,
-                    progress.generations
-                );
-            }
+        } else {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
         }
-    };
-    let result = record_run(plan, &mut robot, &options, &mut on_progress);
-    bar.finish_and_clear();
-    let recorded = result?;
+        Display {
+            bar,
+            interactive,
+            started: Instant::now(),
+            evaluations_before: plan.state.evaluations(),
+            best: String::new(),
+        }
+    }
+
+    /// Evaluations per second of this session.
+    fn rate(&self, evaluations: u64) -> f64 {
+        (evaluations - self.evaluations_before) as f64
+            / self.started.elapsed().as_secs_f64().max(1e-9)
+    }
+
+    fn show(&mut self, progress: &Progress) {
+        match progress {
+            Progress::Evaluation {
+                generation,
+                done,
+                of,
+                evaluations,
+                ..
+            } => self.bar.set_message(format!(
+                "trial {done}/{of} of generation {}, {}{:.1} evaluations/s",
+                generation + 1,
+                self.best,
+                self.rate(*evaluations)
+            )),
+            Progress::Generation(progress) => self.generation(progress),
+        }
+    }
+
+    fn generation(&mut self, progress: &GenerationProgress) {
+        self.best = format!(
+            "best {:.4} m (genome {}), ",
+            progress.best_fitness, progress.best_genome_id
+        );
+        self.bar.set_position(u64::from(progress.generation + 1));
+        let message = format!(
+            "{} evaluations, best {:.4} m (genome {}), {:.1} evaluations/s",
+            progress.evaluations,
+            progress.best_fitness,
+            progress.best_genome_id,
+            self.rate(progress.evaluations)
+        );
+        if self.interactive {
+            self.bar.set_message(message);
+        } else {
+            eprintln!(
+                "generation {}/{}: {message}",
+                progress.generation + 1,
+                progress.generations
+            );
+        }
+    }
+}
+
+/// The run's summary, on stdout.
+fn print_summary(recorded: &Recorded, display: &Display, path: &Path, threads: usize) {
     let summary = &recorded.summary;
-    let elapsed = started.elapsed().as_secs_f64();
+    let elapsed = display.started.elapsed().as_secs_f64();
     println!("generations:   {}", summary.generations);
-    let here = summary.evaluations - evaluations_before;
     println!(
         "evaluations:   {} in {elapsed:.1} s ({:.1} evaluations/s, {threads} threads)",
         summary.evaluations,
-        here as f64 / elapsed.max(1e-9)
+        display.rate(summary.evaluations)
     );
     println!(
         "best fitness:  {:.4} m (genome {}, cycle period {})",
@@ -131,5 +166,4 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         path.display(),
         HumanBytes(recorded.stats.bytes)
     );
-    Ok(())
 }

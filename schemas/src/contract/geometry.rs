@@ -18,6 +18,8 @@ type Fixed = (usize, DVec3);
 pub struct RobotGeometry {
     frames: Vec<String>,
     sections: Vec<usize>,
+    /// The sections and the bodies the feet, anchors and marker are fixed in.
+    parts: Vec<usize>,
     /// Per foot of the description.
     feet: Vec<Option<Fixed>>,
     /// Per actuator: both anchors.
@@ -34,7 +36,7 @@ impl RobotGeometry {
             let body = body as usize;
             (body < bodies).then(|| (body, dvec3(p)))
         };
-        RobotGeometry {
+        let mut geometry = RobotGeometry {
             frames: robot.bodies.iter().map(|b| b.name.clone()).collect(),
             sections: robot
                 .bodies
@@ -43,6 +45,7 @@ impl RobotGeometry {
                 .filter(|(_, b)| b.kind() == proto::BodyKind::Section)
                 .map(|(i, _)| i)
                 .collect(),
+            parts: Vec::new(),
             feet: robot
                 .feet
                 .iter()
@@ -62,7 +65,22 @@ impl RobotGeometry {
                 .marker
                 .as_ref()
                 .and_then(|m| fixed(m.body_index, m.position_m.as_ref())),
-        }
+        };
+        let mut parts: Vec<usize> = geometry.sections.clone();
+        parts.extend(geometry.feet.iter().flatten().map(|&(body, _)| body));
+        parts.extend(
+            geometry
+                .actuators
+                .iter()
+                .flatten()
+                .flatten()
+                .map(|&(b, _)| b),
+        );
+        parts.extend(geometry.marker.map(|(body, _)| body));
+        parts.sort_unstable();
+        parts.dedup();
+        geometry.parts = parts;
+        geometry
     }
 
     /// The bodies' frame names (the child frames on `/tf`, the URDF's
@@ -76,9 +94,16 @@ impl RobotGeometry {
         &self.sections
     }
 
+    /// Indices of the bodies whose poses place everything this geometry
+    /// draws or measures: the sections, and the bodies the feet, actuator
+    /// anchors and marker are fixed in.
+    pub fn parts(&self) -> &[usize] {
+        &self.parts
+    }
+
     /// Foot `i` (order of `/robot`'s feet) in the world, placed by `poses`
     /// (one per body, in `/robot` order).
-    pub fn foot(&self, poses: &[Pose], i: usize) -> Option<DVec3> {
+    pub fn foot(&self, poses: &[Option<Pose>], i: usize) -> Option<DVec3> {
         place(poses, (*self.feet.get(i)?)?)
     }
 
@@ -88,18 +113,18 @@ impl RobotGeometry {
     }
 
     /// Both anchors of actuator `k` in the world.
-    pub fn actuator(&self, poses: &[Pose], k: usize) -> Option<[DVec3; 2]> {
+    pub fn actuator(&self, poses: &[Option<Pose>], k: usize) -> Option<[DVec3; 2]> {
         let [a, b] = (*self.actuators.get(k)?)?;
         Some([place(poses, a)?, place(poses, b)?])
     }
 
     /// The marker in the world.
-    pub fn marker(&self, poses: &[Pose]) -> Option<DVec3> {
+    pub fn marker(&self, poses: &[Option<Pose>]) -> Option<DVec3> {
         place(poses, self.marker?)
     }
 
     /// Ground positions (x, y) of the feet whose bit is set in `bits`.
-    pub fn touching_feet_xy(&self, poses: &[Pose], bits: u16) -> Vec<DVec2> {
+    pub fn touching_feet_xy(&self, poses: &[Option<Pose>], bits: u16) -> Vec<DVec2> {
         (0..self.feet.len())
             .filter(|i| bits >> i & 1 == 1)
             .filter_map(|i| self.foot(poses, i))
@@ -172,8 +197,8 @@ impl RobotGeometry {
     }
 }
 
-fn place(poses: &[Pose], (body, p): Fixed) -> Option<DVec3> {
-    Some(poses.get(body)?.apply(p))
+fn place(poses: &[Option<Pose>], (body, p): Fixed) -> Option<DVec3> {
+    Some(poses.get(body).copied().flatten()?.apply(p))
 }
 
 #[cfg(test)]
@@ -228,17 +253,18 @@ mod tests {
         let geometry = RobotGeometry::new(&description());
         assert_eq!(geometry.frames(), ["front", "rod"]);
         assert_eq!(geometry.sections(), [0]);
+        assert_eq!(geometry.parts(), [0, 1]);
         let h = std::f64::consts::FRAC_1_SQRT_2;
         // Front: a quarter turn about z, 2 m forward; rod: where it is.
         let poses = [
-            Pose {
+            Some(Pose {
                 translation_m: DVec3::new(2.0, 0.0, 0.0),
                 rotation: DQuat::from_xyzw(0.0, 0.0, h, h),
-            },
-            Pose {
+            }),
+            Some(Pose {
                 translation_m: DVec3::ZERO,
                 rotation: DQuat::IDENTITY,
-            },
+            }),
         ];
         let near = |a: Option<DVec3>, b: DVec3| a.is_some_and(|a| a.distance(b) < 1e-12);
         assert!(near(geometry.foot(&poses, 0), DVec3::new(1.5, 0.0, 0.0)));
@@ -250,5 +276,6 @@ mod tests {
         assert_eq!(geometry.touching_feet_xy(&poses, 0b11).len(), 1);
         assert_eq!(geometry.touching_feet_xy(&poses, 0b10).len(), 0);
         assert_eq!(geometry.foot(&poses[..0], 0), None);
+        assert_eq!(geometry.foot(&[None, poses[1]], 0), None);
     }
 }

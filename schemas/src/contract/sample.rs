@@ -19,6 +19,12 @@ pub struct Pose {
 }
 
 impl Pose {
+    /// Where a body is whose frame is the world's.
+    pub const IDENTITY: Pose = Pose {
+        translation_m: DVec3::ZERO,
+        rotation: DQuat::IDENTITY,
+    };
+
     /// Where the body-frame point `p` is in the world.
     ///
     /// The rotation is `p + w·t + v × t` with `t = 2 v × p` (v the
@@ -45,9 +51,10 @@ pub struct StepSample {
     pub actuator_extension_m: [f64; ACTUATOR_COUNT],
     pub center_of_mass_m: DVec3,
     pub marker_m: DVec3,
-    /// Every body's pose, in `/robot` order; empty where the robot cannot
-    /// tell (hardware) or the reader was not asked for them.
-    pub body_poses: Vec<Pose>,
+    /// A pose per body, in `/robot` order, where known: every body's from
+    /// the simulation, the ones a reader was asked for from a record; empty
+    /// where the robot cannot tell (hardware).
+    pub body_poses: Vec<Option<Pose>>,
 }
 
 /// A message that does not follow the record contract.
@@ -126,11 +133,11 @@ pub(crate) fn timestamp(time_ns: u64) -> fox::Timestamp {
     )
 }
 
-/// The `/tf` message of `poses` (one per body, named by `frames`, the
-/// bodies' names in `/robot` order), stamped with its log time.
+/// The `/tf` message of the known `poses` (one per body, named by
+/// `frames`, the bodies' names in `/robot` order), stamped with its log time.
 pub fn transforms_message(
     frames: &[String],
-    poses: &[Pose],
+    poses: &[Option<Pose>],
     log_time_ns: u64,
 ) -> fox::FrameTransforms {
     let stamp = timestamp(log_time_ns);
@@ -138,6 +145,7 @@ pub fn transforms_message(
         transforms: frames
             .iter()
             .zip(poses)
+            .filter_map(|(frame, pose)| Some((frame, (*pose)?)))
             .map(|(frame, pose)| fox::FrameTransform {
                 timestamp: Some(stamp),
                 parent_frame_id: WORLD_FRAME.to_owned(),
@@ -158,15 +166,18 @@ pub fn transforms_message(
     }
 }
 
-/// `foxglove.FrameTransforms` with only the fields a pose needs: prost
-/// skips the timestamps and parent frames, and the frame names stay slices
-/// of the record's buffer.
+/// `foxglove.FrameTransforms` with each transform left encoded: prost
+/// slices them out of the record's buffer without decoding them, so that
+/// only the transforms a reader wants are decoded.
 #[derive(Clone, PartialEq, prost::Message)]
-struct TransformPoses {
-    #[prost(message, repeated, tag = "1")]
-    transforms: Vec<TransformPose>,
+struct TransformList {
+    #[prost(bytes = "bytes", repeated, tag = "1")]
+    transforms: Vec<Bytes>,
 }
 
+/// `foxglove.FrameTransform` with only the fields a pose needs: prost skips
+/// the timestamp and the parent frame, and the name stays a slice of the
+/// record's buffer.
 #[derive(Clone, PartialEq, prost::Message)]
 struct TransformPose {
     #[prost(bytes = "bytes", tag = "3")]
@@ -177,32 +188,56 @@ struct TransformPose {
     rotation: Option<proto::Quaternion>,
 }
 
-/// The poses of `frames`, in that order, out of an encoded `/tf` message;
-/// `None` when it lacks one of them.
+impl TransformPose {
+    fn pose(&self) -> Pose {
+        let q = self.rotation.unwrap_or_default();
+        Pose {
+            translation_m: dvec3(self.translation.as_ref()),
+            rotation: DQuat::from_xyzw(q.x, q.y, q.z, q.w),
+        }
+    }
+}
+
+/// The poses of the bodies `wanted` (indices into `frames`, the bodies'
+/// names) out of an encoded `/tf` message: a pose per frame, `Some` for the
+/// wanted ones; `None` when the message lacks one of them.
 pub(crate) fn decode_poses(
     data: Bytes,
     frames: &[String],
-) -> Result<Option<Vec<Pose>>, prost::DecodeError> {
-    let message: TransformPoses = prost::Message::decode(data)?;
-    let pose = |t: &TransformPose| {
-        let q = t.rotation.unwrap_or_default();
-        Pose {
-            translation_m: dvec3(t.translation.as_ref()),
-            rotation: DQuat::from_xyzw(q.x, q.y, q.z, q.w),
-        }
+    wanted: &[usize],
+) -> Result<Option<Vec<Option<Pose>>>, prost::DecodeError> {
+    let list: TransformList = prost::Message::decode(data)?;
+    let decode = |t: &Bytes| -> Result<TransformPose, prost::DecodeError> {
+        prost::Message::decode(t.clone())
     };
-    let mut poses = Vec::with_capacity(frames.len());
-    for (i, frame) in frames.iter().enumerate() {
-        // Our writer lists the bodies in order; another may not.
-        let found = match message.transforms.get(i) {
-            Some(t) if t.child_frame_id == frame.as_bytes() => Some(t),
-            _ => message
-                .transforms
-                .iter()
-                .find(|t| t.child_frame_id == frame.as_bytes()),
+    let mut poses = vec![None; frames.len()];
+    // Every transform decoded, for a writer that does not list the bodies
+    // in /robot order.
+    let mut all: Option<Vec<TransformPose>> = None;
+    for &body in wanted {
+        let Some(frame) = frames.get(body).map(String::as_bytes) else {
+            return Ok(None);
+        };
+        let in_order = list.transforms.get(body).map(decode).transpose()?;
+        let found = match in_order {
+            Some(t) if t.child_frame_id == frame => Some(t),
+            _ => {
+                if all.is_none() {
+                    all = Some(
+                        list.transforms
+                            .iter()
+                            .map(decode)
+                            .collect::<Result<_, _>>()?,
+                    );
+                }
+                all.iter()
+                    .flatten()
+                    .find(|t| t.child_frame_id == frame)
+                    .cloned()
+            }
         };
         match found {
-            Some(t) => poses.push(pose(t)),
+            Some(t) => poses[body] = Some(t.pose()),
             None => return Ok(None),
         }
     }
@@ -321,7 +356,7 @@ pub(crate) mod tests {
             proptest::array::uniform12(0.0f64..0.1),
             arb_dvec3(),
             arb_dvec3(),
-            proptest::collection::vec(arb_pose(), bodies),
+            proptest::collection::vec(arb_pose().prop_map(Some), bodies),
         )
             .prop_map(
                 |(step, time_ns, foot_contact, actuator_extension_m, com, marker, body_poses)| {
@@ -351,7 +386,8 @@ pub(crate) mod tests {
             let message = <proto::SensorSample as prost::Message>::decode(sensors.as_slice()).expect("decodes");
             prop_assert_eq!(message.evaluation_id, evaluation_id);
             let mut back = StepSample::from_message(&message).expect("follows the contract");
-            back.body_poses = decode_poses(Bytes::from(tf), &frames).expect("decodes").expect("every frame");
+            let every: Vec<usize> = (0..27).collect();
+            back.body_poses = decode_poses(Bytes::from(tf), &frames, &every).expect("decodes").expect("every frame");
             prop_assert_eq!(back, sample);
         }
     }
@@ -377,35 +413,52 @@ pub(crate) mod tests {
                 [0.1, -0.2, 0.3, 0.927_361_849_549_570_4],
             ),
         ];
-        let message = transforms_message(&frames, &poses, 3_025_000_000);
+        let message = transforms_message(&frames, &poses.map(Some), 3_025_000_000);
         let bytes = Bytes::from(prost::Message::encode_to_vec(&message));
         let full =
             <fox::FrameTransforms as prost::Message>::decode(bytes.clone()).expect("decodes");
-        let wanted: Vec<String> = ["back", "front", "center"].map(String::from).to_vec();
-        let got = decode_poses(bytes.clone(), &wanted)
-            .expect("decodes")
-            .expect("all there");
-        for (frame, pose) in wanted.iter().zip(&got) {
-            let t = full
-                .transforms
-                .iter()
-                .find(|t| &t.child_frame_id == frame)
-                .expect("in the message");
-            let (p, q) = (t.translation.expect("t"), t.rotation.expect("q"));
-            assert_eq!(pose.translation_m, DVec3::new(p.x, p.y, p.z), "{frame}");
-            assert_eq!(
-                pose.rotation,
-                DQuat::from_xyzw(q.x, q.y, q.z, q.w),
-                "{frame}"
-            );
-            assert_eq!(t.parent_frame_id, WORLD_FRAME);
+        // In /robot order and in another order, with a frame the message
+        // does not have and that is not wanted.
+        let orders: [Vec<String>; 2] = [
+            frames.clone(),
+            ["back", "nowhere", "front", "center"]
+                .map(String::from)
+                .to_vec(),
+        ];
+        for order in orders {
+            let wanted: Vec<usize> = (0..order.len())
+                .filter(|&i| order[i] != "nowhere")
+                .collect();
+            let got = decode_poses(bytes.clone(), &order, &wanted)
+                .expect("decodes")
+                .expect("all there");
+            assert_eq!(got.len(), order.len());
+            for (i, frame) in order.iter().enumerate() {
+                let Some(pose) = got[i] else {
+                    assert!(!wanted.contains(&i));
+                    continue;
+                };
+                let t = full
+                    .transforms
+                    .iter()
+                    .find(|t| &t.child_frame_id == frame)
+                    .expect("in the message");
+                let (p, q) = (t.translation.expect("t"), t.rotation.expect("q"));
+                assert_eq!(pose.translation_m, DVec3::new(p.x, p.y, p.z), "{frame}");
+                assert_eq!(
+                    pose.rotation,
+                    DQuat::from_xyzw(q.x, q.y, q.z, q.w),
+                    "{frame}"
+                );
+                assert_eq!(t.parent_frame_id, WORLD_FRAME);
+            }
         }
         let missing = ["front".to_owned(), "nowhere".to_owned()];
         assert_eq!(
-            decode_poses(bytes.clone(), &missing).expect("decodes"),
+            decode_poses(bytes.clone(), &missing, &[0, 1]).expect("decodes"),
             None
         );
-        assert!(decode_poses(bytes.slice(..bytes.len() - 3), &wanted).is_err());
+        assert!(decode_poses(bytes.slice(..bytes.len() - 3), &frames, &[0]).is_err());
     }
 
     #[test]

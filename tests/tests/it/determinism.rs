@@ -5,7 +5,7 @@ use crate::support::{messages, record_run, small_settings};
 fn payloads(path: &std::path::Path) -> Vec<(String, u64, Vec<u8>)> {
     messages(path)
         .into_iter()
-        .map(|m| (m.topic.to_string(), m.log_time_ns, m.data.to_vec()))
+        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
         .collect()
 }
 

@@ -34,7 +34,7 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
 
     let mut expected: BTreeMap<String, u64> = BTreeMap::new();
     for message in messages(&path) {
-        *expected.entry(message.topic.to_string()).or_default() += 1;
+        *expected.entry(message.topic().to_owned()).or_default() += 1;
     }
     let counts: BTreeMap<String, u64> = report["counts"]
         .as_object()

@@ -54,7 +54,7 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
         .expect("the checkpoint is in the full record");
     let expected: Vec<(String, u64, Vec<u8>)> = full[checkpoint_index + 1..]
         .iter()
-        .map(|m| (m.topic.to_string(), m.log_time_ns, m.data.to_vec()))
+        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
         .collect();
     // ...are the resumed record's, after its /run, /robot and /robot_description.
     let rest = messages(&rest_path);
@@ -63,7 +63,7 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
     assert_eq!(rest[2].contract_topic(), Some(Topic::RobotDescription));
     let got: Vec<(String, u64, Vec<u8>)> = rest[3..]
         .iter()
-        .map(|m| (m.topic.to_string(), m.log_time_ns, m.data.to_vec()))
+        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
         .collect();
     assert!(!expected.is_empty());
     assert_eq!(got.len(), expected.len());

@@ -150,7 +150,7 @@ fn transforms_name_every_body_of_the_robot_description_with_unit_quaternions() {
     let mut samples: Vec<proto::SensorSample> = Vec::new();
     for message in RecordReader::open(&path).expect("opens") {
         let message = message.expect("reads");
-        match &*message.topic {
+        match message.topic() {
             "/tf" => transforms.push(FrameTransforms::decode(message.data).expect("decodes")),
             "/sensors" => samples.push(proto::SensorSample::decode(message.data).expect("decodes")),
             _ => {}
