@@ -127,6 +127,8 @@ pub fn evolve_from<W: Write + Seek>(
         .build()
         .map_err(|source| RunError::Threads { threads, source })?;
     recorder.write_robot(state.counters.clock_ns, &robot.description())?;
+    // On disk before the first trial: the record reads back from the start.
+    recorder.flush()?;
     let mut run = RunLoop {
         settings,
         state,

@@ -540,3 +540,38 @@ fn bad_records_get_clear_errors_and_killed_ones_exit_3() {
         .collect();
     assert_eq!(ids, expected);
 }
+
+#[test]
+fn exported_tables_read_back_in_pyarrow_with_list_columns() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 12);
+    let out = dir.path().join("tables");
+    let export = analyze(&["export", s(&path), "--parquet", s(&out)]);
+    assert!(
+        export.status.success(),
+        "{}",
+        String::from_utf8_lossy(&export.stderr)
+    );
+    let python = std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
+        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs pyarrow and the Python MCAP reader")
+    });
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/python/check_export.py"
+    );
+    let checked = Command::new(python)
+        .arg(script)
+        .arg(&path)
+        .arg(&out)
+        .output()
+        .expect("python runs");
+    assert!(
+        checked.status.success(),
+        "{}",
+        String::from_utf8_lossy(&checked.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&checked.stdout).expect("JSON");
+    // Bred genomes carry their parents: the lists are not empty.
+    assert!(report["with_parents"].as_u64() > Some(0), "{report}");
+    assert!(report["sensor_samples"].as_u64() > Some(0), "{report}");
+}

@@ -302,3 +302,179 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
     let best = evolve(&["best", rest_arg]);
     assert!(best.status.success());
 }
+
+#[test]
+fn an_error_names_its_cause_once() {
+    let output = evolve(&["best", "/nonexistent/run.mcap"]);
+    assert_one_line_error(&output, "cannot open /nonexistent/run.mcap");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(
+        stderr.matches("No such file or directory").count(),
+        1,
+        "{stderr}"
+    );
+}
+
+#[test]
+fn settings_are_written_read_back_and_recorded() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("run.toml");
+    let printed = evolve(&[
+        "settings",
+        "--seed",
+        "9",
+        "--generations",
+        "2",
+        "--population",
+        "4",
+        "--pairs",
+        "2",
+        "--shielded",
+        "1",
+        "-o",
+        path_str(&file),
+    ]);
+    assert!(
+        printed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&printed.stderr)
+    );
+    let text = std::fs::read_to_string(&file).expect("written");
+    let settings = nonaped_evolve::settings::RunSettings::from_toml_str(&text).expect("valid");
+    assert_eq!((settings.seed, settings.generations), (9, 2));
+    assert_eq!(settings.ga.population_size, 4);
+    assert_eq!(settings.ga.pairs_per_generation, 2);
+    assert_eq!(
+        settings.robot,
+        nonaped_capture::params::RobotParams::default()
+    );
+    // JSON too, the same settings.
+    let json = evolve(&[
+        "settings",
+        "--seed",
+        "9",
+        "--generations",
+        "2",
+        "--population",
+        "4",
+        "--pairs",
+        "2",
+        "--shielded",
+        "1",
+        "--json",
+    ]);
+    let from_json = nonaped_evolve::settings::RunSettings::from_json_str(&String::from_utf8_lossy(
+        &json.stdout,
+    ))
+    .expect("valid JSON");
+    assert_eq!(from_json, settings);
+
+    // A file and the flags it replaces do not mix.
+    let record = dir.path().join("run.mcap");
+    let conflict = evolve(&[
+        "--settings",
+        path_str(&file),
+        "--record",
+        path_str(&record),
+        "--population",
+        "6",
+    ]);
+    assert_eq!(conflict.status.code(), Some(2));
+    // The record is made with the file's settings; --seed overrides it.
+    let output = evolve(&[
+        "--settings",
+        path_str(&file),
+        "--seed",
+        "11",
+        "--record",
+        path_str(&record),
+        "--threads",
+        "1",
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let recording =
+        nonaped_schemas::Recording::read(&record, nonaped_schemas::StreamOptions::SUMMARY)
+            .expect("reads");
+    let recorded =
+        nonaped_evolve::settings::RunSettings::from_run(&recording.run).expect("settings");
+    assert_eq!(
+        recorded,
+        nonaped_evolve::settings::RunSettings {
+            seed: 11,
+            ..settings
+        }
+    );
+    assert_eq!(recording.generations.len(), 2);
+
+    // A bad file is refused, naming what is wrong.
+    std::fs::write(&file, "seed = 1\n[ga]\npopulaton_size = 4\n").expect("write");
+    let other = dir.path().join("other.mcap");
+    assert_one_line_error(
+        &evolve(&["--settings", path_str(&file), "--record", path_str(&other)]),
+        "populaton_size",
+    );
+    assert!(!other.exists());
+}
+
+#[test]
+fn a_killed_run_keeps_every_trial_it_finished() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let record = dir.path().join("killed.mcap");
+    // One generation of 16 trials, one at a time.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_evolve"))
+        .args([
+            "--record",
+            path_str(&record),
+            "--generations",
+            "1",
+            "--population",
+            "16",
+        ])
+        .args(["--pairs", "2", "--shielded", "1", "--threads", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("evolve starts");
+    let on_disk = |path: &Path| {
+        nonaped_schemas::Recording::read(path, nonaped_schemas::StreamOptions::SUMMARY)
+            .map(|r| r.evaluations.len())
+            .unwrap_or(0)
+    };
+    let start = std::time::Instant::now();
+    while on_disk(&record) < 3 {
+        assert!(
+            child.try_wait().expect("status").is_none(),
+            "the run ended before three trials were read back"
+        );
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(120),
+            "no trial on disk"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // SIGKILL: nothing of evolve's own runs after this.
+    child.kill().expect("killed");
+    child.wait().expect("reaped");
+    let recording =
+        nonaped_schemas::Recording::read(&record, nonaped_schemas::StreamOptions::STEPS)
+            .expect("a killed record reads");
+    assert_eq!(recording.completion, nonaped_schemas::Completion::Truncated);
+    let ids: Vec<u64> = recording
+        .evaluations
+        .iter()
+        .map(|e| e.evaluation.id)
+        .collect();
+    assert!(ids.len() >= 3 && ids.len() < 16, "{ids:?}");
+    assert_eq!(ids, (1..=ids.len() as u64).collect::<Vec<_>>());
+    assert!(recording.evaluations.iter().all(|e| e.samples.len() == 210));
+    assert!(
+        recording.generations.is_empty(),
+        "the generation never ended"
+    );
+    // Its best genome, with exit code 3: data lost.
+    assert_eq!(evolve(&["best", path_str(&record)]).status.code(), Some(3));
+}

@@ -5,6 +5,7 @@
 mod determinism;
 mod fixture;
 mod interop;
+mod partial;
 mod resume;
 mod round_trip;
 mod support;
