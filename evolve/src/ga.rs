@@ -300,20 +300,17 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
+    /// Any genome: arbitrary rows, each `a` drawn within its period.
     fn arb_genome() -> impl Strategy<Value = Genome> {
         (MIN_CYCLE_PERIOD..=MAX_CYCLE_PERIOD)
             .prop_flat_map(|c| {
                 (
+                    proptest::array::uniform24(any::<bool>()),
+                    proptest::array::uniform24(1..c),
                     Just(c),
-                    proptest::collection::vec(1..c, VALVE_COUNT),
-                    proptest::collection::vec(any::<bool>(), VALVE_COUNT),
                 )
             })
-            .prop_map(|(c, a, init)| {
-                let b: Vec<u32> = a.iter().map(|a| c - a).collect();
-                let init: Vec<u32> = init.into_iter().map(u32::from).collect();
-                Genome::from_rows(&init, &a, &b).expect("valid by construction")
-            })
+            .prop_map(|(init, a, c)| Genome::clamped(init, a, c))
     }
 
     /// A genome is valid when its rows pass the public validation.

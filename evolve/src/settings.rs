@@ -57,11 +57,8 @@ pub enum SettingsError {
         path: std::path::PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: {message}")]
-    Parse {
-        path: std::path::PathBuf,
-        message: String,
-    },
+    #[error("{0}")]
+    Parse(String),
     #[error("invalid GA settings")]
     Ga(#[from] GaConfigError),
     #[error("invalid robot parameters")]
@@ -121,10 +118,8 @@ impl RunSettings {
     /// Settings from TOML text: `seed` is required, everything else
     /// defaults to the paper's values; unknown keys are refused.
     pub fn from_toml_str(text: &str) -> Result<RunSettings, SettingsError> {
-        let settings: RunSettings = toml::from_str(text).map_err(|err| SettingsError::Parse {
-            path: "<settings>".into(),
-            message: err.message().to_owned(),
-        })?;
+        let settings: RunSettings =
+            toml::from_str(text).map_err(|err| SettingsError::Parse(err.message().to_owned()))?;
         settings.validate()?;
         Ok(settings)
     }
@@ -137,10 +132,7 @@ impl RunSettings {
     /// Settings from JSON text, as from TOML.
     pub fn from_json_str(text: &str) -> Result<RunSettings, SettingsError> {
         let settings: RunSettings =
-            serde_json::from_str(text).map_err(|err| SettingsError::Parse {
-                path: "<settings>".into(),
-                message: err.to_string(),
-            })?;
+            serde_json::from_str(text).map_err(|err| SettingsError::Parse(err.to_string()))?;
         settings.validate()?;
         Ok(settings)
     }
@@ -151,19 +143,11 @@ impl RunSettings {
             path: path.to_owned(),
             source,
         })?;
-        let json = path.extension().is_some_and(|e| e == "json");
-        let parsed = if json {
+        if path.extension().is_some_and(|e| e == "json") {
             RunSettings::from_json_str(&text)
         } else {
             RunSettings::from_toml_str(&text)
-        };
-        parsed.map_err(|err| match err {
-            SettingsError::Parse { message, .. } => SettingsError::Parse {
-                path: path.to_owned(),
-                message,
-            },
-            other => other,
-        })
+        }
     }
 
     /// The settings a recorded `/run` was made with.

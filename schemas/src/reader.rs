@@ -206,6 +206,9 @@ struct Producer {
     saw_record: bool,
     saw_footer: bool,
     decompressors: SyncSender<Job>,
+    /// The file's length when it was opened: what is read of a file still
+    /// being written, and the most any record in it can be.
+    file_len: u64,
 }
 
 /// A chunk for a decompressing thread, and where its records go.
@@ -276,12 +279,28 @@ impl Producer {
                         saw_footer: self.saw_footer,
                     };
                 }
+                // The writer streams a chunk out behind a header of length
+                // !0 and writes the length when the chunk is done: a chunk
+                // with that length is the one a killed writer was in.
+                Some(Err(mcap::McapError::RecordTooLarge {
+                    opcode: mcap::records::op::CHUNK,
+                    len: u64::MAX,
+                })) if self.saw_record => {
+                    return Block::End {
+                        saw_footer: self.saw_footer,
+                    };
+                }
                 Some(Err(source)) => return Block::Failed(self.corrupt(source)),
                 Some(Ok(event)) => event,
             };
             match event {
                 LinearReadEvent::ReadRequest(hint) => {
-                    let want = hint.max(256 * 1024);
+                    // Never more than the file holds: a length field that
+                    // claims gigabytes does not make a buffer that large.
+                    let left = self.file_len.saturating_sub(self.offset());
+                    let want = usize::try_from(left)
+                        .unwrap_or(usize::MAX)
+                        .min(hint.max(256 * 1024));
                     let buf = self.reader.insert(want);
                     let n = match read_some(&mut self.file, buf) {
                         Ok(n) => n,
@@ -409,8 +428,18 @@ impl RecordReader {
             path: path.to_owned(),
             source,
         })?;
-        // Chunks come whole; the reading thread decompresses them itself.
-        let options = LinearReaderOptions::default().with_emit_chunks(true);
+        let file_len = file
+            .metadata()
+            .map_err(|source| ReadError::Open {
+                path: path.to_owned(),
+                source,
+            })?
+            .len();
+        // Chunks come whole, to be decompressed by threads of our own; no
+        // record is longer than the file.
+        let options = LinearReaderOptions::default()
+            .with_emit_chunks(true)
+            .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
         let bytes_read = Arc::new(AtomicU64::new(0));
         let producer = Producer {
             path: path.to_owned(),
@@ -420,6 +449,7 @@ impl RecordReader {
             saw_record: false,
             saw_footer: false,
             decompressors: start_decompressors(path)?,
+            file_len,
         };
         let (sender, blocks) = std::sync::mpsc::sync_channel(BLOCKS_AHEAD);
         std::thread::Builder::new()
@@ -756,6 +786,61 @@ mod tests {
         };
         assert!(matches!(err, ReadError::Corrupt { .. }), "{err}");
         assert!(reader.next_message().unwrap().is_none());
+    }
+
+    /// The chunk a killed writer was in: streamed out behind a length of
+    /// !0 that was never filled in, and cut off.
+    #[test]
+    fn a_chunk_cut_off_while_written_ends_the_record_as_truncated() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let written = write_record(&path);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let last = summary.chunk_indexes.last().unwrap();
+        let start = last.chunk_start_offset as usize;
+        assert_eq!(bytes[start], mcap::records::op::CHUNK);
+        bytes[start + 1..start + 9].copy_from_slice(&u64::MAX.to_le_bytes());
+        bytes.truncate(start + last.chunk_length as usize / 2);
+        std::fs::write(&path, &bytes).unwrap();
+        let mut reader = RecordReader::open(&path).unwrap();
+        let mut read = Vec::new();
+        while let Some(message) = reader.next_message().unwrap() {
+            read.push((message.log_time_ns, message.data.to_vec()));
+        }
+        assert_eq!(read, written[..2 * 210]);
+        assert_eq!(reader.completion(), Some(&Completion::Truncated));
+    }
+
+    /// A length that claims more than the file holds is damage, reported,
+    /// and never a buffer that large.
+    #[test]
+    fn a_length_beyond_the_file_is_damage() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        write_record(&path);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        // The chunk of the second evaluation (log times from 1 s).
+        let second = summary
+            .chunk_indexes
+            .iter()
+            .find(|c| c.message_start_time == 1_000_000_000)
+            .unwrap();
+        let start = second.chunk_start_offset as usize;
+        bytes[start + 1..start + 9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let mut reader = RecordReader::open(&path).unwrap();
+        let mut messages = 0;
+        let err = loop {
+            match reader.next_message() {
+                Ok(Some(_)) => messages += 1,
+                Ok(None) => panic!("a damaged record read as whole"),
+                Err(err) => break err,
+            }
+        };
+        assert_eq!(messages, 210);
+        assert!(matches!(err, ReadError::Corrupt { .. }), "{err}");
     }
 
     #[test]

@@ -25,6 +25,14 @@ fn s(path: &Path) -> &str {
     path.to_str().expect("utf-8 path")
 }
 
+/// The Python of the test environment, with the MCAP reader, pyarrow and
+/// the Rerun CLI.
+fn python() -> PathBuf {
+    PathBuf::from(std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
+        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Python MCAP reader, pyarrow and the Rerun CLI")
+    }))
+}
+
 /// A small real run: 8 genomes, 3 generations, recorded as `evolve` does.
 fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
     let path = dir.join(name);
@@ -552,14 +560,11 @@ fn exported_tables_read_back_in_pyarrow_with_list_columns() {
         "{}",
         String::from_utf8_lossy(&export.stderr)
     );
-    let python = std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
-        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs pyarrow and the Python MCAP reader")
-    });
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/python/check_export.py"
     );
-    let checked = Command::new(python)
+    let checked = Command::new(python())
         .arg(script)
         .arg(&path)
         .arg(&out)

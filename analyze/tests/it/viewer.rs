@@ -12,13 +12,7 @@ use std::time::{Duration, Instant};
 
 use image::RgbaImage;
 
-use crate::{analyze, record_run, s};
-
-fn python() -> PathBuf {
-    PathBuf::from(std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
-        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Rerun CLI")
-    }))
-}
+use crate::{analyze, python, record_run, s};
 
 /// The `rerun` executable of the test environment.
 fn rerun_cli() -> PathBuf {

@@ -319,7 +319,7 @@ fn an_error_names_its_cause_once() {
 fn settings_are_written_read_back_and_recorded() {
     let dir = tempfile::tempdir().expect("temp dir");
     let file = dir.path().join("run.toml");
-    let printed = evolve(&[
+    let flags = [
         "settings",
         "--seed",
         "9",
@@ -331,9 +331,8 @@ fn settings_are_written_read_back_and_recorded() {
         "2",
         "--shielded",
         "1",
-        "-o",
-        path_str(&file),
-    ]);
+    ];
+    let printed = evolve(&[&flags[..], &["-o", path_str(&file)]].concat());
     assert!(
         printed.status.success(),
         "{}",
@@ -349,20 +348,7 @@ fn settings_are_written_read_back_and_recorded() {
         nonaped_capture::params::RobotParams::default()
     );
     // JSON too, the same settings.
-    let json = evolve(&[
-        "settings",
-        "--seed",
-        "9",
-        "--generations",
-        "2",
-        "--population",
-        "4",
-        "--pairs",
-        "2",
-        "--shielded",
-        "1",
-        "--json",
-    ]);
+    let json = evolve(&[&flags[..], &["--json"]].concat());
     let from_json = nonaped_evolve::settings::RunSettings::from_json_str(&String::from_utf8_lossy(
         &json.stdout,
     ))
