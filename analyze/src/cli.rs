@@ -12,7 +12,8 @@ use nonaped_analyze::table::Format;
 /// export. Works from MCAP records alone, simulated or from hardware.
 ///
 /// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
-/// loss (a record whose writer was killed, analysed up to the cut).
+/// loss (a record whose writer was killed, or whose bytes were damaged,
+/// analysed up to the loss).
 #[derive(Debug, Parser)]
 #[command(name = "analyze", version)]
 pub struct Cli {

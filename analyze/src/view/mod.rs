@@ -233,9 +233,12 @@ impl Painter {
         geometry: &RobotGeometry,
         wall_clock: bool,
     ) -> Result<Painter> {
+        // Active, not only the default: a viewer that is already running
+        // (or starts before the layout arrives) would otherwise keep its
+        // own automatic layout.
         let builder = RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_name(recording_name)
-            .with_default_blueprint(blueprint::blueprint());
+            .with_blueprint(blueprint::blueprint());
         let rec = match destination {
             Destination::Save(path) => builder.save(path)?,
             Destination::Spawn => builder.spawn()?,

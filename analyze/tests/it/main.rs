@@ -580,3 +580,42 @@ fn exported_tables_read_back_in_pyarrow_with_list_columns() {
     assert!(report["with_parents"].as_u64() > Some(0), "{report}");
     assert!(report["sensor_samples"].as_u64() > Some(0), "{report}");
 }
+
+#[test]
+fn a_damaged_record_is_analysed_up_to_the_damage_with_exit_3() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 13);
+    let mut bytes = std::fs::read(&path).expect("read");
+    // Flip bytes in the middle of the chunk of the fifth evaluation (each
+    // evaluation is a chunk of its own); its CRC no longer matches.
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary")
+        .expect("indexed");
+    let fifth_end_ns = 5 * 210 * 25_000_000;
+    let chunk = summary
+        .chunk_indexes
+        .iter()
+        .find(|c| c.message_end_time == fifth_end_ns)
+        .expect("the fifth evaluation's chunk");
+    let middle = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+    for byte in &mut bytes[middle..middle + 16] {
+        *byte ^= 0x5A;
+    }
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).expect("write");
+    let output = analyze(&["dynamic-fraction", s(&damaged), "--format", "json"]);
+    assert_error(&output, 3, "is damaged at byte");
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json");
+    let ids: Vec<u64> = rows
+        .iter()
+        .map(|r| r["evaluation_id"].as_u64().expect("id"))
+        .collect();
+    assert_eq!(ids, [1, 2, 3, 4]);
+    let summary = analyze(&["summary", s(&damaged)]);
+    assert_eq!(summary.status.code(), Some(3));
+    assert!(
+        String::from_utf8_lossy(&summary.stdout).contains("recovered: damaged at byte"),
+        "{}",
+        String::from_utf8_lossy(&summary.stdout)
+    );
+}

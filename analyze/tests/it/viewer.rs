@@ -353,6 +353,18 @@ fn count(shot: &RgbaImage, width_share: f64, is: impl Fn([u8; 3]) -> bool) -> us
         .count()
 }
 
+/// The 3D view's background, green-tinted where its grid fades out.
+fn view_background([r, g, b]: [u8; 3]) -> bool {
+    g > r.saturating_add(8) && g > b.saturating_add(8)
+}
+
+/// Whether `analyze view`'s layout is in force: its 3D view fills the left
+/// of the window, where the viewer's own layout has its side panels.
+fn blueprint_applied(shot: &RgbaImage) -> bool {
+    let strip = count(shot, 0.15, |_| true);
+    count(shot, 0.15, view_background) * 2 > strip
+}
+
 /// `analyze view`'s orange of pushing actuators, shaded.
 fn push_orange([r, g, b]: [u8; 3]) -> bool {
     let (r, g, b) = (i32::from(r), i32::from(g), i32::from(b));
@@ -411,21 +423,26 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
         count(&baseline, 1.0, marker_red),
         count(&baseline, 1.0, cylinder_blue),
     );
-    // The colours looked for are not the viewer's own.
+    // The colours looked for are not the viewer's own, nor its layout ours.
     assert!(
         empty_orange < 20 && empty_red < 20 && empty_blue < 20,
         "an empty recording shows {empty_orange} orange, {empty_red} red, {empty_blue} blue pixels"
+    );
+    assert!(
+        !blueprint_applied(&baseline),
+        "the empty recording has our layout"
     );
 
     // The rich playback: the 3D view fills the left 55 % of the window.
     let mut viewer = Viewer::open(Some(&rich));
     viewer.screenshot_when(&shot_path("view.png"), |shot| {
         let (orange, red) = (count(shot, 0.5, push_orange), count(shot, 0.5, marker_red));
-        if shot.dimensions() == baseline.dimensions() && orange > 150 && red > 150 {
+        let layout = blueprint_applied(shot);
+        if shot.dimensions() == baseline.dimensions() && orange > 150 && red > 150 && layout {
             Ok(())
         } else {
             Err(format!(
-                "{orange} orange (pushing actuators) and {red} red (marker) pixels in the 3D view"
+                "{orange} orange (pushing actuators) and {red} red (marker) pixels in the 3D view; layout applied: {layout}"
             ))
         }
     });
@@ -465,11 +482,12 @@ fn view_streams_to_a_running_viewer() {
     );
     viewer.screenshot_when(&dir.path().join("connected.png"), |shot| {
         let (orange, red) = (count(shot, 0.5, push_orange), count(shot, 0.5, marker_red));
-        if orange > 150 && red > 150 {
+        let layout = blueprint_applied(shot);
+        if orange > 150 && red > 150 && layout {
             Ok(())
         } else {
             Err(format!(
-                "{orange} orange and {red} red pixels in the 3D view"
+                "{orange} orange and {red} red pixels in the 3D view; layout applied: {layout}"
             ))
         }
     });
