@@ -25,6 +25,15 @@ fn s(path: &Path) -> &str {
     path.to_str().expect("utf-8 path")
 }
 
+/// Exit code 0; else the failure with what the command said.
+fn assert_success(output: &Output) {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
 /// The Python of the test environment, with the MCAP reader, pyarrow and
 /// the Rerun CLI.
 fn python() -> PathBuf {
@@ -171,11 +180,7 @@ fn recomputed_dynamic_fractions_match_an_independent_computation() {
         entry.2 += u32::from(outside_by_brute_force([com.x, com.y], &feet));
     }
     let output = analyze(&["dynamic-fraction", s(&path), "--format", "json"]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_success(&output);
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json rows");
     assert_eq!(rows.len(), recording.evaluations.len());
     let mut some_unstable = false;
@@ -413,11 +418,7 @@ fn summary_export_and_urdf_describe_the_record() {
     }
     let out = dir.path().join("tables");
     let export = analyze(&["export", s(&path), "--parquet", s(&out)]);
-    assert!(
-        export.status.success(),
-        "{}",
-        String::from_utf8_lossy(&export.stderr)
-    );
+    assert_success(&export);
     for table in ["genomes", "evaluations", "valve_commands", "sensor_samples"] {
         let bytes = std::fs::read(out.join(format!("{table}.parquet"))).expect("table written");
         assert_eq!(&bytes[..4], b"PAR1");
@@ -555,11 +556,7 @@ fn exported_tables_read_back_in_pyarrow_with_list_columns() {
     let path = record_run(dir.path(), "run.mcap", 12);
     let out = dir.path().join("tables");
     let export = analyze(&["export", s(&path), "--parquet", s(&out)]);
-    assert!(
-        export.status.success(),
-        "{}",
-        String::from_utf8_lossy(&export.stderr)
-    );
+    assert_success(&export);
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/python/check_export.py"
@@ -570,11 +567,7 @@ fn exported_tables_read_back_in_pyarrow_with_list_columns() {
         .arg(&out)
         .output()
         .expect("python runs");
-    assert!(
-        checked.status.success(),
-        "{}",
-        String::from_utf8_lossy(&checked.stderr)
-    );
+    assert_success(&checked);
     let report: serde_json::Value = serde_json::from_slice(&checked.stdout).expect("JSON");
     // Bred genomes carry their parents: the lists are not empty.
     assert!(report["with_parents"].as_u64() > Some(0), "{report}");

@@ -15,6 +15,15 @@ fn path_str(path: &Path) -> &str {
     path.to_str().expect("utf-8 temp path")
 }
 
+/// Exit code 0; else the failure with what the command said.
+fn assert_success(output: &Output) {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
 /// Exit code 1 with exactly one `Error:` line that contains `needle`.
 fn assert_one_line_error(output: &Output, needle: &str) {
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -80,11 +89,7 @@ fn replayed_genome_is_the_best_of_its_record() {
     let genome = genome_file(dir.path(), "g.json", &json);
     let record = dir.path().join("replay.mcap");
     let output = evolve(&["replay", path_str(&genome), "--record", path_str(&record)]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_success(&output);
     assert!(String::from_utf8_lossy(&output.stdout).contains("fitness:"));
     let best = evolve(&["best", path_str(&record)]);
     assert!(best.status.success());
@@ -224,11 +229,7 @@ fn an_existing_record_is_kept_unless_forced() {
     assert_eq!(std::fs::read(&record).expect("read"), b"precious");
     args.push("--force");
     let output = evolve(&args);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_success(&output);
     let stdout = String::from_utf8_lossy(&output.stdout);
     for field in [
         "best fitness:",
@@ -293,11 +294,7 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
         "--generations",
         "2",
     ]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_success(&output);
     assert!(String::from_utf8_lossy(&output.stderr).contains("generation 2/2"));
     let best = evolve(&["best", rest_arg]);
     assert!(best.status.success());
@@ -333,11 +330,7 @@ fn settings_are_written_read_back_and_recorded() {
         "1",
     ];
     let printed = evolve(&[&flags[..], &["-o", path_str(&file)]].concat());
-    assert!(
-        printed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&printed.stderr)
-    );
+    assert_success(&printed);
     let text = std::fs::read_to_string(&file).expect("written");
     let settings = nonaped_evolve::settings::RunSettings::from_toml_str(&text).expect("valid");
     assert_eq!((settings.seed, settings.generations), (9, 2));
@@ -377,11 +370,7 @@ fn settings_are_written_read_back_and_recorded() {
         "--threads",
         "1",
     ]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_success(&output);
     let recording =
         nonaped_schemas::Recording::read(&record, nonaped_schemas::StreamOptions::SUMMARY)
             .expect("reads");
