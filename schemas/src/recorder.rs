@@ -260,23 +260,17 @@ impl<W: Write + Seek> Recorder<W> {
             if sample.body_poses.is_empty() {
                 continue;
             }
-            let geometry = self.geometry.take().ok_or(RecordError::NoRobot)?;
-            let written = self
-                .write(
-                    Topic::Tf,
-                    sample_ns,
-                    &crate::contract::transforms_message(
-                        geometry.frames(),
-                        &sample.body_poses,
-                        sample_ns,
-                    ),
-                )
-                .and_then(|()| match geometry.points_message(sample, sample_ns) {
-                    Some(points) => self.write(Topic::RobotPoints, sample_ns, &points),
-                    None => Ok(()),
-                });
-            self.geometry = Some(geometry);
-            written?;
+            let geometry = self.geometry.as_ref().ok_or(RecordError::NoRobot)?;
+            let transforms = crate::contract::transforms_message(
+                geometry.frames(),
+                &sample.body_poses,
+                sample_ns,
+            );
+            let points = geometry.points_message(sample, sample_ns);
+            self.write(Topic::Tf, sample_ns, &transforms)?;
+            if let Some(points) = points {
+                self.write(Topic::RobotPoints, sample_ns, &points)?;
+            }
         }
         let evaluation =
             crate::contract::evaluation_message(evaluation_id, entry.genome, entry.result);

@@ -140,7 +140,6 @@ pub struct RecordStream {
     options: StreamOptions,
     run: proto::Run,
     metadata: BTreeMap<String, String>,
-    robot: Option<proto::RobotDescription>,
     geometry: Option<RobotGeometry>,
     /// The bodies whose poses are read, in `/robot` order.
     wanted_poses: Vec<usize>,
@@ -149,12 +148,6 @@ pub struct RecordStream {
     /// The last sample, waiting for the `/tf` of its log time.
     awaiting_poses: Option<(u64, u64)>,
     end: Option<StreamEnd>,
-}
-
-/// Why reading stopped early: what to report, and where.
-struct Damage {
-    offset: u64,
-    what: String,
 }
 
 impl RecordStream {
@@ -199,7 +192,6 @@ impl RecordStream {
             options,
             run,
             metadata,
-            robot: None,
             geometry: None,
             wanted_poses: Vec::new(),
             genomes: HashMap::new(),
@@ -222,11 +214,6 @@ impl RecordStream {
     /// The `nonaped.run` metadata record.
     pub fn metadata(&self) -> &BTreeMap<String, String> {
         &self.metadata
-    }
-
-    /// The last `/robot` read so far.
-    pub fn robot(&self) -> Option<&proto::RobotDescription> {
-        self.robot.as_ref()
     }
 
     /// Bytes read from the file so far, for progress.
@@ -265,19 +252,27 @@ impl RecordStream {
         });
     }
 
-    fn decode<M: Message + Default>(&self, message: &RawMessage) -> Result<M, Damage> {
-        M::decode(message.data.clone()).map_err(|err| Damage {
+    /// Damage found where the reader has got to.
+    fn damaged(&self, what: String) -> Completion {
+        Completion::Damaged {
             offset: self.reader.bytes_read(),
-            what: format!(
+            what,
+        }
+    }
+
+    fn decode<M: Message + Default>(&self, message: &RawMessage) -> Result<M, Completion> {
+        M::decode(message.data.clone()).map_err(|err| {
+            self.damaged(format!(
                 "cannot decode a {} message on {}: {err}",
                 message.schema_name(),
                 message.topic()
-            ),
+            ))
         })
     }
 
-    /// Takes in one message; an event when it completes one.
-    fn take(&mut self, message: RawMessage) -> Result<Option<RecordEvent>, Damage> {
+    /// Takes in one message; an event when it completes one, the damage
+    /// when it breaks the record.
+    fn take(&mut self, message: RawMessage) -> Result<Option<RecordEvent>, Completion> {
         let Some(topic) = message.contract_topic() else {
             return Ok(None);
         };
@@ -292,7 +287,6 @@ impl RecordStream {
                     PoseSet::Every => (0..robot.bodies.len()).collect(),
                 };
                 self.geometry = Some(geometry);
-                self.robot = Some(robot.clone());
                 return Ok(Some(RecordEvent::Robot(robot)));
             }
             Topic::Genome => {
@@ -312,10 +306,8 @@ impl RecordStream {
             }
             Topic::Sensors if steps => {
                 let sensors: proto::SensorSample = self.decode(&message)?;
-                let sample = StepSample::from_message(&sensors).map_err(|err| Damage {
-                    offset: self.reader.bytes_read(),
-                    what: err.to_string(),
-                })?;
+                let sample = StepSample::from_message(&sensors)
+                    .map_err(|err| self.damaged(err.to_string()))?;
                 self.open
                     .entry(sensors.evaluation_id)
                     .or_default()
@@ -354,7 +346,7 @@ impl RecordStream {
     }
 
     /// A `/tf` gives its poses to the sample of the same log time.
-    fn take_poses(&mut self, message: &RawMessage) -> Result<(), Damage> {
+    fn take_poses(&mut self, message: &RawMessage) -> Result<(), Completion> {
         let Some((evaluation_id, log_time_ns)) = self.awaiting_poses.take() else {
             return Ok(());
         };
@@ -366,9 +358,10 @@ impl RecordStream {
         }
         let poses =
             contract::decode_poses(message.data.clone(), geometry.frames(), &self.wanted_poses)
-                .map_err(|err| Damage {
-                    offset: self.reader.bytes_read(),
-                    what: format!("cannot decode a foxglove.FrameTransforms on /tf: {err}"),
+                .map_err(|err| {
+                    self.damaged(format!(
+                        "cannot decode a foxglove.FrameTransforms on /tf: {err}"
+                    ))
                 })?;
         if let (Some(poses), Some(last)) = (
             poses,
@@ -414,10 +407,7 @@ impl Iterator for RecordStream {
                 Ok(Some(event)) => return Some(event),
                 Ok(None) => {}
                 Err(damage) => {
-                    self.finish(Completion::Damaged {
-                        offset: damage.offset,
-                        what: damage.what,
-                    });
+                    self.finish(damage);
                     return None;
                 }
             }
