@@ -1,6 +1,8 @@
 //! Compiles `proto/nonaped/v1/*.proto` with protox (no system `protoc`) and
 //! generates the Rust types with prost-build. The FileDescriptorSet is kept
-//! in `OUT_DIR/nonaped_descriptor.bin` and embedded as every channel's schema.
+//! in `OUT_DIR/nonaped_descriptor.bin` and embedded as every channel's schema;
+//! `control.proto`, the robot link's protocol, is generated but not embedded
+//! (`nonaped-capture` generates its gRPC services).
 
 use std::path::PathBuf;
 
@@ -12,8 +14,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "proto/nonaped/v1/trial.proto",
         "proto/nonaped/v1/evaluation.proto",
         "proto/nonaped/v1/checkpoint.proto",
+        "proto/nonaped/v1/camera.proto",
     ];
-    for file in files {
+    // The robot's link protocol: generated here with the record's types,
+    // but not embedded in records.
+    let control = "proto/nonaped/v1/control.proto";
+    for file in files.iter().chain([&control]) {
         println!("cargo:rerun-if-changed={file}");
     }
     let fds = protox::compile(files, ["proto"])?;
@@ -22,6 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out_dir.join("nonaped_descriptor.bin"),
         prost::Message::encode_to_vec(&fds),
     )?;
-    prost_build::Config::new().compile_fds(fds)?;
+    let all: Vec<&str> = files.iter().copied().chain([control]).collect();
+    prost_build::Config::new().compile_fds(protox::compile(all, ["proto"])?)?;
     Ok(())
 }

@@ -7,7 +7,14 @@
 //! records without the GA. Depends on the record format and rapier3d; never
 //! on the GA (`nonaped-evolve`) or the analysis stack.
 
+pub mod camera;
+pub mod client;
+pub mod daemon;
+#[cfg(feature = "sim")]
+pub mod emulator;
+pub mod link;
 pub mod model;
 pub mod params;
 pub mod robot;
+#[cfg(feature = "sim")]
 pub mod sim;

@@ -2,7 +2,7 @@
 //! trial (a 210-step valve schedule in; a sample per control step and the
 //! fitness out, in the record contract's types).
 
-use nonaped_schemas::contract::{Trial, ValveSchedule};
+use nonaped_schemas::contract::{Trial, TrialEvidence, TrialFailure, ValveSchedule};
 use nonaped_schemas::proto;
 
 /// A trial that could not be completed.
@@ -12,6 +12,41 @@ pub enum RobotError {
     Diverged { step: u32 },
     #[error("robot failure: {0}")]
     Failure(String),
+    /// A hardware trial that gave no fitness but may on another try: the
+    /// link dropped, the host's heartbeats stopped, the marker was not found.
+    #[error("{reason}")]
+    Attempt {
+        reason: String,
+        steps: u32,
+        evidence: Option<Box<TrialEvidence>>,
+    },
+    /// The robot cannot run trials until a person acts (a latched fault,
+    /// a refused session): the run stops.
+    #[error("{0}")]
+    Stopped(String),
+}
+
+impl RobotError {
+    /// Another attempt at the same trial may succeed.
+    pub fn retryable(&self) -> bool {
+        matches!(self, RobotError::Attempt { .. })
+    }
+
+    /// The failure the record keeps, with what the robot ran and saw.
+    pub fn into_failure(self, kind: proto::FitnessKind) -> TrialFailure {
+        let error = self.to_string();
+        match self {
+            RobotError::Attempt {
+                steps, evidence, ..
+            } => TrialFailure {
+                kind,
+                error,
+                evidence,
+                steps,
+            },
+            _ => TrialFailure::new(kind, error),
+        }
+    }
 }
 
 /// A robot that runs trials: the rapier3d simulation now, the hardware
@@ -22,6 +57,12 @@ pub trait Robot: Send {
 
     /// The kind of fitness its trials report.
     fn fitness_kind(&self) -> proto::FitnessKind;
+
+    /// Its trials happen in real time: the record's log times are the wall
+    /// clock's (hardware) rather than trial time laid end to end (simulation).
+    fn wall_clock(&self) -> bool {
+        false
+    }
 
     /// The robot as built, for `/robot`.
     fn description(&self) -> proto::RobotDescription;

@@ -6,7 +6,7 @@ use std::io::{Seek, Write};
 
 use nonaped_capture::robot::Robot;
 use nonaped_schemas::contract::{
-    Genome, TRIAL_NS, Topic, TrialFailure, TrialResult, ValveSchedule,
+    Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule,
 };
 use nonaped_schemas::{EvaluationEntry, ReadError, RecordError, Recorder, proto};
 
@@ -186,10 +186,7 @@ impl<W: Write + Seek> RunLoop<'_, W> {
         let kind = robot.fitness_kind();
         let of = pending.len();
         trials::run_in_order(robot, &schedules, pool, |n, result| {
-            let result: TrialResult = result.map_err(|err| TrialFailure {
-                kind,
-                error: err.to_string(),
-            });
+            let result: TrialResult = result.map_err(|err| err.into_failure(kind));
             let fitness = self.record(generation, pending[n], &schedules[n], &result)?;
             (self.on_progress)(&Progress::Evaluation {
                 generation,

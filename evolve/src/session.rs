@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
-use nonaped_schemas::contract::{Genome, TrialFailure, TrialResult};
+use nonaped_schemas::contract::{Genome, TrialResult};
 use nonaped_schemas::{
     Completion, EvaluationEntry, RecordError, RecordEvent, RecordStream, Recorder, RecorderStats,
     StreamOptions, proto,
@@ -234,10 +234,10 @@ pub fn record_replay(
     let mut recorder = create_record(path, overwrite, &run, run_metadata(&run, command))?;
     recorder.write_robot(0, &robot.description())?;
     let schedule = genome.expand();
-    let result: TrialResult = robot.run_trial(&schedule).map_err(|err| TrialFailure {
-        kind: robot.fitness_kind(),
-        error: err.to_string(),
-    });
+    let kind = robot.fitness_kind();
+    let result: TrialResult = robot
+        .run_trial(&schedule)
+        .map_err(|err| err.into_failure(kind));
     let message = proto::Genome {
         id: 1,
         origin: proto::GenomeOrigin::Given as i32,

@@ -101,6 +101,10 @@ mod tests {
                 center_of_mass_m: glam::DVec3::ZERO,
                 marker_m: glam::DVec3::ZERO,
                 body_poses: Vec::new(),
+                sensed_feet: 0,
+                contacts_missing: false,
+                applied_valves: None,
+                timing: None,
             };
             Ok(Trial {
                 samples: vec![sample(0)],
@@ -110,6 +114,7 @@ mod tests {
                     displacement_m: None,
                     marker_displacement_m: None,
                 },
+                evidence: None,
             })
         }
         fn try_clone(&self) -> Option<Box<dyn Robot>> {

@@ -23,7 +23,7 @@ mod recording;
 mod stream;
 
 pub use reader::{Completion, RawMessage, ReadError, RecordReader};
-pub use recorder::{EvaluationEntry, RecordError, Recorder, RecorderStats};
+pub use recorder::{AttemptEntry, EvaluationEntry, RecordError, Recorder, RecorderStats};
 pub use recording::Recording;
 pub use stream::{
     EvaluationRecord, PoseSet, RecordEvent, RecordStream, StampedCommand, StampedSample, StreamEnd,

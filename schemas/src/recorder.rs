@@ -15,7 +15,8 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use crate::contract::{
-    CONTROL_STEP_NS, RobotGeometry, TRIAL_NS, Topic, TrialResult, ValveSchedule, urdf,
+    CONTROL_STEP_NS, CameraShot, RobotGeometry, TRIAL_NS, Topic, TrialEvidence, TrialFailure,
+    TrialResult, ValveSchedule, urdf,
 };
 use crate::proto;
 
@@ -69,6 +70,40 @@ pub struct EvaluationEntry<'a> {
     pub schedule: &'a ValveSchedule,
     /// What the robot reported.
     pub result: &'a TrialResult,
+}
+
+/// A failed attempt at an evaluation, as [`Recorder::write_attempt`] puts it
+/// on the record.
+#[derive(Debug, Clone, Copy)]
+pub struct AttemptEntry<'a> {
+    pub log_time_ns: u64,
+    /// The id the evaluation will have once an attempt succeeds.
+    pub evaluation_id: u64,
+    /// The `/genome` it was an attempt at (generation and slot).
+    pub genome: &'a proto::Genome,
+    /// 1 for the first attempt.
+    pub attempt: u32,
+    pub failure: &'a TrialFailure,
+    /// It will be tried again.
+    pub retried: bool,
+}
+
+/// Registers `topic`'s schema and channel.
+fn add_channel<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+    topic: Topic,
+) -> Result<u16, RecordError> {
+    let schema_id = writer.add_schema(
+        topic.schema_name(),
+        topic.schema_encoding(),
+        &topic.schema_data(),
+    )?;
+    Ok(writer.add_channel(
+        schema_id,
+        topic.name(),
+        topic.message_encoding(),
+        &BTreeMap::new(),
+    )?)
 }
 
 /// Writes a Nonaped record.
@@ -133,19 +168,8 @@ impl<W: Write + Seek> Recorder<W> {
             .library(format!("nonaped-schemas {}", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(sink)?;
         let mut channel_ids = BTreeMap::new();
-        for topic in Topic::ALL {
-            let schema_id = writer.add_schema(
-                topic.schema_name(),
-                topic.schema_encoding(),
-                &topic.schema_data(),
-            )?;
-            let channel_id = writer.add_channel(
-                schema_id,
-                topic.name(),
-                topic.message_encoding(),
-                &BTreeMap::new(),
-            )?;
-            channel_ids.insert(topic, channel_id);
+        for topic in Topic::ALL.into_iter().filter(|t| !t.hardware_only()) {
+            channel_ids.insert(topic, add_channel(&mut writer, topic)?);
         }
         writer.write_metadata(&mcap::records::Metadata {
             name: crate::contract::RUN_METADATA_NAME.to_owned(),
@@ -189,11 +213,19 @@ impl<W: Write + Seek> Recorder<W> {
         data: &[u8],
     ) -> Result<(), RecordError> {
         let writer = self.writer.as_mut().ok_or(RecordError::Finished)?;
+        let channel_id = match self.channel_ids.get(&topic) {
+            Some(&id) => id,
+            None => {
+                let id = add_channel(writer, topic)?;
+                self.channel_ids.insert(topic, id);
+                id
+            }
+        };
         let sequence = self.sequences.entry(topic).or_insert(0);
         *sequence = sequence.wrapping_add(1);
         writer.write_to_known_channel(
             &mcap::records::MessageHeader {
-                channel_id: self.channel_ids[&topic],
+                channel_id,
                 sequence: *sequence,
                 log_time: log_time_ns,
                 publish_time: log_time_ns,
@@ -235,24 +267,38 @@ impl<W: Write + Seek> Recorder<W> {
         &mut self,
         entry: &EvaluationEntry<'_>,
     ) -> Result<proto::Evaluation, RecordError> {
-        let start_ns = entry.start_ns;
         let evaluation_id = entry.evaluation_id;
-        self.write(Topic::Genome, start_ns, entry.genome)?;
-        let samples = entry.result.as_ref().map_or(&[][..], |t| &t.samples[..]);
-        for (step, &valves) in entry.schedule.steps().iter().enumerate() {
+        self.write(Topic::Genome, entry.start_ns, entry.genome)?;
+        let (samples, evidence) = match entry.result {
+            Ok(trial) => (&trial.samples[..], trial.evidence.as_deref()),
+            Err(failure) => (&[][..], failure.evidence.as_deref()),
+        };
+        // Steps at the robot's own times where it reported them (hardware).
+        let start_ns = evidence.map_or(entry.start_ns, |e| e.start_unix_ns);
+        let phase = proto::CameraPhase::Before as i32;
+        self.write_camera(evidence, evaluation_id, 1, |shot| {
+            shot.detection.phase == phase
+        })?;
+        for (step, &scheduled) in entry.schedule.steps().iter().enumerate() {
+            let sample = samples.get(step);
             let step = step as u32;
             let command_ns = u64::from(step) * CONTROL_STEP_NS;
+            let applied = sample.and_then(|s| s.applied_valves);
+            let command_log_ns = sample
+                .and_then(|s| s.timing)
+                .map_or(start_ns + command_ns, |t| t.applied_unix_ns);
             self.write(
                 Topic::Valves,
-                start_ns + command_ns,
+                command_log_ns,
                 &proto::ValveCommand {
                     evaluation_id,
                     step,
-                    valves,
+                    valves: applied.unwrap_or(scheduled),
                     time_ns: command_ns,
+                    applied: applied.is_some(),
                 },
             )?;
-            let Some(sample) = samples.get(step as usize) else {
+            let Some(sample) = sample else {
                 continue;
             };
             let sample_ns = start_ns + sample.time_ns;
@@ -272,11 +318,60 @@ impl<W: Write + Seek> Recorder<W> {
                 self.write(Topic::RobotPoints, sample_ns, &points)?;
             }
         }
+        self.write_camera(evidence, evaluation_id, 1, |shot| {
+            shot.detection.phase != phase
+        })?;
         let evaluation =
             crate::contract::evaluation_message(evaluation_id, entry.genome, entry.result);
-        self.write(Topic::Evaluation, start_ns + TRIAL_NS, &evaluation)?;
+        let end_ns = evidence.map_or(start_ns + TRIAL_NS, |e| e.finish_unix_ns);
+        self.write(Topic::Evaluation, end_ns, &evaluation)?;
         self.flush()?;
         Ok(evaluation)
+    }
+
+    /// A hardware trial that gave no fitness (docs/record.md, "Hardware"):
+    /// its camera images and markers, then its `/attempt`. Flushes.
+    pub fn write_attempt(&mut self, attempt: &AttemptEntry<'_>) -> Result<(), RecordError> {
+        let failure = attempt.failure;
+        let evidence = failure.evidence.as_deref();
+        self.write_camera(evidence, attempt.evaluation_id, attempt.attempt, |_| true)?;
+        let message = proto::FailedAttempt {
+            evaluation_id: attempt.evaluation_id,
+            generation: attempt.genome.generation,
+            slot: attempt.genome.slot,
+            attempt: attempt.attempt,
+            reason: failure.error.clone(),
+            steps: failure.steps,
+            start_unix_ns: evidence.map_or(0, |e| e.begin_unix_ns),
+            end_unix_ns: evidence.map_or(0, |e| e.finish_unix_ns),
+            retried: attempt.retried,
+            fitness_kind: failure.kind as i32,
+        };
+        self.write(Topic::Attempt, attempt.log_time_ns, &message)?;
+        self.flush()
+    }
+
+    /// The camera shots of `evidence` that `select` picks: each image on
+    /// `/camera/image` and its detection on `/camera/marker`, at the time
+    /// the image was taken.
+    fn write_camera(
+        &mut self,
+        evidence: Option<&TrialEvidence>,
+        evaluation_id: u64,
+        attempt: u32,
+        select: impl Fn(&CameraShot) -> bool,
+    ) -> Result<(), RecordError> {
+        for shot in evidence.iter().flat_map(|e| &e.camera).filter(|s| select(s)) {
+            let time_ns = shot.detection.image_unix_ns;
+            self.write(Topic::CameraImage, time_ns, &shot.image)?;
+            let detection = proto::MarkerDetection {
+                evaluation_id,
+                attempt,
+                ..shot.detection.clone()
+            };
+            self.write(Topic::CameraMarker, time_ns, &detection)?;
+        }
+        Ok(())
     }
 
     /// Closes the open chunk and flushes the sink: everything written so far

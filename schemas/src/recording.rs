@@ -21,6 +21,8 @@ pub struct Recording {
     pub evaluations: Vec<EvaluationRecord>,
     pub generations: Vec<proto::Generation>,
     pub checkpoints: Vec<proto::Checkpoint>,
+    /// Hardware: the trials that gave no fitness, in record order.
+    pub attempts: Vec<proto::FailedAttempt>,
     /// Messages read per topic name, including those not decoded.
     pub message_counts: BTreeMap<String, u64>,
     /// Per-step messages of an evaluation whose `/evaluation` never came
@@ -36,12 +38,14 @@ impl Recording {
         let mut evaluations = Vec::new();
         let mut generations = Vec::new();
         let mut checkpoints = Vec::new();
+        let mut attempts = Vec::new();
         for event in stream.by_ref() {
             match event {
                 RecordEvent::Robot(description) => robot = Some(description),
                 RecordEvent::Evaluation(evaluation) => evaluations.push(*evaluation),
                 RecordEvent::Generation(generation) => generations.push(generation),
                 RecordEvent::Checkpoint(checkpoint) => checkpoints.push(checkpoint),
+                RecordEvent::Attempt(attempt) => attempts.push(attempt),
             }
         }
         let run = stream.run().clone();
@@ -56,6 +60,7 @@ impl Recording {
             evaluations,
             generations,
             checkpoints,
+            attempts,
             message_counts: end.message_counts,
             dropped_step_messages: end.dropped_step_messages,
         })

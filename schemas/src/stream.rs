@@ -30,6 +30,9 @@ pub struct StreamOptions {
     pub steps: bool,
     /// With the steps, which bodies' poses to read from `/tf`.
     pub poses: PoseSet,
+    /// A hardware record's camera images (`/camera/image`); their marker
+    /// detections are always read.
+    pub images: bool,
 }
 
 /// The bodies whose poses a [`RecordStream`] reads.
@@ -52,21 +55,33 @@ impl StreamOptions {
     pub const SUMMARY: StreamOptions = StreamOptions {
         steps: false,
         poses: PoseSet::None,
+        images: false,
     };
     /// With valve commands and samples.
     pub const STEPS: StreamOptions = StreamOptions {
         steps: true,
         poses: PoseSet::None,
+        images: false,
     };
     /// With valve commands, samples and the poses of the robot's parts.
     pub const PARTS: StreamOptions = StreamOptions {
         steps: true,
         poses: PoseSet::Parts,
+        images: false,
     };
+    /// The same, with the camera images.
+    pub const fn with_images(self) -> StreamOptions {
+        StreamOptions {
+            images: true,
+            ..self
+        }
+    }
+
     /// With valve commands, samples and every body's pose.
     pub const ALL: StreamOptions = StreamOptions {
         steps: true,
         poses: PoseSet::Every,
+        images: false,
     };
 }
 
@@ -97,6 +112,13 @@ pub struct EvaluationRecord {
     /// Its `/sensors`, in record order, each with the poses of its `/tf`
     /// (with [`StreamOptions::poses`]).
     pub samples: Vec<StampedSample>,
+    /// Hardware: the marker found in each camera image of it and of its
+    /// failed attempts, in record order.
+    pub markers: Vec<proto::MarkerDetection>,
+    /// Hardware: those images with their log times (with
+    /// [`StreamOptions::images`]), each the image of the marker detection
+    /// with the same `image_unix_ns`.
+    pub images: Vec<(u64, foxglove::messages::CompressedImage)>,
 }
 
 /// What a record holds, in record order.
@@ -110,6 +132,8 @@ pub enum RecordEvent {
     Generation(proto::Generation),
     /// `/checkpoint`.
     Checkpoint(proto::Checkpoint),
+    /// `/attempt`: a hardware trial that gave no fitness.
+    Attempt(proto::FailedAttempt),
 }
 
 /// How the stream ended.
@@ -130,6 +154,8 @@ pub struct StreamEnd {
 struct Open {
     commands: Vec<StampedCommand>,
     samples: Vec<StampedSample>,
+    markers: Vec<proto::MarkerDetection>,
+    images: Vec<(u64, foxglove::messages::CompressedImage)>,
 }
 
 /// Reads a record in one pass; see the module documentation.
@@ -147,6 +173,8 @@ pub struct RecordStream {
     open: HashMap<u64, Open>,
     /// The last sample, waiting for the `/tf` of its log time.
     awaiting_poses: Option<(u64, u64)>,
+    /// The last camera image, waiting for its `/camera/marker`.
+    awaiting_marker: Option<(u64, foxglove::messages::CompressedImage)>,
     end: Option<StreamEnd>,
 }
 
@@ -197,6 +225,7 @@ impl RecordStream {
             genomes: HashMap::new(),
             open: HashMap::new(),
             awaiting_poses: None,
+            awaiting_marker: None,
             end: None,
         })
     }
@@ -331,8 +360,23 @@ impl RecordStream {
                     genome,
                     commands: open.commands,
                     samples: open.samples,
+                    markers: open.markers,
+                    images: open.images,
                 }))));
             }
+            Topic::CameraImage if self.options.images => {
+                let image = self.decode(&message)?;
+                self.awaiting_marker = Some((message.log_time_ns, image));
+            }
+            Topic::CameraMarker => {
+                let marker: proto::MarkerDetection = self.decode(&message)?;
+                let open = self.open.entry(marker.evaluation_id).or_default();
+                if let Some((time_ns, image)) = self.awaiting_marker.take() {
+                    open.images.push((time_ns, image));
+                }
+                open.markers.push(marker);
+            }
+            Topic::Attempt => return Ok(Some(RecordEvent::Attempt(self.decode(&message)?))),
             Topic::Generation => return Ok(Some(RecordEvent::Generation(self.decode(&message)?))),
             Topic::Checkpoint => return Ok(Some(RecordEvent::Checkpoint(self.decode(&message)?))),
             Topic::Run
@@ -340,7 +384,8 @@ impl RecordStream {
             | Topic::Sensors
             | Topic::Tf
             | Topic::RobotDescription
-            | Topic::RobotPoints => {}
+            | Topic::RobotPoints
+            | Topic::CameraImage => {}
         }
         Ok(None)
     }

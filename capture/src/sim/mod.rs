@@ -46,7 +46,9 @@ mod world;
 
 use std::sync::Arc;
 
-use nonaped_schemas::contract::{Fitness, TRIAL_STEPS, Trial, ValveSchedule};
+use nonaped_schemas::contract::{
+    FOOT_COUNT, Fitness, RobotGeometry, StepSample, TRIAL_STEPS, Trial, ValveSchedule,
+};
 use nonaped_schemas::proto;
 
 use crate::model::RobotModel;
@@ -95,7 +97,77 @@ impl SimRobot {
                 samples.len()
             ))
         })?;
-        Ok(Trial { samples, fitness })
+        Ok(Trial {
+            samples,
+            fitness,
+            evidence: None,
+        })
+    }
+}
+
+/// A world that lasts from trial to trial, as the physical robot does: the
+/// emulator's robot, which stays where its last trial left it.
+pub struct LiveWorld {
+    model: Arc<RobotModel>,
+    world: SimWorld,
+    geometry: RobotGeometry,
+    foot_radii_m: Vec<f64>,
+    steps: u64,
+}
+
+impl std::fmt::Debug for LiveWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveWorld")
+            .field("steps", &self.steps)
+            .finish_non_exhaustive()
+    }
+}
+
+impl LiveWorld {
+    /// The robot at rest in the middle of the cage.
+    pub fn new(robot: &SimRobot) -> LiveWorld {
+        let model = Arc::clone(&robot.model);
+        let description = model.description();
+        LiveWorld {
+            world: SimWorld::build(&model),
+            geometry: RobotGeometry::new(&description),
+            foot_radii_m: description.feet.iter().map(|f| f.radius_m).collect(),
+            model,
+            steps: 0,
+        }
+    }
+
+    /// Back at rest in the middle of the cage.
+    pub fn return_to_start(&mut self) {
+        self.world = SimWorld::build(&self.model);
+    }
+
+    /// Sets the valves for the steps that follow.
+    pub fn set_valves(&mut self, valves: u32) {
+        self.world.set_valves(valves);
+    }
+
+    /// One control step (25 ms) of physics.
+    pub fn step(&mut self) {
+        self.world.step();
+        self.steps += 1;
+    }
+
+    /// The state now (its `step` field is a running count).
+    pub fn sample(&self) -> StepSample {
+        self.world.sample(self.steps as u32)
+    }
+
+    /// Bit i set when foot i's lowest point is within `threshold_m` of the
+    /// ground, as the robot's optical proximity sensors read (section 3).
+    pub fn feet_within(&self, sample: &StepSample, threshold_m: f64) -> u16 {
+        (0..FOOT_COUNT).fold(0, |bits, i| {
+            let low = self
+                .geometry
+                .foot(&sample.body_poses, i)
+                .map_or(f64::INFINITY, |c| c.z - self.foot_radii_m[i]);
+            bits | (u16::from(low <= threshold_m) << i)
+        })
     }
 }
 

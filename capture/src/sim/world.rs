@@ -1,6 +1,8 @@
 //! One trial's rapier3d world: built in the rest pose, driven a control
 //! step at a time, sampled at the end of each.
 
+use std::sync::Arc;
+
 use glam::DVec3;
 use nonaped_schemas::contract::{
     ACTUATOR_COUNT, CONTROL_STEP_NS, FOOT_COUNT, Pose, StepSample, ValvePair,
@@ -19,8 +21,8 @@ pub(super) fn robot_groups() -> InteractionGroups {
     InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And)
 }
 
-pub(super) struct SimWorld<'m> {
-    model: &'m RobotModel,
+pub(super) struct SimWorld {
+    model: Arc<RobotModel>,
     physics: PhysicsWorld,
     /// Every body, in `/robot` order: sections, then each actuator's rods.
     bodies: Vec<RigidBodyHandle>,
@@ -32,9 +34,9 @@ pub(super) struct SimWorld<'m> {
     pairs: [Option<ValvePair>; ACTUATOR_COUNT],
 }
 
-impl<'m> SimWorld<'m> {
+impl SimWorld {
     /// A world with the robot at rest on the ground.
-    pub(super) fn build(model: &'m RobotModel) -> SimWorld<'m> {
+    pub(super) fn build(model: &Arc<RobotModel>) -> SimWorld {
         let solver = &model.params.solver;
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::new(0.0, 0.0, -(solver.gravity_m_per_s2 as f32));
@@ -51,7 +53,7 @@ impl<'m> SimWorld<'m> {
         let strokes = actuators::insert(&mut physics, model, &mut bodies);
         debug_assert_eq!(bodies.len(), BODY_COUNT);
         SimWorld {
-            model,
+            model: Arc::clone(model),
             physics,
             bodies,
             strokes,
@@ -150,6 +152,10 @@ impl<'m> SimWorld<'m> {
             center_of_mass_m: weighted / mass,
             marker_m: marker.as_dvec3(),
             body_poses,
+            sensed_feet: 0,
+            contacts_missing: false,
+            applied_valves: None,
+            timing: None,
         }
     }
 }

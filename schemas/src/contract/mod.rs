@@ -28,8 +28,9 @@ pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PE
 pub use geometry::RobotGeometry;
 pub(crate) use sample::decode_poses;
 pub use sample::{
-    ContractError, Fitness, Pose, StepSample, Trial, TrialFailure, TrialResult, contact_bits,
-    evaluation_message, transforms_message,
+    CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
+    TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message,
+    transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

@@ -55,7 +55,28 @@ pub struct StepSample {
     /// the simulation, the ones a reader was asked for from a record; empty
     /// where the robot cannot tell (hardware).
     pub body_poses: Vec<Option<Pose>>,
+    /// Feet with a contact sensor, bit i for foot i; 0 means every foot
+    /// (the simulation). Unsensed feet read false.
+    pub sensed_feet: u16,
+    /// The robot read no contacts this step (they all read false).
+    pub contacts_missing: bool,
+    /// The valve word the robot applied this step, where it reports it (hardware).
+    pub applied_valves: Option<u32>,
+    /// How the robot ran the step on its own clock (hardware).
+    pub timing: Option<StepTiming>,
 }
+
+/// When a hardware robot applied a step's valve word.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepTiming {
+    /// Wall clock, ns since the Unix epoch.
+    pub applied_unix_ns: u64,
+    /// Against the step's deadline on the robot's clock; negative when early.
+    pub lateness_ns: i64,
+}
+
+/// The six lower feet, the ones a hardware robot senses.
+pub const LOWER_FEET: u16 = 0b11_1111;
 
 /// A message that does not follow the record contract.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -77,6 +98,37 @@ pub fn contact_bits(foot_contact: &[bool]) -> u16 {
 }
 
 impl StepSample {
+    /// A hardware robot's sample: contacts of the `sensed` feet, what it
+    /// applied and when; what it cannot measure (extensions, centre of mass,
+    /// marker, poses) is NaN or empty.
+    pub fn sensed(
+        step: u32,
+        time_ns: u64,
+        contacts: u16,
+        sensed: u16,
+        applied_valves: u32,
+        timing: StepTiming,
+    ) -> StepSample {
+        StepSample {
+            step,
+            time_ns,
+            foot_contact: std::array::from_fn(|i| (contacts & sensed) >> i & 1 == 1),
+            actuator_extension_m: [f64::NAN; ACTUATOR_COUNT],
+            center_of_mass_m: DVec3::NAN,
+            marker_m: DVec3::NAN,
+            body_poses: Vec::new(),
+            sensed_feet: sensed,
+            contacts_missing: false,
+            applied_valves: Some(applied_valves),
+            timing: Some(timing),
+        }
+    }
+
+    /// Whether foot `foot` has a contact sensor.
+    pub fn senses(&self, foot: usize) -> bool {
+        self.sensed_feet == 0 || self.sensed_feet >> foot & 1 == 1
+    }
+
     /// The feet's contacts as a word (bit i = foot i).
     pub fn contact_bits(&self) -> u16 {
         contact_bits(&self.foot_contact)
@@ -84,43 +136,65 @@ impl StepSample {
 
     /// The `/sensors` message of this sample in evaluation `evaluation_id`.
     pub fn to_message(&self, evaluation_id: u64) -> proto::SensorSample {
+        let measured = |v: DVec3| v.is_finite().then(|| v.into());
+        let extensions = if self.actuator_extension_m.iter().all(|e| e.is_nan()) {
+            Vec::new()
+        } else {
+            self.actuator_extension_m.to_vec()
+        };
         proto::SensorSample {
             evaluation_id,
             step: self.step,
             foot_contact: self.foot_contact.to_vec(),
-            actuator_extension_m: self.actuator_extension_m.to_vec(),
-            center_of_mass_m: Some(self.center_of_mass_m.into()),
-            marker_m: Some(self.marker_m.into()),
+            actuator_extension_m: extensions,
+            center_of_mass_m: measured(self.center_of_mass_m),
+            marker_m: measured(self.marker_m),
             time_ns: self.time_ns,
+            sensed_feet: u32::from(self.sensed_feet),
+            contacts_missing: self.contacts_missing,
+            applied_unix_ns: self.timing.map_or(0, |t| t.applied_unix_ns),
+            lateness_ns: self.timing.map_or(0, |t| t.lateness_ns),
         }
     }
 
-    /// The sample of a `/sensors` message, without poses (they are on `/tf`).
+    /// The sample of a `/sensors` message, without poses (they are on `/tf`)
+    /// and without the applied valve word (it is on `/valves`). What the
+    /// robot did not measure (no extensions, no centre of mass) reads NaN.
     pub fn from_message(message: &proto::SensorSample) -> Result<StepSample, ContractError> {
         let step = message.step;
+        let unmeasured = [f64::NAN; ACTUATOR_COUNT];
         let foot_contact = message.foot_contact.as_slice().try_into().map_err(|_| {
             ContractError::FootContacts {
                 step,
                 count: message.foot_contact.len(),
             }
         })?;
-        let actuator_extension_m =
-            message
-                .actuator_extension_m
-                .as_slice()
+        let actuator_extension_m = match message.actuator_extension_m.as_slice() {
+            [] => unmeasured,
+            extensions => extensions
                 .try_into()
                 .map_err(|_| ContractError::Extensions {
                     step,
-                    count: message.actuator_extension_m.len(),
-                })?;
+                    count: extensions.len(),
+                })?,
+        };
+        let measured = |v: Option<&proto::Vector3>| v.map_or(DVec3::NAN, |v| dvec3(Some(v)));
+        let timing = (message.applied_unix_ns != 0).then_some(StepTiming {
+            applied_unix_ns: message.applied_unix_ns,
+            lateness_ns: message.lateness_ns,
+        });
         Ok(StepSample {
             step,
             time_ns: message.time_ns,
             foot_contact,
             actuator_extension_m,
-            center_of_mass_m: dvec3(message.center_of_mass_m.as_ref()),
-            marker_m: dvec3(message.marker_m.as_ref()),
+            center_of_mass_m: measured(message.center_of_mass_m.as_ref()),
+            marker_m: measured(message.marker_m.as_ref()),
             body_poses: Vec::new(),
+            sensed_feet: message.sensed_feet as u16,
+            contacts_missing: message.contacts_missing,
+            applied_valves: None,
+            timing,
         })
     }
 }
@@ -277,6 +351,31 @@ impl Fitness {
 pub struct Trial {
     pub samples: Vec<StepSample>,
     pub fitness: Fitness,
+    /// A hardware trial's times and camera images; `None` in simulation.
+    pub evidence: Option<Box<TrialEvidence>>,
+}
+
+/// What a hardware trial leaves besides its samples: when it ran (wall
+/// clock) and the overhead camera's images with the marker found in them.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TrialEvidence {
+    /// When the host began the trial (its first image), ns since the Unix epoch.
+    pub begin_unix_ns: u64,
+    /// The deadline of step 0 on the robot.
+    pub start_unix_ns: u64,
+    /// When the robot was retracted after it.
+    pub end_unix_ns: u64,
+    /// When the host was done with it (its last image).
+    pub finish_unix_ns: u64,
+    pub camera: Vec<CameraShot>,
+}
+
+/// One overhead camera image and the marker found in it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraShot {
+    pub image: fox::CompressedImage,
+    /// Its `evaluation_id` and `attempt` are filled in by the recorder.
+    pub detection: proto::MarkerDetection,
 }
 
 /// A trial that did not complete.
@@ -286,6 +385,22 @@ pub struct TrialFailure {
     pub kind: proto::FitnessKind,
     /// What went wrong.
     pub error: String,
+    /// What a hardware robot ran and saw before it failed.
+    pub evidence: Option<Box<TrialEvidence>>,
+    /// Steps the robot ran.
+    pub steps: u32,
+}
+
+impl TrialFailure {
+    /// A failure with nothing but its reason.
+    pub fn new(kind: proto::FitnessKind, error: impl Into<String>) -> TrialFailure {
+        TrialFailure {
+            kind,
+            error: error.into(),
+            evidence: None,
+            steps: 0,
+        }
+    }
 }
 
 /// What a trial came to, as the record writes it.
@@ -368,6 +483,10 @@ pub(crate) mod tests {
                         center_of_mass_m: com,
                         marker_m: marker,
                         body_poses,
+                        sensed_feet: 0,
+                        contacts_missing: false,
+                        applied_valves: None,
+                        timing: None,
                     }
                 },
             )

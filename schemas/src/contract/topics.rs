@@ -31,11 +31,18 @@ pub enum Topic {
     /// `foxglove.PointCloud` of the feet, the marker and the centre of mass,
     /// once per control step.
     RobotPoints,
+    /// Hardware: `foxglove.CompressedImage`, the overhead camera before and
+    /// after each trial.
+    CameraImage,
+    /// Hardware: `nonaped.v1.MarkerDetection`, the marker found in each image.
+    CameraMarker,
+    /// Hardware: `nonaped.v1.FailedAttempt`, a trial that gave no fitness.
+    Attempt,
 }
 
 impl Topic {
     /// Every topic, in the order channels are registered.
-    pub const ALL: [Topic; 11] = [
+    pub const ALL: [Topic; 14] = [
         Topic::Run,
         Topic::Robot,
         Topic::Genome,
@@ -47,7 +54,19 @@ impl Topic {
         Topic::Checkpoint,
         Topic::RobotDescription,
         Topic::RobotPoints,
+        Topic::CameraImage,
+        Topic::CameraMarker,
+        Topic::Attempt,
     ];
+
+    /// Only hardware records have it; its channel is registered when first
+    /// written, so a simulated record has none.
+    pub fn hardware_only(self) -> bool {
+        matches!(
+            self,
+            Topic::CameraImage | Topic::CameraMarker | Topic::Attempt
+        )
+    }
 
     /// The topic name on the record.
     pub fn name(self) -> &'static str {
@@ -63,6 +82,9 @@ impl Topic {
             Topic::Checkpoint => "/checkpoint",
             Topic::RobotDescription => "/robot_description",
             Topic::RobotPoints => "/robot/points",
+            Topic::CameraImage => "/camera/image",
+            Topic::CameraMarker => "/camera/marker",
+            Topic::Attempt => "/attempt",
         }
     }
 
@@ -80,6 +102,9 @@ impl Topic {
             Topic::Checkpoint => "nonaped.v1.Checkpoint",
             Topic::RobotDescription => "std_msgs/msg/String",
             Topic::RobotPoints => "foxglove.PointCloud",
+            Topic::CameraImage => "foxglove.CompressedImage",
+            Topic::CameraMarker => "nonaped.v1.MarkerDetection",
+            Topic::Attempt => "nonaped.v1.FailedAttempt",
         }
     }
 
@@ -115,6 +140,9 @@ impl Topic {
         match self {
             Topic::Tf => foxglove_schema(foxglove::messages::FrameTransforms::get_schema()),
             Topic::RobotPoints => foxglove_schema(foxglove::messages::PointCloud::get_schema()),
+            Topic::CameraImage => {
+                foxglove_schema(foxglove::messages::CompressedImage::get_schema())
+            }
             Topic::RobotDescription => Cow::Borrowed(b"string data"),
             _ => Cow::Borrowed(crate::FILE_DESCRIPTOR_SET),
         }

@@ -43,7 +43,10 @@ fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
         .map(|(topic, n)| (topic.clone(), n.as_u64().expect("count")))
         .collect();
     assert_eq!(counts, expected);
-    for topic in nonaped_schemas::contract::Topic::ALL {
+    for topic in nonaped_schemas::contract::Topic::ALL
+        .into_iter()
+        .filter(|t| !t.hardware_only())
+    {
         assert!(
             counts.contains_key(topic.name()),
             "{} missing",

@@ -1,0 +1,515 @@
+//! The host's side of the robot link: [`HardwareRobot`] runs trials on a
+//! `capture serve` (or `capture emulate`) daemon through the same
+//! [`Robot`] trait as the simulation, one trial at a time, and measures
+//! their fitness with the overhead camera: the marker's displacement in
+//! pixels between the image before and the image after.
+
+use std::time::Duration;
+
+use nonaped_schemas::contract::{
+    CameraShot, Fitness, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule,
+};
+use nonaped_schemas::foxglove_messages as fox;
+use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
+use tokio::runtime::Runtime;
+use tonic::transport::Channel;
+
+use crate::camera::source::{CameraSpec, DirCamera, Frame, decode};
+use crate::camera::tracker::find_marker;
+use crate::camera::CameraConfig;
+use crate::link::PROTOCOL_VERSION;
+use crate::link::services::emulator_client::EmulatorClient;
+use crate::link::services::overhead_camera_client::OverheadCameraClient;
+use crate::link::services::robot_control_client::RobotControlClient;
+use crate::robot::{Robot, RobotError};
+
+/// How to reach the robot and its camera.
+#[derive(Debug, Clone)]
+pub struct LinkOptions {
+    /// `grpc://HOST:PORT`.
+    pub url: String,
+    pub token: String,
+    pub camera: CameraSpec,
+    pub camera_config: CameraConfig,
+    /// Who this host is, for the daemon's log and other clients.
+    pub client: String,
+}
+
+/// What went wrong opening the link.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("{0:?} is not a robot address: use grpc://HOST:PORT")]
+    Url(String),
+    #[error("cannot start the link's runtime")]
+    Runtime(#[source] std::io::Error),
+    #[error("cannot reach the robot at {url}")]
+    Connect {
+        url: String,
+        #[source]
+        source: tonic::transport::Error,
+    },
+    #[error("the robot at {url} refused the session: {message}")]
+    Refused { url: String, message: String },
+    #[error("{0}")]
+    Camera(String),
+}
+
+enum Camera {
+    Emulator(OverheadCameraClient<Channel>),
+    Dir(DirCamera),
+}
+
+impl std::fmt::Debug for Camera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Camera::Emulator(_) => f.write_str("Camera::Emulator"),
+            Camera::Dir(dir) => write!(f, "Camera::Dir({})", dir.dir.display()),
+        }
+    }
+}
+
+/// A robot on the other end of the link.
+pub struct HardwareRobot {
+    runtime: Runtime,
+    control: RobotControlClient<Channel>,
+    emulator: Option<EmulatorClient<Channel>>,
+    camera: Camera,
+    camera_config: CameraConfig,
+    session: String,
+    hello: proto::HelloReply,
+    url: String,
+    trials: u64,
+    keepalive: tokio::task::JoinHandle<()>,
+    /// Operator prompts go here (the emulator carries itself back).
+    pub on_edge: Option<Box<dyn FnMut(&str) + Send>>,
+}
+
+impl std::fmt::Debug for HardwareRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HardwareRobot")
+            .field("url", &self.url)
+            .field("camera", &self.camera)
+            .field("trials", &self.trials)
+            .finish_non_exhaustive()
+    }
+}
+
+fn status_message(status: &tonic::Status) -> String {
+    status.message().to_owned()
+}
+
+impl HardwareRobot {
+    /// Opens a session on the robot at `options.url`.
+    pub fn connect(options: LinkOptions) -> Result<HardwareRobot, LinkError> {
+        let address = options
+            .url
+            .strip_prefix("grpc://")
+            .filter(|a| !a.is_empty())
+            .ok_or_else(|| LinkError::Url(options.url.clone()))?;
+        let endpoint = format!("http://{address}");
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(LinkError::Runtime)?;
+        let channel = runtime.block_on(async {
+            Channel::from_shared(endpoint.clone())
+                .map_err(|_| LinkError::Url(options.url.clone()))?
+                .connect_timeout(Duration::from_secs(5))
+                .tcp_nodelay(true)
+                .connect()
+                .await
+                .map_err(|source| LinkError::Connect {
+                    url: options.url.clone(),
+                    source,
+                })
+        })?;
+        let mut control = RobotControlClient::new(channel.clone());
+        let hello = runtime
+            .block_on(control.hello(proto::HelloRequest {
+                protocol_version: PROTOCOL_VERSION,
+                token: options.token.clone(),
+                client: options.client.clone(),
+            }))
+            .map_err(|status| LinkError::Refused {
+                url: options.url.clone(),
+                message: status_message(&status),
+            })?
+            .into_inner();
+        let session = hello.session.clone();
+        let emulator = (hello.robot_kind() == proto::RobotKind::Emulator)
+            .then(|| EmulatorClient::new(channel.clone()));
+        let camera = match &options.camera {
+            CameraSpec::Emulator => {
+                if emulator.is_none() {
+                    return Err(LinkError::Camera(format!(
+                        "--camera emulator needs a `capture emulate` daemon; {} is a physical robot: use dir:PATH",
+                        options.url
+                    )));
+                }
+                Camera::Emulator(OverheadCameraClient::new(channel.clone()))
+            }
+            CameraSpec::Dir(dir) => Camera::Dir(DirCamera {
+                dir: dir.clone(),
+                timeout: Duration::from_secs(10),
+            }),
+            CameraSpec::V4l2(device) => {
+                return Err(LinkError::Camera(format!(
+                    "reading {} directly is not supported yet; run a capture program that writes PNG frames into a directory and use --camera dir:PATH",
+                    device.display()
+                )));
+            }
+        };
+        // Keeps the session's lease while the host thinks between trials.
+        let lease = hello
+            .limits
+            .as_ref()
+            .map_or(Duration::from_secs(10), |l| Duration::from_nanos(l.session_lease_ns));
+        let keepalive = {
+            let mut control = control.clone();
+            let session = session.clone();
+            runtime.spawn(async move {
+                let mut every = tokio::time::interval((lease / 4).max(Duration::from_millis(100)));
+                loop {
+                    every.tick().await;
+                    let _ = control
+                        .status(proto::SessionRequest {
+                            session: session.clone(),
+                        })
+                        .await;
+                }
+            })
+        };
+        Ok(HardwareRobot {
+            runtime,
+            control,
+            emulator,
+            camera,
+            camera_config: options.camera_config,
+            session,
+            hello,
+            url: options.url,
+            trials: 0,
+            keepalive,
+            on_edge: None,
+        })
+    }
+
+    /// What the daemon said when the session opened.
+    pub fn hello(&self) -> &proto::HelloReply {
+        &self.hello
+    }
+
+    /// The daemon's status now.
+    pub fn status(&mut self) -> Result<proto::ControllerStatus, RobotError> {
+        let request = proto::SessionRequest {
+            session: self.session.clone(),
+        };
+        self.runtime
+            .block_on(self.control.status(request))
+            .map(tonic::Response::into_inner)
+            .map_err(|status| RobotError::Stopped(status_message(&status)))
+    }
+
+    fn capture(&mut self) -> Result<Frame, String> {
+        match &mut self.camera {
+            Camera::Emulator(client) => {
+                let request = proto::CaptureRequest {
+                    session: self.session.clone(),
+                };
+                self.runtime
+                    .block_on(client.capture(request))
+                    .map(|r| Frame::from(r.into_inner()))
+                    .map_err(|status| format!("the camera failed: {}", status.message()))
+            }
+            Camera::Dir(dir) => dir.capture(),
+        }
+    }
+
+    /// An image and the marker in it.
+    fn shot(&mut self, phase: proto::CameraPhase) -> Result<(CameraShot, Option<(f64, f64)>), String> {
+        let frame = self.capture()?;
+        let image = decode(&frame)?;
+        let found = find_marker(&image, &self.camera_config);
+        let mut detection = found.to_message(&self.camera_config, phase);
+        detection.frame_id.clone_from(&frame.frame_id);
+        detection.image_unix_ns = frame.unix_ns;
+        let shot = CameraShot {
+            image: fox::CompressedImage {
+                timestamp: Some(fox::Timestamp::new(
+                    (frame.unix_ns / 1_000_000_000) as u32,
+                    (frame.unix_ns % 1_000_000_000) as u32,
+                )),
+                frame_id: frame.frame_id,
+                data: frame.data.into(),
+                format: frame.format,
+            },
+            detection,
+        };
+        Ok((shot, found.position_px))
+    }
+
+    /// Runs the schedule on the robot: its reports and outcome.
+    fn run_on_robot(
+        &mut self,
+        schedule: &ValveSchedule,
+    ) -> Result<(Option<proto::TrialStarted>, Vec<proto::StepReport>, Option<proto::TrialOutcome>, Option<String>), RobotError> {
+        self.trials += 1;
+        let start = proto::TrialUplink {
+            kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
+                session: self.session.clone(),
+                trial_id: self.trials,
+                valves: schedule.steps().to_vec(),
+            })),
+        };
+        let period = self
+            .hello
+            .limits
+            .as_ref()
+            .map_or(Duration::from_millis(20), |l| Duration::from_nanos(l.heartbeat_timeout_ns / 5));
+        let steps = schedule.steps().len() as u64;
+        let step_ns = self.hello.limits.as_ref().map_or(25_000_000, |l| l.control_step_ns);
+        let limit = Duration::from_nanos(steps * step_ns) + Duration::from_secs(10);
+        let mut control = self.control.clone();
+        self.runtime.block_on(async move {
+            let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
+            let _ = uplink.send(start).await;
+            let heartbeats = tokio::spawn(async move {
+                let mut every = tokio::time::interval(period);
+                let mut sequence = 0;
+                loop {
+                    every.tick().await;
+                    sequence += 1;
+                    let beat = proto::TrialUplink {
+                        kind: Some(trial_uplink::Kind::Heartbeat(proto::Heartbeat { sequence })),
+                    };
+                    if uplink.send(beat).await.is_err() {
+                        break;
+                    }
+                }
+            });
+            let result = tokio::time::timeout(limit, async {
+                let mut started = None;
+                let mut reports = Vec::with_capacity(steps as usize);
+                let response = control
+                    .run_trial(tokio_stream::wrappers::ReceiverStream::new(uplink_rx))
+                    .await;
+                let mut stream = match response {
+                    Ok(response) => response.into_inner(),
+                    Err(status) => return Err(status),
+                };
+                loop {
+                    match stream.message().await {
+                        Ok(Some(message)) => match message.kind {
+                            Some(trial_downlink::Kind::Started(s)) => started = Some(s),
+                            Some(trial_downlink::Kind::Step(report)) => reports.push(report),
+                            Some(trial_downlink::Kind::Outcome(outcome)) => {
+                                return Ok((started, reports, Some(outcome), None));
+                            }
+                            None => {}
+                        },
+                        Ok(None) => {
+                            return Ok((started, reports, None, Some("the robot's stream ended before the trial's outcome".to_owned())));
+                        }
+                        Err(status) => {
+                            return Ok((started, reports, None, Some(format!("the link to the robot broke: {}", status.message()))));
+                        }
+                    }
+                }
+            })
+            .await;
+            heartbeats.abort();
+            match result {
+                Err(_) => Ok((None, Vec::new(), None, Some(format!("no outcome from the robot within {:.0} s", limit.as_secs_f64())))),
+                Ok(Err(status)) => Err(status),
+                Ok(Ok(parts)) => Ok(parts),
+            }
+        })
+        .map_err(|status| match status.code() {
+            // Refusals the operator must see to: the run stops.
+            tonic::Code::PermissionDenied | tonic::Code::FailedPrecondition | tonic::Code::InvalidArgument => {
+                RobotError::Stopped(format!("the robot refused the trial: {}", status.message()))
+            }
+            _ => RobotError::Attempt {
+                reason: format!("the robot did not start the trial: {}", status.message()),
+                steps: 0,
+                evidence: None,
+            },
+        })
+    }
+
+    /// After a trial that left the marker near a wall: the emulator puts
+    /// the robot back itself; a person carries the physical one.
+    fn keep_in_cage(&mut self, x_m: f64, y_m: f64) -> Result<(), RobotError> {
+        if !self.camera_config.near_edge(x_m, y_m) {
+            return Ok(());
+        }
+        let message = format!(
+            "the marker is at ({x_m:.2}, {y_m:.2}) m, within {:.2} m of the cage's wall",
+            self.camera_config.edge_margin_m
+        );
+        if let Some(emulator) = self.emulator.as_mut() {
+            let request = proto::SessionRequest {
+                session: self.session.clone(),
+            };
+            self.runtime
+                .block_on(emulator.return_to_start(request))
+                .map_err(|status| RobotError::Stopped(format!("{message}; the emulator could not carry it back: {}", status.message())))?;
+            return Ok(());
+        }
+        match self.on_edge.as_mut() {
+            Some(prompt) => {
+                prompt(&message);
+                Ok(())
+            }
+            None => Err(RobotError::Stopped(format!(
+                "{message}: carry the robot back to the middle and resume the run"
+            ))),
+        }
+    }
+}
+
+impl Drop for HardwareRobot {
+    fn drop(&mut self) {
+        self.keepalive.abort();
+        let request = proto::SessionRequest {
+            session: self.session.clone(),
+        };
+        let mut control = self.control.clone();
+        let _ = self.runtime.block_on(async move {
+            tokio::time::timeout(Duration::from_secs(2), control.goodbye(request)).await
+        });
+    }
+}
+
+fn attempt(reason: String, steps: u32, evidence: TrialEvidence) -> RobotError {
+    RobotError::Attempt {
+        reason,
+        steps,
+        evidence: Some(Box::new(evidence)),
+    }
+}
+
+impl Robot for HardwareRobot {
+    fn kind(&self) -> proto::RobotKind {
+        self.hello.robot_kind()
+    }
+
+    fn fitness_kind(&self) -> proto::FitnessKind {
+        proto::FitnessKind::MarkerDisplacementPx
+    }
+
+    fn description(&self) -> proto::RobotDescription {
+        self.hello.robot.clone().unwrap_or_default()
+    }
+
+    fn wall_clock(&self) -> bool {
+        true
+    }
+
+    fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
+        let mut evidence = TrialEvidence {
+            begin_unix_ns: crate::daemon::clock::unix_now_ns(),
+            ..TrialEvidence::default()
+        };
+        let before = self.shot(proto::CameraPhase::Before);
+        let (shot, before_px) = before.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        evidence.camera.push(shot);
+        let Some(before_px) = before_px else {
+            let why = evidence.camera[0].detection.error.clone();
+            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+            return Err(attempt(format!("before the trial: {why}"), 0, evidence));
+        };
+        let (started, reports, outcome, broken) = self.run_on_robot(schedule)?;
+        evidence.start_unix_ns = started.as_ref().map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);
+        let applied = reports.len() as u32;
+        let fail = |mut evidence: TrialEvidence, why: String| {
+            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+            attempt(why, applied, evidence)
+        };
+        if let Some(why) = broken {
+            return Err(fail(evidence, why));
+        }
+        let Some(outcome) = outcome else {
+            return Err(fail(evidence, "no outcome".to_owned()));
+        };
+        evidence.end_unix_ns = outcome.end_unix_ns;
+        if !outcome.completed {
+            let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
+            let why = format!(
+                "the robot aborted the trial after {} steps ({}): {}",
+                outcome.steps,
+                reason.as_str_name(),
+                outcome.detail
+            );
+            if matches!(
+                reason,
+                proto::AbortReason::EstopCommand
+                    | proto::AbortReason::EstopInput
+                    | proto::AbortReason::MissedSteps
+                    | proto::AbortReason::IoError
+            ) {
+                return Err(RobotError::Stopped(format!(
+                    "{why}; the fault is latched until someone resets the robot"
+                )));
+            }
+            return Err(fail(evidence, why));
+        }
+        if reports.len() != schedule.steps().len() {
+            return Err(fail(
+                evidence,
+                format!("the robot reported {} of {} steps", reports.len(), schedule.steps().len()),
+            ));
+        }
+        let after = self.shot(proto::CameraPhase::After);
+        let (shot, after_px) = match after {
+            Ok(found) => found,
+            Err(err) => return Err(fail(evidence, err)),
+        };
+        evidence.camera.push(shot);
+        evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+        let Some(after_px) = after_px else {
+            let why = evidence.camera[1].detection.error.clone();
+            return Err(fail(evidence, format!("after the trial: {why}")));
+        };
+        let sensed = self.hello.limits.as_ref().map_or(0x3f, |l| l.sensed_feet as u16);
+        let samples = reports
+            .iter()
+            .map(|r| {
+                let mut sample = StepSample::sensed(
+                    r.step,
+                    r.time_ns,
+                    r.contacts as u16,
+                    sensed,
+                    r.valves,
+                    StepTiming {
+                        applied_unix_ns: r.applied_unix_ns,
+                        lateness_ns: r.lateness_ns,
+                    },
+                );
+                sample.contacts_missing = r.contacts_missing;
+                sample
+            })
+            .collect();
+        let (du, dv) = (after_px.0 - before_px.0, after_px.1 - before_px.1);
+        let (sx, sy) = self.camera_config.scale();
+        let fitness = Fitness {
+            value: du.hypot(dv),
+            kind: proto::FitnessKind::MarkerDisplacementPx,
+            displacement_m: None,
+            // Image y runs down, the cage's y left.
+            marker_displacement_m: Some(glam::DVec3::new(du / sx, -dv / sy, 0.0)),
+        };
+        let (x_m, y_m) = self.camera_config.to_cage(after_px.0, after_px.1);
+        self.keep_in_cage(x_m, y_m)?;
+        Ok(Trial {
+            samples,
+            fitness,
+            evidence: Some(Box::new(evidence)),
+        })
+    }
+
+    fn try_clone(&self) -> Option<Box<dyn Robot>> {
+        None
+    }
+}

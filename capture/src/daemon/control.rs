@@ -1,0 +1,1069 @@
+//! The control loop: one dedicated thread that owns the robot's lines and
+//! runs each trial on absolute deadlines, 25 ms a step, and that alone
+//! decides what the valves do.
+//!
+//! Safety lives here, never in the host: every actuator is retracted when
+//! the loop starts, before and after every trial, on any error, on an
+//! e-stop (command or input), when the link is lost or the heartbeats stop,
+//! and when the loop ends. The e-stop, an I/O failure and too many missed
+//! steps latch a fault: no trial runs until [`Controller::reset`].
+//!
+//! The network side talks to the loop only through bounded queues and
+//! atomics: a trial's reports go on a queue sized for the whole trial, so
+//! the loop never waits for the network; the live status is published with
+//! a `try_lock`, and an update it cannot publish is dropped and counted.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use nonaped_schemas::contract::{CONTROL_STEP_NS, TRIAL_STEPS};
+use nonaped_schemas::proto;
+use proto::AbortReason;
+
+use super::clock::Clock;
+use super::io::{RETRACT_ALL, RobotIo};
+
+/// How the loop runs trials and when it gives up on one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopConfig {
+    pub step_ns: u64,
+    /// Longer schedules are refused.
+    pub max_trial_steps: u32,
+    /// A trial is aborted when no heartbeat came for this long.
+    pub heartbeat_timeout_ns: u64,
+    /// A step applied later than this after its deadline is a miss.
+    pub late_threshold_ns: u64,
+    /// More than `max_misses` misses in the last `miss_window` steps
+    /// (at most 64) is a fault.
+    pub miss_window: u32,
+    pub max_misses: u32,
+    /// Ask for SCHED_FIFO and locked memory (the robot's daemon; not tests).
+    pub realtime: bool,
+    /// Stalls and dropped contact readings to inject (the emulator's faults).
+    pub faults: Vec<LoopFault>,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            step_ns: CONTROL_STEP_NS,
+            max_trial_steps: TRIAL_STEPS,
+            heartbeat_timeout_ns: 100_000_000,
+            late_threshold_ns: 5_000_000,
+            miss_window: 40,
+            max_misses: 4,
+            realtime: false,
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// A fault the loop injects into its own trial `trial` (the daemon's count, from 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopFault {
+    /// The loop stops for `ns` at step `step`.
+    Stall { trial: u64, step: u32, ns: u64 },
+    /// No contact readings from step `step` for `steps` steps.
+    DropContacts { trial: u64, step: u32, steps: u32 },
+}
+
+/// What the host's side of a trial tells the loop: when it last heard a
+/// heartbeat, and whether the link is gone.
+#[derive(Debug)]
+pub struct LinkWatch {
+    last_heartbeat_ns: AtomicU64,
+    lost: AtomicBool,
+    clock: LinkClock,
+}
+
+/// The clock heartbeats are judged by.
+pub type LinkClock = super::clock::TimeReader;
+
+impl LinkWatch {
+    pub fn new(clock: LinkClock) -> LinkWatch {
+        LinkWatch {
+            last_heartbeat_ns: AtomicU64::new(clock.now()),
+            lost: AtomicBool::new(false),
+            clock,
+        }
+    }
+
+    /// A heartbeat arrived.
+    pub fn beat(&self) {
+        self.last_heartbeat_ns
+            .store(self.clock.now(), Ordering::SeqCst);
+    }
+
+    /// The link dropped.
+    pub fn lose(&self) {
+        self.lost.store(true, Ordering::SeqCst);
+    }
+
+    fn silent_for_ns(&self) -> u64 {
+        self.clock.now().saturating_sub(self.last_heartbeat_ns.load(Ordering::SeqCst))
+    }
+}
+
+/// One trial for the loop.
+#[derive(Debug)]
+pub struct TrialJob {
+    pub trial_id: u64,
+    pub valves: Vec<u32>,
+    pub watch: Arc<LinkWatch>,
+    /// Sized by [`Controller::event_queue`] for the whole trial.
+    pub events: SyncSender<LoopEvent>,
+}
+
+/// What the loop reports of a trial, in order: `Started` (or `Refused`),
+/// a `Step` per step applied, then the `Outcome`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LoopEvent {
+    Refused(String),
+    Started(proto::TrialStarted),
+    Step(proto::StepReport),
+    Outcome(proto::TrialOutcome),
+}
+
+enum Command {
+    Trial(TrialJob),
+    Retract,
+    EStop(String),
+    Reset(SyncSender<Result<(), String>>),
+    Shutdown,
+}
+
+/// What the loop shares with the network side.
+#[derive(Debug, Default)]
+struct Shared {
+    status: Mutex<proto::ControllerStatus>,
+    dropped: AtomicU64,
+    /// The last trial a lost link or a silent host aborted, until a client
+    /// has been told.
+    last_abort: Mutex<Option<proto::TrialAbort>>,
+}
+
+/// The handle on the control loop's thread. Dropping it stops the loop,
+/// which retracts everything.
+#[derive(Debug)]
+pub struct Controller {
+    commands: SyncSender<Command>,
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+    config: LoopConfig,
+    sensed_feet: u16,
+    link_clock: LinkClock,
+    /// Why the loop runs without real-time priority, if it does.
+    pub realtime_warning: Option<String>,
+}
+
+/// The control loop cannot start.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot start the control loop: {0}")]
+pub struct StartError(String);
+
+impl Controller {
+    /// Starts the loop on a thread of its own, which first retracts every
+    /// actuator.
+    pub fn spawn<C: Clock, I: RobotIo>(
+        io: I,
+        clock: C,
+        config: LoopConfig,
+    ) -> Result<Controller, StartError> {
+        let (commands, receiver) = mpsc::sync_channel(16);
+        let shared = Arc::new(Shared::default());
+        let (ready, started) = mpsc::sync_channel(1);
+        let sensed_feet = io.sensed_feet();
+        let link_clock = clock.link_clock();
+        let state = LoopState::new(io, clock, config.clone(), Arc::clone(&shared), receiver);
+        let thread = std::thread::Builder::new()
+            .name("control-loop".to_owned())
+            .spawn(move || {
+                let warning = if state.config.realtime {
+                    super::rt::prepare_realtime().err()
+                } else {
+                    None
+                };
+                let _ = ready.send(warning);
+                state.run();
+            })
+            .map_err(|err| StartError(err.to_string()))?;
+        let realtime_warning = started
+            .recv()
+            .map_err(|_| StartError("the loop thread ended at start-up".to_owned()))?;
+        Ok(Controller {
+            commands,
+            shared,
+            thread: Some(thread),
+            config,
+            sensed_feet,
+            link_clock,
+            realtime_warning,
+        })
+    }
+
+    pub fn config(&self) -> &LoopConfig {
+        &self.config
+    }
+
+    /// A link watch for a new trial, on the loop's heartbeat clock.
+    pub fn watch(&self) -> Arc<LinkWatch> {
+        Arc::new(LinkWatch::new(self.link_clock.clone()))
+    }
+
+    /// The feet the robot senses.
+    pub fn sensed_feet(&self) -> u16 {
+        self.sensed_feet
+    }
+
+    /// A queue big enough for every event of a trial of `steps` steps, so
+    /// the loop never finds it full.
+    pub fn event_queue(steps: usize) -> (SyncSender<LoopEvent>, Receiver<LoopEvent>) {
+        mpsc::sync_channel(steps + 4)
+    }
+
+    /// Hands the loop a trial. Its events come on `job.events`.
+    pub fn run_trial(&self, job: TrialJob) -> Result<(), String> {
+        self.commands
+            .try_send(Command::Trial(job))
+            .map_err(|_| "the control loop is busy or stopped".to_owned())
+    }
+
+    /// Retracts every actuator, aborting a running trial.
+    pub fn retract(&self) {
+        let _ = self.commands.send(Command::Retract);
+    }
+
+    /// Aborts any trial, retracts and latches a fault.
+    pub fn estop(&self, why: impl Into<String>) {
+        let _ = self.commands.send(Command::EStop(why.into()));
+    }
+
+    /// Clears latched faults; refused while a trial runs or the e-stop
+    /// input is pressed.
+    pub fn reset(&self) -> Result<(), String> {
+        let (reply, answer) = mpsc::sync_channel(1);
+        self.commands
+            .send(Command::Reset(reply))
+            .map_err(|_| "the control loop has stopped".to_owned())?;
+        answer
+            .recv()
+            .map_err(|_| "the control loop has stopped".to_owned())?
+    }
+
+    /// The live status.
+    pub fn status(&self) -> proto::ControllerStatus {
+        let mut status = self
+            .shared
+            .status
+            .lock()
+            .map(|s| s.clone())
+            .unwrap_or_default();
+        status.status_updates_dropped = self.shared.dropped.load(Ordering::Relaxed);
+        status
+    }
+
+    /// The last trial a lost link or a silent host aborted, once.
+    pub fn take_last_abort(&self) -> Option<proto::TrialAbort> {
+        self.shared.last_abort.lock().ok()?.take()
+    }
+
+    /// Stops the loop (retracting everything) and waits for it.
+    pub fn shutdown(&mut self) {
+        let _ = self.commands.send(Command::Shutdown);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Controller {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// Lateness statistics without allocation: 1 µs buckets up to 1 ms, then
+/// 100 µs buckets up to 100 ms.
+#[derive(Debug, Clone)]
+struct Lateness {
+    buckets: Box<[u64; Lateness::BUCKETS]>,
+    steps: u64,
+    late: u64,
+    max_ns: i64,
+}
+
+impl Lateness {
+    const BUCKETS: usize = 1000 + 990;
+
+    fn new() -> Lateness {
+        Lateness {
+            buckets: Box::new([0; Lateness::BUCKETS]),
+            steps: 0,
+            late: 0,
+            max_ns: i64::MIN,
+        }
+    }
+
+    fn bucket(ns: i64) -> usize {
+        let ns = ns.max(0) as u64;
+        if ns < 1_000_000 {
+            (ns / 1000) as usize
+        } else {
+            (1000 + (ns - 1_000_000) / 100_000).min(Lateness::BUCKETS as u64 - 1) as usize
+        }
+    }
+
+    /// The upper edge of a bucket, ns.
+    fn edge(bucket: usize) -> i64 {
+        if bucket < 1000 {
+            (bucket as i64 + 1) * 1000
+        } else {
+            1_000_000 + (bucket as i64 - 999) * 100_000
+        }
+    }
+
+    fn record(&mut self, ns: i64, late: bool) {
+        self.buckets[Lateness::bucket(ns)] += 1;
+        self.steps += 1;
+        self.late += u64::from(late);
+        self.max_ns = self.max_ns.max(ns);
+    }
+
+    fn percentile(&self, p: f64) -> i64 {
+        let rank = (p * self.steps as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        for (bucket, &n) in self.buckets.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                return Lateness::edge(bucket).min(self.max_ns.max(0));
+            }
+        }
+        self.max_ns.max(0)
+    }
+
+    fn timing(&self, realtime: bool) -> proto::LoopTiming {
+        proto::LoopTiming {
+            steps: self.steps,
+            late_steps: self.late,
+            p50_lateness_ns: if self.steps > 0 { self.percentile(0.5) } else { 0 },
+            p99_lateness_ns: if self.steps > 0 { self.percentile(0.99) } else { 0 },
+            max_lateness_ns: self.max_ns.max(0),
+            realtime,
+        }
+    }
+}
+
+/// Why a trial stopped early, and whether that latches.
+struct Abort {
+    reason: AbortReason,
+    detail: String,
+}
+
+impl Abort {
+    fn new(reason: AbortReason, detail: impl Into<String>) -> Abort {
+        Abort {
+            reason,
+            detail: detail.into(),
+        }
+    }
+
+    /// Hardware faults latch until Reset; a lost link or an asked-for
+    /// retract do not.
+    fn latches(&self) -> bool {
+        matches!(
+            self.reason,
+            AbortReason::EstopCommand
+                | AbortReason::EstopInput
+                | AbortReason::MissedSteps
+                | AbortReason::IoError
+        )
+    }
+}
+
+struct LoopState<C: Clock, I: RobotIo> {
+    io: I,
+    clock: C,
+    config: LoopConfig,
+    shared: Arc<Shared>,
+    commands: Receiver<Command>,
+    faults: Vec<proto::Fault>,
+    trials: u64,
+    valves: u32,
+    contacts: u16,
+    lateness: Lateness,
+    realtime: bool,
+}
+
+impl<C: Clock, I: RobotIo> LoopState<C, I> {
+    fn new(
+        io: I,
+        clock: C,
+        config: LoopConfig,
+        shared: Arc<Shared>,
+        commands: Receiver<Command>,
+    ) -> Self {
+        LoopState {
+            io,
+            clock,
+            realtime: config.realtime,
+            config,
+            shared,
+            commands,
+            faults: Vec::new(),
+            trials: 0,
+            valves: 0,
+            contacts: 0,
+            lateness: Lateness::new(),
+        }
+    }
+
+    fn run(mut self) {
+        self.retract();
+        self.publish(proto::ControllerState::Idle);
+        loop {
+            match self
+                .commands
+                .recv_timeout(std::time::Duration::from_nanos(self.config.step_ns))
+            {
+                Ok(Command::Trial(job)) => self.trial(job),
+                Ok(Command::Retract) => self.retract(),
+                Ok(Command::EStop(why)) => {
+                    self.retract();
+                    self.latch(Abort::new(AbortReason::EstopCommand, why));
+                }
+                Ok(Command::Reset(reply)) => {
+                    let _ = reply.send(self.reset());
+                }
+                Ok(Command::Shutdown) | Err(RecvTimeoutError::Disconnected) => {
+                    self.retract();
+                    self.publish(proto::ControllerState::Idle);
+                    return;
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if let Some(abort) = self.estop_input() {
+                        self.retract();
+                        self.latch(abort);
+                    }
+                }
+            }
+            self.publish(self.idle_state());
+        }
+    }
+
+    fn idle_state(&self) -> proto::ControllerState {
+        if self.faults.is_empty() {
+            proto::ControllerState::Idle
+        } else {
+            proto::ControllerState::Faulted
+        }
+    }
+
+    /// Applies the all-retract word; a failure latches.
+    fn retract(&mut self) {
+        match self.io.apply(RETRACT_ALL) {
+            Ok(()) => self.valves = RETRACT_ALL,
+            Err(err) => self.latch(Abort::new(
+                AbortReason::IoError,
+                format!("cannot retract: {err}"),
+            )),
+        }
+    }
+
+    fn latch(&mut self, abort: Abort) {
+        let unix_ns = self.clock.wall_ns(self.clock.now_ns());
+        if !self.faults.iter().any(|f| f.reason == abort.reason as i32) {
+            self.faults.push(proto::Fault {
+                reason: abort.reason as i32,
+                detail: abort.detail,
+                unix_ns,
+            });
+        }
+    }
+
+    fn reset(&mut self) -> Result<(), String> {
+        if matches!(self.io.estop(), Ok(true)) {
+            return Err("the e-stop input is still pressed: release it first".to_owned());
+        }
+        self.faults.clear();
+        self.retract();
+        if self.faults.is_empty() {
+            Ok(())
+        } else {
+            Err("the valves still fail: see the status's faults".to_owned())
+        }
+    }
+
+    fn estop_input(&mut self) -> Option<Abort> {
+        match self.io.estop() {
+            Ok(false) => None,
+            Ok(true) => Some(Abort::new(AbortReason::EstopInput, "the e-stop input is pressed")),
+            Err(err) => Some(Abort::new(
+                AbortReason::IoError,
+                format!("cannot read the e-stop input: {err}"),
+            )),
+        }
+    }
+
+    /// Publishes the live status unless the network side holds it now.
+    fn publish(&mut self, state: proto::ControllerState) {
+        match self.shared.status.try_lock() {
+            Ok(mut status) => {
+                status.state = state as i32;
+                status.faults.clone_from(&self.faults);
+                status.trials = self.trials;
+                status.valves = self.valves;
+                status.contacts = u32::from(self.contacts);
+                if state != proto::ControllerState::Running || self.lateness.steps % 40 == 0 {
+                    status.timing = Some(self.lateness.timing(self.realtime));
+                }
+            }
+            Err(_) => {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn stall_at(&self, trial: u64, step: u32) -> Option<u64> {
+        self.config.faults.iter().find_map(|f| match *f {
+            LoopFault::Stall { trial: t, step: s, ns } if t == trial && s == step => Some(ns),
+            _ => None,
+        })
+    }
+
+    fn contacts_dropped(&self, trial: u64, step: u32) -> bool {
+        self.config.faults.iter().any(|f| match *f {
+            LoopFault::DropContacts {
+                trial: t,
+                step: s,
+                steps,
+            } => t == trial && (s..s.saturating_add(steps)).contains(&step),
+            LoopFault::Stall { .. } => false,
+        })
+    }
+
+    /// Whatever stops the trial before its next step: the link, the host,
+    /// the e-stop, a command.
+    fn check(&mut self, job: &TrialJob) -> Option<Abort> {
+        if job.watch.lost.load(Ordering::SeqCst) {
+            return Some(Abort::new(AbortReason::LinkLost, "the host's link dropped"));
+        }
+        let silent = job.watch.silent_for_ns();
+        if silent > self.config.heartbeat_timeout_ns {
+            return Some(Abort::new(
+                AbortReason::HeartbeatLost,
+                format!(
+                    "no heartbeat from the host for {} ms (limit {} ms)",
+                    silent / 1_000_000,
+                    self.config.heartbeat_timeout_ns / 1_000_000
+                ),
+            ));
+        }
+        if let Some(abort) = self.estop_input() {
+            return Some(abort);
+        }
+        match self.commands.try_recv() {
+            Ok(Command::EStop(why)) => Some(Abort::new(AbortReason::EstopCommand, why)),
+            Ok(Command::Retract) => Some(Abort::new(
+                AbortReason::RetractRequested,
+                "a client asked to retract",
+            )),
+            Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => {
+                Some(Abort::new(AbortReason::Shutdown, "the daemon is stopping"))
+            }
+            Ok(Command::Trial(other)) => {
+                let _ = other
+                    .events
+                    .try_send(LoopEvent::Refused("a trial is already running".to_owned()));
+                None
+            }
+            Ok(Command::Reset(reply)) => {
+                let _ = reply.send(Err("a trial is running".to_owned()));
+                None
+            }
+            Err(TryRecvError::Empty) => None,
+        }
+    }
+
+    fn send(&self, job: &TrialJob, event: LoopEvent) {
+        // The queue holds the whole trial; a full one means the receiver
+        // is gone, and the trial's record is kept by the service anyway.
+        if let Err(TrySendError::Full(_)) = job.events.try_send(event) {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn trial(&mut self, job: TrialJob) {
+        if let Some(fault) = self.faults.first() {
+            let reason = AbortReason::try_from(fault.reason).unwrap_or_default();
+            self.send(
+                &job,
+                LoopEvent::Refused(format!(
+                    "a fault is latched ({}: {}); Reset first",
+                    reason.as_str_name(),
+                    fault.detail
+                )),
+            );
+            return;
+        }
+        if job.valves.is_empty() || job.valves.len() > self.config.max_trial_steps as usize {
+            self.send(
+                &job,
+                LoopEvent::Refused(format!(
+                    "a schedule of {} steps (1 to {} allowed)",
+                    job.valves.len(),
+                    self.config.max_trial_steps
+                )),
+            );
+            return;
+        }
+        // Retracted before the trial, held for one step.
+        self.retract();
+        if !self.faults.is_empty() {
+            self.send(&job, LoopEvent::Refused("cannot retract before the trial".to_owned()));
+            return;
+        }
+        self.trials += 1;
+        let trial = self.trials;
+        let step_ns = self.config.step_ns;
+        let t0 = self.clock.now_ns() + step_ns;
+        self.send(
+            &job,
+            LoopEvent::Started(proto::TrialStarted {
+                trial_id: job.trial_id,
+                daemon_trial: trial,
+                start_unix_ns: self.clock.wall_ns(t0),
+            }),
+        );
+        let window_mask = if self.config.miss_window >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.config.miss_window) - 1
+        };
+        let mut window = 0u64;
+        let mut late_steps = 0u32;
+        let mut max_lateness = 0i64;
+        let mut applied = 0u32;
+        let mut pending: Option<proto::StepReport> = None;
+        let mut abort = None;
+        let steps = job.valves.len();
+        for k in 0..=steps {
+            let deadline = t0 + k as u64 * step_ns;
+            self.clock.sleep_until(deadline);
+            if let Some(ns) = self.stall_at(trial, k as u32) {
+                self.clock.stall(ns);
+            }
+            // The end of step k - 1: its contacts.
+            if let Some(mut report) = pending.take() {
+                if self.contacts_dropped(trial, report.step) {
+                    report.contacts_missing = true;
+                } else {
+                    match self.io.contacts() {
+                        Ok(contacts) => {
+                            self.contacts = contacts;
+                            report.contacts = u32::from(contacts);
+                        }
+                        Err(err) => {
+                            report.contacts_missing = true;
+                            abort = Some(Abort::new(
+                                AbortReason::IoError,
+                                format!("cannot read the contact sensors: {err}"),
+                            ));
+                        }
+                    }
+                }
+                self.send(&job, LoopEvent::Step(report));
+            }
+            if abort.is_some() || k == steps {
+                break;
+            }
+            abort = self.check(&job);
+            if abort.is_some() {
+                break;
+            }
+            let now = self.clock.now_ns();
+            let lateness = now as i64 - deadline as i64;
+            let late = lateness > self.config.late_threshold_ns as i64;
+            self.lateness.record(lateness, late);
+            max_lateness = max_lateness.max(lateness);
+            window = (window << 1 | u64::from(late)) & window_mask;
+            if late {
+                late_steps += 1;
+                if window.count_ones() > self.config.max_misses {
+                    abort = Some(Abort::new(
+                        AbortReason::MissedSteps,
+                        format!(
+                            "{} of the last {} steps missed their deadline by more than {} ms",
+                            window.count_ones(),
+                            self.config.miss_window,
+                            self.config.late_threshold_ns as f64 / 1e6
+                        ),
+                    ));
+                    break;
+                }
+            }
+            let word = job.valves[k];
+            if let Err(err) = self.io.apply(word) {
+                abort = Some(Abort::new(
+                    AbortReason::IoError,
+                    format!("cannot set the valves: {err}"),
+                ));
+                break;
+            }
+            self.valves = word;
+            applied += 1;
+            pending = Some(proto::StepReport {
+                step: k as u32,
+                valves: word,
+                applied_unix_ns: self.clock.wall_ns(now),
+                lateness_ns: lateness,
+                contacts: 0,
+                contacts_missing: false,
+                time_ns: (k as u64 + 1) * step_ns,
+            });
+            self.publish(proto::ControllerState::Running);
+        }
+        // Retracted after every trial, whatever happened.
+        self.retract();
+        let end_unix_ns = self.clock.wall_ns(self.clock.now_ns());
+        let outcome = proto::TrialOutcome {
+            trial_id: job.trial_id,
+            completed: abort.is_none(),
+            reason: abort.as_ref().map_or(0, |a| a.reason as i32),
+            detail: abort.as_ref().map_or_else(String::new, |a| a.detail.clone()),
+            steps: applied,
+            late_steps,
+            max_lateness_ns: max_lateness,
+            end_unix_ns,
+        };
+        if let Some(abort) = abort {
+            if matches!(
+                abort.reason,
+                AbortReason::LinkLost | AbortReason::HeartbeatLost
+            ) && let Ok(mut last) = self.shared.last_abort.lock()
+            {
+                *last = Some(proto::TrialAbort {
+                    trial_id: job.trial_id,
+                    reason: abort.reason as i32,
+                    detail: abort.detail.clone(),
+                    steps: applied,
+                    unix_ns: end_unix_ns,
+                });
+            }
+            if abort.latches() {
+                self.latch(abort);
+            }
+        }
+        self.send(&job, LoopEvent::Outcome(outcome));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::clock::VirtualClock;
+    use crate::daemon::io::{FakeIo, retracts_all};
+
+    fn start(config: LoopConfig) -> (Controller, FakeIo, VirtualClock) {
+        let clock = VirtualClock::new();
+        let io = FakeIo::new(clock.reader());
+        let controller =
+            Controller::spawn(io.clone(), clock.clone(), config).expect("the loop starts");
+        (controller, io, clock)
+    }
+
+    /// Runs a trial and collects its events; `before` is done to its link
+    /// before the loop has it.
+    fn trial(
+        controller: &Controller,
+        clock: &VirtualClock,
+        valves: Vec<u32>,
+        before: impl FnOnce(&LinkWatch),
+    ) -> Vec<LoopEvent> {
+        let watch = Arc::new(LinkWatch::new(clock.reader()));
+        before(&watch);
+        let (events, received) = Controller::event_queue(valves.len());
+        controller
+            .run_trial(TrialJob {
+                trial_id: 7,
+                valves,
+                watch: Arc::clone(&watch),
+                events,
+            })
+            .expect("queued");
+        let mut out = Vec::new();
+        while let Ok(event) = received.recv() {
+            let done = matches!(event, LoopEvent::Outcome(_) | LoopEvent::Refused(_));
+            out.push(event);
+            if done {
+                break;
+            }
+        }
+        out
+    }
+
+    fn outcome(events: &[LoopEvent]) -> &proto::TrialOutcome {
+        match events.last() {
+            Some(LoopEvent::Outcome(outcome)) => outcome,
+            other => panic!("no outcome: {other:?}"),
+        }
+    }
+
+    fn steps(events: &[LoopEvent]) -> Vec<&proto::StepReport> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::Step(s) => Some(s),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn schedule() -> Vec<u32> {
+        (0..TRIAL_STEPS).map(|k| (k * 7919) & 0xFF_FFFF).collect()
+    }
+
+    #[test]
+    fn a_trial_applies_its_schedule_on_time_between_two_retracts() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        let schedule = schedule();
+        let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
+        let done = outcome(&events);
+        assert!(done.completed, "{done:?}");
+        assert_eq!(done.steps, TRIAL_STEPS);
+        let reports = steps(&events);
+        assert_eq!(reports.len(), TRIAL_STEPS as usize);
+        // What it reports is what it applied, step by step.
+        let applied = io.applied();
+        let words: Vec<u32> = applied.iter().map(|a| a.valves).collect();
+        // Start-up retract, pre-trial retract, the schedule, post-trial retract.
+        assert!(retracts_all(words[0]) && retracts_all(words[1]));
+        assert_eq!(&words[2..2 + schedule.len()], &schedule[..]);
+        assert!(retracts_all(*words.last().expect("words")));
+        assert_eq!(words.len(), schedule.len() + 3);
+        for (report, (applied, scheduled)) in reports.iter().zip(applied[2..].iter().zip(&schedule)) {
+            assert_eq!(report.valves, *scheduled);
+            assert_eq!(applied.valves, *scheduled);
+        }
+        // 25 ms apart on the loop's clock, from one step after the retract.
+        let t0 = applied[2].time_ns;
+        assert_eq!(t0 - applied[1].time_ns, CONTROL_STEP_NS);
+        for (k, a) in applied[2..2 + schedule.len()].iter().enumerate() {
+            assert_eq!(a.time_ns, t0 + k as u64 * CONTROL_STEP_NS);
+        }
+        assert_eq!(reports[209].time_ns, 210 * CONTROL_STEP_NS);
+        assert!(reports.iter().all(|r| r.lateness_ns == 0 && r.contacts == 0b11_1111));
+        controller.shutdown();
+    }
+
+    #[test]
+    fn silent_heartbeats_abort_within_the_timeout_and_are_reported_once() {
+        let (mut controller, io, clock) = start(LoopConfig::default());
+        // No heartbeat at all: 100 ms is four steps.
+        let events = trial(&controller, &clock, schedule(), |_| {});
+        let done = outcome(&events);
+        assert!(!done.completed);
+        assert_eq!(done.reason, AbortReason::HeartbeatLost as i32);
+        let applied = io.applied();
+        let last = applied.last().expect("applied");
+        assert!(retracts_all(last.valves));
+        // Started at t0 - 1 step (the watch's birth); retracted at most
+        // one step after the timeout.
+        let first = applied[2].time_ns;
+        assert!(
+            last.time_ns - first <= 100_000_000 + CONTROL_STEP_NS,
+            "retracted {} ms after the first step",
+            (last.time_ns - first) / 1_000_000
+        );
+        let abort = controller.take_last_abort().expect("kept for the next client");
+        assert_eq!(abort.reason, AbortReason::HeartbeatLost as i32);
+        assert!(controller.take_last_abort().is_none());
+        // Not latched: the next trial runs.
+        let config_ok = trial(&controller, &clock, vec![0; 3], |w| w.beat());
+        assert!(outcome(&config_ok).completed);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn a_lost_link_aborts_and_retracts_at_the_next_step() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        let events = trial(&controller, &clock, schedule(), |watch| watch.lose());
+        let done = outcome(&events);
+        assert_eq!(done.reason, AbortReason::LinkLost as i32);
+        assert!(done.steps < 3, "{} steps ran", done.steps);
+        assert!(retracts_all(io.applied().last().expect("applied").valves));
+        controller.shutdown();
+    }
+
+    #[test]
+    fn the_estop_input_latches_until_reset_and_nothing_moves_meanwhile() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        // Pressed as the trial's step 5 is applied (start-up and the
+        // pre-trial retract are applies 0 and 1).
+        io.at_apply(7, crate::daemon::io::FakeEvent::PressEstop);
+        let events = trial(&controller, &clock, schedule(), |_| {});
+        assert_eq!(steps(&events).len(), 6);
+        let done = outcome(&events);
+        assert_eq!(done.reason, AbortReason::EstopInput as i32);
+        assert!(retracts_all(io.applied().last().expect("applied").valves));
+        // Refused, and no valve moves, while latched.
+        let before = io.applied().len();
+        let refused = trial(&controller, &clock, schedule(), |_| {});
+        assert!(matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("ESTOP_INPUT")));
+        assert_eq!(io.applied().len(), before);
+        // Reset is refused while the input is pressed, then works.
+        assert!(controller.reset().expect_err("pressed").contains("still pressed"));
+        io.estop.store(false, Ordering::SeqCst);
+        controller.reset().expect("reset");
+        assert!(outcome(&trial(&controller, &clock, vec![1; 4], |w| w.beat())).completed);
+        controller.shutdown();
+        assert!(retracts_all(io.applied().last().expect("applied").valves));
+    }
+
+    #[test]
+    fn an_estop_command_latches_and_a_schedule_too_long_is_refused_before_any_valve_moves() {
+        let (mut controller, io, clock) = start(LoopConfig::default());
+        let before = io.applied().len();
+        let refused = trial(&controller, &clock, vec![0; 211], |_| {});
+        assert!(matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("211 steps")));
+        let empty = trial(&controller, &clock, Vec::new(), |_| {});
+        assert!(matches!(empty.as_slice(), [LoopEvent::Refused(_)]));
+        assert_eq!(io.applied().len(), before);
+        controller.estop("test");
+        // The status shows the fault once the loop has taken the command.
+        let faulted = (0..1000).find_map(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            let status = controller.status();
+            (status.state == proto::ControllerState::Faulted as i32).then_some(status)
+        });
+        let status = faulted.expect("faulted");
+        assert_eq!(status.faults[0].reason, AbortReason::EstopCommand as i32);
+        assert!(retracts_all(status.valves));
+        controller.shutdown();
+    }
+
+    #[test]
+    fn stalls_are_counted_as_misses_and_too_many_raise_a_fault() {
+        let faults = (20..26)
+            .map(|step| LoopFault::Stall {
+                trial: 1,
+                step,
+                ns: 30_000_000,
+            })
+            .collect();
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            faults,
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        let events = trial(&controller, &clock, schedule(), |w| w.beat());
+        let done = outcome(&events);
+        assert_eq!(done.reason, AbortReason::MissedSteps as i32, "{done:?}");
+        // Five misses in the window is one more than allowed.
+        assert_eq!(done.late_steps, 5);
+        assert_eq!(done.steps, 24);
+        let reports = steps(&events);
+        assert_eq!(reports[20].lateness_ns, 30_000_000);
+        // Stalls add up while the deadlines stay where they were.
+        assert_eq!(reports[21].lateness_ns, 35_000_000);
+        assert!(retracts_all(io.applied().last().expect("applied").valves));
+        let status = controller.status();
+        assert!(status.timing.expect("timing").late_steps >= 5);
+        // Latched.
+        let refused = trial(&controller, &clock, vec![0; 3], |_| {});
+        assert!(matches!(refused.as_slice(), [LoopEvent::Refused(_)]));
+        controller.shutdown();
+    }
+
+    #[test]
+    fn after_a_stall_the_loop_is_back_on_its_deadlines() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            faults: vec![LoopFault::Stall {
+                trial: 1,
+                step: 20,
+                ns: 30_000_000,
+            }],
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        let events = trial(&controller, &clock, schedule(), |w| w.beat());
+        let done = outcome(&events);
+        assert!(done.completed);
+        assert_eq!(done.late_steps, 1);
+        let reports = steps(&events);
+        assert_eq!(reports[20].lateness_ns, 30_000_000);
+        assert_eq!(reports[21].lateness_ns, 5_000_000);
+        assert!(reports[22..].iter().all(|r| r.lateness_ns == 0));
+        // The phase never drifts: step k is applied at t0 + k·25 ms.
+        let applied = io.applied();
+        let t0 = applied[2].time_ns;
+        assert_eq!(applied[2 + 100].time_ns, t0 + 100 * CONTROL_STEP_NS);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn a_valve_failure_retracts_and_latches() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            ..LoopConfig::default()
+        };
+        let (mut controller, io, clock) = start(config);
+        io.at_apply(50, crate::daemon::io::FakeEvent::Fail);
+        let events = trial(&controller, &clock, schedule(), |_| {});
+        let done = outcome(&events);
+        assert_eq!(done.reason, AbortReason::IoError as i32);
+        assert_eq!(done.steps, 48);
+        assert!(retracts_all(io.applied().last().expect("applied").valves));
+        controller.shutdown();
+    }
+
+    #[test]
+    fn dropped_contact_readings_are_marked_missing() {
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            faults: vec![LoopFault::DropContacts {
+                trial: 1,
+                step: 100,
+                steps: 5,
+            }],
+            ..LoopConfig::default()
+        };
+        let (mut controller, _io, clock) = start(config);
+        let events = trial(&controller, &clock, schedule(), |w| w.beat());
+        let missing: Vec<u32> = steps(&events)
+            .iter()
+            .filter(|r| r.contacts_missing)
+            .map(|r| r.step)
+            .collect();
+        assert_eq!(missing, vec![100, 101, 102, 103, 104]);
+        assert!(outcome(&events).completed);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn lateness_percentiles_come_from_the_buckets() {
+        let mut lateness = Lateness::new();
+        for us in 0..1000 {
+            lateness.record(us * 1000 + 500, false);
+        }
+        let timing = lateness.timing(false);
+        assert_eq!(timing.p50_lateness_ns, 500_000);
+        assert_eq!(timing.p99_lateness_ns, 990_000);
+        assert_eq!(timing.max_lateness_ns, 999_500);
+    }
+}

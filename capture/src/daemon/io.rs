@@ -1,0 +1,168 @@
+//! The robot's inputs and outputs as the control loop sees them: 24 valve
+//! outputs, the contact sensors of the six lower feet and an optional
+//! e-stop input. [`crate::daemon::gpio::GpioIo`] drives real lines,
+//! `capture emulate` the simulation, [`FakeIo`] a test's script.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use nonaped_schemas::contract::{LOWER_FEET, ValvePair};
+
+/// Every actuator pulled in: the word the daemon applies at start-up,
+/// before and after every trial and on every fault.
+pub const RETRACT_ALL: u32 = retract_all();
+
+const fn retract_all() -> u32 {
+    // ValvePair::Pull on each of the twelve actuators: retract valve
+    // (bit 2k + 1) open, extend valve (bit 2k) closed.
+    let mut word = 0;
+    let mut k = 0;
+    while k < nonaped_schemas::contract::ACTUATOR_COUNT {
+        word |= 0b10 << (2 * k);
+        k += 1;
+    }
+    word
+}
+
+/// A failure of the robot's inputs or outputs.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct IoError(pub String);
+
+/// The robot's lines.
+pub trait RobotIo: Send + 'static {
+    /// Sets the 24 valve outputs (bit i is valve i + 1).
+    fn apply(&mut self, valves: u32) -> Result<(), IoError>;
+
+    /// Reads the contact inputs: bit i for foot i, of the feet in
+    /// [`RobotIo::sensed_feet`].
+    fn contacts(&mut self) -> Result<u16, IoError>;
+
+    /// Whether the e-stop input is pressed (false without one).
+    fn estop(&mut self) -> Result<bool, IoError>;
+
+    /// The feet with a contact sensor (bit i for foot i).
+    fn sensed_feet(&self) -> u16 {
+        LOWER_FEET
+    }
+}
+
+/// What a [`FakeIo`] does at a given apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FakeEvent {
+    /// The apply fails.
+    Fail,
+    /// The e-stop input is pressed (the apply goes through).
+    PressEstop,
+}
+
+impl RobotIo for Box<dyn RobotIo> {
+    fn apply(&mut self, valves: u32) -> Result<(), IoError> {
+        (**self).apply(valves)
+    }
+
+    fn contacts(&mut self) -> Result<u16, IoError> {
+        (**self).contacts()
+    }
+
+    fn estop(&mut self) -> Result<bool, IoError> {
+        (**self).estop()
+    }
+
+    fn sensed_feet(&self) -> u16 {
+        (**self).sensed_feet()
+    }
+}
+
+/// One valve word a [`FakeIo`] was given, with the loop's time of it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Applied {
+    pub time_ns: u64,
+    pub valves: u32,
+}
+
+/// A scripted robot for tests: it keeps every valve word applied, reads the
+/// contacts and e-stop it is told, and can fail on demand.
+#[derive(Debug, Clone)]
+pub struct FakeIo {
+    pub log: Arc<Mutex<Vec<Applied>>>,
+    pub contacts: Arc<Mutex<u16>>,
+    pub estop: Arc<AtomicBool>,
+    /// What happens at the n-th `apply` (counted from 0, start-up included).
+    pub script: Arc<Mutex<BTreeMap<usize, FakeEvent>>>,
+    applies: Arc<AtomicUsize>,
+    /// The loop's clock, for the times in the log.
+    clock: super::clock::TimeReader,
+}
+
+impl FakeIo {
+    /// A fake that stamps its log with `clock`.
+    pub fn new(clock: super::clock::TimeReader) -> FakeIo {
+        FakeIo {
+            log: Arc::default(),
+            contacts: Arc::new(Mutex::new(LOWER_FEET)),
+            estop: Arc::default(),
+            script: Arc::default(),
+            applies: Arc::default(),
+            clock,
+        }
+    }
+
+    /// At the `n`-th apply (from 0), `event`.
+    pub fn at_apply(&self, n: usize, event: FakeEvent) {
+        if let Ok(mut script) = self.script.lock() {
+            script.insert(n, event);
+        }
+    }
+
+    /// Every valve word applied so far.
+    pub fn applied(&self) -> Vec<Applied> {
+        self.log.lock().map(|log| log.clone()).unwrap_or_default()
+    }
+}
+
+impl RobotIo for FakeIo {
+    fn apply(&mut self, valves: u32) -> Result<(), IoError> {
+        let n = self.applies.fetch_add(1, Ordering::SeqCst);
+        let event = self.script.lock().ok().and_then(|mut s| s.remove(&n));
+        match event {
+            Some(FakeEvent::Fail) => {
+                return Err(IoError("the valve lines failed (injected)".to_owned()));
+            }
+            Some(FakeEvent::PressEstop) => self.estop.store(true, Ordering::SeqCst),
+            None => {}
+        }
+        let time_ns = self.clock.now();
+        if let Ok(mut log) = self.log.lock() {
+            log.push(Applied { time_ns, valves });
+        }
+        Ok(())
+    }
+
+    fn contacts(&mut self) -> Result<u16, IoError> {
+        Ok(self.contacts.lock().map(|c| *c).unwrap_or(0))
+    }
+
+    fn estop(&mut self) -> Result<bool, IoError> {
+        Ok(self.estop.load(Ordering::SeqCst))
+    }
+}
+
+/// Whether a valve word retracts every actuator.
+pub fn retracts_all(valves: u32) -> bool {
+    (0..nonaped_schemas::contract::ACTUATOR_COUNT).all(|k| ValvePair::of(valves, k) == ValvePair::Pull)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retract_all_pulls_every_actuator_as_the_valve_pairs_say() {
+        assert_eq!(RETRACT_ALL, ValvePair::Pull.everywhere());
+        assert!(retracts_all(RETRACT_ALL));
+        assert!(!retracts_all(0));
+        assert_eq!(RETRACT_ALL, 0xAA_AAAA);
+    }
+}

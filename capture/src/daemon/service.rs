@@ -1,0 +1,461 @@
+//! The daemon's gRPC service, `nonaped.v1.RobotControl`: sessions, the one
+//! owner, trials handed to the control loop and their reports streamed
+//! back. It never moves a valve itself: it asks the loop, which enforces
+//! every safety rule.
+
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use nonaped_schemas::proto;
+use nonaped_schemas::proto::{trial_downlink, trial_uplink};
+use tokio_stream::Stream;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use super::control::{Controller, LinkWatch, LoopEvent, TrialJob};
+use crate::link::PROTOCOL_VERSION;
+use crate::link::services::robot_control_server::RobotControl;
+
+/// What the service tells clients and how it judges them.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    pub token: String,
+    /// A session lapses after this long without a request.
+    pub lease: Duration,
+    pub robot: proto::RobotDescription,
+    pub robot_kind: proto::RobotKind,
+    pub parameters_toml: String,
+    /// Link faults to inject (the emulator's).
+    pub faults: Vec<LinkFault>,
+}
+
+/// A fault of the link the service injects into RunTrial number `trial`
+/// (counted from 1 since the daemon started).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkFault {
+    /// The link drops as the report of step `step` would go out.
+    DropLink { trial: u64, step: u32 },
+    /// The reports from step `step` on are held back by `ms` each.
+    Delay { trial: u64, step: u32, ms: u64 },
+    /// The trial is refused before anything moves.
+    RefuseStart { trial: u64 },
+}
+
+#[derive(Debug)]
+struct Session {
+    id: String,
+    client: String,
+    peer: Option<SocketAddr>,
+    since: Instant,
+    last_seen: Instant,
+}
+
+#[derive(Debug)]
+struct Shared {
+    controller: Controller,
+    config: ServiceConfig,
+    session: Mutex<Option<Session>>,
+    /// Every report of the last trial, for a host that lost them.
+    last_trial: Mutex<Vec<proto::TrialDownlink>>,
+    requests: AtomicU64,
+    sessions: AtomicU64,
+}
+
+/// The service; clones share one daemon.
+#[derive(Debug, Clone)]
+pub struct RobotService {
+    shared: Arc<Shared>,
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Compares secrets in time independent of where they differ.
+fn same_secret(a: &str, b: &str) -> bool {
+    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
+impl RobotService {
+    pub fn new(controller: Controller, config: ServiceConfig) -> RobotService {
+        RobotService {
+            shared: Arc::new(Shared {
+                controller,
+                config,
+                session: Mutex::new(None),
+                last_trial: Mutex::new(Vec::new()),
+                requests: AtomicU64::new(0),
+                sessions: AtomicU64::new(0),
+            }),
+        }
+    }
+
+    /// The control loop behind the service.
+    pub fn controller(&self) -> &Controller {
+        &self.shared.controller
+    }
+
+    /// Checks that `session` owns the robot, and renews its lease.
+    fn owner(&self, session: &str) -> Result<(), Status> {
+        let mut current = lock(&self.shared.session);
+        match current.as_mut() {
+            Some(s) if same_secret(&s.id, session) && s.last_seen.elapsed() <= self.shared.config.lease => {
+                s.last_seen = Instant::now();
+                Ok(())
+            }
+            Some(s) if same_secret(&s.id, session) => Err(Status::permission_denied(
+                "the session lapsed (no request for longer than the lease): say Hello again",
+            )),
+            _ => Err(Status::permission_denied(
+                "not the robot's owner: open a session with Hello first",
+            )),
+        }
+    }
+
+    /// The status, for the owner of the robot only.
+    pub fn owned_status(&self, session: &str) -> Result<proto::ControllerStatus, Status> {
+        self.owner(session)?;
+        Ok(self.status())
+    }
+
+    /// Whether `session` owns the robot (renewing its lease).
+    pub fn session_ok(&self, session: &str) -> bool {
+        self.owner(session).is_ok()
+    }
+
+    /// Trials asked for since the daemon started (refused ones included).
+    pub fn trials_requested(&self) -> u64 {
+        self.shared.requests.load(Ordering::SeqCst)
+    }
+
+    fn status(&self) -> proto::ControllerStatus {
+        let mut status = self.shared.controller.status();
+        if let Some(s) = lock(&self.shared.session).as_ref()
+            && s.last_seen.elapsed() <= self.shared.config.lease
+        {
+            status.owner = match s.peer {
+                Some(peer) => format!("{} ({peer})", s.client),
+                None => s.client.clone(),
+            };
+        }
+        status
+    }
+
+    fn fault(&self, trial: u64, matches: impl Fn(&LinkFault) -> bool) -> Option<LinkFault> {
+        self.shared
+            .config
+            .faults
+            .iter()
+            .copied()
+            .find(|f| matches(f) && fault_trial(f) == trial)
+    }
+}
+
+fn fault_trial(fault: &LinkFault) -> u64 {
+    match *fault {
+        LinkFault::DropLink { trial, .. }
+        | LinkFault::Delay { trial, .. }
+        | LinkFault::RefuseStart { trial } => trial,
+    }
+}
+
+fn downlink(kind: trial_downlink::Kind) -> proto::TrialDownlink {
+    proto::TrialDownlink { kind: Some(kind) }
+}
+
+/// A session id: not a secret (the token is), only unguessable enough that
+/// one client cannot pass for another by accident.
+fn session_id(n: u64) -> String {
+    use rand::{Rng, SeedableRng};
+    let seed = crate::daemon::clock::unix_now_ns() ^ (u64::from(std::process::id()) << 32) ^ n;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    format!("{:016x}{:016x}", rng.random::<u64>(), rng.random::<u64>())
+}
+
+type DownlinkStream = Pin<Box<dyn Stream<Item = Result<proto::TrialDownlink, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl RobotControl for RobotService {
+    async fn hello(
+        &self,
+        request: Request<proto::HelloRequest>,
+    ) -> Result<Response<proto::HelloReply>, Status> {
+        let peer = request.remote_addr();
+        let hello = request.into_inner();
+        if hello.protocol_version != PROTOCOL_VERSION {
+            return Err(Status::failed_precondition(format!(
+                "protocol version mismatch: this daemon speaks version {PROTOCOL_VERSION}, the client version {}; update the older of the two",
+                hello.protocol_version
+            )));
+        }
+        if !same_secret(&hello.token, &self.shared.config.token) {
+            return Err(Status::unauthenticated(
+                "wrong token: the client's token file does not hold the daemon's token",
+            ));
+        }
+        let id = {
+            let mut current = lock(&self.shared.session);
+            if let Some(s) = current.as_ref()
+                && s.last_seen.elapsed() <= self.shared.config.lease
+            {
+                return Err(Status::resource_exhausted(format!(
+                    "the robot is in use by {}{} (connected {:.0} s ago); one client drives it at a time",
+                    s.client,
+                    s.peer.map(|p| format!(" from {p}")).unwrap_or_default(),
+                    s.since.elapsed().as_secs_f64()
+                )));
+            }
+            let n = self.shared.sessions.fetch_add(1, Ordering::SeqCst);
+            let id = session_id(n);
+            *current = Some(Session {
+                id: id.clone(),
+                client: if hello.client.is_empty() {
+                    "a client".to_owned()
+                } else {
+                    hello.client
+                },
+                peer,
+                since: Instant::now(),
+                last_seen: Instant::now(),
+            });
+            id
+        };
+        let loop_config = self.shared.controller.config();
+        let lease = self.shared.config.lease;
+        Ok(Response::new(proto::HelloReply {
+            protocol_version: PROTOCOL_VERSION,
+            session: id,
+            robot: Some(self.shared.config.robot.clone()),
+            robot_kind: self.shared.config.robot_kind as i32,
+            status: Some(self.status()),
+            last_abort: self.shared.controller.take_last_abort(),
+            limits: Some(proto::DaemonLimits {
+                max_trial_steps: loop_config.max_trial_steps,
+                control_step_ns: loop_config.step_ns,
+                heartbeat_timeout_ns: loop_config.heartbeat_timeout_ns,
+                session_lease_ns: lease.as_nanos() as u64,
+                sensed_feet: u32::from(self.shared.controller.sensed_feet()),
+            }),
+            daemon_version: env!("CARGO_PKG_VERSION").to_owned(),
+            robot_parameters_toml: self.shared.config.parameters_toml.clone(),
+        }))
+    }
+
+    type RunTrialStream = DownlinkStream;
+
+    async fn run_trial(
+        &self,
+        request: Request<Streaming<proto::TrialUplink>>,
+    ) -> Result<Response<Self::RunTrialStream>, Status> {
+        let mut inbound = request.into_inner();
+        let first = inbound
+            .message()
+            .await?
+            .ok_or_else(|| Status::invalid_argument("the trial's stream ended before its start"))?;
+        let Some(trial_uplink::Kind::Start(start)) = first.kind else {
+            return Err(Status::invalid_argument(
+                "a trial's first message must be its TrialStart",
+            ));
+        };
+        self.owner(&start.session)?;
+        let max = self.shared.controller.config().max_trial_steps as usize;
+        if start.valves.is_empty() || start.valves.len() > max {
+            return Err(Status::invalid_argument(format!(
+                "a schedule of {} steps: this robot runs 1 to {max}",
+                start.valves.len()
+            )));
+        }
+        if let Some((step, word)) = start.valves.iter().enumerate().find(|(_, w)| **w >> 24 != 0) {
+            return Err(Status::invalid_argument(format!(
+                "step {step}: valve word {word:#x} names valves beyond the 24 the robot has"
+            )));
+        }
+        let trial = self.shared.requests.fetch_add(1, Ordering::SeqCst) + 1;
+        if self
+            .fault(trial, |f| matches!(f, LinkFault::RefuseStart { .. }))
+            .is_some()
+        {
+            return Err(Status::unavailable(format!(
+                "the robot refused to start trial {trial} (injected fault)"
+            )));
+        }
+        let steps = start.valves.len();
+        let watch = self.shared.controller.watch();
+        let (events, loop_events) = Controller::event_queue(steps);
+        self.shared
+            .controller
+            .run_trial(TrialJob {
+                trial_id: start.trial_id,
+                valves: start.valves,
+                watch: Arc::clone(&watch),
+                events,
+            })
+            .map_err(Status::unavailable)?;
+
+        // Heartbeats in; a broken or closed stream is a lost link.
+        let reader_watch = Arc::clone(&watch);
+        let service = self.clone();
+        let session = start.session;
+        tokio::spawn(async move {
+            loop {
+                match inbound.message().await {
+                    Ok(Some(proto::TrialUplink {
+                        kind: Some(trial_uplink::Kind::Heartbeat(_)),
+                    })) => {
+                        reader_watch.beat();
+                        let _ = service.owner(&session);
+                    }
+                    Ok(Some(_)) => {}
+                    Ok(None) | Err(_) => {
+                        reader_watch.lose();
+                        break;
+                    }
+                }
+            }
+        });
+
+        // Reports out, from a thread of their own that waits on the loop's
+        // queue; whatever the client misses is kept for LastTrial.
+        let (sender, receiver) = tokio::sync::mpsc::channel(steps + 8);
+        let service = self.clone();
+        std::thread::Builder::new()
+            .name(format!("trial-{trial}-reports"))
+            .spawn(move || service.forward(trial, &watch, &loop_events, &sender))
+            .map_err(|err| Status::internal(format!("cannot start the report thread: {err}")))?;
+        Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
+    }
+
+    type LastTrialStream = DownlinkStream;
+
+    async fn last_trial(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<Self::LastTrialStream>, Status> {
+        self.owner(&request.get_ref().session)?;
+        let reports: Vec<Result<proto::TrialDownlink, Status>> =
+            lock(&self.shared.last_trial).iter().cloned().map(Ok).collect();
+        Ok(Response::new(Box::pin(tokio_stream::iter(reports))))
+    }
+
+    async fn retract(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        self.owner(&request.get_ref().session)?;
+        self.shared.controller.retract();
+        Ok(Response::new(self.status()))
+    }
+
+    async fn status(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        self.owner(&request.get_ref().session)?;
+        Ok(Response::new(self.status()))
+    }
+
+    async fn e_stop(
+        &self,
+        request: Request<proto::EStopRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        let stop = request.into_inner();
+        let by_token = !stop.token.is_empty() && same_secret(&stop.token, &self.shared.config.token);
+        if !by_token {
+            self.owner(&stop.session)?;
+        }
+        self.shared.controller.estop("EStop requested by a client");
+        // The loop takes the command within a step; the status shows it then.
+        tokio::time::sleep(Duration::from_nanos(2 * self.shared.controller.config().step_ns)).await;
+        Ok(Response::new(self.status()))
+    }
+
+    async fn reset(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        self.owner(&request.get_ref().session)?;
+        let controller = self.clone();
+        tokio::task::spawn_blocking(move || controller.shared.controller.reset())
+            .await
+            .map_err(|err| Status::internal(err.to_string()))?
+            .map_err(Status::failed_precondition)?;
+        Ok(Response::new(self.status()))
+    }
+
+    async fn goodbye(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        self.owner(&request.get_ref().session)?;
+        *lock(&self.shared.session) = None;
+        Ok(Response::new(self.status()))
+    }
+}
+
+impl RobotService {
+    /// Forwards a trial's events from the loop to the client, with the
+    /// link faults of trial `trial`, and keeps them all for LastTrial.
+    fn forward(
+        &self,
+        trial: u64,
+        watch: &LinkWatch,
+        events: &std::sync::mpsc::Receiver<LoopEvent>,
+        client: &tokio::sync::mpsc::Sender<Result<proto::TrialDownlink, Status>>,
+    ) {
+        let mut log = Vec::new();
+        let mut connected = true;
+        while let Ok(event) = events.recv() {
+            let (message, last, step) = match event {
+                LoopEvent::Refused(why) => (Err(Status::failed_precondition(why)), true, None),
+                LoopEvent::Started(started) => {
+                    (Ok(downlink(trial_downlink::Kind::Started(started))), false, None)
+                }
+                LoopEvent::Step(report) => {
+                    let step = report.step;
+                    (Ok(downlink(trial_downlink::Kind::Step(report))), false, Some(step))
+                }
+                LoopEvent::Outcome(outcome) => {
+                    (Ok(downlink(trial_downlink::Kind::Outcome(outcome))), true, None)
+                }
+            };
+            if let Ok(message) = &message {
+                log.push(message.clone());
+            }
+            if connected {
+                let dropped = step.is_some_and(|s| {
+                    self.fault(trial, |f| matches!(f, LinkFault::DropLink { step, .. } if *step == s))
+                        .is_some()
+                });
+                if dropped {
+                    let _ = client.blocking_send(Err(Status::unavailable(format!(
+                        "the link dropped at step {} of trial {trial} (injected fault)",
+                        step.unwrap_or(0)
+                    ))));
+                    connected = false;
+                    watch.lose();
+                } else {
+                    let delay = step.and_then(|s| {
+                        match self.fault(trial, |f| matches!(f, LinkFault::Delay { .. })) {
+                            Some(LinkFault::Delay { step: from, ms, .. }) if s >= from => Some(ms),
+                            _ => None,
+                        }
+                    });
+                    if let Some(ms) = delay {
+                        std::thread::sleep(Duration::from_millis(ms));
+                    }
+                    if client.blocking_send(message).is_err() {
+                        connected = false;
+                        watch.lose();
+                    }
+                }
+            }
+            if last {
+                break;
+            }
+        }
+        *lock(&self.shared.last_trial) = log;
+    }
+}

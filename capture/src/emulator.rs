@@ -1,0 +1,344 @@
+//! `capture emulate`: the daemon's own service and control loop, with the
+//! robot's lines replaced by the rapier3d robot in one persistent world
+//! (it stays where its last trial left it, as the physical robot does), an
+//! overhead camera drawn from that world, and faults injected on demand.
+//!
+//! The contact sensors read as the paper's do: "contact" when a lower
+//! foot's lowest point is within a threshold (6 mm) of the ground.
+
+use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use nonaped_schemas::contract::{LOWER_FEET, StepSample};
+use nonaped_schemas::proto;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tonic::{Request, Response, Status};
+
+use crate::camera::CameraConfig;
+use crate::camera::render::{Scene, encode_png, render};
+use crate::daemon::clock::unix_now_ns;
+use crate::daemon::control::LoopFault;
+use crate::daemon::io::{IoError, RobotIo};
+use crate::daemon::service::LinkFault;
+use crate::link::services::emulator_server::Emulator;
+use crate::link::services::overhead_camera_server::OverheadCamera;
+use crate::sim::{LiveWorld, SimRobot};
+
+/// The emulated robot's world, shared by its lines and its camera.
+#[derive(Debug)]
+pub struct EmulatedRobot {
+    world: LiveWorld,
+    last: StepSample,
+    threshold_m: f64,
+    /// Control steps run since start.
+    pub steps: u64,
+}
+
+impl EmulatedRobot {
+    pub fn new(robot: &SimRobot, contact_threshold_m: f64) -> EmulatedRobot {
+        let world = LiveWorld::new(robot);
+        EmulatedRobot {
+            last: world.sample(),
+            world,
+            threshold_m: contact_threshold_m,
+            steps: 0,
+        }
+    }
+
+    /// The marker's position now, world metres.
+    pub fn marker_m(&self) -> glam::DVec3 {
+        self.last.marker_m
+    }
+
+    pub fn return_to_start(&mut self) {
+        self.world.return_to_start();
+        self.last = self.world.sample();
+    }
+}
+
+/// The emulated robot's lines: valves set the motors; reading the sensors
+/// at the end of a control step runs that step's physics.
+#[derive(Debug, Clone)]
+pub struct SimIo {
+    robot: Arc<Mutex<EmulatedRobot>>,
+}
+
+impl SimIo {
+    pub fn new(robot: Arc<Mutex<EmulatedRobot>>) -> SimIo {
+        SimIo { robot }
+    }
+
+    fn robot(&self) -> Result<std::sync::MutexGuard<'_, EmulatedRobot>, IoError> {
+        self.robot
+            .lock()
+            .map_err(|_| IoError("the emulated robot's world is poisoned".to_owned()))
+    }
+}
+
+impl RobotIo for SimIo {
+    fn apply(&mut self, valves: u32) -> Result<(), IoError> {
+        self.robot()?.world.set_valves(valves);
+        Ok(())
+    }
+
+    fn contacts(&mut self) -> Result<u16, IoError> {
+        let mut robot = self.robot()?;
+        robot.world.step();
+        robot.steps += 1;
+        robot.last = robot.world.sample();
+        let threshold = robot.threshold_m;
+        Ok(robot.world.feet_within(&robot.last, threshold) & LOWER_FEET)
+    }
+
+    fn estop(&mut self) -> Result<bool, IoError> {
+        Ok(false)
+    }
+}
+
+/// A fault `capture emulate --fault KIND@trial=N[,step=S][,ms=M]` injects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    Loop(LoopFault),
+    Link(LinkFault),
+    /// The camera's first image after trial `trial` starts shows no ball.
+    HideMarker { trial: u64 },
+}
+
+/// The faults `--fault` knows, for `--help`.
+pub const FAULT_HELP: &str = "\
+drop-link@trial=N,step=S     the link drops as step S's report of trial N goes out
+delay@trial=N,step=S,ms=M    every report of trial N from step S on is held back M ms
+stall@trial=N,step=S,ms=M    the control loop stops M ms at step S of trial N
+drop-contacts@trial=N,step=S[,steps=K]  no contact readings for K steps (default 1) from S
+hide-marker@trial=N          the camera's first image after trial N starts shows no marker
+refuse-start@trial=N         the robot refuses to start trial N
+(trials are counted from 1 as the daemon receives them, retries included)";
+
+impl FromStr for Fault {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Fault, String> {
+        let (kind, args) = text
+            .split_once('@')
+            .ok_or_else(|| format!("{text:?}: a fault is KIND@trial=N[,step=S][,ms=M]; see --help"))?;
+        let mut trial = None;
+        let mut step = None;
+        let mut ms = None;
+        let mut steps = None;
+        for arg in args.split(',') {
+            let (key, value) = arg
+                .split_once('=')
+                .ok_or_else(|| format!("{text:?}: {arg:?} is not KEY=VALUE"))?;
+            let value: u64 = value
+                .parse()
+                .map_err(|_| format!("{text:?}: {key}={value:?} is not a whole number"))?;
+            match key {
+                "trial" if value >= 1 => trial = Some(value),
+                "trial" => return Err(format!("{text:?}: trials count from 1")),
+                "step" => step = Some(value as u32),
+                "ms" => ms = Some(value),
+                "steps" => steps = Some(value as u32),
+                _ => return Err(format!("{text:?}: unknown key {key:?} (trial, step, ms, steps)")),
+            }
+        }
+        let trial = trial.ok_or_else(|| format!("{text:?}: which trial? add trial=N"))?;
+        let need_step = || step.ok_or_else(|| format!("{text:?}: which step? add step=S"));
+        let need_ms = || ms.ok_or_else(|| format!("{text:?}: how long? add ms=M"));
+        Ok(match kind {
+            "drop-link" => Fault::Link(LinkFault::DropLink {
+                trial,
+                step: need_step()?,
+            }),
+            "delay" => Fault::Link(LinkFault::Delay {
+                trial,
+                step: need_step()?,
+                ms: need_ms()?,
+            }),
+            "refuse-start" => Fault::Link(LinkFault::RefuseStart { trial }),
+            "stall" => Fault::Loop(LoopFault::Stall {
+                trial,
+                step: need_step()?,
+                ns: need_ms()? * 1_000_000,
+            }),
+            "drop-contacts" => Fault::Loop(LoopFault::DropContacts {
+                trial,
+                step: need_step()?,
+                steps: steps.unwrap_or(1),
+            }),
+            "hide-marker" => Fault::HideMarker { trial },
+            other => {
+                return Err(format!(
+                    "{text:?}: unknown fault {other:?}; the faults are drop-link, delay, stall, drop-contacts, hide-marker, refuse-start"
+                ));
+            }
+        })
+    }
+}
+
+/// The emulated overhead camera.
+pub struct EmulatedCamera {
+    robot: Arc<Mutex<EmulatedRobot>>,
+    config: CameraConfig,
+    scene: Scene,
+    rng: Mutex<ChaCha8Rng>,
+    /// Trials whose first later image hides the marker, with whether it has.
+    hide: Vec<(u64, AtomicBool)>,
+    trials: Arc<dyn Fn() -> u64 + Send + Sync>,
+    token_check: Arc<dyn Fn(&str) -> bool + Send + Sync>,
+}
+
+impl std::fmt::Debug for EmulatedCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EmulatedCamera")
+            .field("config", &self.config)
+            .field("scene", &self.scene)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EmulatedCamera {
+    /// A camera over `robot`'s cage; `trials` counts the trials started so
+    /// far and `session_ok` accepts the owner's session.
+    pub fn new(
+        robot: Arc<Mutex<EmulatedRobot>>,
+        config: CameraConfig,
+        seed: u64,
+        faults: &[Fault],
+        trials: Arc<dyn Fn() -> u64 + Send + Sync>,
+        session_ok: Arc<dyn Fn(&str) -> bool + Send + Sync>,
+    ) -> EmulatedCamera {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let scene = Scene::random(&config, &mut rng);
+        EmulatedCamera {
+            robot,
+            config,
+            scene,
+            rng: Mutex::new(rng),
+            hide: faults
+                .iter()
+                .filter_map(|f| match f {
+                    Fault::HideMarker { trial } => Some((*trial, AtomicBool::new(false))),
+                    _ => None,
+                })
+                .collect(),
+            trials,
+            token_check: session_ok,
+        }
+    }
+
+    /// An image now: PNG bytes.
+    pub fn take_image(&self) -> Result<Vec<u8>, String> {
+        let marker = self
+            .robot
+            .lock()
+            .map_err(|_| "the emulated robot's world is poisoned".to_owned())?
+            .marker_m();
+        let started = (self.trials)();
+        let hidden = self
+            .hide
+            .iter()
+            .any(|(trial, done)| *trial == started && !done.swap(true, Ordering::SeqCst));
+        let at = (!hidden && marker.is_finite()).then(|| self.config.to_pixel(marker.x, marker.y));
+        let mut rng = self
+            .rng
+            .lock()
+            .map_err(|_| "the camera's noise is poisoned".to_owned())?;
+        let image = render(&self.config, &self.scene, at, &mut rng);
+        encode_png(&image).map_err(|err| err.to_string())
+    }
+}
+
+#[tonic::async_trait]
+impl OverheadCamera for Arc<EmulatedCamera> {
+    async fn capture(
+        &self,
+        request: Request<proto::CaptureRequest>,
+    ) -> Result<Response<proto::CameraFrame>, Status> {
+        if !(self.token_check)(&request.get_ref().session) {
+            return Err(Status::permission_denied(
+                "not the robot's owner: open a session with Hello first",
+            ));
+        }
+        let camera = Arc::clone(self);
+        let unix_ns = unix_now_ns();
+        let data = tokio::task::spawn_blocking(move || camera.take_image())
+            .await
+            .map_err(|err| Status::internal(err.to_string()))?
+            .map_err(Status::internal)?;
+        Ok(Response::new(proto::CameraFrame {
+            unix_ns,
+            format: "png".to_owned(),
+            data: data.into(),
+            frame_id: "overhead_camera".to_owned(),
+        }))
+    }
+}
+
+/// The emulator's own RPCs.
+#[derive(Debug, Clone)]
+pub struct EmulatorControl {
+    pub robot: Arc<Mutex<EmulatedRobot>>,
+    pub service: crate::daemon::service::RobotService,
+}
+
+#[tonic::async_trait]
+impl Emulator for EmulatorControl {
+    async fn return_to_start(
+        &self,
+        request: Request<proto::SessionRequest>,
+    ) -> Result<Response<proto::ControllerStatus>, Status> {
+        let status = self
+            .service
+            .owned_status(&request.get_ref().session)?;
+        if status.state == proto::ControllerState::Running as i32 {
+            return Err(Status::failed_precondition("a trial is running"));
+        }
+        self.robot
+            .lock()
+            .map_err(|_| Status::internal("the emulated robot's world is poisoned"))?
+            .return_to_start();
+        Ok(Response::new(status))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse_as_the_help_says() {
+        assert_eq!(
+            "drop-link@trial=3,step=100".parse::<Fault>(),
+            Ok(Fault::Link(LinkFault::DropLink { trial: 3, step: 100 }))
+        );
+        assert_eq!(
+            "stall@trial=2,step=5,ms=40".parse::<Fault>(),
+            Ok(Fault::Loop(LoopFault::Stall {
+                trial: 2,
+                step: 5,
+                ns: 40_000_000
+            }))
+        );
+        assert_eq!(
+            "hide-marker@trial=1".parse::<Fault>(),
+            Ok(Fault::HideMarker { trial: 1 })
+        );
+        for bad in ["drop-link", "drop-link@step=3", "stall@trial=1,step=2", "nap@trial=1", "delay@trial=0,step=1,ms=2"] {
+            assert!(bad.parse::<Fault>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_emulated_robot_rests_on_its_six_lower_feet() {
+        let robot = SimRobot::new(crate::params::RobotParams::default()).expect("defaults");
+        let mut io = SimIo::new(Arc::new(Mutex::new(EmulatedRobot::new(&robot, 0.006))));
+        io.apply(crate::daemon::io::RETRACT_ALL).expect("apply");
+        let mut contacts = 0;
+        for _ in 0..40 {
+            contacts = io.contacts().expect("contacts");
+        }
+        assert_eq!(contacts, LOWER_FEET);
+    }
+}

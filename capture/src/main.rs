@@ -1,0 +1,327 @@
+//! `capture`: the programs on the robot's side of the link.
+//!
+//! - `capture serve`: the controller daemon a lab installs on the robot's
+//!   computer (GPIO valves and contact sensors, real-time loop, gRPC);
+//! - `capture emulate`: the same daemon backed by the simulation, with an
+//!   overhead camera and injectable faults;
+//! - `capture check`: bring-up of a robot's wiring.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use nonaped_capture::daemon::clock::MonotonicClock;
+use nonaped_capture::daemon::config::DaemonConfig;
+use nonaped_capture::daemon::control::Controller;
+use nonaped_capture::daemon::service::{RobotService, ServiceConfig};
+use nonaped_capture::daemon::{gpio, server};
+use nonaped_capture::link::{DEFAULT_PORT, read_token};
+use nonaped_capture::params::RobotParams;
+use nonaped_schemas::proto;
+
+/// The robot's side of the Nonaped link.
+///
+/// Exit codes: 0 success, 1 error, 2 bad arguments.
+#[derive(Debug, Parser)]
+#[command(name = "capture", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the controller daemon on the robot's computer: trials from the
+    /// host over gRPC, run on the robot's own 25 ms clock on its GPIO lines.
+    ///
+    /// Every actuator is retracted at start-up, before and after every
+    /// trial, on any error, on EStop or the e-stop input, when the host
+    /// disconnects or its heartbeats stop. Stop it with Ctrl-C or SIGTERM.
+    Serve(ServeArgs),
+    /// Run the same daemon on the simulated robot, with an overhead camera
+    /// and faults, to test the whole hardware path without hardware.
+    #[cfg(feature = "sim")]
+    Emulate(EmulateArgs),
+    /// Bring-up: open each valve in turn and print the contact inputs live.
+    Check(CheckArgs),
+}
+
+#[derive(Debug, Args)]
+struct LinkArgs {
+    /// Address to listen on; port 0 picks a free port and prints it.
+    #[arg(long, value_name = "ADDR:PORT", default_value_t = SocketAddr::from(([127, 0, 0, 1], DEFAULT_PORT)))]
+    listen: SocketAddr,
+    /// A file whose first line is the token clients must present.
+    #[arg(long, value_name = "FILE")]
+    token_file: PathBuf,
+    /// The daemon's configuration: GPIO lines, loop limits, session lease (TOML).
+    #[arg(long, value_name = "DAEMON.toml")]
+    config: Option<PathBuf>,
+    /// The robot's parameters (TOML, as `evolve --config`), for the robot
+    /// description clients record.
+    #[arg(long, value_name = "PARAMS.toml")]
+    robot: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct ServeArgs {
+    #[command(flatten)]
+    link: LinkArgs,
+}
+
+#[cfg(feature = "sim")]
+#[derive(Debug, Args)]
+#[command(after_help = nonaped_capture::emulator::FAULT_HELP)]
+struct EmulateArgs {
+    #[command(flatten)]
+    link: LinkArgs,
+    /// `realtime` (25 ms a step, as the robot) or `max` (as fast as the
+    /// simulation steps; heartbeats are still judged in real time).
+    #[arg(long, default_value = "realtime", value_parser = ["realtime", "max"])]
+    speed: String,
+    /// A lower foot reads "contact" within this height of the ground.
+    #[arg(long, value_name = "MM", default_value_t = 6.0)]
+    contact_threshold_mm: f64,
+    /// The camera's calibration (TOML; see the camera documentation).
+    #[arg(long, value_name = "CAMERA.toml")]
+    camera_config: Option<PathBuf>,
+    /// Seed of the camera's noise and its scene (lighting, distractor).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// A fault to inject, KIND@trial=N[,step=S][,ms=M] (listed below).
+    #[arg(long = "fault", value_name = "FAULT")]
+    faults: Vec<nonaped_capture::emulator::Fault>,
+}
+
+#[derive(Debug, Args)]
+struct CheckArgs {
+    /// The daemon's configuration with the [gpio] table.
+    #[arg(long, value_name = "DAEMON.toml")]
+    config: PathBuf,
+    /// How long each valve stays open.
+    #[arg(long, value_name = "MS", default_value_t = 500)]
+    hold_ms: u64,
+    /// Cycles through the valves; 0 repeats until Ctrl-C.
+    #[arg(long, default_value_t = 1)]
+    rounds: u32,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(args) => serve(args),
+        #[cfg(feature = "sim")]
+        Command::Emulate(args) => emulate::run(args),
+        Command::Check(args) => check(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn daemon_config(path: Option<&PathBuf>) -> anyhow::Result<DaemonConfig> {
+    Ok(match path {
+        Some(path) => DaemonConfig::from_toml_file(path)?,
+        None => DaemonConfig::default(),
+    })
+}
+
+fn robot_params(path: Option<&PathBuf>) -> anyhow::Result<RobotParams> {
+    Ok(match path {
+        Some(path) => RobotParams::from_toml_file(path)?,
+        None => RobotParams::default(),
+    })
+}
+
+/// The runtime the service runs on: the control loop has its own thread.
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the service's runtime")
+}
+
+fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let token = read_token(&args.link.token_file).map_err(anyhow::Error::msg)?;
+    let config = daemon_config(args.link.config.as_ref())?;
+    let Some(gpio_config) = config.gpio.as_ref() else {
+        anyhow::bail!(
+            "no [gpio] table in the daemon's configuration (--config): the daemon needs the robot's valve and sensor lines; `capture emulate` runs without a robot"
+        );
+    };
+    let params = robot_params(args.link.robot.as_ref())?;
+    let io = gpio::open(gpio_config)?;
+    let controller = Controller::spawn(io, MonotonicClock::new(), config.loop_config(true))?;
+    if let Some(warning) = &controller.realtime_warning {
+        eprintln!("warning: {warning}");
+    }
+    let model = nonaped_capture::model::RobotModel::new(&params);
+    let service = RobotService::new(
+        controller,
+        ServiceConfig {
+            token,
+            lease: config.lease(),
+            robot: model.description(),
+            robot_kind: proto::RobotKind::Hardware,
+            parameters_toml: params.to_toml_string(),
+            faults: Vec::new(),
+        },
+    );
+    runtime()?.block_on(async {
+        let listener = server::bind(args.link.listen).await?;
+        server::serve(listener, server::routes(service)).await?;
+        anyhow::Ok(())
+    })
+}
+
+fn check(args: CheckArgs) -> anyhow::Result<()> {
+    use nonaped_capture::daemon::io::RETRACT_ALL;
+    let config = DaemonConfig::from_toml_file(&args.config)?;
+    let Some(gpio_config) = config.gpio.as_ref() else {
+        anyhow::bail!("no [gpio] table in {}", args.config.display());
+    };
+    let mut io = gpio::open(gpio_config)?;
+    io.apply(RETRACT_ALL)?;
+    let hold = Duration::from_millis(args.hold_ms);
+    let mut round = 0;
+    while args.rounds == 0 || round < args.rounds {
+        round += 1;
+        for valve in 0..nonaped_schemas::contract::VALVE_COUNT {
+            let actuator = valve / 2 + 1;
+            let role = if valve % 2 == 0 { "extend" } else { "retract" };
+            let started = std::time::Instant::now();
+            io.apply(1 << valve)?;
+            while started.elapsed() < hold {
+                let contacts = io.contacts()?;
+                let feet: String = nonaped_schemas::contract::FOOT_NAMES[..6]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, name)| {
+                        if contacts >> i & 1 == 1 {
+                            format!("{name}:on  ")
+                        } else {
+                            format!("{name}:off ")
+                        }
+                    })
+                    .collect();
+                let estop = if io.estop()? { "E-STOP PRESSED" } else { "" };
+                eprint!(
+                    "\rvalve {:2} (actuator {actuator:2} {role:7}) open | {feet}{estop}   ",
+                    valve + 1
+                );
+                std::thread::sleep(Duration::from_millis(25));
+            }
+            io.apply(RETRACT_ALL)?;
+        }
+    }
+    eprintln!();
+    io.apply(RETRACT_ALL)?;
+    Ok(())
+}
+
+#[cfg(feature = "sim")]
+mod emulate {
+    use std::sync::{Arc, Mutex};
+
+    use nonaped_capture::camera::CameraConfig;
+    use nonaped_capture::daemon::clock::{MonotonicClock, VirtualClock};
+    use nonaped_capture::daemon::control::{Controller, LoopConfig};
+    use nonaped_capture::emulator::{EmulatedCamera, EmulatedRobot, EmulatorControl, Fault, SimIo};
+    use nonaped_capture::link::services::emulator_server::EmulatorServer;
+    use nonaped_capture::link::services::overhead_camera_server::OverheadCameraServer;
+    use nonaped_capture::sim::SimRobot;
+
+    use super::*;
+
+    pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
+        let token = read_token(&args.link.token_file).map_err(anyhow::Error::msg)?;
+        let config = daemon_config(args.link.config.as_ref())?;
+        let params = robot_params(args.link.robot.as_ref())?;
+        let camera_config = match &args.camera_config {
+            Some(path) => CameraConfig::from_toml_file(path)?,
+            None => CameraConfig::default(),
+        };
+        if !(args.contact_threshold_mm >= 0.0) {
+            anyhow::bail!("--contact-threshold-mm must be a height, 0 or more");
+        }
+        let robot = SimRobot::new(params.clone())?;
+        let world = Arc::new(Mutex::new(EmulatedRobot::new(
+            &robot,
+            args.contact_threshold_mm / 1000.0,
+        )));
+        let mut loop_config = LoopConfig {
+            faults: args
+                .faults
+                .iter()
+                .filter_map(|f| match f {
+                    Fault::Loop(f) => Some(*f),
+                    _ => None,
+                })
+                .collect(),
+            ..config.loop_config(false)
+        };
+        let io = SimIo::new(Arc::clone(&world));
+        let controller = if args.speed == "max" {
+            // The stall of a virtual clock is virtual too: misses are
+            // counted the same.
+            loop_config.realtime = false;
+            Controller::spawn(io, VirtualClock::with_real_link(), loop_config)?
+        } else {
+            Controller::spawn(io, MonotonicClock::new(), loop_config)?
+        };
+        let service = RobotService::new(
+            controller,
+            ServiceConfig {
+                token,
+                lease: config.lease(),
+                robot: robot.model().description(),
+                robot_kind: proto::RobotKind::Emulator,
+                parameters_toml: params.to_toml_string(),
+                faults: args
+                    .faults
+                    .iter()
+                    .filter_map(|f| match f {
+                        Fault::Link(f) => Some(*f),
+                        _ => None,
+                    })
+                    .collect(),
+            },
+        );
+        let trials = {
+            let service = service.clone();
+            Arc::new(move || service.trials_requested())
+        };
+        let session_ok = {
+            let service = service.clone();
+            Arc::new(move |session: &str| service.session_ok(session))
+        };
+        let camera = Arc::new(EmulatedCamera::new(
+            Arc::clone(&world),
+            camera_config,
+            args.seed,
+            &args.faults,
+            trials,
+            session_ok,
+        ));
+        let emulator = EmulatorControl {
+            robot: world,
+            service: service.clone(),
+        };
+        let routes = server::routes(service)
+            .add_service(OverheadCameraServer::new(camera))
+            .add_service(EmulatorServer::new(emulator));
+        runtime()?.block_on(async {
+            let listener = server::bind(args.link.listen).await?;
+            server::serve(listener, routes).await?;
+            anyhow::Ok(())
+        })
+    }
+}
