@@ -111,6 +111,38 @@ pub struct RecordAnalysis {
     pub generations: Vec<proto::Generation>,
     pub message_counts: BTreeMap<String, u64>,
     pub bytes_read: u64,
+    /// Hardware: the trials that gave no fitness.
+    pub attempts: Vec<proto::FailedAttempt>,
+    /// Hardware: how late the robot applied its steps.
+    pub lateness: Option<Lateness>,
+}
+
+/// How late a hardware robot applied its valve words against its own
+/// deadlines, over every step of a record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lateness {
+    pub steps: u64,
+    pub p50_ns: i64,
+    pub p99_ns: i64,
+    pub max_ns: i64,
+}
+
+impl Lateness {
+    /// Nearest-rank percentiles of the lateness of every step; `None`
+    /// without timed steps (simulation).
+    pub fn of(mut values: Vec<i64>) -> Option<Lateness> {
+        if values.is_empty() {
+            return None;
+        }
+        values.sort_unstable();
+        let rank = |p: f64| values[((p * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1];
+        Some(Lateness {
+            steps: values.len() as u64,
+            p50_ns: rank(0.5),
+            p99_ns: rank(0.99),
+            max_ns: values[values.len() - 1],
+        })
+    }
 }
 
 /// Reads a record and recomputes each evaluation's metrics.
@@ -122,6 +154,8 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
     let mut evaluations = Vec::new();
     let mut genomes = BTreeMap::new();
     let mut generations = Vec::new();
+    let mut attempts = Vec::new();
+    let mut lateness = Vec::new();
     for event in stream.by_ref() {
         match event {
             RecordEvent::Robot(description) => {
@@ -129,6 +163,12 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
                 robot = Some(description);
             }
             RecordEvent::Evaluation(record) => {
+                lateness.extend(
+                    record
+                        .samples
+                        .iter()
+                        .filter_map(|s| s.sample.timing.map(|t| t.lateness_ns)),
+                );
                 evaluations.push(EvaluationMetrics::of(&record, geometry.as_ref(), &run_name));
                 if let Some(genome) = record.genome {
                     genomes.insert(genome.id, genome);
@@ -136,6 +176,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
             }
             RecordEvent::Generation(generation) => generations.push(generation),
             RecordEvent::Checkpoint(_) => {}
+            RecordEvent::Attempt(attempt) => attempts.push(attempt),
         }
     }
     let run = stream.run().clone();
@@ -150,6 +191,8 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
         generations,
         message_counts: end.message_counts,
         bytes_read: end.bytes_read,
+        attempts,
+        lateness: Lateness::of(lateness),
     })
 }
 

@@ -53,6 +53,27 @@ pub struct RunArgs {
     /// Threads evaluating trials (default: all cores); results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// The robot: `sim` (the rapier3d model) or `grpc://HOST:PORT`, a
+    /// robot's `capture serve` daemon or a `capture emulate`. A robot
+    /// daemon's own parameters replace --config.
+    #[arg(long, value_name = "sim|grpc://HOST:PORT", default_value = "sim")]
+    pub robot: String,
+    /// With a grpc:// robot: the file whose first line is the daemon's token.
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+    /// With a grpc:// robot: the overhead camera, `emulator` (the
+    /// emulator's own), `dir:PATH` (the newest PNG a camera program writes
+    /// there) or `v4l2:/dev/videoN`.
+    #[arg(long, value_name = "CAMERA", default_value = "emulator")]
+    pub camera: String,
+    /// The camera's calibration: the cage's corners in pixels and the
+    /// marker's size (TOML; defaults fit the emulator's camera).
+    #[arg(long, value_name = "CAMERA.toml")]
+    pub camera_config: Option<PathBuf>,
+    /// Failed attempts at a hardware trial (link lost, marker not found)
+    /// tried again before the run stops, resumable.
+    #[arg(long, default_value_t = nonaped_evolve::run::DEFAULT_RETRIES)]
+    pub retries: u32,
     #[command(flatten)]
     pub settings: SettingsArgs,
 }

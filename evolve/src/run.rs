@@ -4,11 +4,11 @@
 
 use std::io::{Seek, Write};
 
-use nonaped_capture::robot::Robot;
+use nonaped_capture::robot::{Robot, RobotError};
 use nonaped_schemas::contract::{
     Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule,
 };
-use nonaped_schemas::{EvaluationEntry, ReadError, RecordError, Recorder, proto};
+use nonaped_schemas::{AttemptEntry, EvaluationEntry, ReadError, RecordError, Recorder, proto};
 
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::settings::{RunSettings, SettingsError};
@@ -37,6 +37,15 @@ pub enum RunError {
     Population { found: usize, expected: usize },
     #[error("{0}")]
     Resume(String),
+    #[error("slot {slot} of generation {generation} failed {attempts} times, the last: {reason}")]
+    GaveUp {
+        generation: u32,
+        slot: usize,
+        attempts: u32,
+        reason: String,
+    },
+    #[error("the robot cannot go on: {0}")]
+    Robot(String),
     #[error("the run stopped; {path} holds every evaluation before the failure")]
     Stopped {
         path: std::path::PathBuf,
@@ -61,10 +70,23 @@ pub enum Progress {
         fitness: f64,
         /// Evaluations of the run so far.
         evaluations: u64,
+        /// Hardware: the latest step of the trial, ns after its deadline.
+        max_lateness_ns: Option<i64>,
     },
     /// A generation was ranked, recorded and checkpointed.
     Generation(GenerationProgress),
+    /// A hardware trial gave no fitness.
+    Attempt {
+        generation: u32,
+        slot: usize,
+        attempt: u32,
+        reason: String,
+        retried: bool,
+    },
 }
+
+/// Failed attempts at one trial a hardware run makes before it stops.
+pub const DEFAULT_RETRIES: u32 = 3;
 
 /// Where a run stands after a generation.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,19 +122,21 @@ pub fn evolve<W: Write + Seek>(
         settings,
         robot,
         recorder,
-        threads,
+        (threads, DEFAULT_RETRIES),
         on_progress,
     )
 }
 
 /// Goes on with a run from `state` (its start, or a checkpoint) up to
-/// `settings.generations`, recording everything on `recorder`.
+/// `settings.generations`, recording everything on `recorder`, trials on
+/// `threads` threads (where the robot can be cloned), each trial of a
+/// robot that exists once tried up to `retries` more times.
 pub fn evolve_from<W: Write + Seek>(
     state: RunState,
     settings: &RunSettings,
     robot: &mut dyn Robot,
     recorder: &mut Recorder<W>,
-    threads: usize,
+    (threads, retries): (usize, u32),
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, RunError> {
     settings.validate()?;
@@ -134,6 +158,7 @@ pub fn evolve_from<W: Write + Seek>(
         state,
         recorder,
         on_progress,
+        retries,
     };
     let mut last = None;
     for generation in run.state.next_generation..settings.generations {
@@ -165,6 +190,7 @@ struct RunLoop<'a, W: Write + Seek> {
     state: RunState,
     recorder: &'a mut Recorder<W>,
     on_progress: &'a mut dyn FnMut(&Progress),
+    retries: u32,
 }
 
 impl<W: Write + Seek> RunLoop<'_, W> {
@@ -185,19 +211,89 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             .collect();
         let kind = robot.fitness_kind();
         let of = pending.len();
-        trials::run_in_order(robot, &schedules, pool, |n, result| {
-            let result: TrialResult = result.map_err(|err| err.into_failure(kind));
-            let fitness = self.record(generation, pending[n], &schedules[n], &result)?;
-            (self.on_progress)(&Progress::Evaluation {
+        // The loop's state is shared by the two callbacks, one at a time.
+        let this = std::cell::RefCell::new(self);
+        let mut failed = |n: usize, attempt: u32, err: &RobotError, retried: bool| {
+            this.borrow_mut()
+                .record_attempt(generation, pending[n], attempt, err, kind, retried)
+        };
+        let limit = this.borrow().retries;
+        let retries = trials::Retries {
+            limit,
+            failed: &mut failed,
+        };
+        trials::run_in_order(robot, &schedules, pool, retries, |n, result| {
+            let mut run = this.borrow_mut();
+            let result: TrialResult = match result {
+                Ok(trial) => Ok(trial),
+                Err(RobotError::Stopped(why)) => return Err(RunError::Robot(why)),
+                Err(err) if err.retryable() => {
+                    return Err(RunError::GaveUp {
+                        generation,
+                        slot: pending[n],
+                        attempts: limit + 1,
+                        reason: err.to_string(),
+                    });
+                }
+                Err(err) => Err(err.into_failure(kind)),
+            };
+            let max_lateness_ns = result.as_ref().ok().and_then(|t| {
+                t.samples
+                    .iter()
+                    .filter_map(|s| s.timing.map(|t| t.lateness_ns))
+                    .max()
+            });
+            let fitness = run.record(generation, pending[n], &schedules[n], &result)?;
+            let evaluations = run.state.counters.evaluations;
+            (run.on_progress)(&Progress::Evaluation {
                 generation,
                 done: n + 1,
                 of,
                 fitness,
-                evaluations: self.state.counters.evaluations,
+                evaluations,
+                max_lateness_ns,
             });
             Ok::<(), RunError>(())
         })?;
         Ok(of)
+    }
+
+    /// Records a failed attempt at slot `slot_index`'s trial: its camera
+    /// images and `/attempt`, under the ids the evaluation will have.
+    fn record_attempt(
+        &mut self,
+        generation: u32,
+        slot_index: usize,
+        attempt: u32,
+        err: &RobotError,
+        kind: proto::FitnessKind,
+        retried: bool,
+    ) -> Result<(), RunError> {
+        let counters = &self.state.counters;
+        let slot = &self.state.slots[slot_index];
+        let genome = genome_message(slot, counters.next_genome_id, generation, slot_index as u32);
+        let failure = err.clone().into_failure(kind);
+        let log_time_ns = failure
+            .evidence
+            .as_ref()
+            .map_or(counters.clock_ns, |e| e.finish_unix_ns.max(counters.clock_ns));
+        self.recorder.write_attempt(&AttemptEntry {
+            log_time_ns,
+            evaluation_id: counters.next_evaluation_id,
+            genome: &genome,
+            attempt,
+            failure: &failure,
+            retried,
+        })?;
+        self.state.counters.clock_ns = log_time_ns;
+        (self.on_progress)(&Progress::Attempt {
+            generation,
+            slot: slot_index,
+            attempt,
+            reason: failure.error,
+            retried,
+        });
+        Ok(())
     }
 
     /// Records slot `slot`'s trial as the next evaluation; returns its fitness.
@@ -215,14 +311,26 @@ impl<W: Write + Seek> RunLoop<'_, W> {
         counters.next_evaluation_id += 1;
         let slot = &mut self.state.slots[slot_index];
         let genome = genome_message(slot, genome_id, generation, slot_index as u32);
+        // A hardware trial is logged at its wall-clock times; a simulated
+        // one at trial time laid end to end.
+        let evidence = match result {
+            Ok(trial) => trial.evidence.as_deref(),
+            Err(failure) => failure.evidence.as_deref(),
+        };
+        let start_ns = evidence.map_or(counters.clock_ns, |e| {
+            e.begin_unix_ns.max(counters.clock_ns)
+        });
         let evaluation = self.recorder.write_evaluation(&EvaluationEntry {
-            start_ns: counters.clock_ns,
+            start_ns,
             evaluation_id,
             genome: &genome,
             schedule,
             result,
         })?;
-        counters.clock_ns += TRIAL_NS;
+        counters.clock_ns = match evidence {
+            Some(e) => e.finish_unix_ns.max(start_ns),
+            None => start_ns + TRIAL_NS,
+        };
         counters.evaluations += 1;
         // A failed trial ranks below every completed one.
         let fitness = if evaluation.status() == proto::EvaluationStatus::Ok {

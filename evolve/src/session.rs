@@ -114,6 +114,8 @@ pub struct RecordOptions {
     pub threads: usize,
     /// The command line, for the metadata.
     pub command: String,
+    /// Failed attempts at a hardware trial before the run stops.
+    pub retries: u32,
 }
 
 /// What a recorded run came to.
@@ -162,7 +164,7 @@ pub fn record_run(
         &plan.settings,
         robot,
         &mut recorder,
-        options.threads,
+        (options.threads, options.retries),
         on_progress,
     );
     let finished = recorder.finish();
@@ -204,6 +206,7 @@ pub fn record_sim_run(
         overwrite,
         threads,
         command: "record_sim_run".to_owned(),
+        retries: crate::run::DEFAULT_RETRIES,
     };
     let recorded = record_run(
         RunPlan::new(settings.clone()),

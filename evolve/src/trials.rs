@@ -11,14 +11,26 @@ use std::sync::mpsc;
 use nonaped_capture::robot::{Robot, RobotError};
 use nonaped_schemas::contract::{Trial, ValveSchedule};
 
+/// How a robot that runs one trial at a time (hardware) tries again: a
+/// trial whose error is [`RobotError::retryable`] is run again up to
+/// `limit` more times, and `failed` hears of every failed attempt (index,
+/// attempt from 1, the error, whether it will be tried again).
+pub(crate) struct Retries<'a, E> {
+    pub limit: u32,
+    pub failed: &'a mut dyn FnMut(usize, u32, &RobotError, bool) -> Result<(), E>,
+}
+
 /// Runs a trial of every schedule on `robot` (on `pool` when it has more
 /// than one thread and the robot can be cloned) and calls `done` with each
 /// index and result in index order, as early as that order allows. An error
-/// from `done` stops the trials not yet started and is returned.
+/// from `done` stops the trials not yet started and is returned. Trials run
+/// one at a time are retried as `retries` says; the last error of a trial
+/// that never succeeded goes to `done`.
 pub(crate) fn run_in_order<E>(
     robot: &mut dyn Robot,
     schedules: &[ValveSchedule],
     pool: &rayon::ThreadPool,
+    retries: Retries<'_, E>,
     mut done: impl FnMut(usize, Result<Trial, RobotError>) -> Result<(), E>,
 ) -> Result<(), E> {
     let clones: Option<Vec<Box<dyn Robot>>> = if pool.current_num_threads() > 1 {
@@ -28,7 +40,21 @@ pub(crate) fn run_in_order<E>(
     };
     let Some(robots) = clones else {
         for (index, schedule) in schedules.iter().enumerate() {
-            done(index, robot.run_trial(schedule))?;
+            let mut attempt = 1;
+            let result = loop {
+                match robot.run_trial(schedule) {
+                    Err(err) if err.retryable() => {
+                        let again = attempt <= retries.limit;
+                        (retries.failed)(index, attempt, &err, again)?;
+                        if !again {
+                            break Err(err);
+                        }
+                        attempt += 1;
+                    }
+                    other => break other,
+                }
+            };
+            done(index, result)?;
         }
         return Ok(());
     };
@@ -77,6 +103,13 @@ mod tests {
     #[derive(Clone)]
     struct Staggered {
         started: Arc<Mutex<Vec<u32>>>,
+    }
+
+    fn no_retries<E>() -> Retries<'static, E> {
+        Retries {
+            limit: 0,
+            failed: Box::leak(Box::new(|_: usize, _: u32, _: &RobotError, _: bool| Ok(()))),
+        }
     }
 
     impl Robot for Staggered {
@@ -139,7 +172,7 @@ mod tests {
                 started: Arc::default(),
             };
             let mut order = Vec::new();
-            run_in_order::<()>(&mut robot, &schedules(), &pool, |index, result| {
+            run_in_order::<()>(&mut robot, &schedules(), &pool, no_retries(), |index, result| {
                 let fitness = result.expect("trial").fitness.value;
                 order.push((index, fitness));
                 Ok(())
@@ -160,7 +193,7 @@ mod tests {
         let mut robot = Staggered {
             started: started.clone(),
         };
-        let result = run_in_order(&mut robot, &schedules(), &pool, |index, _| {
+        let result = run_in_order(&mut robot, &schedules(), &pool, no_retries(), |index, _| {
             if index == 0 { Err("disk full") } else { Ok(()) }
         });
         assert_eq!(result, Err("disk full"));

@@ -715,6 +715,7 @@ mod tests {
                     step,
                     valves: step * 7919 % (1 << 24),
                     time_ns: u64::from(step) * 25_000_000,
+                    applied: false,
                 };
                 let t = evaluation * 1_000_000_000 + u64::from(step);
                 recorder.write(Topic::Valves, t, &message).unwrap();

@@ -140,7 +140,7 @@ pub fn view(
                     Some(_) => {}
                 }
             }
-            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) => {}
+            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) | RecordEvent::Attempt(_) => {}
         }
     }
     let completion = stream.into_end().completion;

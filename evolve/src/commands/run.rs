@@ -6,6 +6,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use nonaped_capture::camera::CameraConfig;
+use nonaped_capture::camera::source::CameraSpec;
+use nonaped_capture::client::{HardwareRobot, LinkOptions};
+use nonaped_capture::link::read_token;
+use nonaped_capture::params::RobotParams;
+use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::run::{GenerationProgress, Progress};
 use nonaped_evolve::session::{RecordOptions, Recorded, RunPlan, record_run};
@@ -23,22 +29,79 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if threads == 0 {
         anyhow::bail!("--threads must be at least 1");
     }
-    let plan = match &args.resume {
+    let mut plan = match &args.resume {
         Some(from) => resume(from, args.settings.generations)?,
         None => RunPlan::new(super::settings(&args.settings)?),
     };
-    let mut robot = SimRobot::new(plan.settings.robot.clone())?;
+    let mut robot = robot(&args, &mut plan)?;
     let options = RecordOptions {
         path: path.clone(),
         overwrite: args.force,
         threads,
         command: super::command_line(),
+        retries: args.retries,
     };
     let mut display = Display::new(&plan);
-    let result = record_run(plan, &mut robot, &options, &mut |p| display.show(p));
+    if robot.fitness_kind() == nonaped_schemas::proto::FitnessKind::MarkerDisplacementPx {
+        display.unit = "px";
+    }
+    let result = record_run(plan, robot.as_mut(), &options, &mut |p| display.show(p));
     display.bar.finish_and_clear();
     print_summary(&result?, &display, &path, threads);
     Ok(())
+}
+
+/// The robot `--robot` names. A daemon's robot parameters become the run's.
+fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
+    if args.robot == "sim" {
+        return Ok(Box::new(SimRobot::new(plan.settings.robot.clone())?));
+    }
+    if !args.robot.starts_with("grpc://") {
+        anyhow::bail!(
+            "--robot {:?}: use sim or grpc://HOST:PORT",
+            args.robot
+        );
+    }
+    let Some(token_file) = &args.token_file else {
+        anyhow::bail!("--robot {} needs --token-file FILE: the daemon's token", args.robot);
+    };
+    let token = read_token(token_file).map_err(anyhow::Error::msg)?;
+    let camera: CameraSpec = args.camera.parse().map_err(anyhow::Error::msg)?;
+    let camera_config = match &args.camera_config {
+        Some(path) => CameraConfig::from_toml_file(path)?,
+        None => CameraConfig::default(),
+    };
+    let mut robot = HardwareRobot::connect(LinkOptions {
+        url: args.robot.clone(),
+        token,
+        camera,
+        camera_config,
+        client: format!("evolve on {}", hostname()),
+    })?;
+    let hello = robot.hello();
+    if let Some(abort) = &hello.last_abort {
+        eprintln!(
+            "note: the robot aborted its last trial (for another client, {} steps in): {}",
+            abort.steps, abort.detail
+        );
+    }
+    if !hello.robot_parameters_toml.is_empty() {
+        plan.settings.robot = RobotParams::from_toml_str(&hello.robot_parameters_toml)?;
+    }
+    if std::io::stdin().is_terminal() {
+        robot.on_edge = Some(Box::new(|message: &str| {
+            eprintln!("\n{message}: carry the robot back to the middle of the cage and press Enter");
+            let mut line = String::new();
+            let _ = std::io::stdin().read_line(&mut line);
+        }));
+    }
+    Ok(Box::new(robot))
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .map(|h| h.trim().to_owned())
+        .unwrap_or_else(|_| "this host".to_owned())
 }
 
 /// The plan that goes on with the run recorded in `from`, with a warning
@@ -66,6 +129,12 @@ struct Display {
     interactive: bool,
     started: Instant,
     evaluations_before: u64,
+    /// Evaluations the run will have done when it ends (about: a
+    /// generation evaluates the slots its breeding replaced).
+    evaluations_left: u64,
+    failures: u64,
+    /// The fitness's unit: m (simulation) or px (camera).
+    unit: &'static str,
     /// The best so far, for the bar's message between generations.
     best: String,
 }
@@ -91,6 +160,12 @@ impl Display {
             interactive,
             started: Instant::now(),
             evaluations_before: plan.state.evaluations(),
+            evaluations_left: plan.state.evaluations()
+                + u64::from(plan.settings.generations.saturating_sub(plan.state.next_generation()))
+                    * (2 * plan.settings.ga.pairs_per_generation as u64)
+                        .min(plan.settings.ga.population_size as u64),
+            failures: 0,
+            unit: "m",
             best: String::new(),
         }
     }
@@ -108,27 +183,65 @@ impl Display {
                 done,
                 of,
                 evaluations,
-                ..
-            } => self.bar.set_message(format!(
-                "trial {done}/{of} of generation {}, {}{:.1} evaluations/s",
-                generation + 1,
-                self.best,
-                self.rate(*evaluations)
-            )),
+                fitness,
+                max_lateness_ns,
+            } => {
+                let message = format!(
+                    "trial {done}/{of} of generation {}, {}{:.1} evaluations/s",
+                    generation + 1,
+                    self.best,
+                    self.rate(*evaluations)
+                );
+                // A hardware trial takes seconds: a line each, with its
+                // lateness and the time left.
+                if let Some(late) = max_lateness_ns {
+                    let done_now = (*evaluations - self.evaluations_before) as f64;
+                    let left = self.evaluations_left.saturating_sub(*evaluations) as f64;
+                    let eta = self.started.elapsed().as_secs_f64() / done_now.max(1.0) * left;
+                    self.bar.suspend(|| {
+                        eprintln!(
+                            "generation {} trial {done}/{of}: fitness {fitness:.1}, latest step {:.2} ms late, {} failed attempts so far, about {} left",
+                            generation + 1,
+                            *late as f64 / 1e6,
+                            self.failures,
+                            format_duration(eta)
+                        )
+                    });
+                }
+                self.bar.set_message(message);
+            }
+            Progress::Attempt {
+                generation,
+                slot,
+                attempt,
+                reason,
+                retried,
+            } => {
+                self.failures += 1;
+                let next = if *retried { "trying again" } else { "giving up" };
+                self.bar.suspend(|| {
+                    eprintln!(
+                        "generation {} slot {slot}: attempt {attempt} failed ({reason}); {next}",
+                        generation + 1
+                    )
+                });
+            }
             Progress::Generation(progress) => self.generation(progress),
         }
     }
 
     fn generation(&mut self, progress: &GenerationProgress) {
         self.best = format!(
-            "best {:.4} m (genome {}), ",
-            progress.best_fitness, progress.best_genome_id
+            "best {:.4} {} (genome {}), ",
+            progress.best_fitness,
+            self.unit, progress.best_genome_id
         );
         self.bar.set_position(u64::from(progress.generation + 1));
         let message = format!(
-            "{} evaluations, best {:.4} m (genome {}), {:.1} evaluations/s",
+            "{} evaluations, best {:.4} {} (genome {}), {:.1} evaluations/s",
             progress.evaluations,
             progress.best_fitness,
+            self.unit,
             progress.best_genome_id,
             self.rate(progress.evaluations)
         );
@@ -144,6 +257,16 @@ impl Display {
     }
 }
 
+/// `1 h 05 min`, `4 min 10 s`, `12 s`.
+fn format_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min {:02} s", s / 60, s % 60),
+        _ => format!("{} h {:02} min", s / 3600, s % 3600 / 60),
+    }
+}
+
 /// The run's summary, on stdout.
 fn print_summary(recorded: &Recorded, display: &Display, path: &Path, threads: usize) {
     let summary = &recorded.summary;
@@ -155,8 +278,9 @@ fn print_summary(recorded: &Recorded, display: &Display, path: &Path, threads: u
         display.rate(summary.evaluations)
     );
     println!(
-        "best fitness:  {:.4} m (genome {}, cycle period {})",
+        "best fitness:  {:.4} {} (genome {}, cycle period {})",
         summary.best_fitness,
+        display.unit,
         summary.best_genome_id,
         summary.best_genome.cycle_period()
     );

@@ -69,6 +69,7 @@ fn every_finished_trial_is_on_disk_before_the_next_one_starts() {
         overwrite: false,
         threads: 2,
         command: "test".to_owned(),
+        retries: nonaped_evolve::run::DEFAULT_RETRIES,
     };
     let recorded =
         record_run(RunPlan::new(settings), &mut robot, &options, &mut |_| {}).expect("runs");

@@ -42,6 +42,7 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
         overwrite: false,
         threads: 1,
         command: "test".to_owned(),
+        retries: nonaped_evolve::run::DEFAULT_RETRIES,
     };
     record_plan(plan, &mut robot, &options, &mut |_| {}).expect("resumes");
 
