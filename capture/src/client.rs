@@ -348,6 +348,13 @@ impl HardwareRobot {
             "the marker is at ({x_m:.2}, {y_m:.2}) m, within {:.2} m of the cage's wall",
             self.camera_config.edge_margin_m
         );
+        self.carry_back(&message)
+    }
+
+    /// The robot back in the middle of the cage: the emulator does it; a
+    /// person is asked for the physical robot (or the run stops when no one
+    /// can be asked).
+    fn carry_back(&mut self, message: &str) -> Result<(), RobotError> {
         if let Some(emulator) = self.emulator.as_mut() {
             let request = proto::SessionRequest {
                 session: self.session.clone(),
@@ -359,7 +366,7 @@ impl HardwareRobot {
         }
         match self.on_edge.as_mut() {
             Some(prompt) => {
-                prompt(&message);
+                prompt(message);
                 Ok(())
             }
             None => Err(RobotError::Stopped(format!(
@@ -413,7 +420,15 @@ impl Robot for HardwareRobot {
             ..TrialEvidence::default()
         };
         let before = self.shot(proto::CameraPhase::Before);
-        let (shot, before_px) = before.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        let (mut shot, mut before_px) = before.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        if before_px.is_none() {
+            // Out of the camera's sight: carried back (by the emulator, or
+            // by a person when one is asked), then looked at again.
+            let why = shot.detection.error.clone();
+            self.carry_back(&format!("the camera cannot find the marker ({why})"))?;
+            let again = self.shot(proto::CameraPhase::Before);
+            (shot, before_px) = again.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        }
         evidence.camera.push(shot);
         let Some(before_px) = before_px else {
             let why = evidence.camera[0].detection.error.clone();

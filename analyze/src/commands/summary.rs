@@ -1,10 +1,11 @@
 //! `analyze summary`: a record's configuration, channels, state and best
 //! evaluation.
 
+use std::collections::BTreeMap;
 use std::io::Write;
 
 use nonaped_analyze::metrics::{EvaluationMetrics, by_fitness};
-use nonaped_schemas::Completion;
+use nonaped_schemas::{Completion, proto};
 use nonaped_schemas::contract::Genome;
 
 use super::{Outcome, load_one};
@@ -62,6 +63,32 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(out, "generations:  {} recorded", analysis.generations.len())?;
     writeln!(out, "evaluations:  {}", analysis.evaluations.len())?;
+    if let Some(late) = &analysis.lateness {
+        let ms = |ns: i64| ns as f64 / 1e6;
+        writeln!(
+            out,
+            "loop:         {} steps on the robot's clock; lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+            late.steps,
+            ms(late.p50_ns),
+            ms(late.p99_ns),
+            ms(late.max_ns)
+        )?;
+    }
+    if run.robot_kind() != proto::RobotKind::Sim {
+        let failed = analysis.evaluations.iter().filter(|e| !e.ok).count();
+        writeln!(
+            out,
+            "failures:     {} failed attempts retried or given up, {failed} evaluations failed",
+            analysis.attempts.len()
+        )?;
+        let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
+        for attempt in &analysis.attempts {
+            *reasons.entry(reason_kind(&attempt.reason)).or_default() += 1;
+        }
+        for (reason, n) in reasons {
+            writeln!(out, "  {n:>4} × {reason}")?;
+        }
+    }
     writeln!(out, "channels:")?;
     for (topic, count) in &analysis.message_counts {
         writeln!(out, "  {topic:<20} {count:>10}")?;
@@ -71,8 +98,13 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
         .iter()
         .filter(|e| e.ok)
         .min_by(|a, b| by_fitness(a, b));
+    let unit = if run.robot_kind() == proto::RobotKind::Sim {
+        "m"
+    } else {
+        "px"
+    };
     if let Some(best) = best {
-        write_best(&mut out, best)?;
+        write_best(&mut out, best, unit)?;
         let genome = analysis
             .genomes
             .get(&best.genome_id)
@@ -84,10 +116,19 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
     Ok(outcome)
 }
 
-fn write_best(out: &mut dyn Write, best: &EvaluationMetrics) -> std::io::Result<()> {
+/// A failure's reason without its numbers, to count alike ones together.
+fn reason_kind(reason: &str) -> String {
+    let words: String = reason
+        .chars()
+        .map(|c| if c.is_ascii_digit() { '#' } else { c })
+        .collect();
+    words.split(':').next().unwrap_or(&words).trim().to_owned()
+}
+
+fn write_best(out: &mut dyn Write, best: &EvaluationMetrics, unit: &str) -> std::io::Result<()> {
     writeln!(
         out,
-        "best:         evaluation {} (generation {}, genome {}): fitness {:.4} m, cycle period {}, dynamic fraction {}",
+        "best:         evaluation {} (generation {}, genome {}): fitness {:.4} {unit}, cycle period {}, dynamic fraction {}",
         best.evaluation_id,
         best.generation,
         best.genome_id,

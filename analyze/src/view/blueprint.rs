@@ -2,17 +2,30 @@
 //! tabs of plots and the evaluation's text, on the right.
 
 use rerun::blueprint::{
-    Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial3DView, StateTimelineView, Tabs,
+    Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView,
+    StateTimelineView, Tabs,
     TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
 
 use super::SIM_TIME;
 
-/// The layout every recording of `analyze view` starts with.
-pub fn blueprint() -> Blueprint {
-    let robot = Spatial3DView::new("Robot")
+/// The layout every recording of `analyze view` starts with; a hardware
+/// record's has the overhead camera under the robot.
+pub fn blueprint(camera: bool) -> Blueprint {
+    let robot3d = Spatial3DView::new("Robot")
         .with_origin("/")
         .with_contents(["/robot/**"]);
+    let robot: rerun::blueprint::ContainerLike = if camera {
+        Vertical::new([
+            robot3d.into(),
+            Spatial2DView::new("Overhead camera")
+                .with_origin("/camera")
+                .into(),
+        ])
+        .into()
+    } else {
+        robot3d.into()
+    };
     let lanes = Vertical::new([
         StateTimelineView::new("Foot contacts")
             .with_origin("/contacts")
@@ -41,7 +54,7 @@ pub fn blueprint() -> Blueprint {
             .into(),
     ]);
     let right = Vertical::new([lanes.into(), plots.into()]).with_row_shares([0.55, 0.45]);
-    Blueprint::new(Horizontal::new([robot.into(), right.into()]).with_column_shares([0.55, 0.45]))
+    Blueprint::new(Horizontal::new([robot, right.into()]).with_column_shares([0.55, 0.45]))
         .with_blueprint_panel(
             BlueprintPanel::new().with_state(rerun::blueprint::components::PanelState::Collapsed),
         )

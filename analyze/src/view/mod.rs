@@ -96,7 +96,7 @@ pub fn view(
     timeout: Duration,
     progress: impl FnMut(usize),
 ) -> Result<ViewReport> {
-    let mut stream = RecordStream::open(path, StreamOptions::PARTS)?;
+    let mut stream = RecordStream::open(path, StreamOptions::PARTS.with_images())?;
     let mut playback = Playback {
         path,
         destination,
@@ -104,7 +104,7 @@ pub fn view(
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_else(|| path.display().to_string()),
-        wall_clock: stream.run().robot_kind() == proto::RobotKind::Hardware,
+        wall_clock: stream.run().robot_kind() != proto::RobotKind::Sim,
         robot: None,
         painter: None,
         evaluations: 0,
@@ -238,7 +238,7 @@ impl Painter {
         // own automatic layout.
         let builder = RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_name(recording_name)
-            .with_blueprint(blueprint::blueprint());
+            .with_blueprint(blueprint::blueprint(wall_clock));
         let rec = match destination {
             Destination::Save(path) => builder.save(path)?,
             Destination::Spawn => builder.spawn()?,
@@ -287,6 +287,7 @@ impl Painter {
         };
         let last_ns = sample_times.last().copied().unwrap_or(first_ns);
         plots::evaluation(self, metrics, record.genome.as_ref(), first_ns, last_ns)?;
+        self.camera(metrics.evaluation_id, record)?;
         if !record.commands.is_empty() {
             lanes::valves(self, metrics.evaluation_id, &record.commands)?;
             plots::valve_bits(self, metrics.evaluation_id, &record.commands)?;
@@ -297,6 +298,45 @@ impl Painter {
         lanes::contacts(self, metrics.evaluation_id, &record.samples)?;
         plots::extensions(self, metrics.evaluation_id, &record.samples)?;
         scene::trial(self, metrics.evaluation_id, record)
+    }
+
+    /// A hardware evaluation's overhead images, each at the time it was
+    /// taken, with the marker the tracker found in it.
+    fn camera(&self, evaluation: u64, record: &EvaluationRecord) -> Result<()> {
+        for (time_ns, image) in &record.images {
+            let detection = record
+                .markers
+                .iter()
+                .find(|m| m.image_unix_ns == *time_ns || m.image_unix_ns == 0);
+            let nanos = i64::try_from(*time_ns).unwrap_or(i64::MAX);
+            if self.wall_clock {
+                self.rec.set_timestamp_nanos_since_epoch(SIM_TIME, nanos);
+            } else {
+                self.rec.set_time(SIM_TIME, std::time::Duration::from_nanos(*time_ns));
+            }
+            self.rec
+                .set_time_sequence(EVALUATION, i64::try_from(evaluation).unwrap_or(i64::MAX));
+            let media = if image.format == "png" {
+                rerun::components::MediaType::png()
+            } else {
+                rerun::components::MediaType::jpeg()
+            };
+            self.rec.log(
+                "camera",
+                &rerun::EncodedImage::from_file_contents(image.data.to_vec()).with_media_type(media),
+            )?;
+            match detection.filter(|d| d.found) {
+                Some(d) => self.rec.log(
+                    "camera/marker",
+                    &rerun::Points2D::new([(d.u_px as f32, d.v_px as f32)])
+                        .with_radii([6.0])
+                        .with_colors([rerun::Color::from_rgb(255, 255, 0)]),
+                )?,
+                None => self.rec.log("camera/marker", &rerun::Clear::flat())?,
+            }
+        }
+        self.rec.reset_time();
+        Ok(())
     }
 
     /// Delivers everything: to the end of the file, or to the viewer within

@@ -35,18 +35,22 @@ pub struct Strip {
 
 impl Scene {
     /// A scene drawn from `rng`: moderate noise and lighting, a strip of
-    /// tape somewhere in the cage.
+    /// tape along one of the cage's long walls, where the run never lets
+    /// the marker go (the edge margin), so that the two never touch.
     pub fn random(config: &CameraConfig, rng: &mut ChaCha8Rng) -> Scene {
         let [l, t, r, b] = config.cage_px;
+        let (_, sy) = config.scale();
+        let inset = (config.edge_margin_m * sy / 2.0).max(6.0);
+        let y = if rng.random_bool(0.5) { t + inset } else { b - inset };
         Scene {
             noise: 4.0,
             unevenness: 0.35,
             light_at: (rng.random_range(0.3..0.7), rng.random_range(0.3..0.7)),
             distractor: Some(Strip {
-                center_px: (rng.random_range(l + 60.0..r - 60.0), rng.random_range(t + 30.0..b - 30.0)),
+                center_px: (rng.random_range(l + 60.0..r - 60.0), y),
                 length_px: 70.0,
                 width_px: 7.0,
-                angle: rng.random_range(0.0..std::f64::consts::PI),
+                angle: rng.random_range(-0.2..0.2),
             }),
         }
     }

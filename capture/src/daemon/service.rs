@@ -162,6 +162,24 @@ fn fault_trial(fault: &LinkFault) -> u64 {
     }
 }
 
+/// The daemon's log line of a trial, on stderr, for the operator (and the
+/// tests): how it ended, that everything was retracted, its timing.
+fn journal(trial: u64, outcome: &proto::TrialOutcome) {
+    let how = if outcome.completed {
+        "completed".to_owned()
+    } else {
+        let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
+        format!("aborted ({}: {})", reason.as_str_name(), outcome.detail)
+    };
+    eprintln!(
+        "trial {trial} (host's {}): {how} after {} steps; all actuators retracted; {} late steps, latest {:.3} ms",
+        outcome.trial_id,
+        outcome.steps,
+        outcome.late_steps,
+        outcome.max_lateness_ns as f64 / 1e6
+    );
+}
+
 fn downlink(kind: trial_downlink::Kind) -> proto::TrialDownlink {
     proto::TrialDownlink { kind: Some(kind) }
 }
@@ -418,6 +436,7 @@ impl RobotService {
                     (Ok(downlink(trial_downlink::Kind::Step(report))), false, Some(step))
                 }
                 LoopEvent::Outcome(outcome) => {
+                    journal(trial, &outcome);
                     (Ok(downlink(trial_downlink::Kind::Outcome(outcome))), true, None)
                 }
             };

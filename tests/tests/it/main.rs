@@ -4,6 +4,7 @@
 
 mod determinism;
 mod fixture;
+mod hardware;
 mod interop;
 mod partial;
 mod resume;

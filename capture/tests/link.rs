@@ -1,0 +1,196 @@
+//! The daemon's safety rules over real gRPC on loopback, against the fake
+//! GPIO on a virtual clock: what a client may and may not make the robot do.
+
+use std::time::Duration;
+
+use nonaped_capture::daemon::clock::VirtualClock;
+use nonaped_capture::daemon::control::{Controller, LoopConfig};
+use nonaped_capture::daemon::io::{FakeIo, retracts_all};
+use nonaped_capture::daemon::server;
+use nonaped_capture::daemon::service::{RobotService, ServiceConfig};
+use nonaped_capture::link::PROTOCOL_VERSION;
+use nonaped_capture::link::services::robot_control_client::RobotControlClient;
+use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
+use tonic::transport::Channel;
+
+const TOKEN: &str = "s3cret";
+
+struct Daemon {
+    io: FakeIo,
+    url: String,
+    runtime: tokio::runtime::Runtime,
+}
+
+fn daemon() -> Daemon {
+    let clock = VirtualClock::new();
+    let io = FakeIo::new(clock.reader());
+    let config = LoopConfig {
+        // Virtual time runs far ahead of the test's real heartbeats.
+        heartbeat_timeout_ns: u64::MAX,
+        ..LoopConfig::default()
+    };
+    let controller = Controller::spawn(io.clone(), clock, config).expect("the loop starts");
+    let service = RobotService::new(
+        controller,
+        ServiceConfig {
+            token: TOKEN.to_owned(),
+            lease: Duration::from_secs(30),
+            robot: proto::RobotDescription {
+                name: "fake".to_owned(),
+                ..Default::default()
+            },
+            robot_kind: proto::RobotKind::Hardware,
+            parameters_toml: String::new(),
+            faults: Vec::new(),
+        },
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+        .expect("bind");
+    let url = format!("http://{}", listener.local_addr().expect("address"));
+    runtime.spawn(server::serve(listener, server::routes(service)));
+    Daemon { io, url, runtime }
+}
+
+impl Daemon {
+    fn client(&self) -> RobotControlClient<Channel> {
+        self.runtime
+            .block_on(RobotControlClient::connect(self.url.clone()))
+            .expect("connects")
+    }
+
+    fn hello(
+        &self,
+        client: &mut RobotControlClient<Channel>,
+        version: u32,
+        token: &str,
+    ) -> Result<proto::HelloReply, tonic::Status> {
+        self.runtime
+            .block_on(client.hello(proto::HelloRequest {
+                protocol_version: version,
+                token: token.to_owned(),
+                client: "test".to_owned(),
+            }))
+            .map(tonic::Response::into_inner)
+    }
+
+    /// Sends a trial and collects the daemon's answer.
+    fn trial(
+        &self,
+        client: &mut RobotControlClient<Channel>,
+        session: &str,
+        valves: Vec<u32>,
+    ) -> Result<Vec<proto::TrialDownlink>, tonic::Status> {
+        let start = proto::TrialUplink {
+            kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
+                session: session.to_owned(),
+                trial_id: 1,
+                valves,
+            })),
+        };
+        self.runtime.block_on(async {
+            let (uplink, rx) = tokio::sync::mpsc::channel(4);
+            uplink.send(start).await.expect("queued");
+            let mut stream = client
+                .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .await?
+                .into_inner();
+            let mut out = Vec::new();
+            while let Some(message) = stream.message().await? {
+                let last = matches!(message.kind, Some(trial_downlink::Kind::Outcome(_)));
+                out.push(message);
+                if last {
+                    break;
+                }
+            }
+            drop(uplink);
+            Ok(out)
+        })
+    }
+}
+
+fn schedule() -> Vec<u32> {
+    (0..210u32).map(|k| k * 48_271 % (1 << 24)).collect()
+}
+
+#[test]
+fn a_trial_over_the_link_starts_and_ends_all_retracted_and_reports_what_was_applied() {
+    let daemon = daemon();
+    let mut client = daemon.client();
+    let hello = daemon.hello(&mut client, PROTOCOL_VERSION, TOKEN).expect("welcome");
+    assert_eq!(hello.robot.expect("robot").name, "fake");
+    let schedule = schedule();
+    let messages = daemon.trial(&mut client, &hello.session, schedule.clone()).expect("runs");
+    let reports: Vec<&proto::StepReport> = messages
+        .iter()
+        .filter_map(|m| match &m.kind {
+            Some(trial_downlink::Kind::Step(s)) => Some(s),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(reports.len(), 210);
+    let words: Vec<u32> = daemon.io.applied().iter().map(|a| a.valves).collect();
+    // Start-up, before the trial, the schedule, after the trial.
+    assert!(retracts_all(words[0]) && retracts_all(words[1]));
+    assert!(retracts_all(*words.last().expect("words")));
+    assert_eq!(&words[2..212], &schedule[..]);
+    let reported: Vec<u32> = reports.iter().map(|r| r.valves).collect();
+    assert_eq!(reported, schedule);
+    match &messages.last().and_then(|m| m.kind.clone()) {
+        Some(trial_downlink::Kind::Outcome(outcome)) => assert!(outcome.completed),
+        other => panic!("no outcome: {other:?}"),
+    }
+}
+
+#[test]
+fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
+    let daemon = daemon();
+    let mut client = daemon.client();
+    // A wrong version or token is refused, saying which.
+    let version = daemon.hello(&mut client, PROTOCOL_VERSION + 1, TOKEN).expect_err("refused");
+    assert!(version.message().contains("protocol version"), "{}", version.message());
+    let token = daemon.hello(&mut client, PROTOCOL_VERSION, "guess").expect_err("refused");
+    assert_eq!(token.code(), tonic::Code::Unauthenticated);
+    assert!(token.message().contains("wrong token"));
+    let owner = daemon.hello(&mut client, PROTOCOL_VERSION, TOKEN).expect("welcome");
+    // One client at a time.
+    let mut other = daemon.client();
+    let second = daemon.hello(&mut other, PROTOCOL_VERSION, TOKEN).expect_err("busy");
+    assert!(second.message().contains("in use"), "{}", second.message());
+    // The wrong shape is refused before any valve moves.
+    let before = daemon.io.applied().len();
+    for bad in [vec![0; 211], Vec::new(), vec![1 << 24; 210]] {
+        let refused = daemon.trial(&mut client, &owner.session, bad).expect_err("refused");
+        assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{}", refused.message());
+    }
+    // Nor does a trial from someone who is not the owner.
+    let stranger = daemon.trial(&mut other, "not-a-session", schedule()).expect_err("refused");
+    assert_eq!(stranger.code(), tonic::Code::PermissionDenied);
+    assert_eq!(daemon.io.applied().len(), before);
+    // EStop by token from anyone; it latches, so the owner's trial is refused.
+    let stopped = daemon
+        .runtime
+        .block_on(other.e_stop(proto::EStopRequest {
+            session: String::new(),
+            token: TOKEN.to_owned(),
+        }))
+        .expect("stopped")
+        .into_inner();
+    assert_eq!(stopped.state, proto::ControllerState::Faulted as i32);
+    let latched = daemon.trial(&mut client, &owner.session, schedule()).expect_err("latched");
+    assert!(latched.message().contains("Reset"), "{}", latched.message());
+    assert!(retracts_all(daemon.io.applied().last().expect("applied").valves));
+    // Reset, and the robot runs again; Goodbye frees it for the other client.
+    let session = proto::SessionRequest {
+        session: owner.session.clone(),
+    };
+    daemon.runtime.block_on(client.reset(session.clone())).expect("reset");
+    assert!(daemon.trial(&mut client, &owner.session, vec![0; 5]).is_ok());
+    daemon.runtime.block_on(client.goodbye(session)).expect("goodbye");
+    assert!(daemon.hello(&mut other, PROTOCOL_VERSION, TOKEN).is_ok());
+}

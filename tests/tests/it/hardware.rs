@@ -1,0 +1,288 @@
+//! The hardware path end to end: `capture emulate` in its own process, the
+//! GA in `evolve --robot grpc://…` over real gRPC on loopback, the record
+//! read back and analysed; and the faults, each seen from both sides (the
+//! daemon's journal on its stderr, the host's record).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
+
+use nonaped_schemas::contract::LOWER_FEET;
+use nonaped_schemas::{Completion, Recording, StreamOptions, proto};
+
+/// A binary of the workspace, built beside this test (`cargo test
+/// --workspace` builds every package's binaries).
+fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test's path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run the tests with `cargo test --workspace`",
+        path.display()
+    );
+    path
+}
+
+/// A `capture emulate` on a free port of loopback; stopped when dropped.
+struct Emulator {
+    child: Child,
+    url: String,
+    journal: PathBuf,
+    token: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl Emulator {
+    fn start(extra: &[&str]) -> Emulator {
+        let dir = tempfile::tempdir().expect("dir");
+        let token = dir.path().join("token");
+        std::fs::write(&token, "test-token\n").expect("token");
+        let journal = dir.path().join("journal.txt");
+        let mut child = Command::new(binary("capture"))
+            .args(["emulate", "--listen", "127.0.0.1:0", "--token-file"])
+            .arg(&token)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&journal).expect("journal"))
+            .spawn()
+            .expect("capture emulate starts");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).expect("reads");
+        let address = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_owned();
+        Emulator {
+            child,
+            url: format!("grpc://{address}"),
+            journal,
+            token,
+            _dir: dir,
+        }
+    }
+
+    fn journal(&self) -> String {
+        std::fs::read_to_string(&self.journal).unwrap_or_default()
+    }
+
+    /// `evolve` against this emulator, with a small GA.
+    fn evolve(&self, record: &Path, generations: &str, population: &str) -> Command {
+        let mut command = Command::new(binary("evolve"));
+        command
+            .args(["--robot", &self.url, "--token-file"])
+            .arg(&self.token)
+            .args(["--camera", "emulator", "--record"])
+            .arg(record)
+            .args(["--generations", generations, "--population", population])
+            .args(["--pairs", "1", "--shielded", "1", "--seed", "5"]);
+        command
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let _ = self.child.wait();
+    }
+}
+
+fn succeeded(output: &Output) {
+    assert!(
+        output.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+fn read(record: &Path) -> Recording {
+    Recording::read(record, StreamOptions::STEPS).expect("the record reads")
+}
+
+/// Every evaluation once, each with its whole trial as the robot ran it.
+fn assert_complete(recording: &Recording, evaluations: usize) {
+    assert_eq!(recording.completion, Completion::Finished);
+    assert_eq!(recording.evaluations.len(), evaluations);
+    let mut ids: Vec<u64> = recording.evaluations.iter().map(|e| e.evaluation.id).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), evaluations, "an evaluation twice");
+    for e in &recording.evaluations {
+        assert_eq!(e.evaluation.status(), proto::EvaluationStatus::Ok);
+        assert_eq!(e.evaluation.fitness_kind(), proto::FitnessKind::MarkerDisplacementPx);
+        assert_eq!(e.samples.len(), 210);
+        assert!(e.commands.iter().all(|c| c.command.applied));
+        for s in &e.samples {
+            assert_eq!(s.sample.sensed_feet, LOWER_FEET);
+            assert!(s.sample.timing.is_some());
+            // Wall-clock log times.
+            assert!(s.log_time_ns > 1_600_000_000_000_000_000);
+        }
+        let scored: Vec<_> = e.markers.iter().filter(|m| m.found).collect();
+        assert!(scored.len() >= 2, "evaluation {}: {:?}", e.evaluation.id, e.markers);
+    }
+}
+
+#[test]
+fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
+    let emulator = Emulator::start(&["--speed", "max"]);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    succeeded(&emulator.evolve(&record, "3", "4").output().expect("evolve runs"));
+    let recording = read(&record);
+    assert_eq!(recording.run.robot_kind(), proto::RobotKind::Emulator);
+    let evaluations = recording.evaluations.len();
+    assert!(evaluations >= 6, "{evaluations} evaluations");
+    assert_complete(&recording, evaluations);
+    assert!(recording.attempts.is_empty());
+    assert_eq!(recording.message_counts["/camera/image"], 2 * evaluations as u64);
+    // The daemon ran every trial and retracted after each.
+    let journal = emulator.journal();
+    assert_eq!(journal.matches("completed after 210 steps; all actuators retracted").count(), evaluations, "{journal}");
+
+    let analyze = |args: &[&str]| {
+        Command::new(binary("analyze"))
+            .args(args)
+            .output()
+            .expect("analyze runs")
+    };
+    let path = record.to_str().expect("utf-8");
+    let fractions = analyze(&["dynamic-fraction", path]);
+    succeeded(&fractions);
+    let table = String::from_utf8_lossy(&fractions.stdout);
+    assert_eq!(table.lines().count(), evaluations + 1, "{table}");
+    let summary = analyze(&["summary", path]);
+    succeeded(&summary);
+    let summary = String::from_utf8_lossy(&summary.stdout);
+    assert!(summary.contains("lateness p50"), "{summary}");
+    assert!(summary.contains("0 failed attempts"), "{summary}");
+    let rrd = dir.path().join("hw.rrd");
+    let view = analyze(&["view", "--save", rrd.to_str().expect("utf-8"), path]);
+    succeeded(&view);
+    assert!(std::fs::metadata(&rrd).expect("rrd written").len() > 100_000);
+}
+
+#[test]
+fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
+    let emulator = Emulator::start(&["--speed", "max", "--fault", "drop-link@trial=2,step=100"]);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    succeeded(&emulator.evolve(&record, "1", "3").output().expect("evolve runs"));
+    let recording = read(&record);
+    assert_complete(&recording, 3);
+    assert_eq!(recording.attempts.len(), 1);
+    let attempt = &recording.attempts[0];
+    assert!(attempt.reason.contains("link"), "{}", attempt.reason);
+    assert!(attempt.retried);
+    assert_eq!(attempt.evaluation_id, 2);
+    // The daemon saw the link go and retracted at its next step.
+    let journal = emulator.journal();
+    let line = journal
+        .lines()
+        .find(|l| l.contains("LINK_LOST"))
+        .unwrap_or_else(|| panic!("no lost link in the journal:\n{journal}"));
+    assert!(line.starts_with("trial 2 "), "{line}");
+    let steps: u32 = line
+        .split(" after ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect("steps in the line");
+    assert!((100..=102).contains(&steps), "{line}");
+    assert!(line.contains("all actuators retracted"));
+}
+
+#[test]
+fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
+    let emulator = Emulator::start(&["--speed", "max", "--fault", "hide-marker@trial=2"]);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    succeeded(&emulator.evolve(&record, "1", "3").output().expect("evolve runs"));
+    let recording = read(&record);
+    assert_complete(&recording, 3);
+    assert_eq!(recording.attempts.len(), 1);
+    assert!(recording.attempts[0].reason.contains("no marker"), "{}", recording.attempts[0].reason);
+    // The failed attempt's image is on the record, with no marker found.
+    let second = &recording.evaluations[1];
+    let missed: Vec<_> = second.markers.iter().filter(|m| !m.found).collect();
+    assert_eq!(missed.len(), 1, "{:?}", second.markers);
+    assert_eq!(missed[0].attempt, 1);
+    assert_eq!(missed[0].phase(), proto::CameraPhase::After);
+}
+
+#[test]
+fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() {
+    let mut args = vec!["--speed".to_owned(), "max".to_owned()];
+    for step in 50..55 {
+        args.push("--fault".to_owned());
+        args.push(format!("stall@trial=2,step={step},ms=30"));
+    }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let emulator = Emulator::start(&args);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let output = emulator.evolve(&record, "1", "3").output().expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("MISSED_STEPS") && stderr.contains("latched"), "{stderr}");
+    // What ran before the fault is on a finished record.
+    let recording = read(&record);
+    assert_complete(&recording, 1);
+    let journal = emulator.journal();
+    let line = journal
+        .lines()
+        .find(|l| l.contains("MISSED_STEPS"))
+        .unwrap_or_else(|| panic!("no fault in the journal:\n{journal}"));
+    assert!(line.contains("5 late steps"), "{line}");
+}
+
+#[test]
+fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
+    // Real time: a trial lasts 5.25 s, so the host is frozen inside one.
+    let emulator = Emulator::start(&["--speed", "realtime"]);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let mut host = emulator
+        .evolve(&record, "1", "2")
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("evolve starts");
+    // The first trial starts within a moment (connect, one image); freeze
+    // the host 1.5 s into it.
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = host.id().to_string();
+    assert!(Command::new("kill").args(["-STOP", &pid]).status().expect("kill").success());
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(Command::new("kill").args(["-CONT", &pid]).status().expect("kill").success());
+    let output = host.wait_with_output().expect("evolve ends");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let journal = emulator.journal();
+    let line = journal
+        .lines()
+        .find(|l| l.contains("HEARTBEAT_LOST"))
+        .unwrap_or_else(|| panic!("no lost heartbeat in the journal:\n{journal}"));
+    // "no heartbeat from the host for N ms (limit 100 ms)": aborted and
+    // retracted within one step of the timeout.
+    let silent: u64 = line
+        .split("from the host for ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no silence in {line}"));
+    assert!((100..=130).contains(&silent), "{line}");
+    assert!(line.contains("all actuators retracted"));
+    let recording = read(&record);
+    assert_complete(&recording, 2);
+    assert_eq!(recording.attempts.len(), 1);
+    assert!(recording.attempts[0].reason.contains("HEARTBEAT_LOST"), "{}", recording.attempts[0].reason);
+}
