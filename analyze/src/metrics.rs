@@ -135,7 +135,8 @@ impl Lateness {
             return None;
         }
         values.sort_unstable();
-        let rank = |p: f64| values[((p * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1];
+        let rank =
+            |p: f64| values[((p * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1];
         Some(Lateness {
             steps: values.len() as u64,
             p50_ns: rank(0.5),

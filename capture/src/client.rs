@@ -14,9 +14,9 @@ use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
 use tokio::runtime::Runtime;
 use tonic::transport::Channel;
 
+use crate::camera::CameraConfig;
 use crate::camera::source::{CameraSpec, DirCamera, Frame, decode};
 use crate::camera::tracker::find_marker;
-use crate::camera::CameraConfig;
 use crate::link::PROTOCOL_VERSION;
 use crate::link::services::emulator_client::EmulatorClient;
 use crate::link::services::overhead_camera_client::OverheadCameraClient;
@@ -68,6 +68,33 @@ impl std::fmt::Debug for Camera {
     }
 }
 
+/// Asks a person to act (carry the robot back) and returns once they have.
+pub type OperatorPrompt = Box<dyn FnMut(&str) + Send>;
+
+/// What the robot sent back of one trial.
+struct RobotRun {
+    started: Option<proto::TrialStarted>,
+    reports: Vec<proto::StepReport>,
+    outcome: Option<proto::TrialOutcome>,
+    /// Why the reports stopped short of the outcome.
+    broken: Option<String>,
+}
+
+impl RobotRun {
+    fn broken(
+        started: Option<proto::TrialStarted>,
+        reports: Vec<proto::StepReport>,
+        why: String,
+    ) -> RobotRun {
+        RobotRun {
+            started,
+            reports,
+            outcome: None,
+            broken: Some(why),
+        }
+    }
+}
+
 /// A robot on the other end of the link.
 pub struct HardwareRobot {
     runtime: Runtime,
@@ -81,7 +108,7 @@ pub struct HardwareRobot {
     trials: u64,
     keepalive: tokio::task::JoinHandle<()>,
     /// Operator prompts go here (the emulator carries itself back).
-    pub on_edge: Option<Box<dyn FnMut(&str) + Send>>,
+    pub on_edge: Option<OperatorPrompt>,
 }
 
 impl std::fmt::Debug for HardwareRobot {
@@ -161,10 +188,9 @@ impl HardwareRobot {
             }
         };
         // Keeps the session's lease while the host thinks between trials.
-        let lease = hello
-            .limits
-            .as_ref()
-            .map_or(Duration::from_secs(10), |l| Duration::from_nanos(l.session_lease_ns));
+        let lease = hello.limits.as_ref().map_or(Duration::from_secs(10), |l| {
+            Duration::from_nanos(l.session_lease_ns)
+        });
         let keepalive = {
             let mut control = control.clone();
             let session = session.clone();
@@ -227,7 +253,10 @@ impl HardwareRobot {
     }
 
     /// An image and the marker in it.
-    fn shot(&mut self, phase: proto::CameraPhase) -> Result<(CameraShot, Option<(f64, f64)>), String> {
+    fn shot(
+        &mut self,
+        phase: proto::CameraPhase,
+    ) -> Result<(CameraShot, Option<(f64, f64)>), String> {
         let frame = self.capture()?;
         let image = decode(&frame)?;
         let found = find_marker(&image, &self.camera_config);
@@ -250,10 +279,7 @@ impl HardwareRobot {
     }
 
     /// Runs the schedule on the robot: its reports and outcome.
-    fn run_on_robot(
-        &mut self,
-        schedule: &ValveSchedule,
-    ) -> Result<(Option<proto::TrialStarted>, Vec<proto::StepReport>, Option<proto::TrialOutcome>, Option<String>), RobotError> {
+    fn run_on_robot(&mut self, schedule: &ValveSchedule) -> Result<RobotRun, RobotError> {
         self.trials += 1;
         let start = proto::TrialUplink {
             kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
@@ -266,76 +292,109 @@ impl HardwareRobot {
             .hello
             .limits
             .as_ref()
-            .map_or(Duration::from_millis(20), |l| Duration::from_nanos(l.heartbeat_timeout_ns / 5));
+            .map_or(Duration::from_millis(20), |l| {
+                Duration::from_nanos(l.heartbeat_timeout_ns / 5)
+            });
         let steps = schedule.steps().len() as u64;
-        let step_ns = self.hello.limits.as_ref().map_or(25_000_000, |l| l.control_step_ns);
+        let step_ns = self
+            .hello
+            .limits
+            .as_ref()
+            .map_or(25_000_000, |l| l.control_step_ns);
         let limit = Duration::from_nanos(steps * step_ns) + Duration::from_secs(10);
         let mut control = self.control.clone();
-        self.runtime.block_on(async move {
-            let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
-            let _ = uplink.send(start).await;
-            let heartbeats = tokio::spawn(async move {
-                let mut every = tokio::time::interval(period);
-                let mut sequence = 0;
-                loop {
-                    every.tick().await;
-                    sequence += 1;
-                    let beat = proto::TrialUplink {
-                        kind: Some(trial_uplink::Kind::Heartbeat(proto::Heartbeat { sequence })),
+        self.runtime
+            .block_on(async move {
+                let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
+                let _ = uplink.send(start).await;
+                let heartbeats = tokio::spawn(async move {
+                    let mut every = tokio::time::interval(period);
+                    let mut sequence = 0;
+                    loop {
+                        every.tick().await;
+                        sequence += 1;
+                        let beat = proto::TrialUplink {
+                            kind: Some(trial_uplink::Kind::Heartbeat(proto::Heartbeat {
+                                sequence,
+                            })),
+                        };
+                        if uplink.send(beat).await.is_err() {
+                            break;
+                        }
+                    }
+                });
+                let result = tokio::time::timeout(limit, async {
+                    let mut started = None;
+                    let mut reports = Vec::with_capacity(steps as usize);
+                    let response = control
+                        .run_trial(tokio_stream::wrappers::ReceiverStream::new(uplink_rx))
+                        .await;
+                    let mut stream = match response {
+                        Ok(response) => response.into_inner(),
+                        Err(status) => return Err(status),
                     };
-                    if uplink.send(beat).await.is_err() {
-                        break;
-                    }
-                }
-            });
-            let result = tokio::time::timeout(limit, async {
-                let mut started = None;
-                let mut reports = Vec::with_capacity(steps as usize);
-                let response = control
-                    .run_trial(tokio_stream::wrappers::ReceiverStream::new(uplink_rx))
-                    .await;
-                let mut stream = match response {
-                    Ok(response) => response.into_inner(),
-                    Err(status) => return Err(status),
-                };
-                loop {
-                    match stream.message().await {
-                        Ok(Some(message)) => match message.kind {
-                            Some(trial_downlink::Kind::Started(s)) => started = Some(s),
-                            Some(trial_downlink::Kind::Step(report)) => reports.push(report),
-                            Some(trial_downlink::Kind::Outcome(outcome)) => {
-                                return Ok((started, reports, Some(outcome), None));
+                    loop {
+                        match stream.message().await {
+                            Ok(Some(message)) => match message.kind {
+                                Some(trial_downlink::Kind::Started(s)) => started = Some(s),
+                                Some(trial_downlink::Kind::Step(report)) => reports.push(report),
+                                Some(trial_downlink::Kind::Outcome(outcome)) => {
+                                    return Ok(RobotRun {
+                                        started,
+                                        reports,
+                                        outcome: Some(outcome),
+                                        broken: None,
+                                    });
+                                }
+                                None => {}
+                            },
+                            Ok(None) => {
+                                return Ok(RobotRun::broken(
+                                    started,
+                                    reports,
+                                    "the robot's stream ended before the trial's outcome"
+                                        .to_owned(),
+                                ));
                             }
-                            None => {}
-                        },
-                        Ok(None) => {
-                            return Ok((started, reports, None, Some("the robot's stream ended before the trial's outcome".to_owned())));
-                        }
-                        Err(status) => {
-                            return Ok((started, reports, None, Some(format!("the link to the robot broke: {}", status.message()))));
+                            Err(status) => {
+                                return Ok(RobotRun::broken(
+                                    started,
+                                    reports,
+                                    format!("the link to the robot broke: {}", status.message()),
+                                ));
+                            }
                         }
                     }
+                })
+                .await;
+                heartbeats.abort();
+                match result {
+                    Err(_) => Ok(RobotRun::broken(
+                        None,
+                        Vec::new(),
+                        format!(
+                            "no outcome from the robot within {:.0} s",
+                            limit.as_secs_f64()
+                        ),
+                    )),
+                    Ok(Err(status)) => Err(status),
+                    Ok(Ok(parts)) => Ok(parts),
                 }
             })
-            .await;
-            heartbeats.abort();
-            match result {
-                Err(_) => Ok((None, Vec::new(), None, Some(format!("no outcome from the robot within {:.0} s", limit.as_secs_f64())))),
-                Ok(Err(status)) => Err(status),
-                Ok(Ok(parts)) => Ok(parts),
-            }
-        })
-        .map_err(|status| match status.code() {
-            // Refusals the operator must see to: the run stops.
-            tonic::Code::PermissionDenied | tonic::Code::FailedPrecondition | tonic::Code::InvalidArgument => {
-                RobotError::Stopped(format!("the robot refused the trial: {}", status.message()))
-            }
-            _ => RobotError::Attempt {
-                reason: format!("the robot did not start the trial: {}", status.message()),
-                steps: 0,
-                evidence: None,
-            },
-        })
+            .map_err(|status| match status.code() {
+                // Refusals the operator must see to: the run stops.
+                tonic::Code::PermissionDenied
+                | tonic::Code::FailedPrecondition
+                | tonic::Code::InvalidArgument => RobotError::Stopped(format!(
+                    "the robot refused the trial: {}",
+                    status.message()
+                )),
+                _ => RobotError::Attempt {
+                    reason: format!("the robot did not start the trial: {}", status.message()),
+                    steps: 0,
+                    evidence: None,
+                },
+            })
     }
 
     /// After a trial that left the marker near a wall: the emulator puts
@@ -361,7 +420,12 @@ impl HardwareRobot {
             };
             self.runtime
                 .block_on(emulator.return_to_start(request))
-                .map_err(|status| RobotError::Stopped(format!("{message}; the emulator could not carry it back: {}", status.message())))?;
+                .map_err(|status| {
+                    RobotError::Stopped(format!(
+                        "{message}; the emulator could not carry it back: {}",
+                        status.message()
+                    ))
+                })?;
             return Ok(());
         }
         match self.on_edge.as_mut() {
@@ -435,8 +499,15 @@ impl Robot for HardwareRobot {
             evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
             return Err(attempt(format!("before the trial: {why}"), 0, evidence));
         };
-        let (started, reports, outcome, broken) = self.run_on_robot(schedule)?;
-        evidence.start_unix_ns = started.as_ref().map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);
+        let RobotRun {
+            started,
+            reports,
+            outcome,
+            broken,
+        } = self.run_on_robot(schedule)?;
+        evidence.start_unix_ns = started
+            .as_ref()
+            .map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);
         let applied = reports.len() as u32;
         let fail = |mut evidence: TrialEvidence, why: String| {
             evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
@@ -473,7 +544,11 @@ impl Robot for HardwareRobot {
         if reports.len() != schedule.steps().len() {
             return Err(fail(
                 evidence,
-                format!("the robot reported {} of {} steps", reports.len(), schedule.steps().len()),
+                format!(
+                    "the robot reported {} of {} steps",
+                    reports.len(),
+                    schedule.steps().len()
+                ),
             ));
         }
         let after = self.shot(proto::CameraPhase::After);
@@ -487,7 +562,11 @@ impl Robot for HardwareRobot {
             let why = evidence.camera[1].detection.error.clone();
             return Err(fail(evidence, format!("after the trial: {why}")));
         };
-        let sensed = self.hello.limits.as_ref().map_or(0x3f, |l| l.sensed_feet as u16);
+        let sensed = self
+            .hello
+            .limits
+            .as_ref()
+            .map_or(0x3f, |l| l.sensed_feet as u16);
         let samples = reports
             .iter()
             .map(|r| {

@@ -103,7 +103,9 @@ pub enum Fault {
     Loop(LoopFault),
     Link(LinkFault),
     /// The camera's first image after trial `trial` starts shows no ball.
-    HideMarker { trial: u64 },
+    HideMarker {
+        trial: u64,
+    },
 }
 
 /// The faults `--fault` knows, for `--help`.
@@ -120,9 +122,9 @@ impl FromStr for Fault {
     type Err = String;
 
     fn from_str(text: &str) -> Result<Fault, String> {
-        let (kind, args) = text
-            .split_once('@')
-            .ok_or_else(|| format!("{text:?}: a fault is KIND@trial=N[,step=S][,ms=M]; see --help"))?;
+        let (kind, args) = text.split_once('@').ok_or_else(|| {
+            format!("{text:?}: a fault is KIND@trial=N[,step=S][,ms=M]; see --help")
+        })?;
         let mut trial = None;
         let mut step = None;
         let mut ms = None;
@@ -140,7 +142,11 @@ impl FromStr for Fault {
                 "step" => step = Some(value as u32),
                 "ms" => ms = Some(value),
                 "steps" => steps = Some(value as u32),
-                _ => return Err(format!("{text:?}: unknown key {key:?} (trial, step, ms, steps)")),
+                _ => {
+                    return Err(format!(
+                        "{text:?}: unknown key {key:?} (trial, step, ms, steps)"
+                    ));
+                }
             }
         }
         let trial = trial.ok_or_else(|| format!("{text:?}: which trial? add trial=N"))?;
@@ -270,7 +276,7 @@ impl OverheadCamera for Arc<EmulatedCamera> {
         Ok(Response::new(proto::CameraFrame {
             unix_ns,
             format: "png".to_owned(),
-            data: data.into(),
+            data,
             frame_id: "overhead_camera".to_owned(),
         }))
     }
@@ -289,9 +295,7 @@ impl Emulator for EmulatorControl {
         &self,
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
-        let status = self
-            .service
-            .owned_status(&request.get_ref().session)?;
+        let status = self.service.owned_status(&request.get_ref().session)?;
         if status.state == proto::ControllerState::Running as i32 {
             return Err(Status::failed_precondition("a trial is running"));
         }
@@ -311,7 +315,10 @@ mod tests {
     fn faults_parse_as_the_help_says() {
         assert_eq!(
             "drop-link@trial=3,step=100".parse::<Fault>(),
-            Ok(Fault::Link(LinkFault::DropLink { trial: 3, step: 100 }))
+            Ok(Fault::Link(LinkFault::DropLink {
+                trial: 3,
+                step: 100
+            }))
         );
         assert_eq!(
             "stall@trial=2,step=5,ms=40".parse::<Fault>(),
@@ -325,7 +332,13 @@ mod tests {
             "hide-marker@trial=1".parse::<Fault>(),
             Ok(Fault::HideMarker { trial: 1 })
         );
-        for bad in ["drop-link", "drop-link@step=3", "stall@trial=1,step=2", "nap@trial=1", "delay@trial=0,step=1,ms=2"] {
+        for bad in [
+            "drop-link",
+            "drop-link@step=3",
+            "stall@trial=1,step=2",
+            "nap@trial=1",
+            "delay@trial=0,step=1,ms=2",
+        ] {
             assert!(bad.parse::<Fault>().is_err(), "{bad}");
         }
     }

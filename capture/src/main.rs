@@ -249,7 +249,7 @@ mod emulate {
             Some(path) => CameraConfig::from_toml_file(path)?,
             None => CameraConfig::default(),
         };
-        if !(args.contact_threshold_mm >= 0.0) {
+        if !(args.contact_threshold_mm.is_finite() && args.contact_threshold_mm >= 0.0) {
             anyhow::bail!("--contact-threshold-mm must be a height, 0 or more");
         }
         let robot = SimRobot::new(params.clone())?;

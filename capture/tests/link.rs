@@ -122,10 +122,14 @@ fn schedule() -> Vec<u32> {
 fn a_trial_over_the_link_starts_and_ends_all_retracted_and_reports_what_was_applied() {
     let daemon = daemon();
     let mut client = daemon.client();
-    let hello = daemon.hello(&mut client, PROTOCOL_VERSION, TOKEN).expect("welcome");
+    let hello = daemon
+        .hello(&mut client, PROTOCOL_VERSION, TOKEN)
+        .expect("welcome");
     assert_eq!(hello.robot.expect("robot").name, "fake");
     let schedule = schedule();
-    let messages = daemon.trial(&mut client, &hello.session, schedule.clone()).expect("runs");
+    let messages = daemon
+        .trial(&mut client, &hello.session, schedule.clone())
+        .expect("runs");
     let reports: Vec<&proto::StepReport> = messages
         .iter()
         .filter_map(|m| match &m.kind {
@@ -152,24 +156,45 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
     let daemon = daemon();
     let mut client = daemon.client();
     // A wrong version or token is refused, saying which.
-    let version = daemon.hello(&mut client, PROTOCOL_VERSION + 1, TOKEN).expect_err("refused");
-    assert!(version.message().contains("protocol version"), "{}", version.message());
-    let token = daemon.hello(&mut client, PROTOCOL_VERSION, "guess").expect_err("refused");
+    let version = daemon
+        .hello(&mut client, PROTOCOL_VERSION + 1, TOKEN)
+        .expect_err("refused");
+    assert!(
+        version.message().contains("protocol version"),
+        "{}",
+        version.message()
+    );
+    let token = daemon
+        .hello(&mut client, PROTOCOL_VERSION, "guess")
+        .expect_err("refused");
     assert_eq!(token.code(), tonic::Code::Unauthenticated);
     assert!(token.message().contains("wrong token"));
-    let owner = daemon.hello(&mut client, PROTOCOL_VERSION, TOKEN).expect("welcome");
+    let owner = daemon
+        .hello(&mut client, PROTOCOL_VERSION, TOKEN)
+        .expect("welcome");
     // One client at a time.
     let mut other = daemon.client();
-    let second = daemon.hello(&mut other, PROTOCOL_VERSION, TOKEN).expect_err("busy");
+    let second = daemon
+        .hello(&mut other, PROTOCOL_VERSION, TOKEN)
+        .expect_err("busy");
     assert!(second.message().contains("in use"), "{}", second.message());
     // The wrong shape is refused before any valve moves.
     let before = daemon.io.applied().len();
     for bad in [vec![0; 211], Vec::new(), vec![1 << 24; 210]] {
-        let refused = daemon.trial(&mut client, &owner.session, bad).expect_err("refused");
-        assert_eq!(refused.code(), tonic::Code::InvalidArgument, "{}", refused.message());
+        let refused = daemon
+            .trial(&mut client, &owner.session, bad)
+            .expect_err("refused");
+        assert_eq!(
+            refused.code(),
+            tonic::Code::InvalidArgument,
+            "{}",
+            refused.message()
+        );
     }
     // Nor does a trial from someone who is not the owner.
-    let stranger = daemon.trial(&mut other, "not-a-session", schedule()).expect_err("refused");
+    let stranger = daemon
+        .trial(&mut other, "not-a-session", schedule())
+        .expect_err("refused");
     assert_eq!(stranger.code(), tonic::Code::PermissionDenied);
     assert_eq!(daemon.io.applied().len(), before);
     // EStop by token from anyone; it latches, so the owner's trial is refused.
@@ -182,15 +207,29 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
         .expect("stopped")
         .into_inner();
     assert_eq!(stopped.state, proto::ControllerState::Faulted as i32);
-    let latched = daemon.trial(&mut client, &owner.session, schedule()).expect_err("latched");
+    let latched = daemon
+        .trial(&mut client, &owner.session, schedule())
+        .expect_err("latched");
     assert!(latched.message().contains("Reset"), "{}", latched.message());
-    assert!(retracts_all(daemon.io.applied().last().expect("applied").valves));
+    assert!(retracts_all(
+        daemon.io.applied().last().expect("applied").valves
+    ));
     // Reset, and the robot runs again; Goodbye frees it for the other client.
     let session = proto::SessionRequest {
         session: owner.session.clone(),
     };
-    daemon.runtime.block_on(client.reset(session.clone())).expect("reset");
-    assert!(daemon.trial(&mut client, &owner.session, vec![0; 5]).is_ok());
-    daemon.runtime.block_on(client.goodbye(session)).expect("goodbye");
+    daemon
+        .runtime
+        .block_on(client.reset(session.clone()))
+        .expect("reset");
+    assert!(
+        daemon
+            .trial(&mut client, &owner.session, vec![0; 5])
+            .is_ok()
+    );
+    daemon
+        .runtime
+        .block_on(client.goodbye(session))
+        .expect("goodbye");
     assert!(daemon.hello(&mut other, PROTOCOL_VERSION, TOKEN).is_ok());
 }

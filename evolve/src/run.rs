@@ -5,9 +5,7 @@
 use std::io::{Seek, Write};
 
 use nonaped_capture::robot::{Robot, RobotError};
-use nonaped_schemas::contract::{
-    Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule,
-};
+use nonaped_schemas::contract::{Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule};
 use nonaped_schemas::{AttemptEntry, EvaluationEntry, ReadError, RecordError, Recorder, proto};
 
 use crate::ga::{self, Slot, SlotEvaluation};
@@ -273,10 +271,9 @@ impl<W: Write + Seek> RunLoop<'_, W> {
         let slot = &self.state.slots[slot_index];
         let genome = genome_message(slot, counters.next_genome_id, generation, slot_index as u32);
         let failure = err.clone().into_failure(kind);
-        let log_time_ns = failure
-            .evidence
-            .as_ref()
-            .map_or(counters.clock_ns, |e| e.finish_unix_ns.max(counters.clock_ns));
+        let log_time_ns = failure.evidence.as_ref().map_or(counters.clock_ns, |e| {
+            e.finish_unix_ns.max(counters.clock_ns)
+        });
         self.recorder.write_attempt(&AttemptEntry {
             log_time_ns,
             evaluation_id: counters.next_evaluation_id,

@@ -17,8 +17,12 @@ use nonaped_schemas::contract::{Trial, ValveSchedule};
 /// attempt from 1, the error, whether it will be tried again).
 pub(crate) struct Retries<'a, E> {
     pub limit: u32,
-    pub failed: &'a mut dyn FnMut(usize, u32, &RobotError, bool) -> Result<(), E>,
+    pub failed: &'a mut FailedAttempt<'a, E>,
 }
+
+/// Hears of a failed attempt: index, attempt (from 1), error, retried.
+pub(crate) type FailedAttempt<'a, E> =
+    dyn FnMut(usize, u32, &RobotError, bool) -> Result<(), E> + 'a;
 
 /// Runs a trial of every schedule on `robot` (on `pool` when it has more
 /// than one thread and the robot can be cloned) and calls `done` with each
@@ -172,11 +176,17 @@ mod tests {
                 started: Arc::default(),
             };
             let mut order = Vec::new();
-            run_in_order::<()>(&mut robot, &schedules(), &pool, no_retries(), |index, result| {
-                let fitness = result.expect("trial").fitness.value;
-                order.push((index, fitness));
-                Ok(())
-            })
+            run_in_order::<()>(
+                &mut robot,
+                &schedules(),
+                &pool,
+                no_retries(),
+                |index, result| {
+                    let fitness = result.expect("trial").fitness.value;
+                    order.push((index, fitness));
+                    Ok(())
+                },
+            )
             .expect("runs");
             let expected: Vec<(usize, f64)> = (0..8).map(|n| (n, n as f64)).collect();
             assert_eq!(order, expected, "{threads} threads");

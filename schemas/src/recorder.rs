@@ -361,7 +361,11 @@ impl<W: Write + Seek> Recorder<W> {
         attempt: u32,
         select: impl Fn(&CameraShot) -> bool,
     ) -> Result<(), RecordError> {
-        for shot in evidence.iter().flat_map(|e| &e.camera).filter(|s| select(s)) {
+        for shot in evidence
+            .iter()
+            .flat_map(|e| &e.camera)
+            .filter(|s| select(s))
+        {
             let time_ns = shot.detection.image_unix_ns;
             self.write(Topic::CameraImage, time_ns, &shot.image)?;
             let detection = proto::MarkerDetection {

@@ -5,8 +5,8 @@ use std::collections::BTreeMap;
 use std::io::Write;
 
 use nonaped_analyze::metrics::{EvaluationMetrics, by_fitness};
-use nonaped_schemas::{Completion, proto};
 use nonaped_schemas::contract::Genome;
+use nonaped_schemas::{Completion, proto};
 
 use super::{Outcome, load_one};
 use crate::cli::SummaryArgs;

@@ -3,8 +3,7 @@
 
 use rerun::blueprint::{
     Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView,
-    StateTimelineView, Tabs,
-    TextDocumentView, TimePanel, TimeSeriesView, Vertical,
+    StateTimelineView, Tabs, TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
 
 use super::SIM_TIME;

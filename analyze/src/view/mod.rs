@@ -312,7 +312,8 @@ impl Painter {
             if self.wall_clock {
                 self.rec.set_timestamp_nanos_since_epoch(SIM_TIME, nanos);
             } else {
-                self.rec.set_time(SIM_TIME, std::time::Duration::from_nanos(*time_ns));
+                self.rec
+                    .set_time(SIM_TIME, std::time::Duration::from_nanos(*time_ns));
             }
             self.rec
                 .set_time_sequence(EVALUATION, i64::try_from(evaluation).unwrap_or(i64::MAX));
@@ -323,7 +324,8 @@ impl Painter {
             };
             self.rec.log(
                 "camera",
-                &rerun::EncodedImage::from_file_contents(image.data.to_vec()).with_media_type(media),
+                &rerun::EncodedImage::from_file_contents(image.data.to_vec())
+                    .with_media_type(media),
             )?;
             match detection.filter(|d| d.found) {
                 Some(d) => self.rec.log(

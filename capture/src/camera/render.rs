@@ -41,7 +41,11 @@ impl Scene {
         let [l, t, r, b] = config.cage_px;
         let (_, sy) = config.scale();
         let inset = (config.edge_margin_m * sy / 2.0).max(6.0);
-        let y = if rng.random_bool(0.5) { t + inset } else { b - inset };
+        let y = if rng.random_bool(0.5) {
+            t + inset
+        } else {
+            b - inset
+        };
         Scene {
             noise: 4.0,
             unevenness: 0.35,
@@ -95,7 +99,11 @@ pub fn render(
         }
         let d = ((x - lx).powi(2) + (y - ly).powi(2)).sqrt() / reach;
         let light = 1.0 - scene.unevenness * d.min(1.0);
-        let px = colour.map(|c| (c * light + normal(rng) * scene.noise).round().clamp(0.0, 255.0) as u8);
+        let px = colour.map(|c| {
+            (c * light + normal(rng) * scene.noise)
+                .round()
+                .clamp(0.0, 255.0) as u8
+        });
         Rgb(px)
     })
 }
@@ -111,7 +119,10 @@ pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
 /// holds, on an 8×8 grid, computed only near an edge.
 fn coverage(inside: impl Fn(f64, f64) -> bool, x: f64, y: f64) -> f64 {
     let corners = [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)];
-    let n = corners.iter().filter(|(dx, dy)| inside(x + dx, y + dy)).count();
+    let n = corners
+        .iter()
+        .filter(|(dx, dy)| inside(x + dx, y + dy))
+        .count();
     // All four corners agree: the pixel is (almost always) all in or all
     // out; objects here are several pixels across.
     if n == 0 && !inside(x, y) {

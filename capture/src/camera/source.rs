@@ -147,7 +147,10 @@ mod tests {
     #[test]
     fn camera_specs_parse() {
         assert_eq!("emulator".parse(), Ok(CameraSpec::Emulator));
-        assert_eq!("dir:/tmp/x".parse(), Ok(CameraSpec::Dir(PathBuf::from("/tmp/x"))));
+        assert_eq!(
+            "dir:/tmp/x".parse(),
+            Ok(CameraSpec::Dir(PathBuf::from("/tmp/x")))
+        );
         assert_eq!(
             "v4l2:/dev/video0".parse(),
             Ok(CameraSpec::V4l2(PathBuf::from("/dev/video0")))
@@ -176,6 +179,10 @@ mod tests {
             dir: dir.path().to_owned(),
             timeout: Duration::from_millis(200),
         };
-        assert!(none.capture().expect_err("nothing new").contains("no new image"));
+        assert!(
+            none.capture()
+                .expect_err("nothing new")
+                .contains("no new image")
+        );
     }
 }

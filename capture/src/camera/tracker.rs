@@ -27,7 +27,11 @@ pub struct Detection {
 impl Detection {
     /// The `/camera/marker` message of this detection (without its
     /// evaluation, attempt and image).
-    pub fn to_message(&self, config: &CameraConfig, phase: proto::CameraPhase) -> proto::MarkerDetection {
+    pub fn to_message(
+        &self,
+        config: &CameraConfig,
+        phase: proto::CameraPhase,
+    ) -> proto::MarkerDetection {
         let (u, v) = self.position_px.unwrap_or((f64::NAN, f64::NAN));
         let (x, y) = config.to_cage(u, v);
         proto::MarkerDetection {
@@ -95,7 +99,16 @@ pub fn find_marker(image: &RgbImage, config: &CameraConfig) -> Detection {
                 blob.area += 1;
                 blob.min = (blob.min.0.min(px), blob.min.1.min(py));
                 blob.max = (blob.max.0.max(px), blob.max.1.max(py));
-                for (dx, dy) in [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                for (dx, dy) in [
+                    (-1i64, -1i64),
+                    (0, -1),
+                    (1, -1),
+                    (-1, 0),
+                    (1, 0),
+                    (-1, 1),
+                    (0, 1),
+                    (1, 1),
+                ] {
                     let (nx, ny) = (i64::from(px) + dx, i64::from(py) + dy);
                     if nx < 0 || ny < 0 || nx >= i64::from(width) || ny >= i64::from(height) {
                         continue;
@@ -160,7 +173,10 @@ fn centroid(image: &RgbImage, blob: &Blob, threshold: f64) -> (f64, f64) {
     let (width, height) = image.dimensions();
     let floor = threshold * 0.3;
     let (x0, y0) = (blob.min.0.saturating_sub(2), blob.min.1.saturating_sub(2));
-    let (x1, y1) = ((blob.max.0 + 2).min(width - 1), (blob.max.1 + 2).min(height - 1));
+    let (x1, y1) = (
+        (blob.max.0 + 2).min(width - 1),
+        (blob.max.1 + 2).min(height - 1),
+    );
     let (mut sum, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for y in y0..=y1 {
         for x in x0..=x1 {
@@ -192,7 +208,10 @@ mod tests {
             scene.noise = [0.0, 3.0, 6.0, 10.0][i % 4];
             scene.unevenness = [0.0, 0.2, 0.4, 0.55][i / 4 % 4];
             let truth = loop {
-                let p = (rng.random_range(l + 15.0..r - 15.0), rng.random_range(t + 15.0..b - 15.0));
+                let p = (
+                    rng.random_range(l + 15.0..r - 15.0),
+                    rng.random_range(t + 15.0..b - 15.0),
+                );
                 let clear = scene.distractor.is_none_or(|s: Strip| {
                     (p.0 - s.center_px.0).hypot(p.1 - s.center_px.1) > s.length_px / 2.0 + 20.0
                 });
@@ -202,10 +221,17 @@ mod tests {
             };
             let image = render(&config, &scene, Some(truth), &mut rng);
             let found = find_marker(&image, &config);
-            let (u, v) = found.position_px.unwrap_or_else(|| panic!("image {i}: {found:?}"));
+            let (u, v) = found
+                .position_px
+                .unwrap_or_else(|| panic!("image {i}: {found:?}"));
             let error = (u - truth.0).hypot(v - truth.1);
             worst = worst.max(error);
-            assert!(error < 0.5, "image {i}: {error} px off (noise {}, unevenness {})", scene.noise, scene.unevenness);
+            assert!(
+                error < 0.5,
+                "image {i}: {error} px off (noise {}, unevenness {})",
+                scene.noise,
+                scene.unevenness
+            );
             // The distractor is seen and rejected.
             assert!(found.blobs >= 2 && found.candidates == 1);
         }
@@ -220,7 +246,13 @@ mod tests {
             let scene = Scene::random(&config, &mut rng);
             let hidden = find_marker(&render(&config, &scene, None, &mut rng), &config);
             assert_eq!(hidden.position_px, None);
-            assert!(hidden.error.as_deref().is_some_and(|e| e.starts_with("no marker")), "{hidden:?}");
+            assert!(
+                hidden
+                    .error
+                    .as_deref()
+                    .is_some_and(|e| e.starts_with("no marker")),
+                "{hidden:?}"
+            );
         }
         // Two balls: ambiguous.
         let scene = Scene {

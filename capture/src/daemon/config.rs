@@ -115,7 +115,7 @@ impl DaemonConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |why: String| Err(ConfigError::Invalid(why));
         if let Some(gpio) = &self.gpio {
-            if gpio.valves.len() != VALVE_COUNT as usize {
+            if gpio.valves.len() != VALVE_COUNT {
                 return invalid(format!(
                     "gpio.valves lists {} lines, the robot has {VALVE_COUNT} valves",
                     gpio.valves.len()
@@ -135,16 +135,23 @@ impl DaemonConfig {
             }
         }
         let t = &self.timing;
-        if t.heartbeat_timeout_ms == 0 || !(t.late_threshold_ms > 0.0) {
-            return invalid("loop.heartbeat_timeout_ms and loop.late_threshold_ms must be positive".to_owned());
+        if t.heartbeat_timeout_ms == 0 || !positive(t.late_threshold_ms) {
+            return invalid(
+                "loop.heartbeat_timeout_ms and loop.late_threshold_ms must be positive".to_owned(),
+            );
         }
         if !(1..=64).contains(&t.miss_window) || t.max_misses >= t.miss_window {
-            return invalid("loop.miss_window must be 1 to 64, loop.max_misses below it".to_owned());
+            return invalid(
+                "loop.miss_window must be 1 to 64, loop.max_misses below it".to_owned(),
+            );
         }
         if !(1..=10 * TRIAL_STEPS).contains(&t.max_trial_steps) {
-            return invalid(format!("loop.max_trial_steps must be 1 to {}", 10 * TRIAL_STEPS));
+            return invalid(format!(
+                "loop.max_trial_steps must be 1 to {}",
+                10 * TRIAL_STEPS
+            ));
         }
-        if !(self.session.lease_s > 0.0) {
+        if !positive(self.session.lease_s) {
             return invalid("session.lease_s must be positive".to_owned());
         }
         Ok(())
@@ -169,6 +176,11 @@ impl DaemonConfig {
     }
 }
 
+/// A finite number above 0.
+fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,7 +202,13 @@ mod tests {
         assert_eq!(config.loop_config(false).heartbeat_timeout_ns, 150_000_000);
         let twice = text.replace("estop = 30", "estop = 3");
         let config: DaemonConfig = toml::from_str(&twice).expect("parses");
-        assert!(config.validate().expect_err("duplicate").to_string().contains("line 3 is given twice"));
+        assert!(
+            config
+                .validate()
+                .expect_err("duplicate")
+                .to_string()
+                .contains("line 3 is given twice")
+        );
         assert!(toml::from_str::<DaemonConfig>("[loop]\nheartbeat = 3").is_err());
     }
 }

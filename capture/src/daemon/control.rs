@@ -102,7 +102,9 @@ impl LinkWatch {
     }
 
     fn silent_for_ns(&self) -> u64 {
-        self.clock.now().saturating_sub(self.last_heartbeat_ns.load(Ordering::SeqCst))
+        self.clock
+            .now()
+            .saturating_sub(self.last_heartbeat_ns.load(Ordering::SeqCst))
     }
 }
 
@@ -347,8 +349,16 @@ impl Lateness {
         proto::LoopTiming {
             steps: self.steps,
             late_steps: self.late,
-            p50_lateness_ns: if self.steps > 0 { self.percentile(0.5) } else { 0 },
-            p99_lateness_ns: if self.steps > 0 { self.percentile(0.99) } else { 0 },
+            p50_lateness_ns: if self.steps > 0 {
+                self.percentile(0.5)
+            } else {
+                0
+            },
+            p99_lateness_ns: if self.steps > 0 {
+                self.percentile(0.99)
+            } else {
+                0
+            },
             max_lateness_ns: self.max_ns.max(0),
             realtime,
         }
@@ -498,7 +508,10 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     fn estop_input(&mut self) -> Option<Abort> {
         match self.io.estop() {
             Ok(false) => None,
-            Ok(true) => Some(Abort::new(AbortReason::EstopInput, "the e-stop input is pressed")),
+            Ok(true) => Some(Abort::new(
+                AbortReason::EstopInput,
+                "the e-stop input is pressed",
+            )),
             Err(err) => Some(Abort::new(
                 AbortReason::IoError,
                 format!("cannot read the e-stop input: {err}"),
@@ -515,7 +528,9 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 status.trials = self.trials;
                 status.valves = self.valves;
                 status.contacts = u32::from(self.contacts);
-                if state != proto::ControllerState::Running || self.lateness.steps % 40 == 0 {
+                if state != proto::ControllerState::Running
+                    || self.lateness.steps.is_multiple_of(40)
+                {
                     status.timing = Some(self.lateness.timing(self.realtime));
                 }
             }
@@ -527,7 +542,11 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
 
     fn stall_at(&self, trial: u64, step: u32) -> Option<u64> {
         self.config.faults.iter().find_map(|f| match *f {
-            LoopFault::Stall { trial: t, step: s, ns } if t == trial && s == step => Some(ns),
+            LoopFault::Stall {
+                trial: t,
+                step: s,
+                ns,
+            } if t == trial && s == step => Some(ns),
             _ => None,
         })
     }
@@ -621,7 +640,10 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         // Retracted before the trial, held for one step.
         self.retract();
         if !self.faults.is_empty() {
-            self.send(&job, LoopEvent::Refused("cannot retract before the trial".to_owned()));
+            self.send(
+                &job,
+                LoopEvent::Refused("cannot retract before the trial".to_owned()),
+            );
             return;
         }
         self.trials += 1;
@@ -731,7 +753,9 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             trial_id: job.trial_id,
             completed: abort.is_none(),
             reason: abort.as_ref().map_or(0, |a| a.reason as i32),
-            detail: abort.as_ref().map_or_else(String::new, |a| a.detail.clone()),
+            detail: abort
+                .as_ref()
+                .map_or_else(String::new, |a| a.detail.clone()),
             steps: applied,
             late_steps,
             max_lateness_ns: max_lateness,
@@ -846,7 +870,8 @@ mod tests {
         assert_eq!(&words[2..2 + schedule.len()], &schedule[..]);
         assert!(retracts_all(*words.last().expect("words")));
         assert_eq!(words.len(), schedule.len() + 3);
-        for (report, (applied, scheduled)) in reports.iter().zip(applied[2..].iter().zip(&schedule)) {
+        for (report, (applied, scheduled)) in reports.iter().zip(applied[2..].iter().zip(&schedule))
+        {
             assert_eq!(report.valves, *scheduled);
             assert_eq!(applied.valves, *scheduled);
         }
@@ -857,7 +882,11 @@ mod tests {
             assert_eq!(a.time_ns, t0 + k as u64 * CONTROL_STEP_NS);
         }
         assert_eq!(reports[209].time_ns, 210 * CONTROL_STEP_NS);
-        assert!(reports.iter().all(|r| r.lateness_ns == 0 && r.contacts == 0b11_1111));
+        assert!(
+            reports
+                .iter()
+                .all(|r| r.lateness_ns == 0 && r.contacts == 0b11_1111)
+        );
         controller.shutdown();
     }
 
@@ -880,7 +909,9 @@ mod tests {
             "retracted {} ms after the first step",
             (last.time_ns - first) / 1_000_000
         );
-        let abort = controller.take_last_abort().expect("kept for the next client");
+        let abort = controller
+            .take_last_abort()
+            .expect("kept for the next client");
         assert_eq!(abort.reason, AbortReason::HeartbeatLost as i32);
         assert!(controller.take_last_abort().is_none());
         // Not latched: the next trial runs.
@@ -922,10 +953,17 @@ mod tests {
         // Refused, and no valve moves, while latched.
         let before = io.applied().len();
         let refused = trial(&controller, &clock, schedule(), |_| {});
-        assert!(matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("ESTOP_INPUT")));
+        assert!(
+            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("ESTOP_INPUT"))
+        );
         assert_eq!(io.applied().len(), before);
         // Reset is refused while the input is pressed, then works.
-        assert!(controller.reset().expect_err("pressed").contains("still pressed"));
+        assert!(
+            controller
+                .reset()
+                .expect_err("pressed")
+                .contains("still pressed")
+        );
         io.estop.store(false, Ordering::SeqCst);
         controller.reset().expect("reset");
         assert!(outcome(&trial(&controller, &clock, vec![1; 4], |w| w.beat())).completed);
@@ -938,7 +976,9 @@ mod tests {
         let (mut controller, io, clock) = start(LoopConfig::default());
         let before = io.applied().len();
         let refused = trial(&controller, &clock, vec![0; 211], |_| {});
-        assert!(matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("211 steps")));
+        assert!(
+            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("211 steps"))
+        );
         let empty = trial(&controller, &clock, Vec::new(), |_| {});
         assert!(matches!(empty.as_slice(), [LoopEvent::Refused(_)]));
         assert_eq!(io.applied().len(), before);

@@ -45,9 +45,10 @@ mod linux {
             if config.valves_active_low {
                 builder.as_active_low();
             }
-            let valves = builder
-                .request()
-                .map_err(io_err(&format!("cannot request the valve lines on {}", config.chip)))?;
+            let valves = builder.request().map_err(io_err(&format!(
+                "cannot request the valve lines on {}",
+                config.chip
+            )))?;
             let mut builder = gpiocdev::Request::builder();
             builder
                 .on_chip(&config.chip)
@@ -65,9 +66,10 @@ mod linux {
                     builder.as_active_high();
                 }
             }
-            let inputs = builder
-                .request()
-                .map_err(io_err(&format!("cannot request the input lines on {}", config.chip)))?;
+            let inputs = builder.request().map_err(io_err(&format!(
+                "cannot request the input lines on {}",
+                config.chip
+            )))?;
             Ok(GpioIo {
                 valves,
                 inputs,

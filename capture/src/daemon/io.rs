@@ -151,7 +151,8 @@ impl RobotIo for FakeIo {
 
 /// Whether a valve word retracts every actuator.
 pub fn retracts_all(valves: u32) -> bool {
-    (0..nonaped_schemas::contract::ACTUATOR_COUNT).all(|k| ValvePair::of(valves, k) == ValvePair::Pull)
+    (0..nonaped_schemas::contract::ACTUATOR_COUNT)
+        .all(|k| ValvePair::of(valves, k) == ValvePair::Pull)
 }
 
 #[cfg(test)]

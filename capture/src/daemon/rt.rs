@@ -11,9 +11,9 @@ pub const LOOP_PRIORITY: u8 = 80;
 /// says what was refused.
 pub fn prepare_realtime() -> Result<(), String> {
     let mut refused = Vec::new();
-    if let Err(err) = rustix::mm::mlockall(
-        rustix::mm::MlockAllFlags::CURRENT | rustix::mm::MlockAllFlags::FUTURE,
-    ) {
+    if let Err(err) =
+        rustix::mm::mlockall(rustix::mm::MlockAllFlags::CURRENT | rustix::mm::MlockAllFlags::FUTURE)
+    {
         refused.push(format!("mlockall: {err}"));
     }
     if let Err(err) = set_fifo() {

@@ -71,7 +71,9 @@ pub struct RobotService {
 }
 
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// Compares secrets in time independent of where they differ.
@@ -102,7 +104,10 @@ impl RobotService {
     fn owner(&self, session: &str) -> Result<(), Status> {
         let mut current = lock(&self.shared.session);
         match current.as_mut() {
-            Some(s) if same_secret(&s.id, session) && s.last_seen.elapsed() <= self.shared.config.lease => {
+            Some(s)
+                if same_secret(&s.id, session)
+                    && s.last_seen.elapsed() <= self.shared.config.lease =>
+            {
                 s.last_seen = Instant::now();
                 Ok(())
             }
@@ -286,7 +291,12 @@ impl RobotControl for RobotService {
                 start.valves.len()
             )));
         }
-        if let Some((step, word)) = start.valves.iter().enumerate().find(|(_, w)| **w >> 24 != 0) {
+        if let Some((step, word)) = start
+            .valves
+            .iter()
+            .enumerate()
+            .find(|(_, w)| **w >> 24 != 0)
+        {
             return Err(Status::invalid_argument(format!(
                 "step {step}: valve word {word:#x} names valves beyond the 24 the robot has"
             )));
@@ -353,8 +363,11 @@ impl RobotControl for RobotService {
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<Self::LastTrialStream>, Status> {
         self.owner(&request.get_ref().session)?;
-        let reports: Vec<Result<proto::TrialDownlink, Status>> =
-            lock(&self.shared.last_trial).iter().cloned().map(Ok).collect();
+        let reports: Vec<Result<proto::TrialDownlink, Status>> = lock(&self.shared.last_trial)
+            .iter()
+            .cloned()
+            .map(Ok)
+            .collect();
         Ok(Response::new(Box::pin(tokio_stream::iter(reports))))
     }
 
@@ -380,13 +393,17 @@ impl RobotControl for RobotService {
         request: Request<proto::EStopRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
         let stop = request.into_inner();
-        let by_token = !stop.token.is_empty() && same_secret(&stop.token, &self.shared.config.token);
+        let by_token =
+            !stop.token.is_empty() && same_secret(&stop.token, &self.shared.config.token);
         if !by_token {
             self.owner(&stop.session)?;
         }
         self.shared.controller.estop("EStop requested by a client");
         // The loop takes the command within a step; the status shows it then.
-        tokio::time::sleep(Duration::from_nanos(2 * self.shared.controller.config().step_ns)).await;
+        tokio::time::sleep(Duration::from_nanos(
+            2 * self.shared.controller.config().step_ns,
+        ))
+        .await;
         Ok(Response::new(self.status()))
     }
 
@@ -428,16 +445,26 @@ impl RobotService {
         while let Ok(event) = events.recv() {
             let (message, last, step) = match event {
                 LoopEvent::Refused(why) => (Err(Status::failed_precondition(why)), true, None),
-                LoopEvent::Started(started) => {
-                    (Ok(downlink(trial_downlink::Kind::Started(started))), false, None)
-                }
+                LoopEvent::Started(started) => (
+                    Ok(downlink(trial_downlink::Kind::Started(started))),
+                    false,
+                    None,
+                ),
                 LoopEvent::Step(report) => {
                     let step = report.step;
-                    (Ok(downlink(trial_downlink::Kind::Step(report))), false, Some(step))
+                    (
+                        Ok(downlink(trial_downlink::Kind::Step(report))),
+                        false,
+                        Some(step),
+                    )
                 }
                 LoopEvent::Outcome(outcome) => {
                     journal(trial, &outcome);
-                    (Ok(downlink(trial_downlink::Kind::Outcome(outcome))), true, None)
+                    (
+                        Ok(downlink(trial_downlink::Kind::Outcome(outcome))),
+                        true,
+                        None,
+                    )
                 }
             };
             if let Ok(message) = &message {
@@ -445,8 +472,11 @@ impl RobotService {
             }
             if connected {
                 let dropped = step.is_some_and(|s| {
-                    self.fault(trial, |f| matches!(f, LinkFault::DropLink { step, .. } if *step == s))
-                        .is_some()
+                    self.fault(
+                        trial,
+                        |f| matches!(f, LinkFault::DropLink { step, .. } if *step == s),
+                    )
+                    .is_some()
                 });
                 if dropped {
                     let _ = client.blocking_send(Err(Status::unavailable(format!(

@@ -57,13 +57,13 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
         return Ok(Box::new(SimRobot::new(plan.settings.robot.clone())?));
     }
     if !args.robot.starts_with("grpc://") {
-        anyhow::bail!(
-            "--robot {:?}: use sim or grpc://HOST:PORT",
-            args.robot
-        );
+        anyhow::bail!("--robot {:?}: use sim or grpc://HOST:PORT", args.robot);
     }
     let Some(token_file) = &args.token_file else {
-        anyhow::bail!("--robot {} needs --token-file FILE: the daemon's token", args.robot);
+        anyhow::bail!(
+            "--robot {} needs --token-file FILE: the daemon's token",
+            args.robot
+        );
     };
     let token = read_token(token_file).map_err(anyhow::Error::msg)?;
     let camera: CameraSpec = args.camera.parse().map_err(anyhow::Error::msg)?;
@@ -90,7 +90,9 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
     }
     if std::io::stdin().is_terminal() {
         robot.on_edge = Some(Box::new(|message: &str| {
-            eprintln!("\n{message}: carry the robot back to the middle of the cage and press Enter");
+            eprintln!(
+                "\n{message}: carry the robot back to the middle of the cage and press Enter"
+            );
             let mut line = String::new();
             let _ = std::io::stdin().read_line(&mut line);
         }));
@@ -161,9 +163,12 @@ impl Display {
             started: Instant::now(),
             evaluations_before: plan.state.evaluations(),
             evaluations_left: plan.state.evaluations()
-                + u64::from(plan.settings.generations.saturating_sub(plan.state.next_generation()))
-                    * (2 * plan.settings.ga.pairs_per_generation as u64)
-                        .min(plan.settings.ga.population_size as u64),
+                + u64::from(
+                    plan.settings
+                        .generations
+                        .saturating_sub(plan.state.next_generation()),
+                ) * (2 * plan.settings.ga.pairs_per_generation as u64)
+                    .min(plan.settings.ga.population_size as u64),
             failures: 0,
             unit: "m",
             best: String::new(),
@@ -218,7 +223,11 @@ impl Display {
                 retried,
             } => {
                 self.failures += 1;
-                let next = if *retried { "trying again" } else { "giving up" };
+                let next = if *retried {
+                    "trying again"
+                } else {
+                    "giving up"
+                };
                 self.bar.suspend(|| {
                     eprintln!(
                         "generation {} slot {slot}: attempt {attempt} failed ({reason}); {next}",
@@ -233,8 +242,7 @@ impl Display {
     fn generation(&mut self, progress: &GenerationProgress) {
         self.best = format!(
             "best {:.4} {} (genome {}), ",
-            progress.best_fitness,
-            self.unit, progress.best_genome_id
+            progress.best_fitness, self.unit, progress.best_genome_id
         );
         self.bar.set_position(u64::from(progress.generation + 1));
         let message = format!(

@@ -113,12 +113,19 @@ fn read(record: &Path) -> Recording {
 fn assert_complete(recording: &Recording, evaluations: usize) {
     assert_eq!(recording.completion, Completion::Finished);
     assert_eq!(recording.evaluations.len(), evaluations);
-    let mut ids: Vec<u64> = recording.evaluations.iter().map(|e| e.evaluation.id).collect();
+    let mut ids: Vec<u64> = recording
+        .evaluations
+        .iter()
+        .map(|e| e.evaluation.id)
+        .collect();
     ids.dedup();
     assert_eq!(ids.len(), evaluations, "an evaluation twice");
     for e in &recording.evaluations {
         assert_eq!(e.evaluation.status(), proto::EvaluationStatus::Ok);
-        assert_eq!(e.evaluation.fitness_kind(), proto::FitnessKind::MarkerDisplacementPx);
+        assert_eq!(
+            e.evaluation.fitness_kind(),
+            proto::FitnessKind::MarkerDisplacementPx
+        );
         assert_eq!(e.samples.len(), 210);
         assert!(e.commands.iter().all(|c| c.command.applied));
         for s in &e.samples {
@@ -128,7 +135,12 @@ fn assert_complete(recording: &Recording, evaluations: usize) {
             assert!(s.log_time_ns > 1_600_000_000_000_000_000);
         }
         let scored: Vec<_> = e.markers.iter().filter(|m| m.found).collect();
-        assert!(scored.len() >= 2, "evaluation {}: {:?}", e.evaluation.id, e.markers);
+        assert!(
+            scored.len() >= 2,
+            "evaluation {}: {:?}",
+            e.evaluation.id,
+            e.markers
+        );
     }
 }
 
@@ -137,17 +149,31 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     let emulator = Emulator::start(&["--speed", "max"]);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
-    succeeded(&emulator.evolve(&record, "3", "4").output().expect("evolve runs"));
+    succeeded(
+        &emulator
+            .evolve(&record, "3", "4")
+            .output()
+            .expect("evolve runs"),
+    );
     let recording = read(&record);
     assert_eq!(recording.run.robot_kind(), proto::RobotKind::Emulator);
     let evaluations = recording.evaluations.len();
     assert!(evaluations >= 6, "{evaluations} evaluations");
     assert_complete(&recording, evaluations);
     assert!(recording.attempts.is_empty());
-    assert_eq!(recording.message_counts["/camera/image"], 2 * evaluations as u64);
+    assert_eq!(
+        recording.message_counts["/camera/image"],
+        2 * evaluations as u64
+    );
     // The daemon ran every trial and retracted after each.
     let journal = emulator.journal();
-    assert_eq!(journal.matches("completed after 210 steps; all actuators retracted").count(), evaluations, "{journal}");
+    assert_eq!(
+        journal
+            .matches("completed after 210 steps; all actuators retracted")
+            .count(),
+        evaluations,
+        "{journal}"
+    );
 
     let analyze = |args: &[&str]| {
         Command::new(binary("analyze"))
@@ -176,7 +202,12 @@ fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
     let emulator = Emulator::start(&["--speed", "max", "--fault", "drop-link@trial=2,step=100"]);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
-    succeeded(&emulator.evolve(&record, "1", "3").output().expect("evolve runs"));
+    succeeded(
+        &emulator
+            .evolve(&record, "1", "3")
+            .output()
+            .expect("evolve runs"),
+    );
     let recording = read(&record);
     assert_complete(&recording, 3);
     assert_eq!(recording.attempts.len(), 1);
@@ -206,11 +237,20 @@ fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
     let emulator = Emulator::start(&["--speed", "max", "--fault", "hide-marker@trial=2"]);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
-    succeeded(&emulator.evolve(&record, "1", "3").output().expect("evolve runs"));
+    succeeded(
+        &emulator
+            .evolve(&record, "1", "3")
+            .output()
+            .expect("evolve runs"),
+    );
     let recording = read(&record);
     assert_complete(&recording, 3);
     assert_eq!(recording.attempts.len(), 1);
-    assert!(recording.attempts[0].reason.contains("no marker"), "{}", recording.attempts[0].reason);
+    assert!(
+        recording.attempts[0].reason.contains("no marker"),
+        "{}",
+        recording.attempts[0].reason
+    );
     // The failed attempt's image is on the record, with no marker found.
     let second = &recording.evaluations[1];
     let missed: Vec<_> = second.markers.iter().filter(|m| !m.found).collect();
@@ -230,10 +270,16 @@ fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() 
     let emulator = Emulator::start(&args);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
-    let output = emulator.evolve(&record, "1", "3").output().expect("evolve runs");
+    let output = emulator
+        .evolve(&record, "1", "3")
+        .output()
+        .expect("evolve runs");
     assert_eq!(output.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("MISSED_STEPS") && stderr.contains("latched"), "{stderr}");
+    assert!(
+        stderr.contains("MISSED_STEPS") && stderr.contains("latched"),
+        "{stderr}"
+    );
     // What ran before the fault is on a finished record.
     let recording = read(&record);
     assert_complete(&recording, 1);
@@ -251,7 +297,7 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     let emulator = Emulator::start(&["--speed", "realtime"]);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
-    let mut host = emulator
+    let host = emulator
         .evolve(&record, "1", "2")
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
@@ -261,11 +307,27 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     // the host 1.5 s into it.
     std::thread::sleep(Duration::from_millis(1500));
     let pid = host.id().to_string();
-    assert!(Command::new("kill").args(["-STOP", &pid]).status().expect("kill").success());
+    assert!(
+        Command::new("kill")
+            .args(["-STOP", &pid])
+            .status()
+            .expect("kill")
+            .success()
+    );
     std::thread::sleep(Duration::from_millis(800));
-    assert!(Command::new("kill").args(["-CONT", &pid]).status().expect("kill").success());
+    assert!(
+        Command::new("kill")
+            .args(["-CONT", &pid])
+            .status()
+            .expect("kill")
+            .success()
+    );
     let output = host.wait_with_output().expect("evolve ends");
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let journal = emulator.journal();
     let line = journal
         .lines()
@@ -284,5 +346,9 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     let recording = read(&record);
     assert_complete(&recording, 2);
     assert_eq!(recording.attempts.len(), 1);
-    assert!(recording.attempts[0].reason.contains("HEARTBEAT_LOST"), "{}", recording.attempts[0].reason);
+    assert!(
+        recording.attempts[0].reason.contains("HEARTBEAT_LOST"),
+        "{}",
+        recording.attempts[0].reason
+    );
 }
