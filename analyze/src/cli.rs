@@ -190,4 +190,9 @@ pub struct ViewArgs {
     /// Seconds a viewer (--spawn, --connect) gets to take the recording.
     #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
     pub timeout: f64,
+    /// Play a record still being written (an hours-long hardware run):
+    /// each evaluation as it reaches the file, until its writer finishes it
+    /// (or Ctrl-C).
+    #[arg(long, conflicts_with = "best")]
+    pub follow: bool,
 }

@@ -24,7 +24,8 @@ pub fn run(args: ViewArgs) -> anyhow::Result<Outcome> {
         (None, None) => Destination::Spawn,
     };
     let mut last_report = Instant::now();
-    let report = view::view(&args.file, &selection, &destination, timeout, |done| {
+    let follow = args.follow.then_some(Duration::from_millis(500));
+    let report = view::view(&args.file, &selection, &destination, timeout, follow, |done| {
         if last_report.elapsed() >= Duration::from_secs(2) {
             eprintln!("sent {done} evaluations");
             last_report = Instant::now();

@@ -89,11 +89,16 @@ type Result<T, E = ViewError> = std::result::Result<T, E>;
 /// back into Rerun. A viewer (spawned or connected) gets `timeout` to take
 /// everything; a file is written to the end. `progress` hears how many
 /// evaluations were sent.
+///
+/// With `follow` (a poll interval) a record still being written is played
+/// as it grows: whenever the file has grown it is read again and the
+/// evaluations not yet sent are sent, until its writer finishes it.
 pub fn view(
     path: &Path,
     selection: &Selection,
     destination: &Destination,
     timeout: Duration,
+    follow: Option<Duration>,
     progress: impl FnMut(usize),
 ) -> Result<ViewReport> {
     let mut stream = RecordStream::open(path, StreamOptions::PARTS.with_images())?;
@@ -115,35 +120,60 @@ pub fn view(
     let mut seen = BTreeSet::new();
     // For --best K: the K fittest so far, fittest first.
     let mut fittest: Vec<(EvaluationMetrics, Box<EvaluationRecord>)> = Vec::new();
-    for event in stream.by_ref() {
-        match event {
-            RecordEvent::Robot(description) => {
-                let geometry = RobotGeometry::new(&description);
-                playback.robot = Some((description, geometry));
-            }
-            RecordEvent::Evaluation(record) => {
-                let geometry = playback.robot.as_ref().map(|(_, g)| g);
-                let metrics = EvaluationMetrics::of(&record, geometry, &run);
-                seen.insert(metrics.evaluation_id);
-                if !selection.admits(&metrics) {
-                    continue;
-                }
-                match selection.best {
-                    None => playback.paint(&metrics, &record)?,
-                    Some(k) if metrics.ok => {
-                        let at = fittest.partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
-                        if at < k {
-                            fittest.insert(at, (metrics, record));
-                            fittest.truncate(k);
-                        }
+    let mut read_bytes = file_len(path);
+    let completion = loop {
+        for event in stream.by_ref() {
+            match event {
+                RecordEvent::Robot(description) => {
+                    if playback.robot.is_none() {
+                        let geometry = RobotGeometry::new(&description);
+                        playback.robot = Some((description, geometry));
                     }
-                    Some(_) => {}
                 }
+                RecordEvent::Evaluation(record) if seen.contains(&record.evaluation.id) => {}
+                RecordEvent::Evaluation(record) => {
+                    let geometry = playback.robot.as_ref().map(|(_, g)| g);
+                    let metrics = EvaluationMetrics::of(&record, geometry, &run);
+                    seen.insert(metrics.evaluation_id);
+                    if !selection.admits(&metrics) {
+                        continue;
+                    }
+                    match selection.best {
+                        None => playback.paint(&metrics, &record)?,
+                        Some(k) if metrics.ok => {
+                            let at =
+                                fittest.partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
+                            if at < k {
+                                fittest.insert(at, (metrics, record));
+                                fittest.truncate(k);
+                            }
+                        }
+                        Some(_) => {}
+                    }
+                }
+                RecordEvent::Generation(_)
+                | RecordEvent::Checkpoint(_)
+                | RecordEvent::Attempt(_) => {}
             }
-            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) | RecordEvent::Attempt(_) => {}
         }
-    }
-    let completion = stream.into_end().completion;
+        let completion = stream.into_end().completion;
+        let Some(poll) = follow else {
+            break completion;
+        };
+        if completion == Completion::Finished {
+            break completion;
+        }
+        // Wait for the writer to add to the file, then read it again.
+        loop {
+            std::thread::sleep(poll);
+            let len = file_len(path);
+            if len != read_bytes {
+                read_bytes = len;
+                break;
+            }
+        }
+        stream = RecordStream::open(path, StreamOptions::PARTS.with_images())?;
+    };
     // The fittest, in record order.
     fittest.sort_by_key(|(m, _)| m.evaluation_id);
     for (metrics, record) in &fittest {
@@ -170,6 +200,11 @@ pub fn view(
         steps: playback.steps,
         completion,
     })
+}
+
+/// The file's length now (0 when it cannot be read).
+fn file_len(path: &Path) -> u64 {
+    std::fs::metadata(path).map_or(0, |m| m.len())
 }
 
 /// The chosen evaluations on their way to Rerun; the stream opens with the

@@ -612,3 +612,44 @@ fn a_damaged_record_is_analysed_up_to_the_damage_with_exit_3() {
         String::from_utf8_lossy(&summary.stdout)
     );
 }
+
+#[test]
+fn view_follow_plays_a_record_as_its_writer_adds_to_it() {
+    let dir = tempfile::tempdir().expect("dir");
+    let whole = record_run(dir.path(), "whole.mcap", 4);
+    let expected = Recording::read(&whole, StreamOptions::SUMMARY)
+        .expect("reads")
+        .evaluations
+        .len();
+    let bytes = std::fs::read(&whole).expect("read");
+    // The first part of the file, as a writer that has not finished it
+    // leaves it; the rest comes later.
+    let growing = dir.path().join("growing.mcap");
+    let cut = bytes.len() / 2;
+    std::fs::write(&growing, &bytes[..cut]).expect("write");
+    let rrd = dir.path().join("out.rrd");
+    let child = Command::new(env!("CARGO_BIN_EXE_analyze"))
+        .args(["view", "--follow", "--save", s(&rrd), s(&growing)])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("analyze starts");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    {
+        use std::io::Write;
+        let mut file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&growing)
+            .expect("open");
+        file.write_all(&bytes[cut..]).expect("append");
+    }
+    let output = child.wait_with_output().expect("analyze ends");
+    assert_success(&output);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains(&format!("({expected} evaluations")),
+        "{stderr}"
+    );
+    // Sent once each: the count is the record's, not more.
+    assert!(std::fs::metadata(&rrd).expect("rrd").len() > 0);
+}
