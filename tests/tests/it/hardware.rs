@@ -191,6 +191,25 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     let summary = String::from_utf8_lossy(&summary.stdout);
     assert!(summary.contains("lateness p50"), "{summary}");
     assert!(summary.contains("0 failed attempts"), "{summary}");
+    // The official Python reader decodes every message, camera images
+    // included, by the schemas the record embeds.
+    let python = std::env::var("NONAPED_PYTHON").expect("NONAPED_PYTHON (set by scripts/test)");
+    let decoded = Command::new(python)
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/decode_all.py"))
+        .arg(&record)
+        .output()
+        .expect("python runs");
+    succeeded(&decoded);
+    let report: serde_json::Value = serde_json::from_slice(&decoded.stdout).expect("JSON");
+    assert_eq!(report["counts"]["/camera/image"], 2 * evaluations as u64);
+    assert_eq!(
+        report["schemas"]["/camera/image"],
+        "foxglove.CompressedImage"
+    );
+    assert_eq!(
+        report["schemas"]["/camera/marker"],
+        "nonaped.v1.MarkerDetection"
+    );
     let rrd = dir.path().join("hw.rrd");
     let view = analyze(&["view", "--save", rrd.to_str().expect("utf-8"), path]);
     succeeded(&view);
