@@ -284,6 +284,17 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     }
 }
 
+/// The unit of the evaluations' fitness: `m`, `px`, or both when a figure
+/// mixes simulated and hardware runs.
+fn fitness_unit(evaluations: &[&EvaluationMetrics]) -> &'static str {
+    let first = evaluations.first().map_or("m", |e| e.fitness_unit);
+    if evaluations.iter().all(|e| e.fitness_unit == first) {
+        first
+    } else {
+        "m or px"
+    }
+}
+
 /// Fig. 4: (a) fitness of every evaluated genome with the best per
 /// generation joined by a line, (b) cycle period, (c) dynamic fraction.
 fn progress<DB: DrawingBackend>(
@@ -291,8 +302,9 @@ fn progress<DB: DrawingBackend>(
     evaluations: &[&EvaluationMetrics],
     title: &str,
 ) -> Result<(), FigureError> {
+    let fitness = format!("fitness ({})", fitness_unit(evaluations));
     let panels: [(&str, &str, Metric); 3] = [
-        ("a", "fitness (m)", |e| Some(e.fitness)),
+        ("a", &fitness, |e| Some(e.fitness)),
         ("b", "cycle period (steps)", |e| {
             e.cycle_period.map(f64::from)
         }),
@@ -379,7 +391,7 @@ fn gaits<DB: DrawingBackend>(
             .map_err(draw_err)?;
         chart
             .configure_mesh()
-            .x_desc("fitness (m)")
+            .x_desc(format!("fitness ({})", fitness_unit(&all)))
             .y_desc(label)
             .label_style(("sans-serif", 12))
             .draw()

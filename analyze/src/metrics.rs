@@ -24,6 +24,9 @@ pub struct EvaluationMetrics {
     pub generation: u32,
     pub genome_id: u64,
     pub fitness: f64,
+    /// The fitness's unit: `m` (the centre of mass's displacement,
+    /// simulation) or `px` (the marker's, on camera, hardware).
+    pub fitness_unit: &'static str,
     pub ok: bool,
     pub cycle_period: Option<u32>,
     /// Section 3's rule on the six ground feet, over the gait steps.
@@ -80,6 +83,10 @@ impl EvaluationMetrics {
             generation: evaluation.generation,
             genome_id: evaluation.genome_id,
             fitness: evaluation.fitness,
+            fitness_unit: match evaluation.fitness_kind() {
+                proto::FitnessKind::MarkerDisplacementPx => "px",
+                _ => "m",
+            },
             ok: evaluation.status() == proto::EvaluationStatus::Ok,
             cycle_period: record.genome.as_ref().map(|g| g.cycle_period),
             dynamic_fraction: share(unstable, gait_steps),

@@ -44,7 +44,10 @@ pub fn run(args: FootprintArgs) -> anyhow::Result<Outcome> {
             .into_iter()
             .map(|g| {
                 (
-                    format!("evaluation {} ({:.2} m)", g.evaluation_id, g.fitness),
+                    format!(
+                        "evaluation {} ({:.2} {})",
+                        g.evaluation_id, g.fitness, g.fitness_unit
+                    ),
                     g,
                 )
             })

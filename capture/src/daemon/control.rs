@@ -166,8 +166,8 @@ pub struct Controller {
 pub struct StartError(String);
 
 impl Controller {
-    /// Starts the loop on a thread of its own, which first retracts every
-    /// actuator.
+    /// Starts the loop on a thread of its own and returns once it has
+    /// retracted every actuator.
     pub fn spawn<C: Clock, I: RobotIo>(
         io: I,
         clock: C,
@@ -182,11 +182,15 @@ impl Controller {
         let thread = std::thread::Builder::new()
             .name("control-loop".to_owned())
             .spawn(move || {
+                let mut state = state;
                 let warning = if state.config.realtime {
                     super::rt::prepare_realtime().err()
                 } else {
                     None
                 };
+                // Everything retracted before anyone can ask for anything.
+                state.retract();
+                state.publish(proto::ControllerState::Idle);
                 let _ = ready.send(warning);
                 state.run();
             })
@@ -430,8 +434,6 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     }
 
     fn run(mut self) {
-        self.retract();
-        self.publish(proto::ControllerState::Idle);
         loop {
             match self
                 .commands
