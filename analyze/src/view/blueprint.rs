@@ -42,9 +42,13 @@ pub fn blueprint(camera: bool) -> Blueprint {
         TimeSeriesView::new("Valve bits")
             .with_origin("/plots/valve_bits")
             .into(),
-        TimeSeriesView::new(if camera { "Fitness (px)" } else { "Fitness (m)" })
-            .with_origin("/plots/fitness_m")
-            .into(),
+        TimeSeriesView::new(if camera {
+            "Fitness (px)"
+        } else {
+            "Fitness (m)"
+        })
+        .with_origin("/plots/fitness_m")
+        .into(),
         TimeSeriesView::new("Dynamic fraction")
             .with_origin("/plots/dynamic_fraction")
             .into(),

@@ -781,6 +781,8 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 self.latch(abort);
             }
         }
+        // The status tells the trial's end by the time its outcome does.
+        self.publish(self.idle_state());
         self.send(&job, LoopEvent::Outcome(outcome));
     }
 }

@@ -28,6 +28,13 @@ fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// Heartbeats judged over a second: a busy test machine never loses a
+/// trial by accident (the link's own tests set their faults).
+const RELAXED_LINK: &str = "heartbeat_timeout_ms = 1000";
+/// The default 100 ms heartbeat timeout, with steps late by up to 24 ms
+/// and 30 of 40 allowed: real time on a busy test machine.
+const RELAXED_TIMING: &str = "late_threshold_ms = 24\nmax_misses = 30";
+
 /// A `capture emulate` on a free port of loopback; stopped when dropped.
 struct Emulator {
     child: Child,
@@ -38,14 +45,21 @@ struct Emulator {
 }
 
 impl Emulator {
-    fn start(extra: &[&str]) -> Emulator {
+    /// An emulator with `extra` arguments. The tests share two cores with
+    /// others: `loop_config` (the daemon's `[loop]` table) keeps what a
+    /// test does not look at from tripping over a busy machine.
+    fn start(extra: &[&str], loop_config: &str) -> Emulator {
         let dir = tempfile::tempdir().expect("dir");
         let token = dir.path().join("token");
         std::fs::write(&token, "test-token\n").expect("token");
+        let config = dir.path().join("daemon.toml");
+        std::fs::write(&config, format!("[loop]\n{loop_config}\n")).expect("config");
         let journal = dir.path().join("journal.txt");
         let mut child = Command::new(binary("capture"))
             .args(["emulate", "--listen", "127.0.0.1:0", "--token-file"])
             .arg(&token)
+            .arg("--config")
+            .arg(&config)
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&journal).expect("journal"))
@@ -146,7 +160,7 @@ fn assert_complete(recording: &Recording, evaluations: usize) {
 
 #[test]
 fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
-    let emulator = Emulator::start(&["--speed", "max"]);
+    let emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     succeeded(
@@ -218,7 +232,10 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
 
 #[test]
 fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
-    let emulator = Emulator::start(&["--speed", "max", "--fault", "drop-link@trial=2,step=100"]);
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "drop-link@trial=2,step=100"],
+        RELAXED_LINK,
+    );
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     succeeded(
@@ -253,7 +270,10 @@ fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
 
 #[test]
 fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
-    let emulator = Emulator::start(&["--speed", "max", "--fault", "hide-marker@trial=2"]);
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "hide-marker@trial=2"],
+        RELAXED_LINK,
+    );
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     succeeded(
@@ -286,7 +306,7 @@ fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() 
         args.push(format!("stall@trial=2,step={step},ms=30"));
     }
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let emulator = Emulator::start(&args);
+    let emulator = Emulator::start(&args, RELAXED_LINK);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     let output = emulator
@@ -313,7 +333,7 @@ fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() 
 #[test]
 fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     // Real time: a trial lasts 5.25 s, so the host is frozen inside one.
-    let emulator = Emulator::start(&["--speed", "realtime"]);
+    let emulator = Emulator::start(&["--speed", "realtime"], RELAXED_TIMING);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     let host = emulator
@@ -369,5 +389,45 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
         recording.attempts[0].reason.contains("HEARTBEAT_LOST"),
         "{}",
         recording.attempts[0].reason
+    );
+}
+
+#[test]
+fn a_refused_start_is_tried_again_and_delayed_reports_are_waited_for() {
+    let emulator = Emulator::start(
+        &[
+            "--speed",
+            "max",
+            "--fault",
+            "refuse-start@trial=1",
+            "--fault",
+            "delay@trial=3,step=0,ms=2",
+        ],
+        RELAXED_LINK,
+    );
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    succeeded(
+        &emulator
+            .evolve(&record, "1", "2")
+            .output()
+            .expect("evolve runs"),
+    );
+    let recording = read(&record);
+    assert_complete(&recording, 2);
+    assert_eq!(recording.attempts.len(), 1);
+    let attempt = &recording.attempts[0];
+    assert!(
+        attempt.reason.contains("refused to start"),
+        "{}",
+        attempt.reason
+    );
+    assert_eq!(attempt.steps, 0);
+    // The daemon ran trials 2 and 3 (its count), the second slowly.
+    let journal = emulator.journal();
+    assert_eq!(
+        journal.matches("completed after 210 steps").count(),
+        2,
+        "{journal}"
     );
 }
