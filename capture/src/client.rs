@@ -57,6 +57,8 @@ pub enum LinkError {
 enum Camera {
     Emulator(OverheadCameraClient<Channel>),
     Dir(DirCamera),
+    #[cfg(target_os = "linux")]
+    V4l2(crate::camera::v4l2::V4l2Camera),
 }
 
 impl std::fmt::Debug for Camera {
@@ -64,6 +66,8 @@ impl std::fmt::Debug for Camera {
         match self {
             Camera::Emulator(_) => f.write_str("Camera::Emulator"),
             Camera::Dir(dir) => write!(f, "Camera::Dir({})", dir.dir.display()),
+            #[cfg(target_os = "linux")]
+            Camera::V4l2(camera) => write!(f, "Camera::V4l2({})", camera.device.display()),
         }
     }
 }
@@ -180,9 +184,14 @@ impl HardwareRobot {
                 dir: dir.clone(),
                 timeout: Duration::from_secs(10),
             }),
+            #[cfg(target_os = "linux")]
+            CameraSpec::V4l2(device) => Camera::V4l2(crate::camera::v4l2::V4l2Camera {
+                device: device.clone(),
+            }),
+            #[cfg(not(target_os = "linux"))]
             CameraSpec::V4l2(device) => {
                 return Err(LinkError::Camera(format!(
-                    "reading {} directly is not supported yet; run a capture program that writes PNG frames into a directory and use --camera dir:PATH",
+                    "{}: V4L2 devices exist on Linux only; use --camera dir:PATH",
                     device.display()
                 )));
             }
@@ -249,6 +258,8 @@ impl HardwareRobot {
                     .map_err(|status| format!("the camera failed: {}", status.message()))
             }
             Camera::Dir(dir) => dir.capture(),
+            #[cfg(target_os = "linux")]
+            Camera::V4l2(camera) => camera.capture(),
         }
     }
 

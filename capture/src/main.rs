@@ -85,7 +85,7 @@ struct EmulateArgs {
     /// A lower foot reads "contact" within this height of the ground.
     #[arg(long, value_name = "MM", default_value_t = 6.0)]
     contact_threshold_mm: f64,
-    /// The camera's calibration (TOML; see the camera documentation).
+    /// The camera's calibration (TOML: `cage_px`, `marker_radius_m`, …; see the README).
     #[arg(long, value_name = "CAMERA.toml")]
     camera_config: Option<PathBuf>,
     /// Seed of the camera's noise and its scene (lighting, distractor).

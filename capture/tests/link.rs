@@ -149,6 +149,22 @@ fn a_trial_over_the_link_starts_and_ends_all_retracted_and_reports_what_was_appl
         Some(trial_downlink::Kind::Outcome(outcome)) => assert!(outcome.completed),
         other => panic!("no outcome: {other:?}"),
     }
+    // The robot keeps the trial's reports for a host that lost them.
+    let again: Vec<proto::TrialDownlink> = daemon.runtime.block_on(async {
+        let mut stream = client
+            .last_trial(proto::SessionRequest {
+                session: hello.session.clone(),
+            })
+            .await
+            .expect("last trial")
+            .into_inner();
+        let mut out = Vec::new();
+        while let Some(message) = stream.message().await.expect("reads") {
+            out.push(message);
+        }
+        out
+    });
+    assert_eq!(again, messages);
 }
 
 #[test]

@@ -7,6 +7,8 @@
 pub mod render;
 pub mod source;
 pub mod tracker;
+#[cfg(target_os = "linux")]
+pub mod v4l2;
 
 use serde::{Deserialize, Serialize};
 
