@@ -101,7 +101,11 @@ fn to_rgb(
                 _ => {
                     // YUYV: two pixels share U and V.
                     let pair = line.get(4 * (xi / 2)..4 * (xi / 2) + 4)?;
-                    let luma = if xi.is_multiple_of(2) { pair[0] } else { pair[2] };
+                    let luma = if xi.is_multiple_of(2) {
+                        pair[0]
+                    } else {
+                        pair[2]
+                    };
                     yuv_to_rgb(luma, pair[1], pair[3])
                 }
             };
