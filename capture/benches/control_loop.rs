@@ -21,12 +21,13 @@ fn env(name: &str, default: u64) -> u64 {
 }
 
 fn main() {
-    // `cargo test --benches` runs this too: one short trial then.
-    let testing = std::env::args().any(|a| a == "--test" || a == "--list");
-    let trials = if testing {
-        1
-    } else {
+    // `cargo bench` passes --bench; `cargo test --all-targets` runs this
+    // too, without it: one trial then.
+    let benching = std::env::args().any(|a| a == "--bench");
+    let trials = if benching {
         env("NONAPED_LOOP_TRIALS", 48)
+    } else {
+        1
     };
     let step_ns = env("NONAPED_LOOP_STEP_MS", 25) * 1_000_000;
     let clock = MonotonicClock::new();
