@@ -793,6 +793,15 @@ mod tests {
     use crate::daemon::clock::VirtualClock;
     use crate::daemon::io::{FakeIo, retracts_all};
 
+    /// The loop with no heartbeat timeout (on the virtual clock, time runs
+    /// far ahead of any test's heartbeats).
+    fn patient() -> LoopConfig {
+        LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            ..LoopConfig::default()
+        }
+    }
+
     fn start(config: LoopConfig) -> (Controller, FakeIo, VirtualClock) {
         let clock = VirtualClock::new();
         let io = FakeIo::new(clock.reader());
@@ -854,11 +863,7 @@ mod tests {
 
     #[test]
     fn a_trial_applies_its_schedule_on_time_between_two_retracts() {
-        let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
-            ..LoopConfig::default()
-        };
-        let (mut controller, io, clock) = start(config);
+        let (mut controller, io, clock) = start(patient());
         let schedule = schedule();
         let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
         let done = outcome(&events);
@@ -926,11 +931,7 @@ mod tests {
 
     #[test]
     fn a_lost_link_aborts_and_retracts_at_the_next_step() {
-        let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
-            ..LoopConfig::default()
-        };
-        let (mut controller, io, clock) = start(config);
+        let (mut controller, io, clock) = start(patient());
         let events = trial(&controller, &clock, schedule(), |watch| watch.lose());
         let done = outcome(&events);
         assert_eq!(done.reason, AbortReason::LinkLost as i32);
@@ -941,11 +942,7 @@ mod tests {
 
     #[test]
     fn the_estop_input_latches_until_reset_and_nothing_moves_meanwhile() {
-        let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
-            ..LoopConfig::default()
-        };
-        let (mut controller, io, clock) = start(config);
+        let (mut controller, io, clock) = start(patient());
         // Pressed as the trial's step 5 is applied (start-up and the
         // pre-trial retract are applies 0 and 1).
         io.at_apply(7, crate::daemon::io::FakeEvent::PressEstop);
@@ -1009,9 +1006,8 @@ mod tests {
             })
             .collect();
         let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
             faults,
-            ..LoopConfig::default()
+            ..patient()
         };
         let (mut controller, io, clock) = start(config);
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
@@ -1036,13 +1032,12 @@ mod tests {
     #[test]
     fn after_a_stall_the_loop_is_back_on_its_deadlines() {
         let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
             faults: vec![LoopFault::Stall {
                 trial: 1,
                 step: 20,
                 ns: 30_000_000,
             }],
-            ..LoopConfig::default()
+            ..patient()
         };
         let (mut controller, io, clock) = start(config);
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
@@ -1062,11 +1057,7 @@ mod tests {
 
     #[test]
     fn a_valve_failure_retracts_and_latches() {
-        let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
-            ..LoopConfig::default()
-        };
-        let (mut controller, io, clock) = start(config);
+        let (mut controller, io, clock) = start(patient());
         io.at_apply(50, crate::daemon::io::FakeEvent::Fail);
         let events = trial(&controller, &clock, schedule(), |_| {});
         let done = outcome(&events);
@@ -1079,13 +1070,12 @@ mod tests {
     #[test]
     fn dropped_contact_readings_are_marked_missing() {
         let config = LoopConfig {
-            heartbeat_timeout_ns: u64::MAX,
             faults: vec![LoopFault::DropContacts {
                 trial: 1,
                 step: 100,
                 steps: 5,
             }],
-            ..LoopConfig::default()
+            ..patient()
         };
         let (mut controller, _io, clock) = start(config);
         let events = trial(&controller, &clock, schedule(), |w| w.beat());

@@ -119,6 +119,32 @@ fn succeeded(output: &Output) {
     );
 }
 
+impl Emulator {
+    /// A successful `evolve` run of `generations` × `population` against
+    /// this emulator, read back (its folder kept alive with it).
+    fn evolved(&self, generations: &str, population: &str) -> (tempfile::TempDir, Recording) {
+        let dir = tempfile::tempdir().expect("dir");
+        let record = dir.path().join("hw.mcap");
+        let output = self
+            .evolve(&record, generations, population)
+            .output()
+            .expect("evolve runs");
+        succeeded(&output);
+        let recording = read(&record);
+        (dir, recording)
+    }
+
+    /// The journal's line that mentions `needle`.
+    fn journal_line(&self, needle: &str) -> String {
+        let journal = self.journal();
+        journal
+            .lines()
+            .find(|l| l.contains(needle))
+            .unwrap_or_else(|| panic!("no {needle} in the journal:\n{journal}"))
+            .to_owned()
+    }
+}
+
 fn read(record: &Path) -> Recording {
     Recording::read(record, StreamOptions::STEPS).expect("the record reads")
 }
@@ -232,31 +258,25 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
 
 #[test]
 fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
+    // Real time: how soon the robot notices is a matter of its 25 ms steps.
     let emulator = Emulator::start(
-        &["--speed", "max", "--fault", "drop-link@trial=2,step=100"],
-        RELAXED_LINK,
+        &[
+            "--speed",
+            "realtime",
+            "--fault",
+            "drop-link@trial=2,step=100",
+        ],
+        RELAXED_TIMING,
     );
-    let dir = tempfile::tempdir().expect("dir");
-    let record = dir.path().join("hw.mcap");
-    succeeded(
-        &emulator
-            .evolve(&record, "1", "3")
-            .output()
-            .expect("evolve runs"),
-    );
-    let recording = read(&record);
-    assert_complete(&recording, 3);
+    let (_dir, recording) = emulator.evolved("1", "2");
+    assert_complete(&recording, 2);
     assert_eq!(recording.attempts.len(), 1);
     let attempt = &recording.attempts[0];
     assert!(attempt.reason.contains("link"), "{}", attempt.reason);
     assert!(attempt.retried);
     assert_eq!(attempt.evaluation_id, 2);
-    // The daemon saw the link go and retracted at its next step.
-    let journal = emulator.journal();
-    let line = journal
-        .lines()
-        .find(|l| l.contains("LINK_LOST"))
-        .unwrap_or_else(|| panic!("no lost link in the journal:\n{journal}"));
+    // The daemon saw the link go and retracted within a step or two.
+    let line = emulator.journal_line("LINK_LOST");
     assert!(line.starts_with("trial 2 "), "{line}");
     let steps: u32 = line
         .split(" after ")
@@ -274,15 +294,7 @@ fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
         &["--speed", "max", "--fault", "hide-marker@trial=2"],
         RELAXED_LINK,
     );
-    let dir = tempfile::tempdir().expect("dir");
-    let record = dir.path().join("hw.mcap");
-    succeeded(
-        &emulator
-            .evolve(&record, "1", "3")
-            .output()
-            .expect("evolve runs"),
-    );
-    let recording = read(&record);
+    let (_dir, recording) = emulator.evolved("1", "3");
     assert_complete(&recording, 3);
     assert_eq!(recording.attempts.len(), 1);
     assert!(
@@ -322,11 +334,7 @@ fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() 
     // What ran before the fault is on a finished record.
     let recording = read(&record);
     assert_complete(&recording, 1);
-    let journal = emulator.journal();
-    let line = journal
-        .lines()
-        .find(|l| l.contains("MISSED_STEPS"))
-        .unwrap_or_else(|| panic!("no fault in the journal:\n{journal}"));
+    let line = emulator.journal_line("MISSED_STEPS");
     assert!(line.contains("5 late steps"), "{line}");
 }
 
@@ -367,11 +375,7 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    let journal = emulator.journal();
-    let line = journal
-        .lines()
-        .find(|l| l.contains("HEARTBEAT_LOST"))
-        .unwrap_or_else(|| panic!("no lost heartbeat in the journal:\n{journal}"));
+    let line = emulator.journal_line("HEARTBEAT_LOST");
     // "no heartbeat from the host for N ms (limit 100 ms)": aborted and
     // retracted within one step of the timeout.
     let silent: u64 = line
