@@ -157,6 +157,7 @@ pub fn evolve_from<W: Write + Seek>(
         recorder,
         on_progress,
         retries,
+        failed_attempts: 0,
     };
     let mut last = None;
     for generation in run.state.next_generation..settings.generations {
@@ -189,6 +190,9 @@ struct RunLoop<'a, W: Write + Seek> {
     recorder: &'a mut Recorder<W>,
     on_progress: &'a mut dyn FnMut(&Progress),
     retries: u32,
+    /// Failed attempts at the trial being run (hardware), for the attempt
+    /// number its camera messages carry.
+    failed_attempts: u32,
 }
 
 impl<W: Write + Seek> RunLoop<'_, W> {
@@ -283,6 +287,7 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             retried,
         })?;
         self.state.counters.clock_ns = log_time_ns;
+        self.failed_attempts = attempt;
         (self.on_progress)(&Progress::Attempt {
             generation,
             slot: slot_index,
@@ -323,7 +328,9 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             genome: &genome,
             schedule,
             result,
+            attempt: self.failed_attempts + 1,
         })?;
+        self.failed_attempts = 0;
         counters.clock_ns = match evidence {
             Some(e) => e.finish_unix_ns.max(start_ns),
             None => start_ns + TRIAL_NS,

@@ -252,6 +252,7 @@ pub fn record_replay(
         genome: &message,
         schedule: &schedule,
         result: &result,
+        attempt: 1,
     })?;
     let (_, stats) = recorder.finish()?;
     Ok((evaluation, stats))

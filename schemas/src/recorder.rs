@@ -70,6 +70,9 @@ pub struct EvaluationEntry<'a> {
     pub schedule: &'a ValveSchedule,
     /// What the robot reported.
     pub result: &'a TrialResult,
+    /// Which attempt at the evaluation this was (1 unless a hardware trial
+    /// failed before it), for its camera messages.
+    pub attempt: u32,
 }
 
 /// A failed attempt at an evaluation, as [`Recorder::write_attempt`] puts it
@@ -276,7 +279,7 @@ impl<W: Write + Seek> Recorder<W> {
         // Steps at the robot's own times where it reported them (hardware).
         let start_ns = evidence.map_or(entry.start_ns, |e| e.start_unix_ns);
         let phase = proto::CameraPhase::Before as i32;
-        self.write_camera(evidence, evaluation_id, 1, |shot| {
+        self.write_camera(evidence, evaluation_id, entry.attempt, |shot| {
             shot.detection.phase == phase
         })?;
         for (step, &scheduled) in entry.schedule.steps().iter().enumerate() {
@@ -318,7 +321,7 @@ impl<W: Write + Seek> Recorder<W> {
                 self.write(Topic::RobotPoints, sample_ns, &points)?;
             }
         }
-        self.write_camera(evidence, evaluation_id, 1, |shot| {
+        self.write_camera(evidence, evaluation_id, entry.attempt, |shot| {
             shot.detection.phase != phase
         })?;
         let evaluation =

@@ -308,6 +308,10 @@ fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
     assert_eq!(missed.len(), 1, "{:?}", second.markers);
     assert_eq!(missed[0].attempt, 1);
     assert_eq!(missed[0].phase(), proto::CameraPhase::After);
+    // The images that scored it are the second attempt's, both found.
+    let scored: Vec<_> = second.markers.iter().filter(|m| m.attempt == 2).collect();
+    assert_eq!(scored.len(), 2);
+    assert!(scored.iter().all(|m| m.found));
 }
 
 #[test]
