@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use nonaped_schemas::contract::{
-    CameraShot, Fitness, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule,
+    CameraShot, Fitness, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule, timestamp,
 };
 use nonaped_schemas::foxglove_messages as fox;
 use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
@@ -276,10 +276,7 @@ impl HardwareRobot {
         detection.image_unix_ns = frame.unix_ns;
         let shot = CameraShot {
             image: fox::CompressedImage {
-                timestamp: Some(fox::Timestamp::new(
-                    (frame.unix_ns / 1_000_000_000) as u32,
-                    (frame.unix_ns % 1_000_000_000) as u32,
-                )),
+                timestamp: Some(timestamp(frame.unix_ns)),
                 frame_id: frame.frame_id,
                 data: frame.data.into(),
                 format: frame.format,
@@ -483,10 +480,6 @@ impl Robot for HardwareRobot {
 
     fn description(&self) -> proto::RobotDescription {
         self.hello.robot.clone().unwrap_or_default()
-    }
-
-    fn wall_clock(&self) -> bool {
-        true
     }
 
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {

@@ -32,8 +32,6 @@ pub struct EmulatedRobot {
     world: LiveWorld,
     last: StepSample,
     threshold_m: f64,
-    /// Control steps run since start.
-    pub steps: u64,
 }
 
 impl EmulatedRobot {
@@ -43,7 +41,6 @@ impl EmulatedRobot {
             last: world.sample(),
             world,
             threshold_m: contact_threshold_m,
-            steps: 0,
         }
     }
 
@@ -86,7 +83,6 @@ impl RobotIo for SimIo {
     fn contacts(&mut self) -> Result<u16, IoError> {
         let mut robot = self.robot()?;
         robot.world.step();
-        robot.steps += 1;
         robot.last = robot.world.sample();
         let threshold = robot.threshold_m;
         Ok(robot.world.feet_within(&robot.last, threshold) & LOWER_FEET)

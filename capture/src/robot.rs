@@ -58,12 +58,6 @@ pub trait Robot: Send {
     /// The kind of fitness its trials report.
     fn fitness_kind(&self) -> proto::FitnessKind;
 
-    /// Its trials happen in real time: the record's log times are the wall
-    /// clock's (hardware) rather than trial time laid end to end (simulation).
-    fn wall_clock(&self) -> bool {
-        false
-    }
-
     /// The robot as built, for `/robot`.
     fn description(&self) -> proto::RobotDescription;
 

@@ -29,7 +29,8 @@ pub use geometry::RobotGeometry;
 pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
-    TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message, transforms_message,
+    TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message, timestamp,
+    transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

@@ -124,11 +124,6 @@ impl StepSample {
         }
     }
 
-    /// Whether foot `foot` has a contact sensor.
-    pub fn senses(&self, foot: usize) -> bool {
-        self.sensed_feet == 0 || self.sensed_feet >> foot & 1 == 1
-    }
-
     /// The feet's contacts as a word (bit i = foot i).
     pub fn contact_bits(&self) -> u16 {
         contact_bits(&self.foot_contact)
@@ -199,8 +194,8 @@ impl StepSample {
     }
 }
 
-/// A foxglove timestamp of a log time.
-pub(crate) fn timestamp(time_ns: u64) -> fox::Timestamp {
+/// A foxglove timestamp of a log time (or any time in ns).
+pub fn timestamp(time_ns: u64) -> fox::Timestamp {
     fox::Timestamp::new(
         u32::try_from(time_ns / 1_000_000_000).unwrap_or(u32::MAX),
         (time_ns % 1_000_000_000) as u32,
