@@ -11,8 +11,14 @@ use clap::{Args, Parser, Subcommand};
 /// population of 30 genomes, 22 pairs a generation, the top 5 shielded,
 /// each genome a 210-step trial in the rapier3d model of the robot.
 ///
+/// The first Ctrl-C (or SIGTERM) lets the trials in flight finish, finishes
+/// the record and prints the command that resumes it; a second stops at
+/// once (the record stays readable and resumable). Every evaluation is on
+/// disk when it is recorded.
+///
 /// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
-/// loss (a record that was cut off or damaged, used up to the loss).
+/// loss (a record that was cut off or damaged, used up to the loss), 130
+/// stopped by SIGINT, 143 stopped by SIGTERM.
 #[derive(Debug, Parser)]
 #[command(name = "evolve", version, args_conflicts_with_subcommands = true)]
 pub struct Cli {
@@ -35,21 +41,33 @@ pub enum Command {
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// The MCAP record to write.
+    /// The MCAP record to write (with --resume: write the whole run there
+    /// and leave the resumed record as it is).
     #[arg(long, value_name = "PATH")]
     pub record: Option<PathBuf>,
     /// Overwrite the record if it exists.
     #[arg(long)]
     pub force: bool,
-    /// Go on with the run of this record (finished or cut off) from its last
-    /// checkpoint, writing the rest to --record; the result is the one the
-    /// uninterrupted run gives. Takes seed, GA sizes and robot parameters
-    /// from the record.
+    /// Go on with the run of this record, in place: killed at any moment,
+    /// stopped by Ctrl-C or finished (with --generations, to extend it).
+    /// Every evaluation on the record is kept and none is run again; the
+    /// result is the record the uninterrupted run writes. Takes seed, GA
+    /// settings and robot parameters from the record; a hardware run needs
+    /// its robot named again (--robot, --token-file, --camera).
     #[arg(long, value_name = "RUN.mcap", conflicts_with_all = [
         "settings", "seed", "config", "population", "pairs", "shielded",
         "crossover_probability", "min_mutations", "max_mutations",
     ])]
     pub resume: Option<PathBuf>,
+    /// With --resume: go on although this build (its version) or the robot
+    /// (its kind, parameters or description) differs from the record's;
+    /// the record's metadata notes each difference.
+    #[arg(long, requires = "resume")]
+    pub allow_different: bool,
+    /// Do not sync the record to disk after each evaluation. A kill still
+    /// loses only the trials in flight; a power cut may lose more.
+    #[arg(long)]
+    pub no_sync: bool,
     /// Threads evaluating trials (default: all cores); results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,

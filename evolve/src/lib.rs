@@ -4,9 +4,11 @@
 //! genome → schedule (the record contract's `Genome::expand`) → robot
 //! (`nonaped-capture`) → trials run in parallel and recorded in slot order
 //! ([`trials`], [`run`]) → record (`nonaped-schemas`); [`session`] starts,
-//! resumes and finishes a run's record. Never links polars or rerun.
+//! resumes (with [`resume`]) and finishes a run's record. Never links polars
+//! or rerun.
 
 pub mod ga;
+pub mod resume;
 pub mod run;
 pub mod session;
 pub mod settings;

@@ -11,7 +11,7 @@ use clap::Parser;
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
-        None => commands::run::run(cli.run).map(|()| ExitCode::SUCCESS),
+        None => commands::run::run(cli.run),
         Some(cli::Command::Replay(args)) => commands::replay::run(args).map(|()| ExitCode::SUCCESS),
         Some(cli::Command::Settings(args)) => {
             commands::settings::run(args).map(|()| ExitCode::SUCCESS)

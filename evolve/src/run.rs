@@ -3,6 +3,8 @@
 //! done), rank and record the generation, breed, checkpoint.
 
 use std::io::{Seek, Write};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use nonaped_capture::robot::{Robot, RobotError};
 use nonaped_schemas::contract::{Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule};
@@ -44,6 +46,8 @@ pub enum RunError {
     },
     #[error("the robot cannot go on: {0}")]
     Robot(String),
+    #[error("stopped on request after {evaluations} evaluations")]
+    Interrupted { evaluations: u64 },
     #[error("the run stopped; {path} holds every evaluation before the failure")]
     Stopped {
         path: std::path::PathBuf,
@@ -86,6 +90,47 @@ pub enum Progress {
 /// Failed attempts at one trial a hardware run makes before it stops.
 pub const DEFAULT_RETRIES: u32 = 3;
 
+/// Asks a run to stop once the trials in flight are done and recorded (the
+/// first Ctrl-C). Clones share the request.
+#[derive(Debug, Clone, Default)]
+pub struct Stop(Arc<AtomicBool>);
+
+impl Stop {
+    pub fn request(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+
+    pub(crate) fn flag(&self) -> &AtomicBool {
+        &self.0
+    }
+}
+
+/// How a run's trials are run, none of which changes its results.
+#[derive(Debug, Clone)]
+pub struct RunControl {
+    /// Threads evaluating trials, where the robot can be cloned.
+    pub threads: usize,
+    /// Failed attempts at a trial of a robot that exists once (hardware)
+    /// tried again before the run stops.
+    pub retries: u32,
+    /// Stops the run between trials.
+    pub stop: Stop,
+}
+
+impl RunControl {
+    pub fn new(threads: usize) -> RunControl {
+        RunControl {
+            threads,
+            retries: DEFAULT_RETRIES,
+            stop: Stop::default(),
+        }
+    }
+}
+
 /// Where a run stands after a generation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GenerationProgress {
@@ -120,23 +165,30 @@ pub fn evolve<W: Write + Seek>(
         settings,
         robot,
         recorder,
-        (threads, DEFAULT_RETRIES),
+        &RunControl::new(threads),
         on_progress,
     )
 }
 
-/// Goes on with a run from `state` (its start, or a checkpoint) up to
-/// `settings.generations`, recording everything on `recorder`, trials on
-/// `threads` threads (where the robot can be cloned), each trial of a
-/// robot that exists once tried up to `retries` more times.
+/// Goes on with a run from `state` (its start, a checkpoint, or a
+/// checkpoint and the evaluations recorded after it) up to
+/// `settings.generations`, recording everything on `recorder` (the robot's
+/// description first, unless the record has it), trials run as `control`
+/// says. A [`Stop`] request ends it with [`RunError::Interrupted`] once the
+/// trials in flight are recorded.
 pub fn evolve_from<W: Write + Seek>(
     state: RunState,
     settings: &RunSettings,
     robot: &mut dyn Robot,
     recorder: &mut Recorder<W>,
-    (threads, retries): (usize, u32),
+    control: &RunControl,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, RunError> {
+    let RunControl {
+        threads,
+        retries,
+        ref stop,
+    } = *control;
     settings.validate()?;
     if state.slots.len() != settings.ga.population_size {
         return Err(RunError::Population {
@@ -148,19 +200,24 @@ pub fn evolve_from<W: Write + Seek>(
         .num_threads(threads.max(1))
         .build()
         .map_err(|source| RunError::Threads { threads, source })?;
-    recorder.write_robot(state.counters.clock_ns, &robot.description())?;
+    if !recorder.has_robot() {
+        recorder.write_robot(state.counters.clock_ns, &robot.description())?;
+    }
     // On disk before the first trial: the record reads back from the start.
     recorder.flush()?;
+    let failed_attempts = state.failed_attempts;
     let mut run = RunLoop {
         settings,
         state,
         recorder,
         on_progress,
         retries,
-        failed_attempts: 0,
+        failed_attempts,
+        stop,
     };
     let mut last = None;
     for generation in run.state.next_generation..settings.generations {
+        run.stopped()?;
         let evaluated = run.evaluate(generation, robot, &pool)?;
         let (progress, best) = run.rank(generation, evaluated)?;
         run.breed_and_checkpoint(generation)?;
@@ -193,11 +250,23 @@ struct RunLoop<'a, W: Write + Seek> {
     /// Failed attempts at the trial being run (hardware), for the attempt
     /// number its camera messages carry.
     failed_attempts: u32,
+    stop: &'a Stop,
 }
 
 impl<W: Write + Seek> RunLoop<'_, W> {
+    /// [`RunError::Interrupted`] once a stop was requested.
+    fn stopped(&self) -> Result<(), RunError> {
+        if self.stop.requested() {
+            return Err(RunError::Interrupted {
+                evaluations: self.state.counters.evaluations,
+            });
+        }
+        Ok(())
+    }
+
     /// Evaluates every slot not yet evaluated and records each trial;
-    /// returns how many there were.
+    /// returns how many the generation evaluated, those taken from the
+    /// record it resumes included.
     fn evaluate(
         &mut self,
         generation: u32,
@@ -212,7 +281,10 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             .map(|&i| self.state.slots[i].genome.expand())
             .collect();
         let kind = robot.fitness_kind();
-        let of = pending.len();
+        // Evaluations of this generation already on the record resumed.
+        let reused = std::mem::take(&mut self.state.reused);
+        let of = reused + pending.len();
+        let stop = self.stop;
         // The loop's state is shared by the two callbacks, one at a time.
         let this = std::cell::RefCell::new(self);
         let mut failed = |n: usize, attempt: u32, err: &RobotError, retried: bool| {
@@ -224,39 +296,51 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             limit,
             failed: &mut failed,
         };
-        trials::run_in_order(robot, &schedules, pool, retries, |n, result| {
-            let mut run = this.borrow_mut();
-            let result: TrialResult = match result {
-                Ok(trial) => Ok(trial),
-                Err(RobotError::Stopped(why)) => return Err(RunError::Robot(why)),
-                Err(err) if err.retryable() => {
-                    return Err(RunError::GaveUp {
-                        generation,
-                        slot: pending[n],
-                        attempts: limit + 1,
-                        reason: err.to_string(),
-                    });
-                }
-                Err(err) => Err(err.into_failure(kind)),
-            };
-            let max_lateness_ns = result.as_ref().ok().and_then(|t| {
-                t.samples
-                    .iter()
-                    .filter_map(|s| s.timing.map(|t| t.lateness_ns))
-                    .max()
-            });
-            let fitness = run.record(generation, pending[n], &schedules[n], &result)?;
-            let evaluations = run.state.counters.evaluations;
-            (run.on_progress)(&Progress::Evaluation {
-                generation,
-                done: n + 1,
-                of,
-                fitness,
-                evaluations,
-                max_lateness_ns,
-            });
-            Ok::<(), RunError>(())
-        })?;
+        trials::run_in_order(
+            robot,
+            &schedules,
+            pool,
+            retries,
+            stop.flag(),
+            |n, result| {
+                let mut run = this.borrow_mut();
+                let result: TrialResult = match result {
+                    Ok(trial) => Ok(trial),
+                    Err(RobotError::Stopped(why)) => return Err(RunError::Robot(why)),
+                    Err(err) if err.retryable() => {
+                        return Err(RunError::GaveUp {
+                            generation,
+                            slot: pending[n],
+                            attempts: limit + 1,
+                            reason: err.to_string(),
+                        });
+                    }
+                    Err(err) => Err(err.into_failure(kind)),
+                };
+                let max_lateness_ns = result.as_ref().ok().and_then(|t| {
+                    t.samples
+                        .iter()
+                        .filter_map(|s| s.timing.map(|t| t.lateness_ns))
+                        .max()
+                });
+                let fitness = run.record(generation, pending[n], &schedules[n], &result)?;
+                let evaluations = run.state.counters.evaluations;
+                (run.on_progress)(&Progress::Evaluation {
+                    generation,
+                    done: reused + n + 1,
+                    of,
+                    fitness,
+                    evaluations,
+                    max_lateness_ns,
+                });
+                Ok::<(), RunError>(())
+            },
+        )?;
+        let this = this.into_inner();
+        if this.state.slots.iter().any(|s| s.evaluation.is_none()) {
+            // Stopped between trials: the record holds those done.
+            this.stopped()?;
+        }
         Ok(of)
     }
 

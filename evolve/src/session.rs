@@ -13,12 +13,10 @@ use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
 use nonaped_schemas::contract::{Genome, TrialResult};
-use nonaped_schemas::{
-    Completion, EvaluationEntry, RecordError, RecordEvent, RecordStream, Recorder, RecorderStats,
-    StreamOptions, proto,
-};
+use nonaped_schemas::{EvaluationEntry, RecordError, Recorder, RecorderStats, proto};
 
-use crate::run::{Progress, RunError, RunSummary, evolve_from};
+use crate::resume::{ResumeOptions, Resumption};
+use crate::run::{Progress, RunControl, RunError, RunSummary, evolve_from};
 use crate::settings::{Mode, RunSettings, run_metadata};
 use crate::state::RunState;
 
@@ -31,8 +29,8 @@ pub struct RunPlan {
     pub mode: Mode,
     /// Added to the record's metadata.
     pub metadata: BTreeMap<String, String>,
-    /// The record this plan continues, and how that record ended.
-    pub resumed: Option<(PathBuf, Completion)>,
+    /// The record this plan continues.
+    pub resumed: Option<Resumption>,
 }
 
 impl RunPlan {
@@ -47,59 +45,18 @@ impl RunPlan {
         }
     }
 
-    /// The rest of the simulated run recorded in `record` (finished or cut
-    /// off), from its last checkpoint, with its seed, GA settings and robot
-    /// parameters; `generations` asks for another number of generations
-    /// than the run was asked for.
-    pub fn resume(record: &Path, generations: Option<u32>) -> Result<RunPlan, RunError> {
-        let mut stream = RecordStream::open(record, StreamOptions::SUMMARY)?;
-        let run = stream.run().clone();
-        if run.robot_kind() != proto::RobotKind::Sim {
-            return Err(RunError::Resume(format!(
-                "{} is not a simulated run; only simulated runs can be resumed here",
-                record.display()
-            )));
-        }
-        let mut checkpoint = None;
-        for event in stream.by_ref() {
-            if let RecordEvent::Checkpoint(found) = event {
-                checkpoint = Some(found);
-            }
-        }
-        let completion = stream.into_end().completion;
-        let Some(checkpoint) = checkpoint else {
-            return Err(RunError::Resume(format!(
-                "{} holds no checkpoint: the run stopped before its first generation ended; start it again with --seed {}",
-                record.display(),
-                run.seed
-            )));
-        };
-        let mut settings = RunSettings::from_run(&run)?;
-        if let Some(generations) = generations {
-            settings.generations = generations;
-        }
-        if checkpoint.next_generation >= settings.generations {
-            return Err(RunError::Resume(format!(
-                "{} already ran all {} generations; pass --generations N (more than {}) to go on",
-                record.display(),
-                settings.generations,
-                checkpoint.next_generation
-            )));
-        }
-        let state = RunState::from_checkpoint(&checkpoint)?;
-        let metadata = BTreeMap::from([
-            ("resumed_from".to_owned(), record.display().to_string()),
-            (
-                "resumed_at_generation".to_owned(),
-                state.next_generation().to_string(),
-            ),
-        ]);
+    /// The rest of the run recorded in `record` (finished, stopped or cut
+    /// off at any byte), with its seed, GA settings and robot parameters:
+    /// from its last checkpoint, with every evaluation recorded after it
+    /// taken as it is (see [`crate::resume`]).
+    pub fn resume(record: &Path, options: &ResumeOptions) -> Result<RunPlan, RunError> {
+        let (settings, state, resumption) = crate::resume::read(record, options)?;
         Ok(RunPlan {
             settings,
             state,
             mode: Mode::Resume,
-            metadata,
-            resumed: Some((record.to_owned(), completion)),
+            metadata: BTreeMap::new(),
+            resumed: Some(resumption),
         })
     }
 }
@@ -107,15 +64,29 @@ impl RunPlan {
 /// Where and how a run is recorded.
 #[derive(Debug, Clone)]
 pub struct RecordOptions {
+    /// The record. A resumed run given its own record is resumed in place.
     pub path: PathBuf,
     /// Replace an existing file.
     pub overwrite: bool,
-    /// Threads evaluating trials; results do not depend on it.
-    pub threads: usize,
     /// The command line, for the metadata.
     pub command: String,
-    /// Failed attempts at a hardware trial before the run stops.
-    pub retries: u32,
+    /// Threads, retries and the stop request; none changes the results.
+    pub control: RunControl,
+    /// Sync the record to disk after every evaluation (the default).
+    pub sync: bool,
+}
+
+impl RecordOptions {
+    /// Recording to `path` with `threads` threads, syncing, no overwrite.
+    pub fn new(path: &Path, threads: usize, command: &str) -> RecordOptions {
+        RecordOptions {
+            path: path.to_owned(),
+            overwrite: false,
+            command: command.to_owned(),
+            control: RunControl::new(threads),
+            sync: true,
+        }
+    }
 }
 
 /// What a recorded run came to.
@@ -137,34 +108,51 @@ pub fn create_record(
     Ok(recorder)
 }
 
+/// The temporary file a record is resumed into, beside it, before it
+/// replaces it.
+pub fn resume_temp_path(record: &Path) -> PathBuf {
+    let name = record
+        .file_name()
+        .map_or_else(|| "record".into(), |n| n.to_string_lossy().into_owned());
+    record.with_file_name(format!(".{name}.resuming"))
+}
+
 /// Runs `plan` on `robot` and records it to `options.path`. If the run
-/// fails, the record is finished all the same, holding every evaluation
-/// before the failure.
+/// fails or is stopped, the record is finished all the same, holding every
+/// evaluation before the failure.
+///
+/// A resumed run is recorded whole: the resumed record's readable part is
+/// copied, then the run goes on. Resumed in place (`options.path` is the
+/// resumed record), the copy is written to a temporary file beside it,
+/// synced, and renamed over it before the run goes on, so that the record
+/// is never modified and, at every moment, the file at its path is a
+/// record holding at least what it held.
 pub fn record_run(
-    plan: RunPlan,
+    mut plan: RunPlan,
     robot: &mut dyn Robot,
     options: &RecordOptions,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<Recorded, RunError> {
-    if let Some((source, _)) = &plan.resumed
-        && same_file(source, &options.path)
-    {
-        return Err(RunError::Resume(
-            "--resume and --record name the same file; write the rest of the run to a new record"
-                .to_owned(),
-        ));
-    }
     plan.settings.validate()?;
-    let run = plan.settings.run_message(robot.kind(), plan.mode);
-    let mut metadata = run_metadata(&run, &options.command);
-    metadata.extend(plan.metadata);
-    let mut recorder = create_record(&options.path, options.overwrite, &run, metadata)?;
+    if let Some(resumption) = plan.resumed.as_mut() {
+        resumption.check(robot, &plan.settings)?;
+    }
+    let mut recorder = match &plan.resumed {
+        None => {
+            let run = plan.settings.run_message(robot.kind(), plan.mode);
+            let mut metadata = run_metadata(&run, &options.command);
+            metadata.extend(plan.metadata);
+            create_record(&options.path, options.overwrite, &run, metadata)?
+        }
+        Some(resumption) => continue_record(resumption, &plan, options)?,
+    };
+    recorder.set_sync(options.sync);
     let result = evolve_from(
         plan.state,
         &plan.settings,
         robot,
         &mut recorder,
-        (options.threads, options.retries),
+        &options.control,
         on_progress,
     );
     let finished = recorder.finish();
@@ -181,6 +169,52 @@ pub fn record_run(
             source: Box::new(err),
         }),
     }
+}
+
+/// The record a resumed run goes on in, holding the resumed record's
+/// readable part: `options.path`, or, in place, the temporary copy renamed
+/// over the resumed record.
+fn continue_record(
+    resumption: &Resumption,
+    plan: &RunPlan,
+    options: &RecordOptions,
+) -> Result<Recorder<BufWriter<File>>, RunError> {
+    let in_place = same_file(&resumption.source, &options.path);
+    let (path, overwrite) = if in_place {
+        (resume_temp_path(&resumption.source), true)
+    } else {
+        (options.path.clone(), options.overwrite)
+    };
+    let mut metadata = resumption.metadata(plan.state.next_generation(), &options.command);
+    metadata.extend(plan.metadata.clone());
+    let mut recorder = Recorder::create(&path, overwrite, &metadata)?;
+    recorder.set_sync(options.sync);
+    let copied = resumption
+        .copy_to(&mut recorder)
+        .and_then(|_| Ok(recorder.flush()?));
+    if let Err(err) = copied {
+        drop(recorder);
+        if in_place {
+            let _ = std::fs::remove_file(&path);
+        }
+        return Err(err);
+    }
+    if in_place {
+        let io = |source: std::io::Error| RecordError::Create {
+            path: resumption.source.clone(),
+            source,
+        };
+        std::fs::rename(&path, &resumption.source).map_err(io)?;
+        // The rename itself on disk: sync the directory.
+        let dir = match resumption.source.parent() {
+            Some(dir) if !dir.as_os_str().is_empty() => dir.to_owned(),
+            _ => PathBuf::from("."),
+        };
+        if options.sync {
+            File::open(&dir).and_then(|d| d.sync_all()).map_err(io)?;
+        }
+    }
+    Ok(recorder)
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {
@@ -202,11 +236,8 @@ pub fn record_sim_run(
 ) -> Result<RunSummary, RunError> {
     let mut robot = SimRobot::new(settings.robot.clone())?;
     let options = RecordOptions {
-        path: path.to_owned(),
         overwrite,
-        threads,
-        command: "record_sim_run".to_owned(),
-        retries: crate::run::DEFAULT_RETRIES,
+        ..RecordOptions::new(path, threads, "record_sim_run")
     };
     let recorded = record_run(
         RunPlan::new(settings.clone()),

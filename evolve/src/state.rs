@@ -29,6 +29,11 @@ pub struct RunState {
     pub(crate) slots: Vec<Slot>,
     pub(crate) rng: ChaCha8Rng,
     pub(crate) counters: Counters,
+    /// Evaluations of `next_generation` taken from a record being resumed
+    /// (already in `slots`).
+    pub(crate) reused: usize,
+    /// Failed attempts at the next trial already on that record (hardware).
+    pub(crate) failed_attempts: u32,
 }
 
 /// A checkpoint that does not describe a run this build can continue.
@@ -51,6 +56,8 @@ impl RunState {
                 clock_ns: 0,
                 evaluations: 0,
             },
+            reused: 0,
+            failed_attempts: 0,
         }
     }
 
@@ -119,6 +126,8 @@ impl RunState {
                 clock_ns: checkpoint.clock_ns,
                 evaluations: checkpoint.total_evaluations,
             },
+            reused: 0,
+            failed_attempts: 0,
         })
     }
 
@@ -177,6 +186,12 @@ impl RunState {
     /// Population size.
     pub fn population_size(&self) -> usize {
         self.slots.len()
+    }
+
+    /// Slots of the generation this state starts that are evaluated
+    /// already: the shielded ones, and those a resumed record holds.
+    pub fn evaluated_slots(&self) -> usize {
+        self.slots.iter().filter(|s| s.evaluation.is_some()).count()
     }
 }
 

@@ -29,12 +29,15 @@ pub(crate) type FailedAttempt<'a, E> =
 /// index and result in index order, as early as that order allows. An error
 /// from `done` stops the trials not yet started and is returned. Trials run
 /// one at a time are retried as `retries` says; the last error of a trial
-/// that never succeeded goes to `done`.
+/// that never succeeded goes to `done`. Once `halt` is set no trial starts
+/// (nor another attempt): those running finish and go to `done` in order
+/// up to the first one missing, and it returns.
 pub(crate) fn run_in_order<E>(
     robot: &mut dyn Robot,
     schedules: &[ValveSchedule],
     pool: &rayon::ThreadPool,
     retries: Retries<'_, E>,
+    halt: &AtomicBool,
     mut done: impl FnMut(usize, Result<Trial, RobotError>) -> Result<(), E>,
 ) -> Result<(), E> {
     let clones: Option<Vec<Box<dyn Robot>>> = if pool.current_num_threads() > 1 {
@@ -46,10 +49,16 @@ pub(crate) fn run_in_order<E>(
         for (index, schedule) in schedules.iter().enumerate() {
             let mut attempt = 1;
             let result = loop {
+                if halt.load(Ordering::SeqCst) {
+                    return Ok(());
+                }
                 match robot.run_trial(schedule) {
                     Err(err) if err.retryable() => {
                         let again = attempt <= retries.limit;
                         (retries.failed)(index, attempt, &err, again)?;
+                        if again && halt.load(Ordering::SeqCst) {
+                            return Ok(());
+                        }
                         if !again {
                             break Err(err);
                         }
@@ -70,7 +79,7 @@ pub(crate) fn run_in_order<E>(
             let stop = &stop;
             // Spawned from outside the pool, the trials queue in index order.
             scope.spawn(move |_| {
-                if !stop.load(Ordering::Relaxed) {
+                if !stop.load(Ordering::Relaxed) && !halt.load(Ordering::SeqCst) {
                     let _ = sender.send((index, robot.run_trial(schedule)));
                 }
             });
@@ -81,6 +90,7 @@ pub(crate) fn run_in_order<E>(
         let mut next = 0;
         for (index, result) in results {
             waiting.insert(index, result);
+            // After a halt, the trials after the first one not run are dropped.
             while let Some(result) = waiting.remove(&next) {
                 if let Err(err) = done(next, result) {
                     stop.store(true, Ordering::Relaxed);
@@ -181,6 +191,7 @@ mod tests {
                 &schedules(),
                 &pool,
                 no_retries(),
+                &AtomicBool::new(false),
                 |index, result| {
                     let fitness = result.expect("trial").fitness.value;
                     order.push((index, fitness));
@@ -203,13 +214,63 @@ mod tests {
         let mut robot = Staggered {
             started: started.clone(),
         };
-        let result = run_in_order(&mut robot, &schedules(), &pool, no_retries(), |index, _| {
-            if index == 0 { Err("disk full") } else { Ok(()) }
-        });
+        let result = run_in_order(
+            &mut robot,
+            &schedules(),
+            &pool,
+            no_retries(),
+            &AtomicBool::new(false),
+            |index, _| if index == 0 { Err("disk full") } else { Ok(()) },
+        );
         assert_eq!(result, Err("disk full"));
         // Trial 0 is the slowest: both threads are busy with 0 and 1 when
         // it ends, at most one more starts before the stop is seen.
         let started = started.lock().expect("lock").len();
         assert!(started < 8, "{started} trials started after the error");
+    }
+
+    #[test]
+    fn a_halt_lets_the_running_trials_finish_and_starts_no_other() {
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let started = Arc::new(Mutex::new(Vec::new()));
+            let mut robot = Staggered {
+                started: started.clone(),
+            };
+            let halt = AtomicBool::new(false);
+            let mut done = Vec::new();
+            run_in_order::<()>(
+                &mut robot,
+                &schedules(),
+                &pool,
+                no_retries(),
+                &halt,
+                |index, result| {
+                    assert!(result.is_ok());
+                    done.push(index);
+                    if index == 2 {
+                        halt.store(true, Ordering::SeqCst);
+                    }
+                    Ok(())
+                },
+            )
+            .expect("runs");
+            let started = started.lock().expect("lock").len();
+            // Handed on in order, no gap: 0, 1, 2 and whatever was running.
+            assert_eq!(
+                done,
+                (0..done.len()).collect::<Vec<_>>(),
+                "{threads} threads"
+            );
+            assert!(done.len() >= 3 && done.len() <= 3 + threads, "{done:?}");
+            assert!(started < 8, "{started} trials started, {threads} threads");
+            if threads == 1 {
+                assert_eq!(done, [0, 1, 2]);
+                assert_eq!(started, 3);
+            }
+        }
     }
 }

@@ -200,7 +200,7 @@ impl std::fmt::Debug for RecordReader {
 /// decompressed.
 struct Producer {
     path: PathBuf,
-    file: File,
+    file: Box<dyn Read + Send>,
     reader: LinearReader,
     bytes_read: Arc<AtomicU64>,
     saw_record: bool,
@@ -215,6 +215,9 @@ struct Producer {
 struct Job {
     compression: String,
     uncompressed_size: u64,
+    /// The file's length: a chunk claiming to be larger is decompressed as
+    /// it goes, never into a buffer of the size it claims.
+    file_len: u64,
     uncompressed_crc: u32,
     data: Vec<u8>,
     done: SyncSender<Result<Vec<u8>, mcap::McapError>>,
@@ -339,6 +342,7 @@ impl Producer {
                             let job = Job {
                                 compression: header.compression,
                                 uncompressed_size: header.uncompressed_size,
+                                file_len: self.file_len,
                                 uncompressed_crc: header.uncompressed_crc,
                                 data: data.into_owned(),
                                 done,
@@ -386,23 +390,34 @@ impl Producer {
 }
 
 /// A chunk's records: decompressed and, when the writer stored one, checked
-/// against the CRC of the uncompressed bytes.
+/// against the CRC of the uncompressed bytes. A chunk's claimed size is
+/// trusted for a buffer only up to the file's length; beyond it the chunk
+/// is decompressed into a buffer that grows with what actually comes out,
+/// and refused as soon as that passes the claim.
 fn decompress(
     job: &Job,
     zstd: Option<&mut zstd::bulk::Decompressor<'static>>,
 ) -> Result<Vec<u8>, mcap::McapError> {
-    let size = usize::try_from(job.uncompressed_size)
-        .map_err(|_| mcap::McapError::ChunkTooLarge(job.uncompressed_size))?;
-    let unzstd = |result: std::io::Result<Vec<u8>>| {
-        result.map_err(|e| mcap::McapError::DecompressionError(e.to_string()))
-    };
+    let size = job.uncompressed_size;
+    let bad = |e: std::io::Error| mcap::McapError::DecompressionError(e.to_string());
+    let believable = size <= job.file_len;
     let records = match (job.compression.as_str(), zstd) {
         ("", _) => job.data.clone(),
-        ("zstd", Some(zstd)) => unzstd(zstd.decompress(&job.data, size))?,
-        ("zstd", None) => unzstd(zstd::bulk::decompress(&job.data, size))?,
+        ("zstd", Some(zstd)) if believable => {
+            zstd.decompress(&job.data, size as usize).map_err(bad)?
+        }
+        ("zstd", _) => {
+            let decoder = zstd::stream::read::Decoder::with_buffer(&job.data[..]).map_err(bad)?;
+            read_at_most(decoder, size, job.data.len())?
+        }
+        ("lz4", _) => read_at_most(
+            lz4_flex::frame::FrameDecoder::new(&job.data[..]),
+            size,
+            job.data.len(),
+        )?,
         (other, _) => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
     };
-    if records.len() != size {
+    if records.len() as u64 != size {
         return Err(mcap::McapError::UnexpectedEoc);
     }
     if job.uncompressed_crc != 0 {
@@ -415,6 +430,18 @@ fn decompress(
         }
     }
     Ok(records)
+}
+
+/// Everything `source` gives, up to one byte more than `limit` (so that too
+/// much shows), in a buffer that starts at `hint` bytes and grows with the
+/// data.
+fn read_at_most(source: impl Read, limit: u64, hint: usize) -> Result<Vec<u8>, mcap::McapError> {
+    let mut out = Vec::with_capacity(hint.min(usize::try_from(limit).unwrap_or(usize::MAX)));
+    source
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut out)
+        .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?;
+    Ok(out)
 }
 
 /// Bytes of a Message record before its data: channel id, sequence, log
@@ -435,6 +462,16 @@ impl RecordReader {
                 source,
             })?
             .len();
+        RecordReader::start(path, Box::new(file), file_len)
+    }
+
+    /// Reads a record held in memory; `name` stands for its path in errors.
+    pub fn from_bytes(name: &Path, bytes: Vec<u8>) -> Result<Self, ReadError> {
+        let len = bytes.len() as u64;
+        RecordReader::start(name, Box::new(std::io::Cursor::new(bytes)), len)
+    }
+
+    fn start(path: &Path, file: Box<dyn Read + Send>, file_len: u64) -> Result<Self, ReadError> {
         // Chunks come whole, to be decompressed by threads of our own; no
         // record is longer than the file.
         let options = LinearReaderOptions::default()
@@ -689,7 +726,7 @@ impl Iterator for RecordReader {
     }
 }
 
-fn read_some(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+fn read_some(file: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
     loop {
         match file.read(buf) {
             Err(err) if err.kind() == std::io::ErrorKind::Interrupted => continue,

@@ -5,9 +5,11 @@
 //! the robot as built, an evaluation (its genome, the valve commands and
 //! samples of every step, its outcome), a generation and a checkpoint.
 //!
-//! Crash safety: [`Recorder::flush`] closes the open chunk and flushes the
-//! file, so that everything written before it can be read back after a kill
-//! (see [`crate::RecordStream`]); every evaluation ends with a flush.
+//! Crash safety: [`Recorder::flush`] closes the open chunk, flushes the
+//! file and (for a record on disk) waits until its bytes are on the disk
+//! (`fdatasync`), so that everything written before it can be read back
+//! after a kill or a power cut (see [`crate::RecordStream`]); every
+//! evaluation ends with a flush.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -46,6 +48,10 @@ pub enum RecordError {
     Finished,
     #[error("an evaluation with poses needs the robot's description (/robot) before it")]
     NoRobot,
+    #[error("cannot copy a message on {topic}: it is not a topic of the record contract")]
+    Foreign { topic: String },
+    #[error("cannot copy the record's /robot")]
+    CopyRobot(#[source] prost::DecodeError),
 }
 
 /// What was written, returned by [`Recorder::finish`].
@@ -55,6 +61,9 @@ pub struct RecorderStats {
     pub messages: BTreeMap<Topic, u64>,
     /// Bytes of the finished file.
     pub bytes: u64,
+    /// Times the file was synced to disk, and the time that took.
+    pub syncs: u64,
+    pub sync_ns: u64,
 }
 
 /// One evaluation, as [`Recorder::write_evaluation`] puts it on the record.
@@ -118,6 +127,8 @@ pub struct Recorder<W: Write + Seek> {
     buffer: Vec<u8>,
     /// The robot of the last `/robot`: frame names and foot positions.
     geometry: Option<RobotGeometry>,
+    /// The file, to sync at each flush (records on disk).
+    sync: Option<File>,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for Recorder<W> {
@@ -157,7 +168,13 @@ impl Recorder<BufWriter<File>> {
                 }
             }
         })?;
-        Recorder::new(BufWriter::with_capacity(1 << 20, file), metadata)
+        let sync = file.try_clone().map_err(|source| RecordError::Create {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut recorder = Recorder::new(BufWriter::with_capacity(1 << 20, file), metadata)?;
+        recorder.sync = Some(sync);
+        Ok(recorder)
     }
 }
 
@@ -185,6 +202,7 @@ impl<W: Write + Seek> Recorder<W> {
             stats: RecorderStats::default(),
             buffer: Vec::with_capacity(4096),
             geometry: None,
+            sync: None,
         })
     }
 
@@ -381,10 +399,47 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(())
     }
 
-    /// Closes the open chunk and flushes the sink: everything written so far
-    /// survives a kill.
+    /// Copies a message of another record of the contract as it is (the
+    /// rest of a run continues it): same topic, log time and bytes. A
+    /// `/robot` also names the poses of the evaluations written after it.
+    pub fn copy(&mut self, message: &crate::RawMessage) -> Result<(), RecordError> {
+        let Some(topic) = message.contract_topic() else {
+            return Err(RecordError::Foreign {
+                topic: message.topic().to_owned(),
+            });
+        };
+        if topic == Topic::Robot {
+            let robot = <proto::RobotDescription as prost::Message>::decode(message.data.clone())
+                .map_err(RecordError::CopyRobot)?;
+            self.geometry = Some(RobotGeometry::new(&robot));
+        }
+        self.write_encoded(topic, message.log_time_ns, &message.data)
+    }
+
+    /// True once the record holds a `/robot` (written or copied).
+    pub fn has_robot(&self) -> bool {
+        self.geometry.is_some()
+    }
+
+    /// Whether [`Recorder::flush`] syncs the file to disk (the default for a
+    /// record [`Recorder::create`]d on disk). Without, a kill still loses
+    /// nothing flushed, a power cut may.
+    pub fn set_sync(&mut self, sync: bool) {
+        if !sync {
+            self.sync = None;
+        }
+    }
+
+    /// Closes the open chunk, flushes the sink and syncs the file: everything
+    /// written so far survives a kill and a power cut.
     pub fn flush(&mut self) -> Result<(), RecordError> {
         self.writer.as_mut().ok_or(RecordError::Finished)?.flush()?;
+        if let Some(file) = &self.sync {
+            let started = std::time::Instant::now();
+            file.sync_data()?;
+            self.stats.syncs += 1;
+            self.stats.sync_ns += started.elapsed().as_nanos() as u64;
+        }
         Ok(())
     }
 
@@ -399,6 +454,9 @@ impl<W: Write + Seek> Recorder<W> {
         writer.finish()?;
         let mut sink = writer.into_inner();
         sink.flush()?;
+        if let Some(file) = &self.sync {
+            file.sync_all()?;
+        }
         self.stats.bytes = sink.stream_position()?;
         Ok((sink, std::mem::take(&mut self.stats)))
     }

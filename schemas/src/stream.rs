@@ -182,7 +182,16 @@ impl RecordStream {
     /// Opens a record and reads up to its `/run`, which must be its first
     /// message.
     pub fn open(path: &Path, options: StreamOptions) -> Result<RecordStream, ReadError> {
-        let mut reader = RecordReader::open(path)?;
+        RecordStream::from_reader(path, RecordReader::open(path)?, options)
+    }
+
+    /// The same over a reader already open (a record in memory, say);
+    /// `path` names it in errors.
+    pub fn from_reader(
+        path: &Path,
+        mut reader: RecordReader,
+        options: StreamOptions,
+    ) -> Result<RecordStream, ReadError> {
         let not_nonaped = |why: String| ReadError::NotNonaped {
             path: path.to_owned(),
             why,

@@ -3,6 +3,9 @@
 
 use std::io::IsTerminal;
 use std::path::Path;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::Instant;
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -13,42 +16,162 @@ use nonaped_capture::link::read_token;
 use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
-use nonaped_evolve::run::{GenerationProgress, Progress};
+use nonaped_evolve::resume::ResumeOptions;
+use nonaped_evolve::run::{GenerationProgress, Progress, RunControl, RunError, Stop};
 use nonaped_evolve::session::{RecordOptions, Recorded, RunPlan, record_run};
 use nonaped_schemas::Completion;
+use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
 
 use crate::cli::RunArgs;
 
-pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let Some(path) = args.record.clone() else {
-        anyhow::bail!("missing --record PATH: the MCAP record to write (see evolve --help)");
-    };
+pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if threads == 0 {
         anyhow::bail!("--threads must be at least 1");
     }
-    let mut plan = match &args.resume {
-        Some(from) => resume(from, args.settings.generations)?,
-        None => RunPlan::new(super::settings(&args.settings)?),
+    let (mut plan, path) = match (&args.resume, &args.record) {
+        (Some(from), record) => (
+            resume(from, &args)?,
+            record.clone().unwrap_or_else(|| from.clone()),
+        ),
+        (None, Some(record)) => (
+            RunPlan::new(super::settings(&args.settings)?),
+            record.clone(),
+        ),
+        (None, None) => anyhow::bail!(
+            "missing --record PATH (the MCAP record to write) or --resume RUN.mcap (see evolve --help)"
+        ),
     };
     let mut robot = robot(&args, &mut plan)?;
+    let stop = Stop::default();
+    let resume_command = resume_command(&args, &path, plan.settings.generations);
+    let signal = watch_signals(stop.clone(), resume_command.clone())?;
     let options = RecordOptions {
         path: path.clone(),
         overwrite: args.force,
-        threads,
         command: super::command_line(),
-        retries: args.retries,
+        control: RunControl {
+            threads,
+            retries: args.retries,
+            stop,
+        },
+        sync: !args.no_sync,
     };
+    let damaged = plan
+        .resumed
+        .as_ref()
+        .is_some_and(|r| matches!(r.completion, Completion::Damaged { .. }));
     let mut display = Display::new(&plan);
     if robot.fitness_kind() == nonaped_schemas::proto::FitnessKind::MarkerDisplacementPx {
         display.unit = "px";
     }
     let result = record_run(plan, robot.as_mut(), &options, &mut |p| display.show(p));
     display.bar.finish_and_clear();
-    print_summary(&result?, &display, &path, threads);
-    Ok(())
+    match result {
+        Ok(recorded) => {
+            print_summary(&recorded, &display, &path, threads);
+            if damaged {
+                eprintln!(
+                    "warning: the record resumed was damaged; what followed the damage was lost and run again"
+                );
+                return Ok(ExitCode::from(3));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(RunError::Stopped { path, source })
+            if matches!(*source, RunError::Interrupted { .. }) =>
+        {
+            let signal = signal.load(Ordering::SeqCst);
+            eprintln!(
+                "{}: {source}; {} is finished and holds them all.\nresume with: {resume_command}",
+                signal_name(signal),
+                path.display()
+            );
+            Ok(ExitCode::from(128 + signal.clamp(0, 127) as u8))
+        }
+        Err(err) => Err(err.into()),
+    }
+}
+
+/// The command that resumes the run recorded at `path`, as this one was
+/// asked for: its robot named again.
+fn resume_command(args: &RunArgs, path: &Path, generations: u32) -> String {
+    let mut words = vec!["evolve".to_owned(), "--resume".to_owned(), quote(path)];
+    if args.settings.generations.is_some() {
+        words.push(format!("--generations {generations}"));
+    }
+    if args.robot != "sim" {
+        words.push(format!("--robot {}", args.robot));
+        if let Some(token) = &args.token_file {
+            words.push(format!("--token-file {}", quote(token)));
+        }
+        words.push(format!("--camera {}", args.camera));
+        if let Some(config) = &args.camera_config {
+            words.push(format!("--camera-config {}", quote(config)));
+        }
+    }
+    if args.allow_different {
+        words.push("--allow-different".to_owned());
+    }
+    words.join(" ")
+}
+
+/// A path as a shell word.
+fn quote(path: &Path) -> String {
+    let text = path.display().to_string();
+    if text
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || "-_./=:+@%".contains(c))
+    {
+        text
+    } else {
+        format!("'{}'", text.replace('\'', "'\\''"))
+    }
+}
+
+/// The first SIGINT or SIGTERM asks the run to stop after the trials in
+/// flight; a second exits at once. Returns where the first signal's number
+/// goes.
+fn watch_signals(stop: Stop, resume_command: String) -> anyhow::Result<Arc<AtomicI32>> {
+    let mut signals = Signals::new([SIGINT, SIGTERM])?;
+    let first = Arc::new(AtomicI32::new(0));
+    let seen = first.clone();
+    std::thread::Builder::new()
+        .name("evolve-signals".into())
+        .spawn(move || {
+            for signal in signals.forever() {
+                if seen
+                    .compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst)
+                    .is_ok()
+                {
+                    stop.request();
+                    eprintln!(
+                        "\n{}: finishing the trials in flight and the record ({} again stops at once)",
+                        signal_name(signal),
+                        signal_name(signal)
+                    );
+                } else {
+                    // Every evaluation recorded is on disk already.
+                    eprintln!(
+                        "\n{}: stopped at once; the record holds every evaluation before.\nresume with: {resume_command}",
+                        signal_name(signal)
+                    );
+                    std::process::exit(128 + signal);
+                }
+            }
+        })?;
+    Ok(first)
+}
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        SIGINT => "SIGINT",
+        SIGTERM => "SIGTERM",
+        _ => "signal",
+    }
 }
 
 /// The robot `--robot` names. A daemon's robot parameters become the run's.
@@ -108,20 +231,33 @@ fn hostname() -> String {
 
 /// The plan that goes on with the run recorded in `from`, with a warning
 /// when that record was not read whole.
-fn resume(from: &Path, generations: Option<u32>) -> anyhow::Result<RunPlan> {
-    let plan = RunPlan::resume(from, generations)?;
+fn resume(from: &Path, args: &RunArgs) -> anyhow::Result<RunPlan> {
+    let options = ResumeOptions {
+        generations: args.settings.generations,
+        allow_different: args.allow_different,
+    };
+    let plan = RunPlan::resume(from, &options)?;
+    let Some(resumption) = &plan.resumed else {
+        return Ok(plan);
+    };
     let generation = plan.state.next_generation() + 1;
-    match plan.resumed.as_ref().map(|(_, completion)| completion) {
-        Some(Completion::Truncated) => eprintln!(
-            "warning: {} was not finished by its writer; resuming from its last checkpoint, generation {generation}",
-            from.display()
+    match &resumption.completion {
+        Completion::Finished => {}
+        Completion::Truncated => eprintln!(
+            "note: {} was not finished by its writer (killed?); read up to byte {}",
+            from.display(),
+            resumption.readable_bytes
         ),
-        Some(damaged @ Completion::Damaged { .. }) => eprintln!(
-            "warning: {} is {damaged}; resuming from its last checkpoint, generation {generation}",
-            from.display()
-        ),
-        _ => {}
+        damaged @ Completion::Damaged { .. } => {
+            eprintln!("warning: {} is {damaged}", from.display())
+        }
     }
+    eprintln!(
+        "resuming generation {generation}: {} evaluations on record ({} of this generation, taken as they are), {} to run",
+        resumption.recorded,
+        resumption.reused,
+        plan.state.population_size() - plan.state.evaluated_slots()
+    );
     Ok(plan)
 }
 

@@ -11,22 +11,7 @@ use std::time::Duration;
 use nonaped_schemas::contract::LOWER_FEET;
 use nonaped_schemas::{Completion, Recording, StreamOptions, proto};
 
-/// A binary of the workspace, built beside this test (`cargo test
-/// --workspace` builds every package's binaries).
-fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("the test's path");
-    let dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps");
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run the tests with `cargo test --workspace`",
-        path.display()
-    );
-    path
-}
+use crate::support::binary;
 
 /// Heartbeats judged over a second: a busy test machine never loses a
 /// trial by accident (the link's own tests set their faults).

@@ -6,13 +6,7 @@
 use std::collections::BTreeMap;
 use std::process::Command;
 
-use crate::support::{messages, record_run, small_settings};
-
-fn python() -> String {
-    std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
-        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Python MCAP reader")
-    })
-}
+use crate::support::{messages, python, record_run, small_settings};
 
 #[test]
 fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {

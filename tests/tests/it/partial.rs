@@ -64,13 +64,7 @@ fn every_finished_trial_is_on_disk_before_the_next_one_starts() {
         record: path.clone(),
         seen: seen.clone(),
     };
-    let options = RecordOptions {
-        path: path.clone(),
-        overwrite: false,
-        threads: 2,
-        command: "test".to_owned(),
-        retries: nonaped_evolve::run::DEFAULT_RETRIES,
-    };
+    let options = RecordOptions::new(&path, 2, "test");
     let recorded =
         record_run(RunPlan::new(settings), &mut robot, &options, &mut |_| {}).expect("runs");
     let seen = seen.lock().expect("lock").clone();

@@ -1,16 +1,73 @@
-//! `evolve --resume` from a checkpoint gives what the uninterrupted run gives.
+//! `evolve --resume` turns a record cut off anywhere into the record the
+//! uninterrupted run writes, in place, running only the evaluations that
+//! are not on it; it refuses a record this build would not reproduce.
+//!
+//! A kill leaves on disk what the writer had flushed, at most part of the
+//! chunk it was writing: a prefix of the finished file up to anywhere in
+//! that chunk. These tests cut finished records so, at every kind of place
+//! (inside an evaluation's chunk, at its end, inside the chunk of a
+//! generation's checkpoint), and compare message by message; the kills of
+//! real processes are in `recovery.rs`.
 
-use nonaped_capture::params::RobotParams;
+use std::collections::BTreeMap;
+use std::path::Path;
+
 use nonaped_capture::sim::SimRobot;
-use nonaped_evolve::session::{RecordOptions, RunPlan, record_run as record_plan};
-use nonaped_evolve::settings::{Mode, RunSettings};
+use nonaped_evolve::resume::ResumeOptions;
+use nonaped_evolve::run::{Progress, RunError};
+use nonaped_evolve::session::{
+    RecordOptions, RunPlan, record_run as record_plan, resume_temp_path,
+};
+use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::contract::Topic;
-use nonaped_schemas::{Recording, StreamOptions};
+use nonaped_schemas::{Recorder, Recording, StreamOptions, proto};
+use prost::Message;
 
-use crate::support::{messages, record_run, small_settings};
+use crate::support::{message_list, messages, record_run, small_settings};
+
+/// Where each chunk of a finished record lies, and which topics it holds,
+/// from the record's own chunk index (independent of our reader).
+fn chunks(bytes: &[u8]) -> Vec<(u64, u64, Vec<String>)> {
+    let summary = mcap::Summary::read(bytes)
+        .expect("summary")
+        .expect("indexed");
+    summary
+        .chunk_indexes
+        .iter()
+        .map(|c| {
+            let topics = c
+                .message_index_offsets
+                .keys()
+                .map(|id| summary.channels[id].topic.clone())
+                .collect();
+            (c.chunk_start_offset, c.chunk_length, topics)
+        })
+        .collect()
+}
+
+/// Resumes `path` in place as `evolve --resume` does; returns the plan's
+/// reuse count and the evaluations it ran.
+fn resume_in_place(path: &Path) -> (usize, usize) {
+    let plan = RunPlan::resume(path, &ResumeOptions::default()).expect("resumable");
+    let reused = plan.resumed.as_ref().expect("resumed").reused;
+    let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
+    let mut ran = 0;
+    record_plan(
+        plan,
+        &mut robot,
+        &RecordOptions::new(path, 2, "test"),
+        &mut |p| {
+            if matches!(p, Progress::Evaluation { .. }) {
+                ran += 1;
+            }
+        },
+    )
+    .expect("resumes");
+    (reused, ran)
+}
 
 #[test]
-fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
+fn a_record_cut_anywhere_resumes_in_place_to_the_uninterrupted_run() {
     let dir = tempfile::tempdir().expect("temp dir");
     let full_path = dir.path().join("full.mcap");
     let settings = RunSettings {
@@ -18,64 +75,315 @@ fn a_run_resumed_from_a_cut_record_continues_bit_for_bit() {
         ..small_settings(21)
     };
     record_run(&full_path, &settings, 2);
-    let full = messages(&full_path);
+    let full = message_list(&full_path);
+    let total = Recording::read(&full_path, StreamOptions::SUMMARY)
+        .expect("reads")
+        .evaluations
+        .len();
     let bytes = std::fs::read(&full_path).expect("read");
+    let chunks = chunks(&bytes);
 
-    // Kill the writer somewhere in the third generation: keep a prefix.
-    let cut_path = dir.path().join("cut.mcap");
-    std::fs::write(&cut_path, &bytes[..bytes.len() * 3 / 5]).expect("write prefix");
-    let cut = Recording::read(&cut_path, StreamOptions::SUMMARY).expect("reads");
-    let checkpoint = cut.checkpoints.last().expect("a checkpoint before the cut");
-    assert!(checkpoint.next_generation >= 1 && checkpoint.next_generation < 4);
-
-    // Resume as `evolve --resume` does: settings and parameters from the record.
-    let plan = RunPlan::resume(&cut_path, None).expect("resumable");
-    assert_eq!(plan.settings.seed, settings.seed);
-    assert_eq!(plan.settings.ga, settings.ga);
-    assert_eq!(plan.settings.robot, RobotParams::default());
-    assert_eq!(plan.mode, Mode::Resume);
-    assert_eq!(plan.state.next_generation(), checkpoint.next_generation);
-    let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
-    let rest_path = dir.path().join("rest.mcap");
-    let options = RecordOptions {
-        path: rest_path.clone(),
-        overwrite: false,
-        threads: 1,
-        command: "test".to_owned(),
-        retries: nonaped_evolve::run::DEFAULT_RETRIES,
-    };
-    record_plan(plan, &mut robot, &options, &mut |_| {}).expect("resumes");
-
-    // The uninterrupted run's messages after that checkpoint...
-    let checkpoint_index = full
-        .iter()
-        .rposition(|m| {
-            m.contract_topic() == Some(Topic::Checkpoint) && m.log_time_ns == checkpoint.clock_ns
-        })
-        .expect("the checkpoint is in the full record");
-    let expected: Vec<(String, u64, Vec<u8>)> = full[checkpoint_index + 1..]
-        .iter()
-        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
-        .collect();
-    // ...are the resumed record's, after its /run, /robot and /robot_description.
-    let rest = messages(&rest_path);
-    assert_eq!(rest[0].contract_topic(), Some(Topic::Run));
-    assert_eq!(rest[1].contract_topic(), Some(Topic::Robot));
-    assert_eq!(rest[2].contract_topic(), Some(Topic::RobotDescription));
-    let got: Vec<(String, u64, Vec<u8>)> = rest[3..]
-        .iter()
-        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
-        .collect();
-    assert!(!expected.is_empty());
-    assert_eq!(got.len(), expected.len());
+    // Inside every chunk holding a checkpoint (a kill while it was written),
+    // and inside and at the end of every third evaluation's chunk. (The
+    // first chunks, holding the schemas and /run, are on disk before the
+    // first trial starts.)
+    let mut cuts = Vec::new();
+    for (i, (start, len, topics)) in chunks.iter().enumerate() {
+        if topics.iter().any(|t| t == "/checkpoint") {
+            cuts.push(("in a checkpoint's chunk", start + len / 2));
+        } else if i % 3 == 1 && topics.iter().any(|t| t == "/evaluation") {
+            cuts.push(("inside an evaluation's chunk", start + len * 2 / 3));
+            cuts.push(("at a chunk's end", start + len));
+        }
+    }
+    assert!(cuts.len() >= 12, "{} cuts", cuts.len());
     assert!(
-        got == expected,
-        "the resumed run differs from the uninterrupted one"
+        cuts.iter()
+            .filter(|(w, _)| w.contains("checkpoint"))
+            .count()
+            >= 3
     );
-    let resumed = Recording::read(&rest_path, StreamOptions::SUMMARY).expect("reads");
-    assert_eq!(resumed.run.mode, "resume");
+    for (what, cut) in cuts {
+        let path = dir.path().join(format!("cut-{cut}.mcap"));
+        std::fs::write(&path, &bytes[..cut as usize]).expect("write prefix");
+        let on_record = Recording::read(&path, StreamOptions::SUMMARY)
+            .expect("a cut record reads")
+            .evaluations
+            .len();
+        let (reused, ran) = resume_in_place(&path);
+        // Nothing on the record is run again.
+        assert_eq!(
+            ran,
+            total - on_record,
+            "cut {what} at byte {cut}: ran {ran}"
+        );
+        assert!(reused <= on_record);
+        let resumed = message_list(&path);
+        assert_eq!(resumed.len(), full.len(), "cut {what} at byte {cut}");
+        assert!(
+            resumed == full,
+            "cut {what} at byte {cut}: the resumed record differs from the uninterrupted one"
+        );
+        assert!(
+            !resume_temp_path(&path).exists(),
+            "the temporary file is left"
+        );
+        let resumed = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
+        assert!(resumed.completion.is_finished());
+        assert_eq!(
+            resumed.metadata.get("resumes").map(String::as_str),
+            Some("1")
+        );
+    }
+}
+
+#[test]
+fn a_record_cut_after_k_evaluations_of_a_generation_runs_only_the_rest_of_it() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let full_path = dir.path().join("full.mcap");
+    let settings = small_settings(22);
+    record_run(&full_path, &settings, 2);
+    let full = Recording::read(&full_path, StreamOptions::SUMMARY).expect("reads");
+    let bytes = std::fs::read(&full_path).expect("read");
+    // Generation 2's evaluations, each ending its own chunk.
+    let second: Vec<u64> = full
+        .evaluations
+        .iter()
+        .filter(|e| e.evaluation.generation == 1)
+        .map(|e| e.evaluation.id)
+        .collect();
+    assert!(second.len() >= 4, "{second:?}");
+    let evaluation_chunks: Vec<u64> = chunks(&bytes)
+        .iter()
+        .filter(|(_, _, topics)| topics.iter().any(|t| t == "/evaluation"))
+        .map(|(start, len, _)| start + len)
+        .collect();
+    assert_eq!(evaluation_chunks.len(), full.evaluations.len());
+    for k in [1, 3] {
+        // Right after the k-th evaluation of generation 2.
+        let index = (second[0] - 1) as usize + k - 1;
+        let cut = evaluation_chunks[index] as usize;
+        let path = dir.path().join(format!("cut-{k}.mcap"));
+        std::fs::write(&path, &bytes[..cut]).expect("write prefix");
+        let mut ran_in_second = Vec::new();
+        let plan = RunPlan::resume(&path, &ResumeOptions::default()).expect("resumable");
+        assert_eq!(plan.resumed.as_ref().expect("resumed").reused, k);
+        assert_eq!(plan.state.next_generation(), 1);
+        let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
+        let options = RecordOptions::new(&path, 1, "test");
+        record_plan(plan, &mut robot, &options, &mut |p| {
+            if let Progress::Evaluation {
+                generation: 1,
+                done,
+                of,
+                ..
+            } = p
+            {
+                ran_in_second.push((*done, *of));
+            }
+        })
+        .expect("resumes");
+        // Exactly the missing ones, numbered after those reused.
+        let of = second.len();
+        let expected: Vec<(usize, usize)> = (k + 1..=of).map(|done| (done, of)).collect();
+        assert_eq!(ran_in_second, expected, "cut after {k}");
+        assert!(
+            message_list(&path) == message_list(&full_path),
+            "cut after {k}"
+        );
+    }
+}
+
+#[test]
+fn resuming_into_another_record_writes_the_whole_run_there_and_leaves_the_original() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let full_path = dir.path().join("full.mcap");
+    record_run(&full_path, &small_settings(23), 2);
+    let bytes = std::fs::read(&full_path).expect("read");
+    let cut_path = dir.path().join("cut.mcap");
+    std::fs::write(&cut_path, &bytes[..bytes.len() / 2]).expect("write prefix");
+    let other = dir.path().join("whole.mcap");
+    let plan = RunPlan::resume(&cut_path, &ResumeOptions::default()).expect("resumable");
+    let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
+    record_plan(
+        plan,
+        &mut robot,
+        &RecordOptions::new(&other, 2, "test"),
+        &mut |_| {},
+    )
+    .expect("resumes");
+    assert!(message_list(&other) == message_list(&full_path));
     assert_eq!(
-        resumed.metadata.get("resumed_from").map(String::as_str),
-        cut_path.to_str()
+        std::fs::read(&cut_path).expect("read"),
+        &bytes[..bytes.len() / 2]
     );
+}
+
+#[test]
+fn a_finished_run_is_extended_to_more_generations_as_the_longer_run_evolves() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let short = dir.path().join("short.mcap");
+    let long = dir.path().join("long.mcap");
+    let settings = small_settings(24);
+    record_run(&short, &settings, 2);
+    record_run(
+        &long,
+        &RunSettings {
+            generations: 5,
+            ..settings.clone()
+        },
+        2,
+    );
+    let refused = RunPlan::resume(&short, &ResumeOptions::default()).expect_err("finished");
+    assert!(
+        refused
+            .to_string()
+            .contains("already ran all 3 generations"),
+        "{refused}"
+    );
+    let options = ResumeOptions {
+        generations: Some(5),
+        ..ResumeOptions::default()
+    };
+    let plan = RunPlan::resume(&short, &options).expect("extendable");
+    let mut robot = SimRobot::new(plan.settings.robot.clone()).expect("robot");
+    record_plan(
+        plan,
+        &mut robot,
+        &RecordOptions::new(&short, 2, "test"),
+        &mut |_| {},
+    )
+    .expect("extends");
+    // The trials and generations are the longer run's; the /run and the
+    // third checkpoint say what the shorter run was asked for.
+    let of = |path: &Path| -> Vec<(String, u64, Vec<u8>)> {
+        message_list(path)
+            .into_iter()
+            .filter(|(topic, _, _)| !matches!(topic.as_str(), "/run" | "/checkpoint"))
+            .collect()
+    };
+    assert!(
+        of(&short) == of(&long),
+        "the extended run differs from the longer one"
+    );
+    let extended = Recording::read(&short, StreamOptions::SUMMARY).expect("reads");
+    assert_eq!(extended.generations.len(), 5);
+    // Resumed again without --generations, its checkpoints say it is done.
+    let refused = RunPlan::resume(&short, &ResumeOptions::default()).expect_err("finished");
+    assert!(
+        refused
+            .to_string()
+            .contains("already ran all 5 generations"),
+        "{refused}"
+    );
+}
+
+/// A copy of the record at `from` with its `/run` and `/robot` changed.
+fn rewritten(
+    from: &Path,
+    to: &Path,
+    run: impl Fn(&mut proto::Run),
+    robot: impl Fn(&mut proto::RobotDescription),
+) {
+    let mut recorder = Recorder::create(to, true, &BTreeMap::new()).expect("create");
+    for message in messages(from) {
+        match message.contract_topic() {
+            Some(Topic::Run) => {
+                let mut changed = proto::Run::decode(message.data.clone()).expect("decodes");
+                run(&mut changed);
+                recorder
+                    .write(Topic::Run, message.log_time_ns, &changed)
+                    .expect("write");
+            }
+            Some(Topic::Robot) => {
+                let mut changed =
+                    proto::RobotDescription::decode(message.data.clone()).expect("decodes");
+                robot(&mut changed);
+                recorder
+                    .write(Topic::Robot, message.log_time_ns, &changed)
+                    .expect("write");
+            }
+            _ => recorder.copy(&message).expect("copy"),
+        }
+    }
+    recorder.finish().expect("finish");
+}
+
+#[test]
+fn a_record_this_build_would_not_reproduce_is_refused_naming_the_difference() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let full_path = dir.path().join("full.mcap");
+    record_run(&full_path, &small_settings(25), 2);
+    let cases: [(
+        &str,
+        &str,
+        Box<dyn Fn(&mut proto::Run)>,
+        Box<dyn Fn(&mut proto::RobotDescription)>,
+    ); 2] = [
+        (
+            "version",
+            "software version: the record's is 0.0.1",
+            Box::new(|run| run.software_version = "0.0.1".to_owned()),
+            Box::new(|_| {}),
+        ),
+        (
+            "robot",
+            "robot as built: 1 of its 27 bodies differ from the record's /robot",
+            Box::new(|_| {}),
+            Box::new(|robot| robot.bodies[3].mass_kg *= 1.5),
+        ),
+    ];
+    for (name, expected, run, robot) in cases {
+        let path = dir.path().join(format!("{name}.mcap"));
+        rewritten(&full_path, &path, run, robot);
+        let before = std::fs::read(&path).expect("read");
+        let plan = RunPlan::resume(
+            &path,
+            &ResumeOptions {
+                generations: Some(4),
+                ..ResumeOptions::default()
+            },
+        )
+        .expect("readable");
+        let mut sim = SimRobot::new(plan.settings.robot.clone()).expect("robot");
+        let err = record_plan(
+            plan,
+            &mut sim,
+            &RecordOptions::new(&path, 2, "test"),
+            &mut |_| {},
+        )
+        .expect_err("refused");
+        assert!(matches!(err, RunError::Resume(_)), "{err:?}");
+        let text = err.to_string();
+        assert!(text.contains(expected), "{name}: {text}");
+        assert!(text.contains("--allow-different"), "{text}");
+        assert_eq!(
+            std::fs::read(&path).expect("read"),
+            before,
+            "{name}: the record changed"
+        );
+
+        let plan = RunPlan::resume(
+            &path,
+            &ResumeOptions {
+                generations: Some(4),
+                allow_different: true,
+            },
+        )
+        .expect("readable");
+        record_plan(
+            plan,
+            &mut sim,
+            &RecordOptions::new(&path, 2, "test"),
+            &mut |_| {},
+        )
+        .expect("allowed");
+        let resumed = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
+        let noted = resumed
+            .metadata
+            .get("resume_1_differences")
+            .expect("the differences are noted");
+        assert!(noted.contains(expected), "{name}: {noted}");
+        assert_eq!(resumed.generations.len(), 4);
+    }
 }

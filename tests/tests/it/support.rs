@@ -1,6 +1,6 @@
 //! Small runs written to temporary files through the library, as `evolve` does.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nonaped_evolve::run::RunSummary;
 use nonaped_evolve::session::record_sim_run;
@@ -35,4 +35,38 @@ pub fn messages(path: &Path) -> Vec<RawMessage> {
         .expect("record opens")
         .collect::<Result<Vec<_>, _>>()
         .expect("record reads")
+}
+
+/// Every message of a record as (topic, log time, bytes), for comparing
+/// records message by message.
+pub fn message_list(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
+    messages(path)
+        .iter()
+        .map(|m| (m.topic().to_owned(), m.log_time_ns, m.data.to_vec()))
+        .collect()
+}
+
+/// A binary of the workspace, built beside this test (`cargo test
+/// --workspace` builds every package's binaries).
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test's path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run the tests with `cargo test --workspace`",
+        path.display()
+    );
+    path
+}
+
+/// The Python interpreter with the official MCAP packages that
+/// `scripts/test` sets up.
+pub fn python() -> String {
+    std::env::var("NONAPED_PYTHON").unwrap_or_else(|_| {
+        panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Python MCAP reader")
+    })
 }
