@@ -158,7 +158,9 @@ pub(crate) fn read(
     {
         state.failed_attempts = attempt;
     }
-    if generation >= settings.generations {
+    // All there but not finished (killed while it wrote the summary): the
+    // copy finishes it.
+    if generation >= settings.generations && end.completion.is_finished() {
         return Err(RunError::Resume(format!(
             "{} already ran all {} generations; pass --generations N (more than {generation}) to go on",
             record.display(),

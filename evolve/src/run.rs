@@ -226,9 +226,14 @@ pub fn evolve_from<W: Write + Seek>(
     }
     let (best_genome_id, best_fitness, best_genome) = match last {
         Some((progress, best)) => (progress.best_genome_id, progress.best_fitness, best),
+        // Nothing left to run (a record resumed only to be finished).
         None => {
             let order = ga::ranking(&run.state.slots);
-            (0, 0.0, run.state.slots[order[0]].genome.clone())
+            let best = &run.state.slots[order[0]];
+            let (id, fitness) = best
+                .evaluation
+                .map_or((0, 0.0), |e| (e.genome_id, finite(e.fitness)));
+            (id, fitness, best.genome.clone())
         }
     };
     Ok(RunSummary {

@@ -7,6 +7,7 @@ mod fixture;
 mod hardware;
 mod interop;
 mod partial;
+mod recovery;
 mod resume;
 mod round_trip;
 mod support;
