@@ -33,6 +33,9 @@ pub struct LinkOptions {
     pub camera_config: CameraConfig,
     /// Who this host is, for the daemon's log and other clients.
     pub client: String,
+    /// How long to wait for a robot in use by another session (say, of a
+    /// host process that was killed: its lease lapses within seconds).
+    pub wait_in_use: Duration,
 }
 
 /// What went wrong opening the link.
@@ -156,17 +159,29 @@ impl HardwareRobot {
                 })
         })?;
         let mut control = RobotControlClient::new(channel.clone());
-        let hello = runtime
-            .block_on(control.hello(proto::HelloRequest {
+        let asked = std::time::Instant::now();
+        let hello = loop {
+            let reply = runtime.block_on(control.hello(proto::HelloRequest {
                 protocol_version: PROTOCOL_VERSION,
                 token: options.token.clone(),
                 client: options.client.clone(),
-            }))
-            .map_err(|status| LinkError::Refused {
-                url: options.url.clone(),
-                message: status_message(&status),
-            })?
-            .into_inner();
+            }));
+            match reply {
+                Err(status)
+                    if status.code() == tonic::Code::ResourceExhausted
+                        && asked.elapsed() < options.wait_in_use =>
+                {
+                    std::thread::sleep(Duration::from_millis(250));
+                }
+                Err(status) => {
+                    return Err(LinkError::Refused {
+                        url: options.url.clone(),
+                        message: status_message(&status),
+                    });
+                }
+                Ok(reply) => break reply.into_inner(),
+            }
+        };
         let session = hello.session.clone();
         let emulator = (hello.robot_kind() == proto::RobotKind::Emulator)
             .then(|| EmulatorClient::new(channel.clone()));

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nonaped_capture::camera::CameraConfig;
@@ -200,6 +200,8 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
         camera,
         camera_config,
         client: format!("evolve on {}", hostname()),
+        // Long enough for the session of a killed run to lapse.
+        wait_in_use: Duration::from_secs(15),
     })?;
     let hello = robot.hello();
     if let Some(abort) = &hello.last_abort {

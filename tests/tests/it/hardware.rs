@@ -424,3 +424,67 @@ fn a_refused_start_is_tried_again_and_delayed_reports_are_waited_for() {
         "{journal}"
     );
 }
+
+#[test]
+fn a_hardware_run_killed_mid_run_resumes_in_place_with_its_robot_named_again() {
+    let emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let mut child = emulator
+        .evolve(&record, "3", "4")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("evolve starts");
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let before = loop {
+        let held = Recording::read(&record, StreamOptions::SUMMARY)
+            .map_or(0, |r| r.evaluations.len());
+        if held >= 5 {
+            break held;
+        }
+        assert!(std::time::Instant::now() < deadline, "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    child.kill().expect("SIGKILL");
+    child.wait().expect("waits");
+
+    // The robot is named again, or the resume is refused.
+    let refused = Command::new(binary("evolve"))
+        .arg("--resume")
+        .arg(&record)
+        .output()
+        .expect("evolve runs");
+    assert_eq!(refused.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("robot: the record's is ROBOT_KIND_EMULATOR, this one is ROBOT_KIND_SIM"),
+        "{stderr}"
+    );
+
+    let resumed = Command::new(binary("evolve"))
+        .arg("--resume")
+        .arg(&record)
+        .args(["--robot", &emulator.url, "--token-file"])
+        .arg(&emulator.token)
+        .args(["--camera", "emulator"])
+        .output()
+        .expect("evolve runs");
+    succeeded(&resumed);
+    let recording = read(&record);
+    let evaluations: u32 = recording.generations.iter().map(|g| g.evaluations).sum();
+    assert_eq!(recording.generations.len(), 3);
+    assert!(evaluations as usize > before);
+    assert_complete(&recording, evaluations as usize);
+    let ids: Vec<u64> = recording.evaluations.iter().map(|e| e.evaluation.id).collect();
+    assert_eq!(ids, (1..=u64::from(evaluations)).collect::<Vec<_>>());
+    // The daemon ran each trial once, but for the one the kill interrupted.
+    let journal = emulator.journal();
+    let completed = journal
+        .matches("completed after 210 steps; all actuators retracted")
+        .count();
+    assert!(
+        completed == evaluations as usize || completed == evaluations as usize + 1,
+        "{completed} trials for {evaluations} evaluations\n{journal}"
+    );
+}
