@@ -22,7 +22,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(commands::Outcome::Complete) => ExitCode::SUCCESS,
-        // 3: finished with data loss (a record that was never finalised).
+        // 3: data loss (a record cut off or damaged, used up to the loss).
         Ok(commands::Outcome::DataLoss) => ExitCode::from(3),
         // The reader of our output went away (`analyze summary … | head`):
         // nothing more to say.
@@ -37,7 +37,12 @@ fn main() -> ExitCode {
         }
         Err(err) => {
             eprintln!("Error: {err:#}");
-            ExitCode::FAILURE
+            // Failed for want of what the damage took (warned of above).
+            if commands::DATA_LOST.load(std::sync::atomic::Ordering::SeqCst) {
+                ExitCode::from(3)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

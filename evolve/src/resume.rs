@@ -49,9 +49,6 @@ pub struct Resumption {
     /// Evaluations the record holds in all (what the continued record
     /// starts with).
     pub recorded: u64,
-    /// Where what is lost after the readable part begins: the interrupted
-    /// trial or the damage.
-    pub readable_bytes: u64,
     /// What differs between the record and this build or robot; refused
     /// unless `allow_different`.
     pub differences: Vec<String>,
@@ -205,7 +202,6 @@ pub(crate) fn read(
         completion: end.completion,
         reused,
         recorded,
-        readable_bytes: end.bytes_read,
         differences,
         allow_different: options.allow_different,
         units,
@@ -339,11 +335,10 @@ impl Resumption {
         metadata.insert(
             format!("resume_{n}"),
             format!(
-                "generation {}, {} of its evaluations taken from the record ({} in all), read up to byte {} ({}); {command}",
+                "generation {}, {} of its evaluations taken from the record ({} in all), which was {}; {command}",
                 generation + 1,
                 self.reused,
                 self.recorded,
-                self.readable_bytes,
                 self.completion
             ),
         );
@@ -367,7 +362,12 @@ impl Resumption {
     ) -> Result<(u64, u64), RunError> {
         let (mut copied, mut foreign, mut units) = (0u64, 0u64, 0u64);
         for message in RecordReader::open(&self.source)? {
-            let message = message?;
+            // The damage the first pass found, after all that is copied.
+            let message = match message {
+                Ok(message) => message,
+                Err(_) if units == self.units => break,
+                Err(err) => return Err(err.into()),
+            };
             let Some(topic) = message.contract_topic() else {
                 foreign += 1;
                 continue;

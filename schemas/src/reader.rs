@@ -69,10 +69,14 @@ pub enum Completion {
     /// The file ends before its footer: the writer was killed or the file was
     /// cut. Everything up to the last complete chunk was read; the bytes after
     /// it are lost.
-    Truncated,
+    Truncated {
+        /// Where the last complete record ends, in bytes: what follows is lost.
+        offset: u64,
+    },
     /// Reading stopped at damaged bytes: everything before them was read.
     Damaged {
-        /// Where in the file, in bytes (the reader's position when it found it).
+        /// Where in the file, in bytes: the start of the record (a chunk, or
+        /// a record outside chunks) found damaged.
         offset: u64,
         /// What is wrong there.
         what: String,
@@ -90,7 +94,10 @@ impl std::fmt::Display for Completion {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Completion::Finished => write!(f, "finished"),
-            Completion::Truncated => write!(f, "not finished by its writer (read up to the cut)"),
+            Completion::Truncated { offset } => write!(
+                f,
+                "not finished by its writer (read up to the cut at byte {offset})"
+            ),
             Completion::Damaged { offset, what } => {
                 write!(
                     f,
@@ -142,10 +149,12 @@ enum Block {
     /// metadata, or a message of an unchunked file).
     Record {
         opcode: u8,
+        /// Where it starts in the file.
+        offset: u64,
         body: Vec<u8>,
     },
     /// A chunk's records, decompressed and checked against its CRC by a
-    /// worker; `offset` is where the reading thread had got to when it read it.
+    /// worker; `offset` is where the chunk starts in the file.
     Chunk {
         offset: u64,
         records: Receiver<Result<Vec<u8>, mcap::McapError>>,
@@ -153,9 +162,15 @@ enum Block {
     /// The end of the file: after its footer, or cut off before it.
     End {
         saw_footer: bool,
+        /// Where the last complete record ends.
+        offset: u64,
     },
     Failed(ReadError),
 }
+
+/// The longest record a writer makes, as far as telling a cut from damage
+/// goes: chunks are megabytes (ours 4 MiB); a camera image a few.
+const PLAUSIBLE_RECORD_BYTES: u64 = 1 << 30;
 
 /// Chunks read ahead of the consumer: enough to keep every thread busy, few
 /// enough that memory stays a handful of chunks.
@@ -182,6 +197,8 @@ pub struct RecordReader {
     /// Messages handed out so far, by channel id.
     counts: Vec<u64>,
     bytes_read: Arc<AtomicU64>,
+    /// Where the chunk or record being read starts in the file.
+    block_offset: u64,
     completion: Option<Completion>,
     failed: bool,
 }
@@ -205,6 +222,8 @@ struct Producer {
     bytes_read: Arc<AtomicU64>,
     saw_record: bool,
     saw_footer: bool,
+    /// Where the next record starts: the end of the last complete one.
+    consumed: u64,
     decompressors: SyncSender<Job>,
     /// The file's length when it was opened: what is read of a file still
     /// being written, and the most any record in it can be.
@@ -262,7 +281,7 @@ impl Producer {
         if self.saw_record {
             ReadError::Corrupt {
                 path: self.path.clone(),
-                offset: self.offset(),
+                offset: self.consumed,
                 source,
             }
         } else {
@@ -280,6 +299,7 @@ impl Producer {
                 None => {
                     return Block::End {
                         saw_footer: self.saw_footer,
+                        offset: self.consumed,
                     };
                 }
                 // The writer streams a chunk out behind a header of length
@@ -291,6 +311,18 @@ impl Producer {
                 })) if self.saw_record => {
                     return Block::End {
                         saw_footer: self.saw_footer,
+                        offset: self.consumed,
+                    };
+                }
+                // A record running past the end of the file, of a length a
+                // writer makes: the file was cut inside it. (A length no
+                // writer makes is damage.)
+                Some(Err(mcap::McapError::RecordTooLarge { len, .. }))
+                    if self.saw_record && len <= PLAUSIBLE_RECORD_BYTES =>
+                {
+                    return Block::End {
+                        saw_footer: self.saw_footer,
+                        offset: self.consumed,
                     };
                 }
                 Some(Err(source)) => return Block::Failed(self.corrupt(source)),
@@ -324,16 +356,22 @@ impl Producer {
                         }
                         return Block::End {
                             saw_footer: self.saw_footer,
+                            offset: self.consumed,
                         };
                     }
                 }
                 LinearReadEvent::Record { data, opcode } => {
                     self.saw_record = true;
+                    let start = self.consumed;
+                    self.consumed += 9 + data.len() as u64;
                     match opcode {
                         mcap::records::op::CHUNK => {
                             let record = match mcap::parse_record(opcode, data) {
                                 Ok(record) => record,
-                                Err(source) => return Block::Failed(self.corrupt(source)),
+                                Err(source) => {
+                                    self.consumed = start;
+                                    return Block::Failed(self.corrupt(source));
+                                }
                             };
                             let mcap::records::Record::Chunk { header, data } = record else {
                                 continue;
@@ -356,7 +394,7 @@ impl Producer {
                                 });
                             }
                             return Block::Chunk {
-                                offset: self.offset(),
+                                offset: start,
                                 records,
                             };
                         }
@@ -367,6 +405,7 @@ impl Producer {
                         | mcap::records::op::MESSAGE => {
                             return Block::Record {
                                 opcode,
+                                offset: start,
                                 body: data.to_vec(),
                             };
                         }
@@ -485,6 +524,8 @@ impl RecordReader {
             bytes_read: bytes_read.clone(),
             saw_record: false,
             saw_footer: false,
+            // After the magic.
+            consumed: 8,
             decompressors: start_decompressors(path)?,
             file_len,
         };
@@ -506,6 +547,7 @@ impl RecordReader {
             metadata: BTreeMap::new(),
             counts: Vec::new(),
             bytes_read,
+            block_offset: 0,
             completion: None,
             failed: false,
         })
@@ -541,9 +583,15 @@ impl RecordReader {
     fn corrupt(&self, source: mcap::McapError) -> ReadError {
         ReadError::Corrupt {
             path: self.path.clone(),
-            offset: self.bytes_read(),
+            offset: self.block_offset,
             source,
         }
+    }
+
+    /// Where the chunk or record being read starts in the file: where
+    /// damage found in it is reported.
+    pub fn block_offset(&self) -> u64 {
+        self.block_offset
     }
 
     /// The message of a Message record's `body`: its data a slice of
@@ -667,6 +715,7 @@ impl RecordReader {
             match block {
                 Block::Chunk { offset, records } => match records.recv() {
                     Ok(Ok(records)) => {
+                        self.block_offset = offset;
                         self.chunk = Bytes::from(records);
                         self.position = 0;
                     }
@@ -686,7 +735,12 @@ impl RecordReader {
                         });
                     }
                 },
-                Block::Record { opcode, body } => {
+                Block::Record {
+                    opcode,
+                    offset,
+                    body,
+                } => {
+                    self.block_offset = offset;
                     let result = if opcode == mcap::records::op::MESSAGE {
                         self.message(&body, None)
                     } else {
@@ -701,11 +755,11 @@ impl RecordReader {
                         }
                     }
                 }
-                Block::End { saw_footer } => {
+                Block::End { saw_footer, offset } => {
                     self.completion = Some(if saw_footer {
                         Completion::Finished
                     } else {
-                        Completion::Truncated
+                        Completion::Truncated { offset }
                     });
                     return Ok(None);
                 }
@@ -847,7 +901,10 @@ mod tests {
             read.push((message.log_time_ns, message.data.to_vec()));
         }
         assert_eq!(read, written[..2 * 210]);
-        assert_eq!(reader.completion(), Some(&Completion::Truncated));
+        assert!(matches!(
+            reader.completion(),
+            Some(Completion::Truncated { .. })
+        ));
     }
 
     /// A length that claims more than the file holds is damage, reported,

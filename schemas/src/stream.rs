@@ -268,7 +268,7 @@ impl RecordStream {
     pub fn into_end(mut self) -> StreamEnd {
         while self.next().is_some() {}
         self.end.take().unwrap_or_else(|| StreamEnd {
-            completion: Completion::Truncated,
+            completion: Completion::Truncated { offset: 0 },
             message_counts: BTreeMap::new(),
             bytes_read: 0,
             dropped_step_messages: 0,
@@ -293,7 +293,7 @@ impl RecordStream {
     /// Damage found where the reader has got to.
     fn damaged(&self, what: String) -> Completion {
         Completion::Damaged {
-            offset: self.reader.bytes_read(),
+            offset: self.reader.block_offset(),
             what,
         }
     }
@@ -437,18 +437,20 @@ impl Iterator for RecordStream {
             let message = match self.reader.next_message() {
                 Ok(Some(message)) => message,
                 Ok(None) => {
-                    let completion = self
-                        .reader
-                        .completion()
-                        .cloned()
-                        .unwrap_or(Completion::Truncated);
+                    let completion =
+                        self.reader
+                            .completion()
+                            .cloned()
+                            .unwrap_or(Completion::Truncated {
+                                offset: self.reader.bytes_read(),
+                            });
                     self.finish(completion);
                     return None;
                 }
                 Err(err) => {
                     let offset = match &err {
                         ReadError::Corrupt { offset, .. } => *offset,
-                        _ => self.reader.bytes_read(),
+                        _ => self.reader.block_offset(),
                     };
                     self.finish(Completion::Damaged {
                         offset,

@@ -26,13 +26,20 @@ pub enum Outcome {
     DataLoss,
 }
 
+/// Set once some input was found cut off or damaged (and warned of): a
+/// command that then fails for want of data failed for the loss (exit 3).
+pub static DATA_LOST: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 impl Outcome {
     /// Warns of a record that was not read whole, and says so.
     pub fn of(path: &Path, completion: &Completion, what: &str, evaluations: usize) -> Outcome {
+        if !completion.is_finished() {
+            DATA_LOST.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
         match completion {
             Completion::Finished => return Outcome::Complete,
-            Completion::Truncated => eprintln!(
-                "warning: {} was not finished by its writer; {what} the {evaluations} evaluations before the cut",
+            Completion::Truncated { offset } => eprintln!(
+                "warning: {} was not finished by its writer; {what} the {evaluations} evaluations before the cut at byte {offset}",
                 path.display()
             ),
             damaged @ Completion::Damaged { .. } => eprintln!(

@@ -26,8 +26,9 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
         "state:        {}",
         match &analysis.completion {
             Completion::Finished => "finished".to_owned(),
-            Completion::Truncated =>
-                "recovered: the writer never finished it; read up to the cut".to_owned(),
+            Completion::Truncated { offset } => format!(
+                "recovered: the writer never finished it; read up to the cut at byte {offset}"
+            ),
             Completion::Damaged { offset, what } =>
                 format!("recovered: damaged at byte {offset} ({what}); read up to the damage"),
         }

@@ -10,7 +10,8 @@ use crate::cli::UrdfArgs;
 
 pub fn run(args: UrdfArgs) -> anyhow::Result<Outcome> {
     let mut stream = RecordStream::open(&args.file, StreamOptions::SUMMARY)?;
-    // The first /robot is the robot as built; no need to read further.
+    // The first /robot is the robot as built; the rest is read only to
+    // tell whether the record is whole.
     let robot = stream.by_ref().find_map(|event| match event {
         RecordEvent::Robot(robot) => Some(robot),
         _ => None,
@@ -26,5 +27,15 @@ pub fn run(args: UrdfArgs) -> anyhow::Result<Outcome> {
     let mut out = output(&args.output)?;
     out.write_all(urdf::urdf(&robot).as_bytes())?;
     out.flush()?;
-    Ok(Outcome::Complete)
+    let evaluations = stream
+        .by_ref()
+        .filter(|e| matches!(e, RecordEvent::Evaluation(_)))
+        .count();
+    let end = stream.into_end();
+    Ok(Outcome::of(
+        &args.file,
+        &end.completion,
+        "read",
+        evaluations,
+    ))
 }

@@ -38,6 +38,11 @@ pub fn run(args: ViewArgs) -> anyhow::Result<Outcome> {
         (Destination::Connect(url), ViewError::Rerun(err)) => anyhow::anyhow!(
             "cannot stream to {url} ({err}); a viewer's address looks like rerun+http://127.0.0.1:9876/proxy"
         ),
+        (_, ViewError::Nothing(path, completion)) => {
+            // The damage may be why: warn of it (exit 3).
+            Outcome::of(&path, &completion, "showed", 0);
+            anyhow::anyhow!("{}: no evaluation to show", path.display())
+        }
         (_, err) => err.into(),
     })?;
     let outcome = Outcome::of(&args.file, &report.completion, "showed", report.evaluations);

@@ -72,7 +72,7 @@ pub enum ViewError {
     #[error("{0} has no /robot description to draw")]
     NoRobot(PathBuf),
     #[error("{0}: no evaluation to show")]
-    Nothing(PathBuf),
+    Nothing(PathBuf, Completion),
     #[error("rerun")]
     Rerun(#[from] rerun::RecordingStreamError),
     #[error("rerun")]
@@ -186,7 +186,7 @@ pub fn view(
     };
     let Some(painter) = playback.painter else {
         return Err(if missing.is_empty() {
-            ViewError::Nothing(path.to_owned())
+            ViewError::Nothing(path.to_owned(), completion)
         } else {
             missing_error(missing).into()
         });

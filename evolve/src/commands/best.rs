@@ -9,6 +9,15 @@ use crate::cli::BestArgs;
 pub fn run(args: BestArgs) -> anyhow::Result<bool> {
     let recording = Recording::read(&args.record, StreamOptions::SUMMARY)?;
     let Some((message, _fitness)) = recording.best_genome() else {
+        if !recording.completion.is_finished() {
+            // Exit 3: the loss left nothing.
+            eprintln!(
+                "Error: {} holds no completed evaluation before it ends: it is {}",
+                args.record.display(),
+                recording.completion
+            );
+            return Ok(false);
+        }
         anyhow::bail!("{} holds no completed evaluation", args.record.display());
     };
     let genome = Genome::from_proto(message)?;
@@ -16,8 +25,8 @@ pub fn run(args: BestArgs) -> anyhow::Result<bool> {
     let evaluations = recording.evaluations.len();
     match &recording.completion {
         Completion::Finished => {}
-        Completion::Truncated => eprintln!(
-            "warning: {} was not finished by its writer; best of the {evaluations} evaluations before the cut",
+        Completion::Truncated { offset } => eprintln!(
+            "warning: {} was not finished by its writer; best of the {evaluations} evaluations before the cut at byte {offset}",
             args.record.display()
         ),
         damaged @ Completion::Damaged { .. } => eprintln!(

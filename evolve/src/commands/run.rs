@@ -245,10 +245,9 @@ fn resume(from: &Path, args: &RunArgs) -> anyhow::Result<RunPlan> {
     let generation = plan.state.next_generation() + 1;
     match &resumption.completion {
         Completion::Finished => {}
-        Completion::Truncated => eprintln!(
-            "note: {} was not finished by its writer (killed?); read up to byte {}",
+        Completion::Truncated { offset } => eprintln!(
+            "note: {} was not finished by its writer (killed?); read up to byte {offset}",
             from.display(),
-            resumption.readable_bytes
         ),
         damaged @ Completion::Damaged { .. } => {
             eprintln!("warning: {} is {damaged}", from.display())

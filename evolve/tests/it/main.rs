@@ -437,7 +437,10 @@ fn a_killed_run_keeps_every_trial_it_finished() {
     let recording =
         nonaped_schemas::Recording::read(&record, nonaped_schemas::StreamOptions::STEPS)
             .expect("a killed record reads");
-    assert_eq!(recording.completion, nonaped_schemas::Completion::Truncated);
+    assert!(matches!(
+        recording.completion,
+        nonaped_schemas::Completion::Truncated { .. }
+    ));
     let ids: Vec<u64> = recording
         .evaluations
         .iter()

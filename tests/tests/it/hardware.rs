@@ -438,8 +438,8 @@ fn a_hardware_run_killed_mid_run_resumes_in_place_with_its_robot_named_again() {
         .expect("evolve starts");
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     let before = loop {
-        let held = Recording::read(&record, StreamOptions::SUMMARY)
-            .map_or(0, |r| r.evaluations.len());
+        let held =
+            Recording::read(&record, StreamOptions::SUMMARY).map_or(0, |r| r.evaluations.len());
         if held >= 5 {
             break held;
         }
@@ -476,7 +476,11 @@ fn a_hardware_run_killed_mid_run_resumes_in_place_with_its_robot_named_again() {
     assert_eq!(recording.generations.len(), 3);
     assert!(evaluations as usize > before);
     assert_complete(&recording, evaluations as usize);
-    let ids: Vec<u64> = recording.evaluations.iter().map(|e| e.evaluation.id).collect();
+    let ids: Vec<u64> = recording
+        .evaluations
+        .iter()
+        .map(|e| e.evaluation.id)
+        .collect();
     assert_eq!(ids, (1..=u64::from(evaluations)).collect::<Vec<_>>());
     // The daemon ran each trial once, but for the one the kill interrupted.
     let journal = emulator.journal();

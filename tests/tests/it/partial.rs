@@ -117,7 +117,7 @@ fn a_record_cut_after_k_trials_of_a_generation_keeps_those_k() {
         let cut = dir.path().join(format!("cut-{k}.mcap"));
         std::fs::write(&cut, &bytes[..end]).expect("write prefix");
         let recovered = Recording::read(&cut, StreamOptions::STEPS).expect("reads");
-        assert_eq!(recovered.completion, Completion::Truncated);
+        assert!(matches!(recovered.completion, Completion::Truncated { .. }));
         assert_eq!(recovered.evaluations.len(), before + k, "cut after {k}");
         assert_eq!(&recovered.evaluations[..], &full.evaluations[..before + k]);
         // No /generation for the unfinished generation, and no step of the

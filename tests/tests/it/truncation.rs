@@ -32,7 +32,10 @@ fn a_prefix_of_a_record_yields_every_evaluation_before_the_cut() {
         std::fs::write(&cut_path, &bytes[..cut]).expect("write prefix");
         let recovered =
             Recording::read(&cut_path, StreamOptions::STEPS).expect("reads a cut record");
-        assert_eq!(recovered.completion, Completion::Truncated, "cut at {cut}");
+        assert!(
+            matches!(recovered.completion, Completion::Truncated { .. }),
+            "cut at {cut}"
+        );
         // Evaluations whose /evaluation message lies in a chunk ending before the cut.
         let last_time = chunks
             .iter()
