@@ -366,23 +366,20 @@ impl Producer {
                     self.consumed += 9 + data.len() as u64;
                     match opcode {
                         mcap::records::op::CHUNK => {
-                            let record = match mcap::parse_record(opcode, data) {
-                                Ok(record) => record,
+                            let chunk = match ChunkFields::parse(data) {
+                                Ok(chunk) => chunk,
                                 Err(source) => {
                                     self.consumed = start;
                                     return Block::Failed(self.corrupt(source));
                                 }
                             };
-                            let mcap::records::Record::Chunk { header, data } = record else {
-                                continue;
-                            };
                             let (done, records) = std::sync::mpsc::sync_channel(1);
                             let job = Job {
-                                compression: header.compression,
-                                uncompressed_size: header.uncompressed_size,
+                                compression: chunk.compression,
+                                uncompressed_size: chunk.uncompressed_size,
                                 file_len: self.file_len,
-                                uncompressed_crc: header.uncompressed_crc,
-                                data: data.into_owned(),
+                                uncompressed_crc: chunk.uncompressed_crc,
+                                data: chunk.records.to_vec(),
                                 done,
                             };
                             if self.decompressors.send(job).is_err() {
@@ -481,6 +478,108 @@ fn read_at_most(source: impl Read, limit: u64, hint: usize) -> Result<Vec<u8>, m
         .read_to_end(&mut out)
         .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?;
     Ok(out)
+}
+
+/// The fields of a record's body, read in order, each length checked
+/// against what is left (the `mcap` crate's parser reserves whatever a
+/// string's length claims).
+struct Fields<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+/// A field that runs past the end of its record.
+fn overrun(at: usize, message: String) -> mcap::McapError {
+    mcap::McapError::Parse(binrw::Error::AssertFail {
+        pos: at as u64,
+        message,
+    })
+}
+
+impl<'a> Fields<'a> {
+    fn new(body: &'a [u8]) -> Fields<'a> {
+        Fields { body, at: 0 }
+    }
+
+    fn take(&mut self, n: u64) -> Result<&'a [u8], mcap::McapError> {
+        let left = self.body.len() - self.at;
+        match usize::try_from(n) {
+            Ok(n) if n <= left => {
+                let field = &self.body[self.at..self.at + n];
+                self.at += n;
+                Ok(field)
+            }
+            _ => Err(overrun(
+                self.at,
+                format!("a field of {n} bytes runs past the end of its record ({left} bytes left)"),
+            )),
+        }
+    }
+
+    fn array<const N: usize>(&mut self) -> Result<[u8; N], mcap::McapError> {
+        let mut out = [0u8; N];
+        out.copy_from_slice(self.take(N as u64)?);
+        Ok(out)
+    }
+
+    fn u16(&mut self) -> Result<u16, mcap::McapError> {
+        Ok(u16::from_le_bytes(self.array()?))
+    }
+
+    fn u32(&mut self) -> Result<u32, mcap::McapError> {
+        Ok(u32::from_le_bytes(self.array()?))
+    }
+
+    fn u64(&mut self) -> Result<u64, mcap::McapError> {
+        Ok(u64::from_le_bytes(self.array()?))
+    }
+
+    fn string(&mut self) -> Result<String, mcap::McapError> {
+        let at = self.at;
+        let n = self.u32()?;
+        let bytes = self.take(u64::from(n))?;
+        String::from_utf8(bytes.to_vec())
+            .map_err(|_| overrun(at, "a string that is not UTF-8".into()))
+    }
+
+    fn map(&mut self) -> Result<BTreeMap<String, String>, mcap::McapError> {
+        let n = self.u32()?;
+        let mut entries = Fields::new(self.take(u64::from(n))?);
+        let mut map = BTreeMap::new();
+        while entries.at < entries.body.len() {
+            let key = entries.string()?;
+            let value = entries.string()?;
+            map.insert(key, value);
+        }
+        Ok(map)
+    }
+}
+
+/// A Chunk record's header and its (compressed) records.
+struct ChunkFields<'a> {
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compression: String,
+    records: &'a [u8],
+}
+
+impl<'a> ChunkFields<'a> {
+    fn parse(body: &'a [u8]) -> Result<ChunkFields<'a>, mcap::McapError> {
+        let mut fields = Fields::new(body);
+        let _message_start_time = fields.u64()?;
+        let _message_end_time = fields.u64()?;
+        let uncompressed_size = fields.u64()?;
+        let uncompressed_crc = fields.u32()?;
+        let compression = fields.string()?;
+        let n = fields.u64()?;
+        let records = fields.take(n)?;
+        Ok(ChunkFields {
+            uncompressed_size,
+            uncompressed_crc,
+            compression,
+            records,
+        })
+    }
 }
 
 /// Bytes of a Message record before its data: channel id, sequence, log
@@ -626,29 +725,33 @@ impl RecordReader {
     /// Takes in one record other than a message: schemas, channels and
     /// metadata are kept, the rest passed over.
     fn other(&mut self, opcode: u8, body: &[u8]) -> Result<(), ReadError> {
-        let record = mcap::parse_record(opcode, body).map_err(|source| self.corrupt(source))?;
-        match record {
-            mcap::records::Record::Schema { header, .. } => {
-                self.schemas.insert(header.id, header.name);
+        let corrupt = |source| self.corrupt(source);
+        let mut fields = Fields::new(body);
+        match opcode {
+            mcap::records::op::SCHEMA => {
+                let id = fields.u16().map_err(corrupt)?;
+                let name = fields.string().map_err(corrupt)?;
+                self.schemas.insert(id, name);
             }
-            mcap::records::Record::Channel(channel) => {
-                let id = usize::from(channel.id);
+            mcap::records::op::CHANNEL => {
+                let id = fields.u16().map_err(corrupt)?;
+                let schema_id = fields.u16().map_err(corrupt)?;
+                let topic = fields.string().map_err(corrupt)?;
+                let id = usize::from(id);
                 if self.channels.len() <= id {
                     self.channels.resize(id + 1, None);
                     self.counts.resize(id + 1, 0);
                 }
                 self.channels[id] = Some(Arc::new(Channel {
-                    contract: Topic::from_name(&channel.topic),
-                    schema_name: self
-                        .schemas
-                        .get(&channel.schema_id)
-                        .cloned()
-                        .unwrap_or_default(),
-                    topic: channel.topic,
+                    contract: Topic::from_name(&topic),
+                    schema_name: self.schemas.get(&schema_id).cloned().unwrap_or_default(),
+                    topic,
                 }));
             }
-            mcap::records::Record::Metadata(metadata) => {
-                self.metadata.insert(metadata.name, metadata.metadata);
+            mcap::records::op::METADATA => {
+                let name = fields.string().map_err(corrupt)?;
+                let metadata = fields.map().map_err(corrupt)?;
+                self.metadata.insert(name, metadata);
             }
             _ => {}
         }
