@@ -332,6 +332,8 @@ impl Resumption {
             .unwrap_or(0)
             + 1;
         metadata.insert("resumes".to_owned(), n.to_string());
+        metadata.insert("resumed_from".to_owned(), self.source.display().to_string());
+        metadata.insert("resumed_at_generation".to_owned(), generation.to_string());
         metadata.insert(
             format!("resume_{n}"),
             format!(

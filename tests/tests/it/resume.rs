@@ -309,17 +309,21 @@ fn rewritten(
     recorder.finish().expect("finish");
 }
 
+/// A change to a record: its name, the difference it must be refused for,
+/// and what it does to `/run` and `/robot`.
+type Change = (
+    &'static str,
+    &'static str,
+    Box<dyn Fn(&mut proto::Run)>,
+    Box<dyn Fn(&mut proto::RobotDescription)>,
+);
+
 #[test]
 fn a_record_this_build_would_not_reproduce_is_refused_naming_the_difference() {
     let dir = tempfile::tempdir().expect("temp dir");
     let full_path = dir.path().join("full.mcap");
     record_run(&full_path, &small_settings(25), 2);
-    let cases: [(
-        &str,
-        &str,
-        Box<dyn Fn(&mut proto::Run)>,
-        Box<dyn Fn(&mut proto::RobotDescription)>,
-    ); 2] = [
+    let cases: [Change; 2] = [
         (
             "version",
             "software version: the record's is 0.0.1",
