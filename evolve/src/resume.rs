@@ -74,6 +74,12 @@ pub(crate) fn read(
     record: &Path,
     options: &ResumeOptions,
 ) -> Result<(RunSettings, RunState, Resumption), RunError> {
+    if nonaped_schemas::being_written(record) {
+        return Err(RunError::Resume(format!(
+            "{} is being written by another process (an evolve still running?); stop it first (Ctrl-C), then resume",
+            record.display()
+        )));
+    }
     let mut stream = RecordStream::open(record, StreamOptions::SUMMARY)?;
     let run = stream.run().clone();
     let metadata = stream.metadata().clone();

@@ -42,3 +42,14 @@ pub use foxglove::messages as foxglove_messages;
 /// The FileDescriptorSet of every `nonaped.v1` file, as embedded in each schema.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/nonaped_descriptor.bin"));
+
+/// True when a [`Recorder`] (of this or another process) is writing the
+/// record at `path` now.
+pub fn being_written(path: &std::path::Path) -> bool {
+    std::fs::File::open(path).is_ok_and(|file| {
+        matches!(
+            file.try_lock_shared(),
+            Err(std::fs::TryLockError::WouldBlock)
+        )
+    })
+}

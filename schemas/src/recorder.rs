@@ -30,6 +30,8 @@ const CHUNK_SIZE_BYTES: u64 = 4 << 20;
 pub enum RecordError {
     #[error("{path} already exists (pass --force to overwrite it)")]
     Exists { path: PathBuf },
+    #[error("{path} is being written by another process (an evolve still running?)")]
+    Busy { path: PathBuf },
     #[error("cannot create {path}")]
     Create {
         path: PathBuf,
@@ -140,7 +142,9 @@ impl<W: Write + Seek> std::fmt::Debug for Recorder<W> {
 }
 
 impl Recorder<BufWriter<File>> {
-    /// Creates the record at `path`; refuses an existing file unless `overwrite`.
+    /// Creates the record at `path`; refuses an existing file unless
+    /// `overwrite`, and a file another recorder is writing (each holds an
+    /// exclusive lock on its file while it is open).
     ///
     /// `metadata` goes into the `nonaped.run` Metadata record (configuration,
     /// seed, software version, robot kind).
@@ -152,7 +156,8 @@ impl Recorder<BufWriter<File>> {
         let mut options = OpenOptions::new();
         options.write(true);
         if overwrite {
-            options.create(true).truncate(true);
+            // Truncated once it is ours (below), not before.
+            options.create(true).truncate(false);
         } else {
             options.create_new(true);
         }
@@ -168,10 +173,24 @@ impl Recorder<BufWriter<File>> {
                 }
             }
         })?;
-        let sync = file.try_clone().map_err(|source| RecordError::Create {
+        let create = |source| RecordError::Create {
             path: path.to_owned(),
             source,
-        })?;
+        };
+        // One writer at a time: the lock lasts as long as the file is open.
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                return Err(RecordError::Busy {
+                    path: path.to_owned(),
+                });
+            }
+            Err(std::fs::TryLockError::Error(source)) => return Err(create(source)),
+        }
+        if overwrite {
+            file.set_len(0).map_err(create)?;
+        }
+        let sync = file.try_clone().map_err(create)?;
         let mut recorder = Recorder::new(BufWriter::with_capacity(1 << 20, file), metadata)?;
         recorder.sync = Some(sync);
         Ok(recorder)

@@ -236,6 +236,18 @@ fn ctrl_c_finishes_the_record_and_the_printed_command_resumes_it() {
             .spawn()
             .expect("evolve starts");
         wait_for_evaluations(&path, 10);
+        // While it runs, nothing else writes its record.
+        for other in [
+            resume(&path),
+            evolve(&path).arg("--force").output().expect("runs"),
+        ] {
+            assert_eq!(other.status.code(), Some(1));
+            let stderr = String::from_utf8_lossy(&other.stderr);
+            assert!(
+                stderr.contains("is being written by another process"),
+                "{stderr}"
+            );
+        }
         signal(&child, name);
         let output = child.wait_with_output().expect("waits");
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
