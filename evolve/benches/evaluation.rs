@@ -1,6 +1,7 @@
 //! One evaluation (expand a genome, simulate 210 control steps) and one
 //! generation (30 new genomes evaluated and recorded) with the default
-//! robot parameters.
+//! robot parameters; and that generation recorded to a file on disk with
+//! and without syncing it after every evaluation.
 //!
 //! cargo bench -p nonaped-evolve --bench evaluation
 
@@ -10,6 +11,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use nonaped_capture::params::RobotParams;
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::run::evolve;
+use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
 use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::Recorder;
 use rand::SeedableRng;
@@ -62,5 +64,37 @@ fn generation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, evaluation, generation);
+/// The cost of durability: a generation recorded to a file on this
+/// machine's disk (under the target directory), synced after each of its 30
+/// evaluations or not.
+fn durability(c: &mut Criterion) {
+    let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).expect("temp dir");
+    let path = dir.path().join("bench.mcap");
+    let mut group = c.benchmark_group("durability");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(30));
+    for sync in [true, false] {
+        let name = if sync { "synced" } else { "not_synced" };
+        group.bench_function(BenchmarkId::new("30_genomes_to_disk", name), |b| {
+            b.iter(|| {
+                let settings = RunSettings {
+                    seed: 7,
+                    generations: 1,
+                    ..RunSettings::default()
+                };
+                let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
+                let options = RecordOptions {
+                    overwrite: true,
+                    sync,
+                    ..RecordOptions::new(&path, 2, "bench")
+                };
+                record_run(RunPlan::new(settings), &mut robot, &options, &mut |_| {})
+                    .expect("generation")
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, evaluation, generation, durability);
 criterion_main!(benches);

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
+use std::thread::JoinHandle;
 
 use bytes::Bytes;
 
@@ -188,6 +189,9 @@ const BLOCKS_AHEAD: usize = 4;
 pub struct RecordReader {
     path: PathBuf,
     blocks: Receiver<Block>,
+    /// The reading thread, then the decompressing ones: joined on drop, so
+    /// that none outlives its reader.
+    threads: Vec<JoinHandle<()>>,
     chunk: Bytes,
     position: usize,
     schemas: HashMap<u16, String>,
@@ -244,13 +248,14 @@ struct Job {
 
 /// Decompressing threads: as many as the machine has cores, up to four.
 /// They end when the reading thread drops its end of `jobs`.
-fn start_decompressors(path: &Path) -> Result<SyncSender<Job>, ReadError> {
+fn start_decompressors(path: &Path) -> Result<(SyncSender<Job>, Vec<JoinHandle<()>>), ReadError> {
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get().clamp(1, 4));
     let (sender, jobs) = std::sync::mpsc::sync_channel::<Job>(BLOCKS_AHEAD);
     let jobs = Arc::new(std::sync::Mutex::new(jobs));
+    let mut threads = Vec::with_capacity(workers);
     for _ in 0..workers {
         let jobs = jobs.clone();
-        std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name("nonaped-unzstd".into())
             .spawn(move || {
                 let mut zstd = zstd::bulk::Decompressor::new().ok();
@@ -268,8 +273,9 @@ fn start_decompressors(path: &Path) -> Result<SyncSender<Job>, ReadError> {
                 path: path.to_owned(),
                 source,
             })?;
+        threads.push(thread);
     }
-    Ok(sender)
+    Ok((sender, threads))
 }
 
 impl Producer {
@@ -616,6 +622,7 @@ impl RecordReader {
             .with_emit_chunks(true)
             .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
         let bytes_read = Arc::new(AtomicU64::new(0));
+        let (decompressors, mut threads) = start_decompressors(path)?;
         let producer = Producer {
             path: path.to_owned(),
             file,
@@ -625,18 +632,20 @@ impl RecordReader {
             saw_footer: false,
             // After the magic.
             consumed: 8,
-            decompressors: start_decompressors(path)?,
+            decompressors,
             file_len,
         };
         let (sender, blocks) = std::sync::mpsc::sync_channel(BLOCKS_AHEAD);
-        std::thread::Builder::new()
+        let reading = std::thread::Builder::new()
             .name("nonaped-read".into())
             .spawn(move || producer.run(sender))
             .map_err(|source| ReadError::Io {
                 path: path.to_owned(),
                 source,
             })?;
+        threads.insert(0, reading);
         Ok(RecordReader {
+            threads,
             path: path.to_owned(),
             blocks,
             chunk: Bytes::new(),
@@ -871,6 +880,18 @@ impl RecordReader {
                     return Err(err);
                 }
             }
+        }
+    }
+}
+
+impl Drop for RecordReader {
+    fn drop(&mut self) {
+        // Hang up: the reading thread stops at its next block and drops
+        // the decompressors' queue, which ends them.
+        let (_, hung_up) = std::sync::mpsc::sync_channel(0);
+        drop(std::mem::replace(&mut self.blocks, hung_up));
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
         }
     }
 }
