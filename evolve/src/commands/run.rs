@@ -430,9 +430,19 @@ fn print_summary(recorded: &Recorded, display: &Display, path: &Path, threads: u
         summary.best_genome.cycle_period()
     );
     println!("best genome:   {}", summary.best_genome.to_json_string());
+    let stats = &recorded.stats;
+    let syncs = if stats.syncs > 0 {
+        format!(
+            "; synced to disk {} times, {:.2} s in all",
+            stats.syncs,
+            stats.sync_ns as f64 / 1e9
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "record:        {} ({})",
+        "record:        {} ({}{syncs})",
         path.display(),
-        HumanBytes(recorded.stats.bytes)
+        HumanBytes(stats.bytes)
     );
 }
