@@ -11,9 +11,10 @@ use nonaped_analyze::table::Format;
 /// footprints from the recorded samples, draw its figures, summarise and
 /// export. Works from MCAP records alone, simulated or from hardware.
 ///
-/// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
-/// loss (a record whose writer was killed, or whose bytes were damaged,
-/// analysed up to the loss).
+/// Exit codes: 0 success, 1 error (among them: nothing of a record is
+/// readable), 2 bad arguments, 3 data loss (a record whose writer was
+/// killed, or whose bytes were damaged, analysed up to the loss, which is
+/// named with its byte offset; also when the loss left nothing to analyse).
 #[derive(Debug, Parser)]
 #[command(name = "analyze", version)]
 pub struct Cli {

@@ -16,9 +16,10 @@ use clap::{Args, Parser, Subcommand};
 /// once (the record stays readable and resumable). Every evaluation is on
 /// disk when it is recorded.
 ///
-/// Exit codes: 0 success, 1 error, 2 bad arguments, 3 finished with data
-/// loss (a record that was cut off or damaged, used up to the loss), 130
-/// stopped by SIGINT, 143 stopped by SIGTERM.
+/// Exit codes: 0 success, 1 error, 2 bad arguments, 3 data loss (`best`
+/// on a record cut off or damaged, used up to the loss; `--resume` of a
+/// damaged record, whose part after the damage was run again), 130 stopped
+/// by SIGINT, 143 stopped by SIGTERM.
 #[derive(Debug, Parser)]
 #[command(name = "evolve", version, args_conflicts_with_subcommands = true)]
 pub struct Cli {
