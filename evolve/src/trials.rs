@@ -259,13 +259,15 @@ mod tests {
             )
             .expect("runs");
             let started = started.lock().expect("lock").len();
-            // Handed on in order, no gap: 0, 1, 2 and whatever was running.
+            // Handed on in order, no gap: 0, 1, 2 and those that had
+            // started (trials finish out of order: some may be done already).
             assert_eq!(
                 done,
                 (0..done.len()).collect::<Vec<_>>(),
                 "{threads} threads"
             );
-            assert!(done.len() >= 3 && done.len() <= 3 + threads, "{done:?}");
+            assert!(done.len() >= 3 && done.len() <= started, "{done:?}");
+            // The last two would start 45 ms after the halt, at the earliest.
             assert!(started < 8, "{started} trials started, {threads} threads");
             if threads == 1 {
                 assert_eq!(done, [0, 1, 2]);
