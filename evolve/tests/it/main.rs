@@ -271,17 +271,6 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
         &evolve(&["--resume", first_arg, "--record", rest_arg]),
         "already ran all 1 generations; pass --generations N",
     );
-    assert_one_line_error(
-        &evolve(&[
-            "--resume",
-            first_arg,
-            "--record",
-            first_arg,
-            "--generations",
-            "2",
-        ]),
-        "name the same file",
-    );
     // Seed, GA sizes and parameters come from the record.
     let conflict = evolve(&["--resume", first_arg, "--record", rest_arg, "--seed", "3"]);
     assert_eq!(conflict.status.code(), Some(2));
@@ -298,6 +287,19 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("generation 2/2"));
     let best = evolve(&["best", rest_arg]);
     assert!(best.status.success());
+    // The whole run went to the other record; the first is as it was, and
+    // extends in place to the same run.
+    assert_one_line_error(
+        &evolve(&["--resume", first_arg, "--record", rest_arg]),
+        "already ran all 1 generations; pass --generations N",
+    );
+    let in_place = evolve(&["--resume", first_arg, "--generations", "2"]);
+    assert_success(&in_place);
+    assert_eq!(evolve(&["best", first_arg]).stdout, best.stdout);
+    assert_one_line_error(
+        &evolve(&["--resume", first_arg]),
+        "already ran all 2 generations",
+    );
 }
 
 #[test]
