@@ -8,6 +8,7 @@
 //! evaluation goes to disk in one write; kills inside a half-written chunk,
 //! a checkpoint's included, are the cuts of `resume.rs`.)
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -282,17 +283,38 @@ fn a_second_ctrl_c_stops_at_once_and_the_record_still_resumes() {
     let dir = tempfile::tempdir().expect("temp dir");
     let (full_path, _) = uninterrupted(dir.path());
     let path = dir.path().join("twice.mcap");
-    let child = evolve(&path)
+    let mut child = evolve(&path)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .expect("evolve starts");
+    let lines = BufReader::new(child.stderr.take().expect("stderr"));
+    let (sender, heard) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        for line in lines.lines().map_while(Result::ok) {
+            let _ = sender.send(line);
+        }
+    });
     wait_for_evaluations(&path, 6);
     signal(&child, "INT");
+    // The second once the first is heard (two pending SIGINTs are one),
+    // while the trial in flight still runs.
+    let mut stderr = String::new();
+    for line in heard.iter() {
+        stderr.push_str(&line);
+        stderr.push('\n');
+        if line.contains("finishing the trials in flight") {
+            break;
+        }
+    }
     signal(&child, "INT");
-    let output = child.wait_with_output().expect("waits");
-    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    assert_eq!(output.status.code(), Some(130), "{stderr}");
+    let status = child.wait().expect("waits");
+    reader.join().expect("reader");
+    for line in heard.try_iter() {
+        stderr.push_str(&line);
+        stderr.push('\n');
+    }
+    assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("SIGINT: stopped at once"), "{stderr}");
     assert!(Recording::read(&path, StreamOptions::SUMMARY).is_ok());
     succeeded(&run_printed_command(&stderr));
