@@ -38,6 +38,73 @@ pub enum Command {
     /// Print the settings of a run (seed, generations, GA, robot
     /// parameters) as TOML, for a file that `--settings` reads back.
     Settings(PrintSettingsArgs),
+    /// A study: --runs independent runs of one set of settings (seeds
+    /// --base-seed, +1, …) on local processes, one record per run in --out
+    /// beside its manifest (study.toml). The same command again (or `study
+    /// resume DIR`) skips finished runs and resumes interrupted ones; a
+    /// directory holding another study is refused.
+    Study(StudyArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct StudyArgs {
+    #[command(subcommand)]
+    pub action: Option<StudyAction>,
+    #[command(flatten)]
+    pub start: StudyStartArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum StudyAction {
+    /// Go on with the study in DIR: resume its interrupted runs, run the
+    /// missing ones.
+    Resume {
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+        /// Runs at a time (default: one per core).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+    /// List the study's runs in DIR: finished, interrupted, missing.
+    Status {
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+    },
+    /// Run one run of the study in DIR (what each local process, or a job
+    /// array's task, runs): to run-<seed>.mcap.partial, resumed if there,
+    /// renamed to run-<seed>.mcap when finished.
+    Run(StudyRunArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct StudyRunArgs {
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Which run, from 0.
+    #[arg(long)]
+    pub index: usize,
+    /// Threads evaluating its trials.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct StudyStartArgs {
+    /// Runs in the study.
+    #[arg(long)]
+    pub runs: Option<usize>,
+    /// The study's directory: its manifest, records and logs.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// The seed of run 0; run i has seed S + i.
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    pub base_seed: u64,
+    /// Runs at a time (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    #[command(flatten)]
+    pub settings: SettingsArgs,
 }
 
 #[derive(Debug, Args)]

@@ -13,4 +13,5 @@ pub mod run;
 pub mod session;
 pub mod settings;
 pub mod state;
+pub mod study;
 mod trials;

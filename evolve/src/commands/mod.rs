@@ -4,6 +4,7 @@ pub mod best;
 pub mod replay;
 pub mod run;
 pub mod settings;
+pub mod study;
 
 use anyhow::Context;
 use nonaped_capture::params::RobotParams;

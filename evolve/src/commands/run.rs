@@ -2,7 +2,7 @@
 //! rest of a recorded run (`--resume`).
 
 use std::io::IsTerminal;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -46,19 +46,62 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         ),
     };
     let mut robot = robot(&args, &mut plan)?;
-    let stop = Stop::default();
     let resume_command = resume_command(&args, &path, plan.settings.generations);
+    let session = Session {
+        path,
+        overwrite: args.force,
+        threads,
+        retries: args.retries,
+        sync: !args.no_sync,
+        resume_command,
+    };
+    Ok(match record(plan, robot.as_mut(), &session)? {
+        Ended::Done { damaged: false } => ExitCode::SUCCESS,
+        Ended::Done { damaged: true } => ExitCode::from(3),
+        Ended::Stopped(signal) => ExitCode::from(128 + signal.clamp(0, 127) as u8),
+    })
+}
+
+/// How a run is recorded, besides its plan and robot.
+pub(super) struct Session {
+    pub path: PathBuf,
+    pub overwrite: bool,
+    pub threads: usize,
+    pub retries: u32,
+    pub sync: bool,
+    /// What the user runs to go on after a stop.
+    pub resume_command: String,
+}
+
+/// How a recorded run ended (errors aside).
+pub(super) enum Ended {
+    /// All of it; `damaged`: it resumed a damaged record.
+    Done { damaged: bool },
+    /// Stopped by this signal, the record finished.
+    Stopped(i32),
+}
+
+/// Records `plan` on `robot` as `session` says, with progress on stderr,
+/// the summary on stdout, and Ctrl-C / SIGTERM handled (see `evolve --help`).
+pub(super) fn record(
+    plan: RunPlan,
+    robot: &mut dyn Robot,
+    session: &Session,
+) -> anyhow::Result<Ended> {
+    let path = &session.path;
+    let stop = Stop::default();
+    let resume_command = &session.resume_command;
     let signal = watch_signals(stop.clone(), resume_command.clone())?;
     let options = RecordOptions {
         path: path.clone(),
-        overwrite: args.force,
+        overwrite: session.overwrite,
         command: super::command_line(),
         control: RunControl {
-            threads,
-            retries: args.retries,
+            threads: session.threads,
+            retries: session.retries,
             stop,
         },
-        sync: !args.no_sync,
+        sync: session.sync,
     };
     let damaged = plan
         .resumed
@@ -68,18 +111,17 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     if robot.fitness_kind() == nonaped_schemas::proto::FitnessKind::MarkerDisplacementPx {
         display.unit = "px";
     }
-    let result = record_run(plan, robot.as_mut(), &options, &mut |p| display.show(p));
+    let result = record_run(plan, robot, &options, &mut |p| display.show(p));
     display.bar.finish_and_clear();
     match result {
         Ok(recorded) => {
-            print_summary(&recorded, &display, &path, threads);
+            print_summary(&recorded, &display, path, session.threads);
             if damaged {
                 eprintln!(
                     "warning: the record resumed was damaged; what followed the damage was lost and run again"
                 );
-                return Ok(ExitCode::from(3));
             }
-            Ok(ExitCode::SUCCESS)
+            Ok(Ended::Done { damaged })
         }
         Err(RunError::Stopped { path, source })
             if matches!(*source, RunError::Interrupted { .. }) =>
@@ -90,7 +132,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 signal_name(signal),
                 path.display()
             );
-            Ok(ExitCode::from(128 + signal.clamp(0, 127) as u8))
+            Ok(Ended::Stopped(signal))
         }
         Err(err) => Err(err.into()),
     }
@@ -120,7 +162,7 @@ fn resume_command(args: &RunArgs, path: &Path, generations: u32) -> String {
 }
 
 /// A path as a shell word.
-fn quote(path: &Path) -> String {
+pub(super) fn quote(path: &Path) -> String {
     let text = path.display().to_string();
     if text
         .chars()

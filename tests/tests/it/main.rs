@@ -11,5 +11,6 @@ mod partial;
 mod recovery;
 mod resume;
 mod round_trip;
+mod study;
 mod support;
 mod truncation;

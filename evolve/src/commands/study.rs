@@ -1,0 +1,337 @@
+//! `evolve study`: many runs of one set of settings, on local processes;
+//! `evolve study run DIR --index I`, one of them (what a process or a
+//! Slurm array task runs); `evolve study status DIR`.
+
+use std::fs::File;
+use std::path::Path;
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nonaped_capture::sim::SimRobot;
+use nonaped_evolve::resume::ResumeOptions;
+use nonaped_evolve::session::RunPlan;
+use nonaped_evolve::study::{Manifest, RunStatus, array_ranges, partial_path, run_path};
+use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
+
+use super::run::{Ended, Session, quote, record};
+use crate::cli::{StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
+
+pub fn run(args: StudyArgs) -> anyhow::Result<ExitCode> {
+    match args.action {
+        Some(StudyAction::Status { dir }) => status(&dir),
+        Some(StudyAction::Run(run)) => run_one(&run),
+        Some(StudyAction::Resume { dir, jobs }) => {
+            let manifest = Manifest::read(&dir)?;
+            execute(&dir, &manifest, jobs)
+        }
+        None => start(args.start),
+    }
+}
+
+fn start(args: StudyStartArgs) -> anyhow::Result<ExitCode> {
+    let (Some(runs), Some(out)) = (args.runs, args.out.clone()) else {
+        anyhow::bail!(
+            "evolve study needs --runs N and --out DIR (or: evolve study resume DIR, evolve study status DIR)"
+        );
+    };
+    if args.settings.seed.is_some() {
+        anyhow::bail!("a study's seeds are --base-seed S, S+1, …; --seed is for one run");
+    }
+    let settings = super::settings(&args.settings)?;
+    let manifest = Manifest::new(&settings, runs, args.base_seed)?;
+    manifest.write_or_check(&out)?;
+    execute(&out, &manifest, args.jobs)
+}
+
+/// Runs every run of the study that is not finished, `jobs` at a time.
+fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Result<ExitCode> {
+    let jobs = jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let status = manifest.status(dir);
+    let count = |s: RunStatus| status.iter().filter(|&&x| x == s).count();
+    let mut queue: Vec<usize> = (0..status.len())
+        .filter(|&i| status[i] != RunStatus::Finished)
+        .collect();
+    queue.reverse();
+    eprintln!(
+        "study {}: {} runs, {} finished, {} interrupted, {} missing; {} processes",
+        dir.display(),
+        status.len(),
+        count(RunStatus::Finished),
+        count(RunStatus::Interrupted),
+        count(RunStatus::Missing),
+        jobs.min(queue.len().max(1))
+    );
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    let exe = std::env::current_exe().context("cannot find the evolve executable")?;
+    let signal = forward_signals()?;
+    let started = Instant::now();
+    let mut running: Vec<(usize, Child)> = Vec::new();
+    let mut failed: Vec<(usize, String)> = Vec::new();
+    let mut finished = count(RunStatus::Finished);
+    let mut last_report = Instant::now();
+    loop {
+        let stopping = signal.load(Ordering::SeqCst) != 0;
+        while !stopping && running.len() < jobs {
+            let Some(index) = queue.pop() else { break };
+            let seed = manifest.seeds[index];
+            let log_path = logs.join(format!("run-{seed}.log"));
+            let log = File::create(&log_path)
+                .with_context(|| format!("cannot create {}", log_path.display()))?;
+            let child = Command::new(&exe)
+                .args(["study", "run"])
+                .arg(dir)
+                .args(["--index", &index.to_string(), "--threads", "1"])
+                .stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .spawn()
+                .context("cannot start a run")?;
+            CHILDREN.lock().map(|mut c| c.push(child.id())).ok();
+            running.push((index, child));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let mut still = Vec::new();
+        for (index, mut child) in running.drain(..) {
+            match child.try_wait()? {
+                None => still.push((index, child)),
+                Some(exit) => {
+                    CHILDREN
+                        .lock()
+                        .map(|mut c| c.retain(|&p| p != child.id()))
+                        .ok();
+                    if exit.success() {
+                        finished += 1;
+                    } else if signal.load(Ordering::SeqCst) == 0 {
+                        let seed = manifest.seeds[index];
+                        failed.push((
+                            index,
+                            format!(
+                                "run {index} (seed {seed}) failed ({exit}); see {}",
+                                logs.join(format!("run-{seed}.log")).display()
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        running = still;
+        if last_report.elapsed() >= Duration::from_secs(5) {
+            last_report = Instant::now();
+            report(manifest, dir, finished, running.len(), started);
+        }
+    }
+    report(manifest, dir, finished, 0, started);
+    let stopped = signal.load(Ordering::SeqCst);
+    if stopped != 0 {
+        eprintln!(
+            "stopped; every run's record is finished or resumable.\nresume with: evolve study resume {}",
+            quote(dir)
+        );
+        return Ok(ExitCode::from(128 + stopped.clamp(0, 127) as u8));
+    }
+    if !failed.is_empty() {
+        for (_, message) in &failed {
+            eprintln!("{message}");
+        }
+        anyhow::bail!(
+            "{} of {} runs failed; evolve study resume {} tries them again",
+            failed.len(),
+            manifest.seeds.len(),
+            quote(dir)
+        );
+    }
+    println!(
+        "study {}: all {} runs finished in {:.1} s",
+        dir.display(),
+        manifest.seeds.len(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One progress line: runs done, evaluations, best so far, time left (from
+/// the runs' logs: each prints a line a generation).
+fn report(manifest: &Manifest, dir: &Path, finished: usize, running: usize, started: Instant) {
+    let settings = &manifest.settings;
+    let per_run = settings.ga.population_size as u64
+        + u64::from(settings.generations.saturating_sub(1))
+            * (2 * settings.ga.pairs_per_generation as u64).min(settings.ga.population_size as u64);
+    let total = per_run * manifest.seeds.len() as u64;
+    let (mut evaluations, mut best): (u64, Option<(f64, u64)>) = (0, None);
+    for &seed in &manifest.seeds {
+        let Ok(log) = std::fs::read_to_string(dir.join("logs").join(format!("run-{seed}.log")))
+        else {
+            continue;
+        };
+        if let Some((n, fitness)) = log.lines().rev().find_map(progress_line) {
+            evaluations += n;
+            if best.is_none_or(|(b, _)| fitness > b) {
+                best = Some((fitness, seed));
+            }
+        }
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    let all = finished == manifest.seeds.len();
+    let left = if evaluations > 0 && !all {
+        format!(
+            ", about {:.0} s left",
+            elapsed / evaluations as f64 * total.saturating_sub(evaluations) as f64
+        )
+    } else {
+        String::new()
+    };
+    let best = best.map_or(String::new(), |(f, seed)| {
+        format!(", best so far {f:.4} (run-{seed})")
+    });
+    // The total is about: a generation evaluates the slots its breeding replaced.
+    let of = if all {
+        String::new()
+    } else {
+        format!(" of about {total}")
+    };
+    eprintln!(
+        "runs done {finished}/{} ({running} running), evaluations {evaluations}{of}{best}{left}",
+        manifest.seeds.len()
+    );
+}
+
+/// Evaluations and best fitness of a run's log line: `generation g/G: N
+/// evaluations, best F m …`.
+fn progress_line(line: &str) -> Option<(u64, f64)> {
+    let rest = line.strip_prefix("generation ")?;
+    let (_, rest) = rest.split_once(": ")?;
+    let (n, rest) = rest.split_once(" evaluations, best ")?;
+    let fitness = rest.split_whitespace().next()?;
+    Some((n.parse().ok()?, fitness.parse().ok()?))
+}
+
+/// The runs now running, to pass a signal on to.
+static CHILDREN: std::sync::Mutex<Vec<u32>> = std::sync::Mutex::new(Vec::new());
+
+/// SIGINT or SIGTERM: passed on to the runs as SIGTERM (each finishes its
+/// trial in flight and its record), and no run starts after it.
+fn forward_signals() -> anyhow::Result<Arc<AtomicI32>> {
+    let mut signals = Signals::new([SIGINT, SIGTERM])?;
+    let first = Arc::new(AtomicI32::new(0));
+    let seen = first.clone();
+    std::thread::Builder::new()
+        .name("study-signals".into())
+        .spawn(move || {
+            for signal in signals.forever() {
+                let _ = seen.compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst);
+                let children = CHILDREN.lock().map(|c| c.clone()).unwrap_or_default();
+                eprintln!(
+                    "\nstopping: the {} running runs finish their trials in flight",
+                    children.len()
+                );
+                for pid in children {
+                    if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+                        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+                    }
+                }
+            }
+        })?;
+    Ok(first)
+}
+
+/// `evolve study run DIR --index I`: run I of the study, to
+/// `run-<seed>.mcap.partial` (resumed if it is there), renamed to
+/// `run-<seed>.mcap` when finished.
+fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
+    let dir = &args.dir;
+    let manifest = Manifest::read(dir)?;
+    let settings = manifest.run_settings(args.index)?;
+    let seed = settings.seed;
+    let done = run_path(dir, seed);
+    let partial = partial_path(dir, seed);
+    if done.exists() {
+        println!(
+            "run {} (seed {seed}) is finished: {}",
+            args.index,
+            done.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let plan = if partial.exists() {
+        match RunPlan::resume(&partial, &ResumeOptions::default()) {
+            Ok(plan) => plan,
+            // Finished but not renamed (killed in between).
+            Err(nonaped_evolve::run::RunError::Resume(why)) if why.contains("already ran all") => {
+                return finish(&partial, &done);
+            }
+            // Nothing of it readable: start again.
+            Err(_) => RunPlan::new(settings),
+        }
+    } else {
+        RunPlan::new(settings)
+    };
+    let mut robot = SimRobot::new(plan.settings.robot.clone())?;
+    let session = Session {
+        path: partial.clone(),
+        overwrite: true,
+        threads: args.threads.max(1),
+        retries: nonaped_evolve::run::DEFAULT_RETRIES,
+        sync: true,
+        resume_command: format!("evolve study resume {}", quote(dir)),
+    };
+    match record(plan, &mut robot, &session)? {
+        Ended::Done { .. } => finish(&partial, &done),
+        Ended::Stopped(signal) => Ok(ExitCode::from(128 + signal.clamp(0, 127) as u8)),
+    }
+}
+
+/// Renames a finished run's record to its final name, on disk.
+fn finish(partial: &Path, done: &Path) -> anyhow::Result<ExitCode> {
+    std::fs::rename(partial, done)
+        .with_context(|| format!("cannot rename {} to {}", partial.display(), done.display()))?;
+    if let Some(dir) = done.parent().filter(|d| !d.as_os_str().is_empty()) {
+        File::open(dir).and_then(|d| d.sync_all()).ok();
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `evolve study status DIR`.
+fn status(dir: &Path) -> anyhow::Result<ExitCode> {
+    let manifest = Manifest::read(dir)?;
+    let status = manifest.status(dir);
+    let mut missing = Vec::new();
+    for (index, (&seed, state)) in manifest.seeds.iter().zip(&status).enumerate() {
+        let what = match state {
+            RunStatus::Finished => "finished",
+            RunStatus::Interrupted => "interrupted",
+            RunStatus::Missing => "missing",
+        };
+        println!("{index:>5}  seed {seed:<10}  {what}");
+        if *state != RunStatus::Finished {
+            missing.push(index);
+        }
+    }
+    let finished = status.len() - missing.len();
+    println!(
+        "{finished} of {} runs finished, {} interrupted, {} missing",
+        status.len(),
+        status
+            .iter()
+            .filter(|s| **s == RunStatus::Interrupted)
+            .count(),
+        status.iter().filter(|s| **s == RunStatus::Missing).count()
+    );
+    if !missing.is_empty() {
+        println!(
+            "runs to go: {} (indices); evolve study resume {} runs them",
+            array_ranges(&missing),
+            quote(dir)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
