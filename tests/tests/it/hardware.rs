@@ -5,13 +5,13 @@
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use nonaped_schemas::contract::LOWER_FEET;
 use nonaped_schemas::{Completion, Recording, StreamOptions, proto};
 
-use crate::support::binary;
+use crate::support::{binary, succeeded};
 
 /// Heartbeats judged over a second: a busy test machine never loses a
 /// trial by accident (the link's own tests set their faults).
@@ -92,16 +92,6 @@ impl Drop for Emulator {
             .status();
         let _ = self.child.wait();
     }
-}
-
-fn succeeded(output: &Output) {
-    assert!(
-        output.status.success(),
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        output.status.code(),
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
 }
 
 impl Emulator {

@@ -5,10 +5,10 @@
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::support::{binary, message_list};
+use crate::support::{binary, message_list, succeeded};
 
 const STUDY: [&str; 12] = [
     "--runs",
@@ -33,16 +33,6 @@ fn study(out: &Path) -> Command {
         .args(["--jobs", "2", "--out"])
         .arg(out);
     command
-}
-
-fn succeeded(output: &Output) {
-    assert!(
-        output.status.success(),
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        output.status.code(),
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    );
 }
 
 fn records(dir: &Path) -> Vec<PathBuf> {

@@ -70,3 +70,14 @@ pub fn python() -> String {
         panic!("NONAPED_PYTHON is not set: run the tests with scripts/test, which installs the Python MCAP reader")
     })
 }
+
+/// Asserts that a command succeeded, showing its output if not.
+pub fn succeeded(output: &std::process::Output) {
+    assert!(
+        output.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
