@@ -21,7 +21,7 @@ use std::process::{Command, Output};
 use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::{Completion, Recording, StreamOptions};
 
-use crate::support::{binary, python, record_run, small_settings};
+use crate::support::{binary, python_script, record_run, small_settings};
 
 /// A claimed length no buffer may be made of.
 const HUGE: u64 = 6 << 30;
@@ -353,17 +353,9 @@ fn every_command_reads_every_damaged_record_up_to_the_damage_and_says_where() {
 /// `base` rewritten by the official Python writer in `style`.
 fn rewritten(base: &Path, style: &str) -> PathBuf {
     let path = base.with_file_name(format!("{style}.mcap"));
-    let output = Command::new(python())
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/python/rewrite.py"))
-        .arg(base)
-        .arg(&path)
-        .arg(style)
-        .output()
-        .expect("python runs");
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
+    python_script(
+        "rewrite.py",
+        &[base.as_os_str(), path.as_os_str(), style.as_ref()],
     );
     path
 }

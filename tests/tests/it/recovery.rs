@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use nonaped_schemas::{Recording, StreamOptions};
 
-use crate::support::{binary, message_list, python};
+use crate::support::{binary, message_list, python_script};
 
 /// A run of six generations of eight genomes on one thread: about a
 /// second, twenty-eight trials.
@@ -194,20 +194,8 @@ fn a_run_killed_at_two_dozen_moments_resumes_in_place_to_the_uninterrupted_run()
 /// A run's record checked by the official Python reader: its summary, its
 /// indexes and the evaluations it decodes.
 fn python_check(path: &Path) -> serde_json::Value {
-    let output = Command::new(python())
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/python/check_finished.py"
-        ))
-        .arg(path)
-        .output()
-        .expect("python runs");
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_slice(&output.stdout).expect("json")
+    let printed = python_script("check_finished.py", &[path.as_os_str()]);
+    serde_json::from_slice(&printed).expect("json")
 }
 
 /// The command a stopped run printed to resume it, run.
