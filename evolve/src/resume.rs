@@ -164,11 +164,11 @@ pub(crate) fn read(
     // All there but not finished (killed while it wrote the summary): the
     // copy finishes it.
     if generation >= settings.generations && end.completion.is_finished() {
-        return Err(RunError::Resume(format!(
-            "{} already ran all {} generations; pass --generations N (more than {generation}) to go on",
-            record.display(),
-            settings.generations,
-        )));
+        return Err(RunError::AlreadyRan {
+            path: record.to_owned(),
+            generations: settings.generations,
+            done: generation,
+        });
     }
     let mut differences = Vec::new();
     let ours = env!("CARGO_PKG_VERSION");

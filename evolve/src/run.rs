@@ -46,6 +46,16 @@ pub enum RunError {
     },
     #[error("the robot cannot go on: {0}")]
     Robot(String),
+    #[error(
+        "{} already ran all {generations} generations; pass --generations N (more than {done}) to go on",
+        path.display()
+    )]
+    AlreadyRan {
+        path: std::path::PathBuf,
+        generations: u32,
+        /// Generations the record holds.
+        done: u32,
+    },
     #[error("stopped on request after {evaluations} evaluations")]
     Interrupted { evaluations: u64 },
     #[error("the run stopped; {path} holds every evaluation before the failure")]
@@ -205,14 +215,12 @@ pub fn evolve_from<W: Write + Seek>(
     }
     // On disk before the first trial: the record reads back from the start.
     recorder.flush()?;
-    let failed_attempts = state.failed_attempts;
     let mut run = RunLoop {
         settings,
         state,
         recorder,
         on_progress,
         retries,
-        failed_attempts,
         stop,
     };
     let mut last = None;
@@ -252,9 +260,6 @@ struct RunLoop<'a, W: Write + Seek> {
     recorder: &'a mut Recorder<W>,
     on_progress: &'a mut dyn FnMut(&Progress),
     retries: u32,
-    /// Failed attempts at the trial being run (hardware), for the attempt
-    /// number its camera messages carry.
-    failed_attempts: u32,
     stop: &'a Stop,
 }
 
@@ -376,7 +381,7 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             retried,
         })?;
         self.state.counters.clock_ns = log_time_ns;
-        self.failed_attempts = attempt;
+        self.state.failed_attempts = attempt;
         (self.on_progress)(&Progress::Attempt {
             generation,
             slot: slot_index,
@@ -417,9 +422,9 @@ impl<W: Write + Seek> RunLoop<'_, W> {
             genome: &genome,
             schedule,
             result,
-            attempt: self.failed_attempts + 1,
+            attempt: self.state.failed_attempts + 1,
         })?;
-        self.failed_attempts = 0;
+        self.state.failed_attempts = 0;
         counters.clock_ns = match evidence {
             Some(e) => e.finish_unix_ns.max(start_ns),
             None => start_ns + TRIAL_NS,

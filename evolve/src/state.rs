@@ -32,7 +32,8 @@ pub struct RunState {
     /// Evaluations of `next_generation` taken from a record being resumed
     /// (already in `slots`).
     pub(crate) reused: usize,
-    /// Failed attempts at the next trial already on that record (hardware).
+    /// Failed attempts at the trial to run next (hardware): on the record
+    /// resumed, then as the run goes; its camera messages carry the number.
     pub(crate) failed_attempts: u32,
 }
 

@@ -266,7 +266,7 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
         match RunPlan::resume(&partial, &ResumeOptions::default()) {
             Ok(plan) => plan,
             // Finished but not renamed (killed in between).
-            Err(nonaped_evolve::run::RunError::Resume(why)) if why.contains("already ran all") => {
+            Err(nonaped_evolve::run::RunError::AlreadyRan { .. }) => {
                 return finish(&partial, &done);
             }
             // Nothing of it readable: start again.
