@@ -58,7 +58,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     Ok(match record(plan, robot.as_mut(), &session)? {
         Ended::Done { damaged: false } => ExitCode::SUCCESS,
         Ended::Done { damaged: true } => ExitCode::from(3),
-        Ended::Stopped(signal) => ExitCode::from(128 + signal.clamp(0, 127) as u8),
+        Ended::Stopped(signal) => signal_exit(signal),
     })
 }
 
@@ -206,6 +206,11 @@ fn watch_signals(stop: Stop, resume_command: String) -> anyhow::Result<Arc<Atomi
             }
         })?;
     Ok(first)
+}
+
+/// The exit code of a process stopped by `signal`: 128 + its number.
+pub(super) fn signal_exit(signal: i32) -> ExitCode {
+    ExitCode::from(128 + signal.clamp(0, 127) as u8)
 }
 
 fn signal_name(signal: i32) -> &'static str {

@@ -17,7 +17,7 @@ use nonaped_evolve::study::{Manifest, RunStatus, array_ranges, partial_path, run
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
-use super::run::{Ended, Session, quote, record};
+use super::run::{Ended, Session, quote, record, signal_exit};
 use crate::cli::{StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
 
 pub fn run(args: StudyArgs) -> anyhow::Result<ExitCode> {
@@ -137,7 +137,7 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
             "stopped; every run's record is finished or resumable.\nresume with: evolve study resume {}",
             quote(dir)
         );
-        return Ok(ExitCode::from(128 + stopped.clamp(0, 127) as u8));
+        return Ok(signal_exit(stopped));
     }
     if !failed.is_empty() {
         for (_, message) in &failed {
@@ -286,7 +286,7 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
     };
     match record(plan, &mut robot, &session)? {
         Ended::Done { .. } => finish(&partial, &done),
-        Ended::Stopped(signal) => Ok(ExitCode::from(128 + signal.clamp(0, 127) as u8)),
+        Ended::Stopped(signal) => Ok(signal_exit(signal)),
     }
 }
 
