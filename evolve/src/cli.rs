@@ -84,6 +84,10 @@ pub struct StudyRunArgs {
     /// Which run, from 0.
     #[arg(long)]
     pub index: usize,
+    /// Runs this task runs: runs I·R … I·R+R−1, one after another (a job
+    /// array's task of a study whose short runs are bundled).
+    #[arg(long, value_name = "R", default_value_t = 1)]
+    pub runs_per_task: usize,
     /// Threads evaluating its trials.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
@@ -101,10 +105,54 @@ pub struct StudyStartArgs {
     #[arg(long, value_name = "S", default_value_t = 1)]
     pub base_seed: u64,
     /// Runs at a time (default: one per core).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "slurm")]
     pub jobs: Option<usize>,
     #[command(flatten)]
+    pub slurm: SlurmArgs,
+    #[command(flatten)]
     pub settings: SettingsArgs,
+}
+
+#[derive(Debug, Args)]
+#[command(next_help_heading = "Slurm")]
+pub struct SlurmArgs {
+    /// Do not run the study here: write DIR/study.sbatch, a Slurm job array
+    /// of it (task i runs run i: `evolve study run DIR --index i`), for a
+    /// person to read, edit and submit with `sbatch DIR/study.sbatch`.
+    #[arg(long)]
+    pub slurm: bool,
+    /// Submit it too (`sbatch --parsable`) and print the job id.
+    #[arg(long, requires = "slurm")]
+    pub submit: bool,
+    /// With --submit: submit the analysis as well (`analyze study DIR --out
+    /// DIR/analysis`, from DIR/analysis.sbatch), to start once every task of
+    /// the array has succeeded.
+    #[arg(long = "then-analyze", requires = "submit")]
+    pub then_analyze: bool,
+    /// The account jobs are charged to.
+    #[arg(long, requires = "slurm")]
+    pub account: Option<String>,
+    /// The partition (queue) to run in.
+    #[arg(long, requires = "slurm")]
+    pub partition: Option<String>,
+    /// The time limit of one task, as Slurm writes it ([D-]HH:MM:SS). A task
+    /// still running then is stopped cleanly by Slurm's SIGTERM; its run
+    /// resumes when the task is submitted again.
+    #[arg(long, value_name = "TIME", default_value = "04:00:00")]
+    pub time: String,
+    /// Memory of one task (512M, 2G).
+    #[arg(long, value_name = "MEM", default_value = "1G")]
+    pub mem: String,
+    /// Tasks running at once (the array's % throttle).
+    #[arg(long, value_name = "N", requires = "slurm")]
+    pub max_parallel: Option<usize>,
+    /// Runs one task runs, one after another: bundles short runs so that
+    /// the cluster schedules fewer, longer tasks.
+    #[arg(long, value_name = "R", default_value_t = 1)]
+    pub runs_per_task: usize,
+    /// CPUs of one task; its run evaluates on that many threads.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub cpus_per_task: usize,
 }
 
 #[derive(Debug, Args)]

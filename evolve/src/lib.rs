@@ -12,6 +12,7 @@ pub mod resume;
 pub mod run;
 pub mod session;
 pub mod settings;
+pub mod slurm;
 pub mod state;
 pub mod study;
 mod trials;

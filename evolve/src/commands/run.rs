@@ -4,8 +4,8 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -174,38 +174,71 @@ pub(super) fn quote(path: &Path) -> String {
     }
 }
 
-/// The first SIGINT or SIGTERM asks the run to stop after the trials in
-/// flight; a second exits at once. Returns where the first signal's number
-/// goes.
-fn watch_signals(stop: Stop, resume_command: String) -> anyhow::Result<Arc<AtomicI32>> {
-    let mut signals = Signals::new([SIGINT, SIGTERM])?;
-    let first = Arc::new(AtomicI32::new(0));
-    let seen = first.clone();
-    std::thread::Builder::new()
-        .name("evolve-signals".into())
-        .spawn(move || {
-            for signal in signals.forever() {
-                if seen
-                    .compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst)
-                    .is_ok()
-                {
-                    stop.request();
-                    eprintln!(
-                        "\n{}: finishing the trials in flight and the record ({} again stops at once)",
-                        signal_name(signal),
-                        signal_name(signal)
-                    );
-                } else {
-                    // Every evaluation recorded is on disk already.
-                    eprintln!(
-                        "\n{}: stopped at once; the record holds every evaluation before.\nresume with: {resume_command}",
-                        signal_name(signal)
-                    );
-                    std::process::exit(128 + signal);
+/// The process's one signal watcher: a run's stop is requested by the first
+/// SIGINT or SIGTERM, even one that came before the run began (a study task
+/// running its runs one after another stops at the one in hand).
+struct SignalWatch {
+    /// The first signal's number, or 0.
+    first: AtomicI32,
+    /// The run in hand: its stop and the command that resumes it.
+    current: Mutex<(Stop, String)>,
+}
+
+static SIGNALS: OnceLock<SignalWatch> = OnceLock::new();
+
+/// Watches for signals (once a process) on behalf of the run about to start.
+/// The first signal stops it; a second exits at once.
+fn watch_signals(stop: Stop, resume_command: String) -> anyhow::Result<&'static AtomicI32> {
+    if SIGNALS.get().is_none() {
+        let mut signals = Signals::new([SIGINT, SIGTERM])?;
+        let watch = SIGNALS.get_or_init(|| SignalWatch {
+            first: AtomicI32::new(0),
+            current: Mutex::new((Stop::default(), String::new())),
+        });
+        std::thread::Builder::new()
+            .name("evolve-signals".into())
+            .spawn(move || {
+                for signal in signals.forever() {
+                    let (stop, resume_command) = watch
+                        .current
+                        .lock()
+                        .map(|c| c.clone())
+                        .unwrap_or_default();
+                    if watch
+                        .first
+                        .compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst)
+                        .is_ok()
+                    {
+                        stop.request();
+                        eprintln!(
+                            "\n{}: finishing the trials in flight and the record ({} again stops at once)",
+                            signal_name(signal),
+                            signal_name(signal)
+                        );
+                    } else {
+                        // Every evaluation recorded is on disk already.
+                        eprintln!(
+                            "\n{}: stopped at once; the record holds every evaluation before.\nresume with: {resume_command}",
+                            signal_name(signal)
+                        );
+                        std::process::exit(128 + signal);
+                    }
                 }
-            }
-        })?;
-    Ok(first)
+            })?;
+    }
+    let watch = SIGNALS.get().expect("initialised above");
+    if let Ok(mut current) = watch.current.lock() {
+        *current = (stop.clone(), resume_command);
+    }
+    if watch.first.load(Ordering::SeqCst) != 0 {
+        stop.request();
+    }
+    Ok(&watch.first)
+}
+
+/// The first SIGINT or SIGTERM this process was sent, or 0.
+pub(super) fn signal_seen() -> i32 {
+    SIGNALS.get().map_or(0, |w| w.first.load(Ordering::SeqCst))
 }
 
 /// The exit code of a process stopped by `signal`: 128 + its number.

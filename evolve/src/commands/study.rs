@@ -3,7 +3,7 @@
 //! Slurm array task runs); `evolve study status DIR`.
 
 use std::fs::File;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -17,8 +17,13 @@ use nonaped_evolve::study::{Manifest, RunStatus, array_ranges, partial_path, run
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
-use super::run::{Ended, Session, quote, record, signal_exit};
-use crate::cli::{StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
+use nonaped_evolve::slurm::{
+    ANALYSIS_SBATCH, SBATCH, SlurmOptions, analysis_script, parsable_job_id, read_script,
+    rerun_line, sbatch_script, task_runs, tasks_to_go,
+};
+
+use super::run::{Ended, Session, quote, record, signal_exit, signal_seen};
+use crate::cli::{SlurmArgs, StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
 
 pub fn run(args: StudyArgs) -> anyhow::Result<ExitCode> {
     match args.action {
@@ -43,8 +48,166 @@ fn start(args: StudyStartArgs) -> anyhow::Result<ExitCode> {
     }
     let settings = super::settings(&args.settings)?;
     let manifest = Manifest::new(&settings, runs, args.base_seed)?;
+    if args.slurm.slurm {
+        let options = slurm_options(&args.slurm)?;
+        // Checked before anything is written.
+        let submitting = args.slurm.submit.then(sbatch).transpose()?;
+        manifest.write_or_check(&out)?;
+        return write_job_array(&out, &manifest, &options, &args.slurm, submitting);
+    }
     manifest.write_or_check(&out)?;
     execute(&out, &manifest, args.jobs)
+}
+
+fn slurm_options(args: &SlurmArgs) -> anyhow::Result<SlurmOptions> {
+    let options = SlurmOptions {
+        account: args.account.clone(),
+        partition: args.partition.clone(),
+        time: args.time.clone(),
+        mem: args.mem.clone(),
+        max_parallel: args.max_parallel,
+        runs_per_task: args.runs_per_task,
+        cpus_per_task: args.cpus_per_task,
+    };
+    options.check()?;
+    Ok(options)
+}
+
+/// The `sbatch` on PATH, or why there is none.
+fn sbatch() -> anyhow::Result<PathBuf> {
+    which("sbatch").ok_or_else(|| {
+        anyhow::anyhow!(
+            "--submit needs Slurm's sbatch on PATH (none found); without --submit the job array is written for submitting elsewhere"
+        )
+    })
+}
+
+fn which(program: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|dir| dir.join(program))
+            .find(|path| path.is_file())
+    })
+}
+
+/// Writes `DIR/study.sbatch` (keeping one a person edited) and, with
+/// `--submit`, submits it, and the analysis after it with `--then-analyze`.
+fn write_job_array(
+    dir: &Path,
+    manifest: &Manifest,
+    options: &SlurmOptions,
+    args: &SlurmArgs,
+    sbatch: Option<PathBuf>,
+) -> anyhow::Result<ExitCode> {
+    // Absolute: the tasks start wherever the cluster starts them.
+    let dir =
+        std::fs::canonicalize(dir).with_context(|| format!("cannot find {}", dir.display()))?;
+    std::fs::create_dir_all(dir.join("logs"))
+        .with_context(|| format!("cannot create {}", dir.join("logs").display()))?;
+    let evolve = std::env::current_exe().context("cannot find the evolve executable")?;
+    let script_path = dir.join(SBATCH);
+    let script = sbatch_script(&dir, &evolve, manifest, options);
+    write_script(&script_path, &script)?;
+    let tasks = options.tasks(manifest.seeds.len());
+    println!(
+        "{}: {} runs as {tasks} array tasks ({} a task)",
+        script_path.display(),
+        manifest.seeds.len(),
+        options.runs_per_task
+    );
+    let Some(sbatch) = sbatch else {
+        println!("submit with: sbatch {}", quote(&script_path));
+        return Ok(ExitCode::SUCCESS);
+    };
+    let job = submit(&sbatch, &[], &script_path)?;
+    println!("submitted job array {job}");
+    if args.then_analyze {
+        let analyze = evolve.with_file_name("analyze");
+        if !analyze.is_file() {
+            anyhow::bail!(
+                "job array {job} is submitted, but there is no analyze beside {} to chain the analysis to; run analyze study {} when it is done",
+                evolve.display(),
+                quote(&dir)
+            );
+        }
+        let analysis_path = dir.join(ANALYSIS_SBATCH);
+        write_script(&analysis_path, &analysis_script(&dir, &analyze, options))?;
+        let analysis = submit(
+            &sbatch,
+            &[
+                format!("--dependency=afterok:{job}"),
+                "--kill-on-invalid-dep=yes".into(),
+            ],
+            &analysis_path,
+        )?;
+        println!(
+            "submitted analysis job {analysis}, to start once every task of {job} has succeeded: {}",
+            dir.join("analysis").display()
+        );
+    }
+    println!(
+        "follow with: squeue -j {job}; evolve study status {}",
+        quote(&dir)
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes a batch script, unless one is there with other text (a person's
+/// edits, kept).
+fn write_script(path: &Path, text: &str) -> anyhow::Result<()> {
+    match std::fs::read_to_string(path) {
+        Ok(old) if old == text => Ok(()),
+        Ok(_) => {
+            eprintln!(
+                "note: {} is there and differs from what these options write (edited?); kept as it is (delete it to write it again)",
+                path.display()
+            );
+            Ok(())
+        }
+        Err(_) => {
+            std::fs::write(path, text)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            set_executable(path);
+            Ok(())
+        }
+    }
+}
+
+fn set_executable(path: &Path) {
+    use std::os::unix::fs::PermissionsExt;
+    if let Ok(meta) = std::fs::metadata(path) {
+        let mut permissions = meta.permissions();
+        permissions.set_mode(permissions.mode() | 0o111);
+        std::fs::set_permissions(path, permissions).ok();
+    }
+}
+
+/// `sbatch --parsable ARGS SCRIPT`: the job id.
+fn submit(sbatch: &Path, args: &[String], script: &Path) -> anyhow::Result<u64> {
+    let output = Command::new(sbatch)
+        .arg("--parsable")
+        .args(args)
+        .arg(script)
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| format!("cannot run {}", sbatch.display()))?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    if !output.status.success() {
+        anyhow::bail!(
+            "sbatch refused {} ({}): {}",
+            script.display(),
+            output.status,
+            stderr.trim()
+        );
+    }
+    parsable_job_id(&stdout).ok_or_else(|| {
+        anyhow::anyhow!(
+            "sbatch submitted {} but printed no job id: {:?}",
+            script.display(),
+            stdout.trim()
+        )
+    })
 }
 
 /// Runs every run of the study that is not finished, `jobs` at a time.
@@ -244,22 +407,50 @@ fn forward_signals() -> anyhow::Result<Arc<AtomicI32>> {
     Ok(first)
 }
 
-/// `evolve study run DIR --index I`: run I of the study, to
-/// `run-<seed>.mcap.partial` (resumed if it is there), renamed to
-/// `run-<seed>.mcap` when finished.
+/// `evolve study run DIR --index I [--runs-per-task R]`: runs I·R …
+/// I·R+R−1 of the study, one after another, stopping at a signal.
 fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
-    let dir = &args.dir;
-    let manifest = Manifest::read(dir)?;
-    let settings = manifest.run_settings(args.index)?;
+    let manifest = Manifest::read(&args.dir)?;
+    if args.runs_per_task == 0 {
+        anyhow::bail!("--runs-per-task must be at least 1");
+    }
+    let runs = task_runs(args.index, args.runs_per_task, manifest.seeds.len());
+    if runs.is_empty() {
+        anyhow::bail!(
+            "task {} runs no run: the study has {} runs, {} a task (tasks 0..{})",
+            args.index,
+            manifest.seeds.len(),
+            args.runs_per_task,
+            manifest.seeds.len().div_ceil(args.runs_per_task)
+        );
+    }
+    for index in runs {
+        let signal = signal_seen();
+        if signal != 0 {
+            return Ok(signal_exit(signal));
+        }
+        let exit = run_index(&args.dir, &manifest, index, args.threads)?;
+        if exit != ExitCode::SUCCESS {
+            return Ok(exit);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Run `index` of the study in `dir`, to `run-<seed>.mcap.partial`
+/// (resumed if it is there), renamed to `run-<seed>.mcap` when finished.
+fn run_index(
+    dir: &Path,
+    manifest: &Manifest,
+    index: usize,
+    threads: usize,
+) -> anyhow::Result<ExitCode> {
+    let settings = manifest.run_settings(index)?;
     let seed = settings.seed;
     let done = run_path(dir, seed);
     let partial = partial_path(dir, seed);
     if done.exists() {
-        println!(
-            "run {} (seed {seed}) is finished: {}",
-            args.index,
-            done.display()
-        );
+        println!("run {index} (seed {seed}) is finished: {}", done.display());
         return Ok(ExitCode::SUCCESS);
     }
     let plan = if partial.exists() {
@@ -279,10 +470,10 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
     let session = Session {
         path: partial.clone(),
         overwrite: true,
-        threads: args.threads.max(1),
+        threads: threads.max(1),
         retries: nonaped_evolve::run::DEFAULT_RETRIES,
         sync: true,
-        resume_command: format!("evolve study resume {}", quote(dir)),
+        resume_command: resume_command(dir, index),
     };
     match record(plan, &mut robot, &session)? {
         Ended::Done { .. } => finish(&partial, &done),
@@ -290,10 +481,33 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// What goes on with run `index` after a stop: under Slurm, its task
+/// submitted again; here, the study resumed.
+fn resume_command(dir: &Path, index: usize) -> String {
+    let script = dir.join(SBATCH);
+    if std::env::var_os("SLURM_ARRAY_TASK_ID").is_some() && script.is_file() {
+        let array = std::fs::read_to_string(&script)
+            .map(|text| read_script(&text))
+            .unwrap_or(nonaped_evolve::slurm::ScriptArray {
+                runs_per_task: 1,
+                max_parallel: None,
+            });
+        let task = index / array.runs_per_task;
+        format!(
+            "{} (or evolve study status {} for every run to go)",
+            rerun_line(&script, &[task], array),
+            quote(dir)
+        )
+    } else {
+        format!("evolve study resume {}", quote(dir))
+    }
+}
+
 /// Renames a finished run's record to its final name, on disk.
 fn finish(partial: &Path, done: &Path) -> anyhow::Result<ExitCode> {
     std::fs::rename(partial, done)
         .with_context(|| format!("cannot rename {} to {}", partial.display(), done.display()))?;
+    println!("finished: {}", done.display());
     if let Some(dir) = done.parent().filter(|d| !d.as_os_str().is_empty()) {
         File::open(dir).and_then(|d| d.sync_all()).ok();
     }
@@ -328,10 +542,18 @@ fn status(dir: &Path) -> anyhow::Result<ExitCode> {
     );
     if !missing.is_empty() {
         println!(
-            "runs to go: {} (indices); evolve study resume {} runs them",
+            "runs to go: {} (indices); evolve study resume {} runs them here",
             array_ranges(&missing),
             quote(dir)
         );
+        let script = dir.join(SBATCH);
+        if let Ok(text) = std::fs::read_to_string(&script) {
+            let array = read_script(&text);
+            println!(
+                "on Slurm: {}",
+                rerun_line(&script, &tasks_to_go(&status, array.runs_per_task), array)
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

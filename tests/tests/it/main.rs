@@ -11,6 +11,7 @@ mod partial;
 mod recovery;
 mod resume;
 mod round_trip;
+mod slurm;
 mod study;
 mod support;
 mod truncation;
