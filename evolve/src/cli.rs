@@ -43,7 +43,7 @@ pub enum Command {
     /// beside its manifest (study.toml). The same command again (or `study
     /// resume DIR`) skips finished runs and resumes interrupted ones; a
     /// directory holding another study is refused.
-    Study(StudyArgs),
+    Study(Box<StudyArgs>),
 }
 
 #[derive(Debug, Args)]

@@ -16,7 +16,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Settings(args)) => {
             commands::settings::run(args).map(|()| ExitCode::SUCCESS)
         }
-        Some(cli::Command::Study(args)) => commands::study::run(args),
+        Some(cli::Command::Study(args)) => commands::study::run(*args),
         Some(cli::Command::Best(args)) => commands::best::run(args).map(|finished| {
             // 3: finished with data loss (the record was cut off or damaged).
             if finished {
