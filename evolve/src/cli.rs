@@ -108,9 +108,9 @@ pub struct StudyStartArgs {
     #[arg(long, conflicts_with = "slurm")]
     pub jobs: Option<usize>,
     #[command(flatten)]
-    pub slurm: SlurmArgs,
-    #[command(flatten)]
     pub settings: SettingsArgs,
+    #[command(flatten)]
+    pub slurm: SlurmArgs,
 }
 
 #[derive(Debug, Args)]
