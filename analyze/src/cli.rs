@@ -34,6 +34,16 @@ pub enum Command {
     Progress(FigureArgs),
     /// Fig. 5: cycle period and dynamic fraction against fitness, for every gait of every run.
     Gaits(GaitsArgs),
+    /// A study's findings, from the directory `evolve study` wrote: a row
+    /// per run (its best gait's fitness, the generation it appeared, cycle
+    /// period, both dynamic fractions and speed; evaluations; run time),
+    /// Fig. 5 over every gait of every run, and the paper's claims as
+    /// numbers: the rank correlation of fitness and dynamic fraction among
+    /// fit gaits and among the rest, the spread of the fit gaits' cycle
+    /// periods, and the best speed beside the paper's 28 cm/s hardware gait.
+    /// The records are read in parallel, each streamed (memory bounded by
+    /// what one record's evaluations sum to, not by its size).
+    Study(StudyArgs),
     /// Run configuration, channels and counts, finished or recovered, best evaluation.
     Summary(SummaryArgs),
     /// Genomes, evaluations, valve commands and sensor samples as Parquet tables.
@@ -130,6 +140,32 @@ pub struct GaitsArgs {
     /// Output image, .png or .svg.
     #[arg(short, long, value_name = "PATH", default_value = "gaits.png")]
     pub output: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct StudyArgs {
+    /// The study's directory (its study.toml and run-<seed>.mcap records).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Format of the table of runs on standard output (or -o); the findings
+    /// follow a terminal table, and go to standard error otherwise.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+    /// Write the table of runs to this file instead (needed for parquet).
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
+    /// Also write everything to this directory: runs.csv, runs.json,
+    /// runs.parquet, gaits.parquet (a row per gait), findings.json and
+    /// fig5.png.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Fit gaits: fitness at least this share of the study's best.
+    #[arg(long, value_name = "SHARE", default_value_t = nonaped_analyze::study::DEFAULT_FIT_SHARE, conflicts_with = "fit_threshold")]
+    pub fit_share: f64,
+    /// Fit gaits: fitness at least this (metres in simulation), instead of
+    /// a share of the best.
+    #[arg(long, value_name = "FITNESS")]
+    pub fit_threshold: Option<f64>,
 }
 
 #[derive(Debug, Args)]

@@ -10,5 +10,6 @@ pub mod export;
 pub mod figures;
 pub mod metrics;
 pub mod stability;
+pub mod study;
 pub mod table;
 pub mod view;

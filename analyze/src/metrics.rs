@@ -122,6 +122,8 @@ pub struct RecordAnalysis {
     pub attempts: Vec<proto::FailedAttempt>,
     /// Hardware: how late the robot applied its steps.
     pub lateness: Option<Lateness>,
+    /// The run's wall-clock time, where the record says it.
+    pub timing: Option<nonaped_schemas::contract::RunTiming>,
 }
 
 /// How late a hardware robot applied its valve words against its own
@@ -190,6 +192,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
     let run = stream.run().clone();
     let end = stream.into_end();
     Ok(RecordAnalysis {
+        timing: end.timing(),
         path: path.to_owned(),
         completion: end.completion,
         run,

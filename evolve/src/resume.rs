@@ -53,6 +53,8 @@ pub struct Resumption {
     /// unless `allow_different`.
     pub differences: Vec<String>,
     pub allow_different: bool,
+    /// The wall-clock time of the record's sessions so far.
+    pub timing: Option<nonaped_schemas::contract::RunTiming>,
     /// `/evaluation`, `/attempt` and `/checkpoint` messages the copy takes:
     /// it ends at the last of them.
     units: u64,
@@ -205,6 +207,7 @@ pub(crate) fn read(
     }
     let resumption = Resumption {
         source: record.to_owned(),
+        timing: end.timing(),
         completion: end.completion,
         reused,
         recorded,

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
-use nonaped_schemas::contract::{Genome, TrialResult};
+use nonaped_schemas::contract::{Genome, RunTiming, TIMING_METADATA_NAME, TrialResult};
 use nonaped_schemas::{EvaluationEntry, RecordError, Recorder, RecorderStats, proto};
 
 use crate::resume::{ResumeOptions, Resumption};
@@ -147,6 +147,8 @@ pub fn record_run(
         Some(resumption) => continue_record(resumption, &plan, options)?,
     };
     recorder.set_sync(options.sync);
+    let earlier = plan.resumed.as_ref().and_then(|r| r.timing);
+    let started = std::time::Instant::now();
     let result = evolve_from(
         plan.state,
         &plan.settings,
@@ -155,7 +157,20 @@ pub fn record_run(
         &options.control,
         on_progress,
     );
-    let finished = recorder.finish();
+    // How long the run took: this session and those before it.
+    let session_s = started.elapsed().as_secs_f64();
+    let timing = RunTiming {
+        wall_time_s: earlier.map_or(0.0, |t| t.wall_time_s) + session_s,
+        sessions: earlier.map_or(0, |t| t.sessions) + 1,
+    };
+    let timed = recorder.write_metadata(
+        TIMING_METADATA_NAME,
+        &timing.to_metadata(session_s, options.control.threads),
+    );
+    let finished = match (timed, recorder.finish()) {
+        (Err(err), Ok(_)) => Err(err),
+        (_, finished) => finished,
+    };
     match (result, finished) {
         (Ok(summary), Ok((_, stats))) => Ok(Recorded { summary, stats }),
         (Ok(_), Err(err)) => Err(err.into()),

@@ -467,6 +467,21 @@ impl<W: Write + Seek> Recorder<W> {
         &self.stats
     }
 
+    /// Writes a metadata record (besides the run's, which [`Recorder::new`]
+    /// writes), such as [`crate::contract::TIMING_METADATA_NAME`]'s.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        let writer = self.writer.as_mut().ok_or(RecordError::Finished)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: name.to_owned(),
+            metadata: metadata.clone(),
+        })?;
+        Ok(())
+    }
+
     /// Writes the summary, indexes and footer, and returns the sink.
     pub fn finish(mut self) -> Result<(W, RecorderStats), RecordError> {
         let mut writer = self.writer.take().ok_or(RecordError::Finished)?;

@@ -147,6 +147,17 @@ pub struct StreamEnd {
     /// the tail of a trial cut off by a kill (counted with
     /// [`StreamOptions::steps`]).
     pub dropped_step_messages: u64,
+    /// Every metadata record read, by name (the last of a name counts).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+impl StreamEnd {
+    /// The run's wall-clock time, where the record says it.
+    pub fn timing(&self) -> Option<crate::contract::RunTiming> {
+        self.metadata
+            .get(crate::contract::TIMING_METADATA_NAME)
+            .and_then(crate::contract::RunTiming::from_metadata)
+    }
 }
 
 /// An evaluation whose `/evaluation` has not come yet.
@@ -272,6 +283,7 @@ impl RecordStream {
             message_counts: BTreeMap::new(),
             bytes_read: 0,
             dropped_step_messages: 0,
+            metadata: BTreeMap::new(),
         })
     }
 
@@ -287,6 +299,7 @@ impl RecordStream {
             message_counts: self.reader.message_counts(),
             bytes_read: self.reader.bytes_read(),
             dropped_step_messages: dropped,
+            metadata: self.reader.metadata().clone(),
         });
     }
 

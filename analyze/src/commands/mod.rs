@@ -6,6 +6,7 @@ pub mod export;
 pub mod footprint;
 pub mod gaits;
 pub mod progress;
+pub mod study;
 pub mod summary;
 pub mod urdf;
 pub mod view;

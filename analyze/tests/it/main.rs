@@ -12,6 +12,7 @@ use nonaped_schemas::foxglove_messages::FrameTransforms;
 use nonaped_schemas::{RecordReader, Recorder, Recording, StreamOptions, proto};
 use prost::Message;
 
+mod study;
 mod viewer;
 
 fn analyze(args: &[&str]) -> Output {
@@ -136,17 +137,17 @@ fn rotate(q: &nonaped_schemas::foxglove_messages::Quaternion, v: [f64; 3]) -> [f
     std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
 }
 
-#[test]
-fn recomputed_dynamic_fractions_match_an_independent_computation() {
-    let dir = tempfile::tempdir().expect("dir");
-    let path = record_run(dir.path(), "run.mcap", 4);
-    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
+/// Per evaluation id: gait steps, steps unstable by section 3's rule (by
+/// enumeration) and steps with the centre of mass outside the support
+/// polygon (by brute force), from the record's raw /sensors and /tf.
+fn fractions_by_enumeration(path: &Path) -> BTreeMap<u64, (u32, u32, u32)> {
+    let recording = Recording::read(path, StreamOptions::SUMMARY).expect("reads");
     let robot = recording.robot.clone().expect("robot");
     // The samples and poses as recorded, decoded whole, each /tf after its
     // /sensors.
     let mut sensors: Vec<proto::SensorSample> = Vec::new();
     let mut transforms: Vec<FrameTransforms> = Vec::new();
-    for message in RecordReader::open(&path).expect("opens") {
+    for message in RecordReader::open(path).expect("opens") {
         let message = message.expect("reads");
         match message.topic() {
             "/sensors" => sensors.push(proto::SensorSample::decode(message.data).expect("decodes")),
@@ -179,6 +180,15 @@ fn recomputed_dynamic_fractions_match_an_independent_computation() {
         let com = sample.center_of_mass_m.as_ref().expect("com");
         entry.2 += u32::from(outside_by_brute_force([com.x, com.y], &feet));
     }
+    expected
+}
+
+#[test]
+fn recomputed_dynamic_fractions_match_an_independent_computation() {
+    let dir = tempfile::tempdir().expect("dir");
+    let path = record_run(dir.path(), "run.mcap", 4);
+    let recording = Recording::read(&path, StreamOptions::SUMMARY).expect("reads");
+    let expected = fractions_by_enumeration(&path);
     let output = analyze(&["dynamic-fraction", s(&path), "--format", "json"]);
     assert_success(&output);
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json rows");

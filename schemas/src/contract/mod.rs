@@ -41,6 +41,53 @@ pub const SCHEMA_VERSION: u32 = 1;
 /// Name of the MCAP metadata record that carries the run's configuration.
 pub const RUN_METADATA_NAME: &str = "nonaped.run";
 
+/// Name of the MCAP metadata record, written as a record is finished, that
+/// carries how long the run took on the wall clock (`wall_time_s`: every
+/// session that finished its record, resumed ones added up; a session
+/// killed outright is not counted) and in how many sessions (`sessions`).
+/// The last one in a file counts.
+pub const TIMING_METADATA_NAME: &str = "nonaped.timing";
+
+/// What a record's [`TIMING_METADATA_NAME`] record says.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunTiming {
+    /// Wall-clock seconds of the run's sessions, added up.
+    pub wall_time_s: f64,
+    /// Sessions counted: the first and each resume that finished.
+    pub sessions: u32,
+}
+
+impl RunTiming {
+    /// Reads the metadata record's fields; `None` when they are not there
+    /// or not numbers.
+    pub fn from_metadata(fields: &std::collections::BTreeMap<String, String>) -> Option<RunTiming> {
+        Some(RunTiming {
+            wall_time_s: fields.get("wall_time_s")?.parse().ok()?,
+            sessions: fields.get("sessions")?.parse().ok()?,
+        })
+    }
+
+    /// The record's fields: these two, and the last session's own.
+    pub fn to_metadata(
+        &self,
+        session_wall_time_s: f64,
+        threads: usize,
+    ) -> std::collections::BTreeMap<String, String> {
+        [
+            ("wall_time_s", format!("{:.3}", self.wall_time_s)),
+            ("sessions", self.sessions.to_string()),
+            (
+                "last_session_wall_time_s",
+                format!("{session_wall_time_s:.3}"),
+            ),
+            ("last_session_threads", threads.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect()
+    }
+}
+
 /// Number of valves: two per actuator.
 pub const VALVE_COUNT: usize = 24;
 /// Number of actuators.

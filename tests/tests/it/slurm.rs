@@ -213,9 +213,22 @@ fn a_study_on_slurm_equals_the_local_one_and_status_reruns_what_is_missing() {
     let submitted = evolve_study(
         &cluster,
         &on_slurm,
-        &["--slurm", "--submit", "--max-parallel", "2"],
+        &[
+            "--slurm",
+            "--submit",
+            "--max-parallel",
+            "2",
+            "--then-analyze",
+        ],
     );
     let job = job_id(&submitted);
+    let stdout = String::from_utf8_lossy(&submitted.stdout);
+    let analysis: u64 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("submitted analysis job "))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|id| id.trim_end_matches(',').parse().ok())
+        .unwrap_or_else(|| panic!("no analysis job in: {stdout}"));
     let script = std::fs::read_to_string(on_slurm.join("study.sbatch")).expect("script");
     assert!(script.contains("#SBATCH --array=0-3%2\n"), "{script}");
     cluster.wait(job);
@@ -235,6 +248,20 @@ fn a_study_on_slurm_equals_the_local_one_and_status_reruns_what_is_missing() {
         );
     }
     assert!(status(&cluster, &on_slurm).contains("4 of 4 runs finished"));
+    // The analysis ran after the array, on all four runs.
+    cluster.wait(analysis);
+    assert_eq!(
+        cluster.tasks(analysis)[0].1,
+        "COMPLETED",
+        "{}",
+        cluster.logs()
+    );
+    let findings: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(on_slurm.join("analysis/findings.json")).expect("findings"),
+    )
+    .expect("json");
+    assert_eq!(findings["runs_analysed"], 4);
+    assert!(on_slurm.join("analysis/fig5.png").is_file());
 
     // One record lost: status names it and the line that reruns it alone.
     std::fs::remove_file(record(&on_slurm, 42)).expect("removed");

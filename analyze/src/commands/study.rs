@@ -1,0 +1,141 @@
+//! `analyze study DIR`: the study's table of runs, Fig. 5 over all of its
+//! gaits and the paper's findings as numbers.
+
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::Context;
+use nonaped_analyze::figures::Gaits;
+use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
+use nonaped_analyze::study::{FitRule, RunRow, StudyError, findings, runs_frame, study_runs};
+use nonaped_analyze::table::{self, Format};
+use rayon::prelude::*;
+
+use super::{Outcome, output, write_figure};
+use crate::cli::StudyArgs;
+
+pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
+    if args.format == Format::Parquet && args.output.is_none() {
+        anyhow::bail!("--format parquet needs -o PATH (Parquet is binary)");
+    }
+    if !(args.fit_share > 0.0 && args.fit_share <= 1.0) {
+        anyhow::bail!("--fit-share must be in (0, 1], not {}", args.fit_share);
+    }
+    let runs = study_runs(&args.dir)?;
+    let (finished, not_finished): (Vec<_>, Vec<_>) = runs.iter().partition(|r| r.finished);
+    if finished.is_empty() {
+        return Err(StudyError::NothingFinished {
+            dir: args.dir.clone(),
+            runs: runs.len(),
+        }
+        .into());
+    }
+    if !not_finished.is_empty() {
+        eprintln!(
+            "note: {} of {} runs are not finished and are left out (evolve study status {} lists them)",
+            not_finished.len(),
+            runs.len(),
+            args.dir.display()
+        );
+    }
+    // In parallel, a record a worker at a time; each record streams.
+    let read = AtomicUsize::new(0);
+    let analyses: Vec<(u64, RecordAnalysis)> = finished
+        .par_iter()
+        .map(|run| {
+            let analysis = analyze_record(&run.path)?;
+            let n = read.fetch_add(1, Ordering::SeqCst) + 1;
+            eprintln!(
+                "read {n}/{}: {} ({} evaluations)",
+                finished.len(),
+                run.path.display(),
+                analysis.evaluations.len()
+            );
+            Ok((run.seed, analysis))
+        })
+        .collect::<Result<_, nonaped_schemas::ReadError>>()?;
+    let outcome = analyses.iter().fold(Outcome::Complete, |outcome, (_, a)| {
+        outcome.and(Outcome::of(
+            &a.path,
+            &a.completion,
+            "analysed",
+            a.evaluations.len(),
+        ))
+    });
+    let rows: Vec<RunRow> = analyses
+        .iter()
+        .map(|(seed, a)| RunRow::of(*seed, a))
+        .collect();
+    let rule = match args.fit_threshold {
+        Some(value) => FitRule::AtLeast(value),
+        None => FitRule::ShareOfBest(args.fit_share),
+    };
+    let found = findings(
+        &analyses,
+        runs.len(),
+        not_finished.iter().map(|r| r.seed).collect(),
+        rule,
+    );
+
+    let mut frame = runs_frame(&rows)?;
+    let mut out = output(&args.output)?;
+    table::write_frame(&mut frame, args.format, &mut out)?;
+    if args.format == Format::Table && args.output.is_none() {
+        writeln!(out)?;
+        write!(out, "{found}")?;
+    } else {
+        eprint!("{found}");
+    }
+    out.flush()?;
+
+    if let Some(dir) = &args.out {
+        write_all(dir, &rows, &analyses, &found)?;
+    }
+    Ok(outcome)
+}
+
+/// Every output in `dir`.
+fn write_all(
+    dir: &Path,
+    rows: &[RunRow],
+    analyses: &[(u64, RecordAnalysis)],
+    found: &nonaped_analyze::study::Findings,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    for (name, format) in [
+        ("runs.csv", Format::Csv),
+        ("runs.json", Format::Json),
+        ("runs.parquet", Format::Parquet),
+    ] {
+        let mut file = output(&Some(dir.join(name)))?;
+        table::write_frame(&mut runs_frame(rows)?, format, &mut file)?;
+        file.flush()?;
+    }
+    let gaits: Vec<_> = analyses
+        .iter()
+        .flat_map(|(_, a)| a.evaluations.iter())
+        .collect();
+    let mut file = output(&Some(dir.join("gaits.parquet")))?;
+    table::write_frame(
+        &mut table::dynamic_fraction_frame(&gaits)?,
+        Format::Parquet,
+        &mut file,
+    )?;
+    file.flush()?;
+    let path = dir.join("findings.json");
+    std::fs::write(&path, serde_json::to_string_pretty(found)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let figure = Gaits {
+        runs: analyses
+            .iter()
+            .map(|(_, a)| a.evaluations.iter().collect())
+            .collect(),
+    };
+    write_figure(&dir.join("fig5.png"), &figure)?;
+    eprintln!(
+        "wrote runs.csv, runs.json, runs.parquet, gaits.parquet and findings.json in {}",
+        dir.display()
+    );
+    Ok(())
+}
