@@ -185,7 +185,7 @@ impl Default for SolverParams {
     fn default() -> Self {
         SolverParams {
             substeps: 2,
-            solver_iterations: 4,
+            solver_iterations: 3,
             pgs_iterations: 2,
             warmstart_joints: false,
             allowed_penetration_m: 0.001,

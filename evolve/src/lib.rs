@@ -7,6 +7,12 @@
 //! resumes (with [`resume`]) and finishes a run's record. Never links polars
 //! or rerun.
 
+/// rapier allocates and frees small vectors throughout each physics step;
+/// with several trials running in one process, glibc's allocator made the
+/// threads contend (see docs/design.md, "Speed").
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 pub mod ga;
 pub mod resume;
 pub mod run;

@@ -22,6 +22,10 @@ use crate::contract::{
 };
 use crate::proto;
 
+/// zstd's level for the chunks (measured on real records: see `ZSTD_LEVEL`'s
+/// note in docs/record.md).
+const ZSTD_LEVEL: u32 = 3;
+
 /// Chunks are closed at this size even between flushes.
 const CHUNK_SIZE_BYTES: u64 = 4 << 20;
 
@@ -203,6 +207,11 @@ impl<W: Write + Seek> Recorder<W> {
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(CHUNK_SIZE_BYTES))
+            // In the writing thread: a chunk is an evaluation (about 0.7 MB),
+            // which zstd's worker pool (one per core, started again for each
+            // chunk) only slows, and a study's runs have the cores already.
+            .compression_threads(0)
+            .compression_level(ZSTD_LEVEL)
             .profile("")
             .library(format!("nonaped-schemas {}", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(sink)?;

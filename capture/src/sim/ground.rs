@@ -1,4 +1,7 @@
-//! The ground: a fixed slab whose top face is the plane z = 0.
+//! The ground: the half-space z ≤ 0. A half-space has no far side, so
+//! nothing tunnels through it however fast it moves (the world runs without
+//! continuous collision detection), and its contacts with the feet's balls
+//! and the rods' capsules are rapier's cheapest.
 
 use rapier3d::prelude::*;
 
@@ -10,8 +13,7 @@ use crate::params::ContactParams;
 pub(super) fn insert(physics: &mut PhysicsWorld, contact: &ContactParams) -> ColliderHandle {
     let body = physics.bodies.insert(RigidBodyBuilder::fixed());
     physics.colliders.insert_with_parent(
-        ColliderBuilder::cuboid(50.0, 50.0, 0.5)
-            .translation(Vector::new(0.0, 0.0, -0.5))
+        ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))
             .friction(contact.ground_friction as f32)
             .restitution(contact.restitution as f32)
             .collision_groups(InteractionGroups::new(

@@ -47,6 +47,12 @@ impl SimWorld {
         parameters.warmstart_joints = solver.warmstart_joints;
         parameters.normalized_allowed_linear_error = solver.allowed_penetration_m as f32;
         parameters.contact_softness.natural_frequency = solver.contact_natural_frequency_hz as f32;
+        // No continuous collision detection: the robot's colliders touch the
+        // ground, a half-space that nothing passes through between steps, and
+        // the end stops' spheres, held together by the distance joint's
+        // limit. rapier would otherwise sweep every fast body, the thin rods
+        // always among them: 8 % of a trial's instructions.
+        parameters.max_ccd_substeps = 0;
 
         let ground = ground::insert(&mut physics, &model.params.contact);
         let (mut bodies, feet) = sections::insert(&mut physics, model);
