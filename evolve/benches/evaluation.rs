@@ -1,7 +1,8 @@
 //! One evaluation (expand a genome, simulate 210 control steps) and one
-//! generation (30 new genomes evaluated and recorded) with the default
-//! robot parameters; and that generation recorded to a file on disk with
-//! and without syncing it after every evaluation.
+//! generation (30 new genomes evaluated and recorded, on 1 and 2 threads:
+//! the 2-core speed-up, and the record's size per evaluation) with the
+//! default robot parameters; and that generation recorded to a file on disk
+//! with and without syncing it after every evaluation.
 //!
 //! cargo bench -p nonaped-evolve --bench evaluation
 
@@ -36,7 +37,34 @@ fn evaluation(c: &mut Criterion) {
     group.finish();
 }
 
+/// One generation recorded with `threads`, into memory: the record's bytes.
+fn record_generation(threads: usize) -> Vec<u8> {
+    let settings = RunSettings {
+        seed: 7,
+        generations: 1,
+        ..RunSettings::default()
+    };
+    let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
+    let mut recorder =
+        Recorder::new(Cursor::new(Vec::new()), &Default::default()).expect("recorder");
+    evolve(&settings, &mut robot, &mut recorder, threads, &mut |_| {}).expect("generation");
+    recorder.finish().expect("finish").0.into_inner()
+}
+
+/// The 2-core speed-up is `30_genomes_recorded/2` against `/1`; the record's
+/// size is printed beside it (criterion times, it does not weigh), with
+/// what a default run of 30 generations comes to at that rate.
 fn generation(c: &mut Criterion) {
+    let bytes = record_generation(2).len() as f64;
+    let per_evaluation = bytes / 30.0;
+    // A default run evaluates 30 genomes, then the slots each generation's
+    // breeding replaced: `evolve --record run.mcap` (seed 1) evaluated 502.
+    eprintln!(
+        "record size: {:.2} MiB for 30 evaluations, {:.1} KiB an evaluation; a default run of about 500 evaluations: {:.0} MiB",
+        bytes / 1048576.0,
+        per_evaluation / 1024.0,
+        per_evaluation * 500.0 / 1048576.0
+    );
     let mut group = c.benchmark_group("generation");
     group.sample_size(10);
     group.throughput(Throughput::Elements(30));
@@ -44,21 +72,7 @@ fn generation(c: &mut Criterion) {
         group.bench_with_input(
             BenchmarkId::new("30_genomes_recorded", threads),
             &threads,
-            |b, &threads| {
-                b.iter(|| {
-                    let settings = RunSettings {
-                        seed: 7,
-                        generations: 1,
-                        ..RunSettings::default()
-                    };
-                    let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
-                    let mut recorder = Recorder::new(Cursor::new(Vec::new()), &Default::default())
-                        .expect("recorder");
-                    evolve(&settings, &mut robot, &mut recorder, threads, &mut |_| {})
-                        .expect("generation");
-                    recorder.finish().expect("finish")
-                })
-            },
+            |b, &threads| b.iter(|| record_generation(threads)),
         );
     }
     group.finish();
