@@ -323,59 +323,66 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
 }
 
 /// One progress line: runs done, evaluations, best so far, time left (from
-/// the runs' logs: each prints a line a generation).
+/// the runs' logs: each prints a line a generation). The time left is the
+/// time so far scaled by the share of the study's generations done (a run's
+/// evaluations per generation vary; its generations do not).
 fn report(manifest: &Manifest, dir: &Path, finished: usize, running: usize, started: Instant) {
-    let settings = &manifest.settings;
-    let per_run = settings.ga.population_size as u64
-        + u64::from(settings.generations.saturating_sub(1))
-            * (2 * settings.ga.pairs_per_generation as u64).min(settings.ga.population_size as u64);
-    let total = per_run * manifest.seeds.len() as u64;
+    let generations = f64::from(manifest.settings.generations.max(1));
+    let runs = manifest.seeds.len();
     let (mut evaluations, mut best): (u64, Option<(f64, u64)>) = (0, None);
+    let mut done = 0.0;
     for &seed in &manifest.seeds {
+        if run_path(dir, seed).exists() {
+            done += 1.0;
+        }
         let Ok(log) = std::fs::read_to_string(dir.join("logs").join(format!("run-{seed}.log")))
         else {
             continue;
         };
-        if let Some((n, fitness)) = log.lines().rev().find_map(progress_line) {
-            evaluations += n;
-            if best.is_none_or(|(b, _)| fitness > b) {
-                best = Some((fitness, seed));
+        if let Some(line) = log.lines().rev().find_map(progress_line) {
+            evaluations += line.evaluations;
+            if best.is_none_or(|(b, _)| line.best > b) {
+                best = Some((line.best, seed));
+            }
+            if !run_path(dir, seed).exists() {
+                done += f64::from(line.generation) / generations;
             }
         }
     }
     let elapsed = started.elapsed().as_secs_f64();
-    let all = finished == manifest.seeds.len();
-    let left = if evaluations > 0 && !all {
-        format!(
-            ", about {:.0} s left",
-            elapsed / evaluations as f64 * total.saturating_sub(evaluations) as f64
-        )
+    let share = done / runs.max(1) as f64;
+    let left = if share > 0.0 && finished < runs {
+        format!(", about {:.0} s left", elapsed * (1.0 - share) / share)
     } else {
         String::new()
     };
     let best = best.map_or(String::new(), |(f, seed)| {
         format!(", best so far {f:.4} (run-{seed})")
     });
-    // The total is about: a generation evaluates the slots its breeding replaced.
-    let of = if all {
-        String::new()
-    } else {
-        format!(" of about {total}")
-    };
     eprintln!(
-        "runs done {finished}/{} ({running} running), evaluations {evaluations}{of}{best}{left}",
-        manifest.seeds.len()
+        "runs done {finished}/{runs} ({running} running, {:.0} % of the study's generations), evaluations {evaluations}{best}{left}",
+        share * 100.0
     );
 }
 
-/// Evaluations and best fitness of a run's log line: `generation g/G: N
-/// evaluations, best F m …`.
-fn progress_line(line: &str) -> Option<(u64, f64)> {
+/// What a run's log line `generation g/G: N evaluations, best F m …` says.
+struct ProgressLine {
+    generation: u32,
+    evaluations: u64,
+    best: f64,
+}
+
+fn progress_line(line: &str) -> Option<ProgressLine> {
     let rest = line.strip_prefix("generation ")?;
-    let (_, rest) = rest.split_once(": ")?;
+    let (generation, rest) = rest.split_once(": ")?;
+    let (generation, _) = generation.split_once('/')?;
     let (n, rest) = rest.split_once(" evaluations, best ")?;
     let fitness = rest.split_whitespace().next()?;
-    Some((n.parse().ok()?, fitness.parse().ok()?))
+    Some(ProgressLine {
+        generation: generation.parse().ok()?,
+        evaluations: n.parse().ok()?,
+        best: fitness.parse().ok()?,
+    })
 }
 
 /// The runs now running, to pass a signal on to.
