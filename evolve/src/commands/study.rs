@@ -107,13 +107,15 @@ fn write_job_array(
     let evolve = std::env::current_exe().context("cannot find the evolve executable")?;
     let script_path = dir.join(SBATCH);
     let script = sbatch_script(&dir, &evolve, manifest, options);
-    write_script(&script_path, &script)?;
-    let tasks = options.tasks(manifest.seeds.len());
+    // What is on disk counts: a script kept as a person edited it may
+    // bundle the runs otherwise.
+    let on_disk = write_script(&script_path, &script)?;
+    let runs_per_task = read_script(&on_disk).runs_per_task;
     println!(
-        "{}: {} runs as {tasks} array tasks ({} a task)",
+        "{}: {} runs as {} array tasks ({runs_per_task} a task)",
         script_path.display(),
         manifest.seeds.len(),
-        options.runs_per_task
+        manifest.seeds.len().div_ceil(runs_per_task)
     );
     let Some(sbatch) = sbatch else {
         println!("submit with: sbatch {}", quote(&script_path));
@@ -153,22 +155,22 @@ fn write_job_array(
 }
 
 /// Writes a batch script, unless one is there with other text (a person's
-/// edits, kept).
-fn write_script(path: &Path, text: &str) -> anyhow::Result<()> {
+/// edits, kept); returns the script's text on disk.
+fn write_script(path: &Path, text: &str) -> anyhow::Result<String> {
     match std::fs::read_to_string(path) {
-        Ok(old) if old == text => Ok(()),
-        Ok(_) => {
+        Ok(old) if old == text => Ok(old),
+        Ok(old) => {
             eprintln!(
                 "note: {} is there and differs from what these options write (edited?); kept as it is (delete it to write it again)",
                 path.display()
             );
-            Ok(())
+            Ok(old)
         }
         Err(_) => {
             std::fs::write(path, text)
                 .with_context(|| format!("cannot write {}", path.display()))?;
             set_executable(path);
-            Ok(())
+            Ok(text.to_owned())
         }
     }
 }

@@ -1,7 +1,8 @@
 //! `evolve study` on local processes: the manifest's seeds, one finished
 //! record each; a study killed half-way (every process of it, SIGKILL) and
 //! run again redoes no finished run and ends as the uninterrupted study;
-//! SIGTERM stops it cleanly; a directory of another study is refused.
+//! SIGTERM stops it cleanly; a directory of another study is refused; a job
+//! array a person edited is kept, and what it says is what status reads.
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -179,4 +180,64 @@ fn sigterm_stops_a_study_cleanly_and_resume_finishes_it() {
     for path in records(&out) {
         assert!(path.exists(), "{}", path.display());
     }
+}
+
+#[test]
+fn a_job_array_a_person_edited_is_kept_and_what_it_says_counts() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("study");
+    let write = || {
+        let output = Command::new(binary("evolve"))
+            .arg("study")
+            .args(STUDY)
+            .arg("--out")
+            .arg(&out)
+            .arg("--slurm")
+            .output()
+            .expect("runs");
+        succeeded(&output);
+        output
+    };
+    let first = write();
+    assert!(
+        String::from_utf8_lossy(&first.stdout).contains("4 runs as 4 array tasks (1 a task)"),
+        "{}",
+        String::from_utf8_lossy(&first.stdout)
+    );
+    let path = out.join("study.sbatch");
+    let script = std::fs::read_to_string(&path).expect("script");
+    assert!(script.contains("#SBATCH --array=0-3\n"), "{script}");
+    assert!(script.contains("\nRUNS_PER_TASK=1\n"), "{script}");
+    // Bundled by hand: two runs a task, two tasks.
+    let edited = script
+        .replace("#SBATCH --array=0-3\n", "#SBATCH --array=0-1%1\n")
+        .replace("\nRUNS_PER_TASK=1\n", "\nRUNS_PER_TASK=2\n");
+    std::fs::write(&path, &edited).expect("edited");
+    let again = write();
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("kept as it is"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("4 runs as 2 array tasks (2 a task)"),
+        "{}",
+        String::from_utf8_lossy(&again.stdout)
+    );
+    assert_eq!(std::fs::read_to_string(&path).expect("script"), edited);
+    // Run 3 missing: its task is task 1, with the edited throttle.
+    let status = Command::new(binary("evolve"))
+        .args(["study", "status"])
+        .arg(&out)
+        .output()
+        .expect("runs");
+    succeeded(&status);
+    let listing = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        listing.contains(&format!(
+            "on Slurm: sbatch --array=0-1%1 {}",
+            path.display()
+        )),
+        "{listing}"
+    );
 }
