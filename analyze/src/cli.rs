@@ -167,6 +167,12 @@ pub struct StudyArgs {
     /// a share of the best.
     #[arg(long, value_name = "FITNESS")]
     pub fit_threshold: Option<f64>,
+    /// Also analyse the runs not finished, from their run-<seed>.mcap.partial
+    /// records as far as they are written: a study still running (here or
+    /// on a cluster), or one that was stopped. Their rows say finished =
+    /// false.
+    #[arg(long)]
+    pub unfinished: bool,
 }
 
 #[derive(Debug, Args)]

@@ -51,6 +51,23 @@ pub struct StudyRun {
     pub path: PathBuf,
     /// Whether that file is there (the run is finished).
     pub finished: bool,
+    /// `run-<seed>.mcap.partial`, where the run is not finished but started
+    /// (running now, stopped or killed): readable up to its last evaluation.
+    pub partial: Option<PathBuf>,
+}
+
+impl StudyRun {
+    /// The record to read: the finished one, or with `unfinished` the
+    /// partial one.
+    pub fn record(&self, unfinished: bool) -> Option<&Path> {
+        if self.finished {
+            Some(&self.path)
+        } else if unfinished {
+            self.partial.as_deref()
+        } else {
+            None
+        }
+    }
 }
 
 /// The runs the manifest in `dir` names, finished or not.
@@ -75,10 +92,13 @@ pub fn study_runs(dir: &Path) -> Result<Vec<StudyRun>, StudyError> {
         .enumerate()
         .map(|(index, &seed)| {
             let path = dir.join(format!("run-{seed}.mcap"));
+            let partial = dir.join(format!("run-{seed}.mcap.partial"));
+            let finished = path.is_file();
             StudyRun {
                 index,
                 seed,
-                finished: path.is_file(),
+                finished,
+                partial: (!finished && partial.is_file()).then_some(partial),
                 path,
             }
         })
@@ -89,6 +109,8 @@ pub fn study_runs(dir: &Path) -> Result<Vec<StudyRun>, StudyError> {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunRow {
     pub seed: u64,
+    /// Whether the run is finished (else read from its partial record).
+    pub finished: bool,
     pub record: String,
     /// The best gait's fitness (`m` in simulation, `px` on hardware).
     pub best_fitness: Option<f64>,
@@ -121,6 +143,10 @@ fn speed_cm_s(metrics: &EvaluationMetrics, gait_s: f64) -> Option<f64> {
 impl RunRow {
     /// The row of one run's record.
     pub fn of(seed: u64, analysis: &RecordAnalysis) -> RunRow {
+        let finished = analysis
+            .path
+            .extension()
+            .is_some_and(|extension| extension == "mcap");
         // Fittest first, ties to the earliest evaluation: the one that
         // appeared first.
         let best = analysis
@@ -130,6 +156,7 @@ impl RunRow {
             .min_by(|a, b| by_fitness(a, b));
         RunRow {
             seed,
+            finished,
             record: analysis.path.display().to_string(),
             best_fitness: best.map(|b| b.fitness),
             best_generation: best.map(|b| b.generation),
@@ -152,6 +179,10 @@ pub fn runs_frame(rows: &[RunRow]) -> PolarsResult<DataFrame> {
         Column::new(
             "seed".into(),
             rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
+        ),
+        Column::new(
+            "finished".into(),
+            rows.iter().map(|r| r.finished).collect::<Vec<_>>(),
         ),
         Column::new(
             "best_fitness".into(),
@@ -307,8 +338,11 @@ pub struct BestSpeed {
 pub struct Findings {
     pub runs: usize,
     pub runs_analysed: usize,
-    /// Seeds of the runs not finished (not analysed).
+    /// Seeds of the runs not finished and not analysed.
     pub runs_not_finished: Vec<u64>,
+    /// Seeds of the runs not finished, analysed as far as their partial
+    /// records go (`--unfinished`).
+    pub runs_partial: Vec<u64>,
     /// Completed evaluations of every run analysed: Fig. 5's points.
     pub gaits: usize,
     /// The best fitness of the study.
@@ -345,6 +379,11 @@ pub fn findings(
     not_finished: Vec<u64>,
     rule: FitRule,
 ) -> Findings {
+    let runs_partial = analyses
+        .iter()
+        .filter(|(_, a)| a.path.extension().is_some_and(|e| e == "partial"))
+        .map(|(seed, _)| *seed)
+        .collect();
     let gaits: Vec<(u64, &RecordAnalysis, &EvaluationMetrics)> = analyses
         .iter()
         .flat_map(|(seed, a)| {
@@ -387,6 +426,7 @@ pub fn findings(
         runs,
         runs_analysed: analyses.len(),
         runs_not_finished: not_finished,
+        runs_partial,
         gaits: gaits.len(),
         best_fitness,
         fit_threshold: threshold,
@@ -433,6 +473,17 @@ impl std::fmt::Display for Findings {
                 )
             }
         )?;
+        if !self.runs_partial.is_empty() {
+            writeln!(
+                f,
+                "  of which not finished, read as far as written: seeds {}",
+                self.runs_partial
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )?;
+        }
         writeln!(
             f,
             "gaits: {} (every completed evaluation of those runs: Fig. 5's points)",

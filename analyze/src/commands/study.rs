@@ -10,6 +10,7 @@ use nonaped_analyze::figures::Gaits;
 use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
 use nonaped_analyze::study::{FitRule, RunRow, StudyError, findings, runs_frame, study_runs};
 use nonaped_analyze::table::{self, Format};
+use nonaped_schemas::Completion;
 use rayon::prelude::*;
 
 use super::{Outcome, output, write_figure};
@@ -23,7 +24,14 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
         anyhow::bail!("--fit-share must be in (0, 1], not {}", args.fit_share);
     }
     let runs = study_runs(&args.dir)?;
-    let (finished, not_finished): (Vec<_>, Vec<_>) = runs.iter().partition(|r| r.finished);
+    let finished: Vec<(u64, &Path)> = runs
+        .iter()
+        .filter_map(|r| Some((r.seed, r.record(args.unfinished)?)))
+        .collect();
+    let not_finished: Vec<_> = runs
+        .iter()
+        .filter(|r| r.record(args.unfinished).is_none())
+        .collect();
     if finished.is_empty() {
         return Err(StudyError::NothingFinished {
             dir: args.dir.clone(),
@@ -33,7 +41,7 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
     }
     if !not_finished.is_empty() {
         eprintln!(
-            "note: {} of {} runs are not finished and are left out (evolve study status {} lists them)",
+            "note: {} of {} runs are not finished and are left out (evolve study status {} lists them; --unfinished reads those started as far as they are written)",
             not_finished.len(),
             runs.len(),
             args.dir.display()
@@ -43,19 +51,25 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
     let read = AtomicUsize::new(0);
     let analyses: Vec<(u64, RecordAnalysis)> = finished
         .par_iter()
-        .map(|run| {
-            let analysis = analyze_record(&run.path)?;
+        .map(|&(seed, path)| {
+            let analysis = analyze_record(path)?;
             let n = read.fetch_add(1, Ordering::SeqCst) + 1;
             eprintln!(
                 "read {n}/{}: {} ({} evaluations)",
                 finished.len(),
-                run.path.display(),
+                path.display(),
                 analysis.evaluations.len()
             );
-            Ok((run.seed, analysis))
+            Ok((seed, analysis))
         })
         .collect::<Result<_, nonaped_schemas::ReadError>>()?;
+    // A partial record is cut where its writer has got to: expected, not a
+    // loss. Damage is a loss wherever it is.
     let outcome = analyses.iter().fold(Outcome::Complete, |outcome, (_, a)| {
+        let partial = a.path.extension().is_some_and(|e| e == "partial");
+        if partial && matches!(a.completion, Completion::Truncated { .. }) {
+            return outcome;
+        }
         outcome.and(Outcome::of(
             &a.path,
             &a.completion,

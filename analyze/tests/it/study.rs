@@ -1,4 +1,5 @@
-//! `analyze study` on a small real study (three finished runs, one not):
+//! `analyze study` on a small real study (three finished runs, one not, then
+//! that one under way):
 //! every number of its table and findings recomputed here from the raw
 //! records by a second computation (ranks by counting, fractions by
 //! enumeration), and its files read back (Parquet by pyarrow).
@@ -304,6 +305,40 @@ fn analyze_study_numbers_match_a_second_computation_from_the_records() {
     assert_eq!(csv.lines().count(), 4);
     let image = image::open(out.join("fig5.png")).expect("PNG decodes");
     assert_eq!((image.width(), image.height()), (1400, 600));
+
+    // Run 2 under way: its partial record, cut where a writer would have got
+    // to. Left out by default, read as far as written with --unfinished,
+    // and not data loss.
+    let run = manifest.run_settings(2).expect("settings");
+    let whole = dir.path().join("whole-22.mcap");
+    record_sim_run(&whole, &run, 2, false).expect("recorded");
+    let bytes = std::fs::read(&whole).expect("read");
+    let partial = study.join("run-22.mcap.partial");
+    std::fs::write(&partial, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let so_far =
+        nonaped_schemas::Recording::read(&partial, nonaped_schemas::StreamOptions::SUMMARY)
+            .expect("reads")
+            .evaluations
+            .len();
+    assert!(so_far > 0);
+    let output = analyze(&["study", s(&study), "--format", "json", "--unfinished"]);
+    assert_success(&output);
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("json rows");
+    assert_eq!(rows.len(), 4);
+    let row = rows.iter().find(|r| r["seed"] == 22).expect("run 2's row");
+    assert_eq!(row["finished"], false);
+    assert_eq!(row["evaluations"], so_far);
+    assert!(
+        rows.iter()
+            .filter(|r| r["seed"] != 22)
+            .all(|r| r["finished"] == true)
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("not finished, read as far as written: seeds 22"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("warning"), "{stderr}");
 
     // The terminal form states the rule for fit gaits and the paper's speed.
     let table = analyze(&["study", s(&study)]);
