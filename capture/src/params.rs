@@ -168,6 +168,9 @@ pub struct SolverParams {
     pub solver_iterations: u32,
     /// Projected Gauss-Seidel iterations inside each solver iteration.
     pub pgs_iterations: u32,
+    /// Stabilization (position-correction) iterations inside each solver
+    /// iteration.
+    pub stabilization_iterations: u32,
     /// Start each step's joint impulses from the last step's.
     pub warmstart_joints: bool,
     /// Penetration the contact solver leaves uncorrected (ground and end stops).
@@ -187,6 +190,7 @@ impl Default for SolverParams {
             substeps: 2,
             solver_iterations: 3,
             pgs_iterations: 2,
+            stabilization_iterations: 1,
             warmstart_joints: false,
             allowed_penetration_m: 0.001,
             contact_natural_frequency_hz: 60.0,
@@ -346,6 +350,13 @@ impl RobotParams {
             1.0,
             100.0,
             "must be an integer in [1, 100]",
+        )?;
+        within(
+            "solver.stabilization_iterations",
+            f64::from(s.stabilization_iterations),
+            0.0,
+            100.0,
+            "must be an integer in [0, 100]",
         )?;
         within(
             "solver.gravity_m_per_s2",

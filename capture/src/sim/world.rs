@@ -44,6 +44,7 @@ impl SimWorld {
         parameters.dt = (CONTROL_STEP_NS as f64 * 1e-9 / f64::from(solver.substeps)) as f32;
         parameters.num_solver_iterations = solver.solver_iterations as usize;
         parameters.num_internal_pgs_iterations = solver.pgs_iterations as usize;
+        parameters.num_internal_stabilization_iterations = solver.stabilization_iterations as usize;
         parameters.warmstart_joints = solver.warmstart_joints;
         parameters.normalized_allowed_linear_error = solver.allowed_penetration_m as f32;
         parameters.contact_softness.natural_frequency = solver.contact_natural_frequency_hz as f32;
