@@ -143,6 +143,19 @@ fn array_spec(tasks: &[usize], max_parallel: Option<usize>) -> String {
     spec
 }
 
+/// The `#SBATCH` lines of where a job runs and what it takes: account,
+/// partition, one task of `cpus` CPUs.
+fn resource_lines(s: &mut String, options: &SlurmOptions, cpus: usize) {
+    if let Some(account) = &options.account {
+        s.push_str(&format!("#SBATCH --account={account}\n"));
+    }
+    if let Some(partition) = &options.partition {
+        s.push_str(&format!("#SBATCH --partition={partition}\n"));
+    }
+    s.push_str("#SBATCH --ntasks=1\n");
+    s.push_str(&format!("#SBATCH --cpus-per-task={cpus}\n"));
+}
+
 /// The job array's batch script for the study in `dir` (an absolute path on
 /// the shared filesystem), run by the `evolve` at `evolve` (absolute too).
 pub fn sbatch_script(
@@ -188,17 +201,7 @@ pub fn sbatch_script(
         "#SBATCH --array={}\n",
         array_spec(&tasks, options.max_parallel)
     ));
-    if let Some(account) = &options.account {
-        s.push_str(&format!("#SBATCH --account={account}\n"));
-    }
-    if let Some(partition) = &options.partition {
-        s.push_str(&format!("#SBATCH --partition={partition}\n"));
-    }
-    s.push_str("#SBATCH --ntasks=1\n");
-    s.push_str(&format!(
-        "#SBATCH --cpus-per-task={}\n",
-        options.cpus_per_task
-    ));
+    resource_lines(&mut s, options, options.cpus_per_task);
     s.push_str(&format!("#SBATCH --mem={}\n", options.mem));
     s.push_str(&format!("#SBATCH --time={}\n", options.time));
     s.push_str(&format!(
@@ -228,17 +231,8 @@ pub fn analysis_script(dir: &Path, analyze: &Path, options: &SlurmOptions) -> St
     s.push_str("# The study's analysis, once every run is finished: the table of runs,\n");
     s.push_str("# Fig. 5 over all of them and the paper's findings, in DIR/analysis.\n");
     s.push_str("#SBATCH --job-name=nonaped-analysis\n");
-    if let Some(account) = &options.account {
-        s.push_str(&format!("#SBATCH --account={account}\n"));
-    }
-    if let Some(partition) = &options.partition {
-        s.push_str(&format!("#SBATCH --partition={partition}\n"));
-    }
-    s.push_str("#SBATCH --ntasks=1\n");
-    s.push_str(&format!(
-        "#SBATCH --cpus-per-task={}\n",
-        options.cpus_per_task.max(2)
-    ));
+    // The analysis reads records in parallel: two CPUs at least.
+    resource_lines(&mut s, options, options.cpus_per_task.max(2));
     s.push_str("#SBATCH --mem=4G\n");
     s.push_str("#SBATCH --time=01:00:00\n");
     s.push_str(&format!(

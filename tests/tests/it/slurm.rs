@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::study::STUDY;
 use crate::support::{binary, message_list, succeeded};
 
 /// A running cluster; dropped, its daemons are killed by process id.
@@ -133,25 +134,13 @@ impl Drop for Cluster {
     }
 }
 
-const STUDY: [&str; 10] = [
-    "--runs",
-    "4",
-    "--generations",
-    "3",
-    "--population",
-    "6",
-    "--pairs",
-    "3",
-    "--shielded",
-    "1",
-];
-
 fn evolve_study(cluster: &Cluster, out: &Path, extra: &[&str]) -> Output {
     let output = cluster
         .command(binary("evolve").to_str().expect("utf-8 path"))
         .arg("study")
+        // The local study tests' study: 4 runs from seed 40.
         .args(STUDY)
-        .args(["--base-seed", "40", "--out"])
+        .arg("--out")
         .arg(out)
         .args(extra)
         .output()

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use crate::support::{binary, message_list, succeeded};
 
-const STUDY: [&str; 12] = [
+pub(crate) const STUDY: [&str; 12] = [
     "--runs",
     "4",
     "--generations",
