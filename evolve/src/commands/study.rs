@@ -121,17 +121,18 @@ fn write_job_array(
         println!("submit with: sbatch {}", quote(&script_path));
         return Ok(ExitCode::SUCCESS);
     };
+    // The analysis runs the analyze built beside this evolve: checked
+    // before anything is submitted.
+    let analyze = evolve.with_file_name("analyze");
+    if args.then_analyze && !analyze.is_file() {
+        anyhow::bail!(
+            "--then-analyze needs analyze beside {} (cargo build --release -p nonaped-analyze); nothing was submitted",
+            evolve.display()
+        );
+    }
     let job = submit(&sbatch, &[], &script_path)?;
     println!("submitted job array {job}");
     if args.then_analyze {
-        let analyze = evolve.with_file_name("analyze");
-        if !analyze.is_file() {
-            anyhow::bail!(
-                "job array {job} is submitted, but there is no analyze beside {} to chain the analysis to; run analyze study {} when it is done",
-                evolve.display(),
-                quote(&dir)
-            );
-        }
         let analysis_path = dir.join(ANALYSIS_SBATCH);
         write_script(&analysis_path, &analysis_script(&dir, &analyze, options))?;
         let analysis = submit(
