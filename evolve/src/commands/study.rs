@@ -238,6 +238,8 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
     let exe = std::env::current_exe().context("cannot find the evolve executable")?;
     let signal = forward_signals()?;
     let started = Instant::now();
+    // What was done before this started does not count towards its rate.
+    let (done_before, _, _) = progress(manifest, dir);
     let mut running: Vec<(usize, Child)> = Vec::new();
     let mut failed: Vec<(usize, String)> = Vec::new();
     let mut finished = count(RunStatus::Finished);
@@ -293,10 +295,10 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
         running = still;
         if last_report.elapsed() >= Duration::from_secs(5) {
             last_report = Instant::now();
-            report(manifest, dir, finished, running.len(), started);
+            report(manifest, dir, finished, running.len(), started, done_before);
         }
     }
-    report(manifest, dir, finished, 0, started);
+    report(manifest, dir, finished, 0, started, done_before);
     let stopped = signal.load(Ordering::SeqCst);
     if stopped != 0 {
         eprintln!(
@@ -325,17 +327,49 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
     Ok(ExitCode::SUCCESS)
 }
 
-/// One progress line: runs done, evaluations, best so far, time left (from
-/// the runs' logs: each prints a line a generation). The time left is the
-/// time so far scaled by the share of the study's generations done (a run's
-/// evaluations per generation vary; its generations do not).
-fn report(manifest: &Manifest, dir: &Path, finished: usize, running: usize, started: Instant) {
-    let generations = f64::from(manifest.settings.generations.max(1));
+/// One progress line: runs done, evaluations, best so far, time left. The
+/// time left is this invocation's time so far scaled by the share of the
+/// study's generations it has done (a run's evaluations per generation
+/// vary; its generations do not); `done_before` is the share done when it
+/// started.
+fn report(
+    manifest: &Manifest,
+    dir: &Path,
+    finished: usize,
+    running: usize,
+    started: Instant,
+    done_before: f64,
+) {
     let runs = manifest.seeds.len();
+    let (share, evaluations, best) = progress(manifest, dir);
+    let elapsed = started.elapsed().as_secs_f64();
+    let left = if share > done_before && finished < runs {
+        format!(
+            ", about {:.0} s left",
+            elapsed * (1.0 - share) / (share - done_before)
+        )
+    } else {
+        String::new()
+    };
+    let best = best.map_or(String::new(), |(f, seed)| {
+        format!(", best so far {f:.4} (run-{seed})")
+    });
+    eprintln!(
+        "runs done {finished}/{runs} ({running} running, {:.0} % of the study's generations), evaluations {evaluations}{best}{left}",
+        share * 100.0
+    );
+}
+
+/// From the directory and the runs' logs (each prints a line a
+/// generation): the share of the study's generations done, the evaluations
+/// so far and the best fitness with its run's seed.
+fn progress(manifest: &Manifest, dir: &Path) -> (f64, u64, Option<(f64, u64)>) {
+    let generations = f64::from(manifest.settings.generations.max(1));
     let (mut evaluations, mut best): (u64, Option<(f64, u64)>) = (0, None);
     let mut done = 0.0;
     for &seed in &manifest.seeds {
-        if run_path(dir, seed).exists() {
+        let finished = run_path(dir, seed).exists();
+        if finished {
             done += 1.0;
         }
         let Ok(log) = std::fs::read_to_string(dir.join("logs").join(format!("run-{seed}.log")))
@@ -347,25 +381,12 @@ fn report(manifest: &Manifest, dir: &Path, finished: usize, running: usize, star
             if best.is_none_or(|(b, _)| line.best > b) {
                 best = Some((line.best, seed));
             }
-            if !run_path(dir, seed).exists() {
+            if !finished {
                 done += f64::from(line.generation) / generations;
             }
         }
     }
-    let elapsed = started.elapsed().as_secs_f64();
-    let share = done / runs.max(1) as f64;
-    let left = if share > 0.0 && finished < runs {
-        format!(", about {:.0} s left", elapsed * (1.0 - share) / share)
-    } else {
-        String::new()
-    };
-    let best = best.map_or(String::new(), |(f, seed)| {
-        format!(", best so far {f:.4} (run-{seed})")
-    });
-    eprintln!(
-        "runs done {finished}/{runs} ({running} running, {:.0} % of the study's generations), evaluations {evaluations}{best}{left}",
-        share * 100.0
-    );
+    (done / manifest.seeds.len().max(1) as f64, evaluations, best)
 }
 
 /// What a run's log line `generation g/G: N evaluations, best F m …` says.
