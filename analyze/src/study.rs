@@ -70,6 +70,13 @@ impl StudyRun {
     }
 }
 
+/// Whether `path` is a run's partial record (`run-<seed>.mcap.partial`,
+/// the run not finished) rather than its finished one.
+pub fn is_partial(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|extension| extension == "partial")
+}
+
 /// The runs the manifest in `dir` names, finished or not.
 pub fn study_runs(dir: &Path) -> Result<Vec<StudyRun>, StudyError> {
     #[derive(serde::Deserialize)]
@@ -143,10 +150,7 @@ fn speed_cm_s(metrics: &EvaluationMetrics, gait_s: f64) -> Option<f64> {
 impl RunRow {
     /// The row of one run's record.
     pub fn of(seed: u64, analysis: &RecordAnalysis) -> RunRow {
-        let finished = analysis
-            .path
-            .extension()
-            .is_some_and(|extension| extension == "mcap");
+        let finished = !is_partial(&analysis.path);
         // Fittest first, ties to the earliest evaluation: the one that
         // appeared first.
         let best = analysis
@@ -381,7 +385,7 @@ pub fn findings(
 ) -> Findings {
     let runs_partial = analyses
         .iter()
-        .filter(|(_, a)| a.path.extension().is_some_and(|e| e == "partial"))
+        .filter(|(_, a)| is_partial(&a.path))
         .map(|(seed, _)| *seed)
         .collect();
     let gaits: Vec<(u64, &RecordAnalysis, &EvaluationMetrics)> = analyses

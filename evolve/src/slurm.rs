@@ -111,8 +111,13 @@ impl SlurmOptions {
 
     /// Array tasks for a study of `runs` runs.
     pub fn tasks(&self, runs: usize) -> usize {
-        runs.div_ceil(self.runs_per_task.max(1))
+        task_count(runs, self.runs_per_task)
     }
+}
+
+/// Array tasks for a study of `runs` runs, `runs_per_task` a task.
+pub fn task_count(runs: usize, runs_per_task: usize) -> usize {
+    runs.div_ceil(runs_per_task.max(1))
 }
 
 /// The runs array task `task` runs, of a study of `runs` runs.
@@ -260,12 +265,19 @@ pub struct ScriptArray {
     pub max_parallel: Option<usize>,
 }
 
+impl Default for ScriptArray {
+    /// What a script without the lines says: a run a task, no throttle.
+    fn default() -> Self {
+        ScriptArray {
+            runs_per_task: 1,
+            max_parallel: None,
+        }
+    }
+}
+
 /// Reads `RUNS_PER_TASK=` and `#SBATCH --array=…%K` from a batch script.
 pub fn read_script(text: &str) -> ScriptArray {
-    let mut array = ScriptArray {
-        runs_per_task: 1,
-        max_parallel: None,
-    };
+    let mut array = ScriptArray::default();
     for line in text.lines().map(str::trim) {
         if let Some(n) = line.strip_prefix("RUNS_PER_TASK=") {
             if let Ok(n) = n.trim_matches(|c| c == '"' || c == '\'').parse::<usize>() {

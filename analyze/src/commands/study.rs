@@ -8,7 +8,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::Context;
 use nonaped_analyze::figures::Gaits;
 use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
-use nonaped_analyze::study::{FitRule, RunRow, StudyError, findings, runs_frame, study_runs};
+use nonaped_analyze::study::{
+    FitRule, RunRow, StudyError, findings, is_partial, runs_frame, study_runs,
+};
 use nonaped_analyze::table::{self, Format};
 use nonaped_schemas::Completion;
 use rayon::prelude::*;
@@ -66,8 +68,7 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
     // A partial record is cut where its writer has got to: expected, not a
     // loss. Damage is a loss wherever it is.
     let outcome = analyses.iter().fold(Outcome::Complete, |outcome, (_, a)| {
-        let partial = a.path.extension().is_some_and(|e| e == "partial");
-        if partial && matches!(a.completion, Completion::Truncated { .. }) {
+        if is_partial(&a.path) && matches!(a.completion, Completion::Truncated { .. }) {
             return outcome;
         }
         outcome.and(Outcome::of(
@@ -104,15 +105,15 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
     out.flush()?;
 
     if let Some(dir) = &args.out {
-        write_all(dir, &rows, &analyses, &found)?;
+        write_all(dir, &mut frame, &analyses, &found)?;
     }
     Ok(outcome)
 }
 
-/// Every output in `dir`.
+/// Every output in `dir`; `runs` is the table of runs.
 fn write_all(
     dir: &Path,
-    rows: &[RunRow],
+    runs: &mut polars::prelude::DataFrame,
     analyses: &[(u64, RecordAnalysis)],
     found: &nonaped_analyze::study::Findings,
 ) -> anyhow::Result<()> {
@@ -123,7 +124,7 @@ fn write_all(
         ("runs.parquet", Format::Parquet),
     ] {
         let mut file = output(&Some(dir.join(name)))?;
-        table::write_frame(&mut runs_frame(rows)?, format, &mut file)?;
+        table::write_frame(runs, format, &mut file)?;
         file.flush()?;
     }
     let gaits: Vec<_> = analyses

@@ -19,7 +19,7 @@ use signal_hook::iterator::Signals;
 
 use nonaped_evolve::slurm::{
     ANALYSIS_SBATCH, SBATCH, SlurmOptions, analysis_script, parsable_job_id, read_script,
-    rerun_line, sbatch_script, task_runs, tasks_to_go,
+    rerun_line, sbatch_script, task_count, task_runs, tasks_to_go,
 };
 
 use super::run::{Ended, Session, quote, record, signal_exit, signal_seen};
@@ -115,7 +115,7 @@ fn write_job_array(
         "{}: {} runs as {} array tasks ({runs_per_task} a task)",
         script_path.display(),
         manifest.seeds.len(),
-        manifest.seeds.len().div_ceil(runs_per_task)
+        task_count(manifest.seeds.len(), runs_per_task)
     );
     let Some(sbatch) = sbatch else {
         println!("submit with: sbatch {}", quote(&script_path));
@@ -452,7 +452,7 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
             args.index,
             manifest.seeds.len(),
             args.runs_per_task,
-            manifest.seeds.len().div_ceil(args.runs_per_task)
+            task_count(manifest.seeds.len(), args.runs_per_task)
         );
     }
     for index in runs {
@@ -519,10 +519,7 @@ fn resume_command(dir: &Path, index: usize) -> String {
     if std::env::var_os("SLURM_ARRAY_TASK_ID").is_some() && script.is_file() {
         let array = std::fs::read_to_string(&script)
             .map(|text| read_script(&text))
-            .unwrap_or(nonaped_evolve::slurm::ScriptArray {
-                runs_per_task: 1,
-                max_parallel: None,
-            });
+            .unwrap_or_default();
         let task = index / array.runs_per_task;
         format!(
             "{} (or evolve study status {} for every run to go)",
