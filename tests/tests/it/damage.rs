@@ -21,7 +21,7 @@ use std::process::{Command, Output};
 use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::{Completion, Recording, StreamOptions};
 
-use crate::support::{binary, python_script, record_run, small_settings};
+use crate::support::{binary, chunk_spans, python_script, record_run, small_settings};
 
 /// A claimed length no buffer may be made of.
 const HUGE: u64 = 6 << 30;
@@ -35,19 +35,12 @@ struct Chunk {
 }
 
 fn chunks(bytes: &[u8]) -> Vec<Chunk> {
-    let summary = mcap::Summary::read(bytes)
-        .expect("summary")
-        .expect("indexed");
-    summary
-        .chunk_indexes
+    chunk_spans(bytes)
         .iter()
         .map(|c| Chunk {
-            start: c.chunk_start_offset,
-            end: c.chunk_start_offset + c.chunk_length,
-            evaluation: c
-                .message_index_offsets
-                .keys()
-                .any(|id| summary.channels[id].topic == "/evaluation"),
+            start: c.start,
+            end: c.end,
+            evaluation: c.holds("/evaluation"),
         })
         .collect()
 }

@@ -23,27 +23,7 @@ use nonaped_schemas::contract::Topic;
 use nonaped_schemas::{Recorder, Recording, StreamOptions, proto};
 use prost::Message;
 
-use crate::support::{message_list, messages, record_run, small_settings};
-
-/// Where each chunk of a finished record lies, and which topics it holds,
-/// from the record's own chunk index (independent of our reader).
-fn chunks(bytes: &[u8]) -> Vec<(u64, u64, Vec<String>)> {
-    let summary = mcap::Summary::read(bytes)
-        .expect("summary")
-        .expect("indexed");
-    summary
-        .chunk_indexes
-        .iter()
-        .map(|c| {
-            let topics = c
-                .message_index_offsets
-                .keys()
-                .map(|id| summary.channels[id].topic.clone())
-                .collect();
-            (c.chunk_start_offset, c.chunk_length, topics)
-        })
-        .collect()
-}
+use crate::support::{chunk_spans, message_list, messages, record_run, small_settings};
 
 /// Resumes `path` in place as `evolve --resume` does; returns the plan's
 /// reuse count and the evaluations it ran.
@@ -81,17 +61,18 @@ fn a_record_cut_anywhere_resumes_in_place_to_the_uninterrupted_run() {
         .evaluations
         .len();
     let bytes = std::fs::read(&full_path).expect("read");
-    let chunks = chunks(&bytes);
+    let chunks = chunk_spans(&bytes);
 
     // Inside every chunk holding a checkpoint (a kill while it was written),
     // and inside and at the end of every third evaluation's chunk. (The
     // first chunks, holding the schemas and /run, are on disk before the
     // first trial starts.)
     let mut cuts = Vec::new();
-    for (i, (start, len, topics)) in chunks.iter().enumerate() {
-        if topics.iter().any(|t| t == "/checkpoint") {
+    for (i, chunk) in chunks.iter().enumerate() {
+        let (start, len) = (chunk.start, chunk.end - chunk.start);
+        if chunk.holds("/checkpoint") {
             cuts.push(("in a checkpoint's chunk", start + len / 2));
-        } else if i % 3 == 1 && topics.iter().any(|t| t == "/evaluation") {
+        } else if i % 3 == 1 && chunk.holds("/evaluation") {
             cuts.push(("inside an evaluation's chunk", start + len * 2 / 3));
             cuts.push(("at a chunk's end", start + len));
         }
@@ -153,10 +134,10 @@ fn a_record_cut_after_k_evaluations_of_a_generation_runs_only_the_rest_of_it() {
         .map(|e| e.evaluation.id)
         .collect();
     assert!(second.len() >= 4, "{second:?}");
-    let evaluation_chunks: Vec<u64> = chunks(&bytes)
+    let evaluation_chunks: Vec<u64> = chunk_spans(&bytes)
         .iter()
-        .filter(|(_, _, topics)| topics.iter().any(|t| t == "/evaluation"))
-        .map(|(start, len, _)| start + len)
+        .filter(|c| c.holds("/evaluation"))
+        .map(|c| c.end)
         .collect();
     assert_eq!(evaluation_chunks.len(), full.evaluations.len());
     for k in [1, 3] {

@@ -46,6 +46,41 @@ pub fn message_list(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
         .collect()
 }
 
+/// Where a chunk of a finished record lies and which topics it holds, from
+/// the record's own chunk index (independent of our reader).
+#[derive(Debug, Clone)]
+pub struct ChunkSpan {
+    pub start: u64,
+    pub end: u64,
+    pub topics: Vec<String>,
+}
+
+impl ChunkSpan {
+    pub fn holds(&self, topic: &str) -> bool {
+        self.topics.iter().any(|t| t == topic)
+    }
+}
+
+/// The chunks of a finished record, in file order.
+pub fn chunk_spans(bytes: &[u8]) -> Vec<ChunkSpan> {
+    let summary = mcap::Summary::read(bytes)
+        .expect("summary")
+        .expect("indexed");
+    summary
+        .chunk_indexes
+        .iter()
+        .map(|c| ChunkSpan {
+            start: c.chunk_start_offset,
+            end: c.chunk_start_offset + c.chunk_length,
+            topics: c
+                .message_index_offsets
+                .keys()
+                .map(|id| summary.channels[id].topic.clone())
+                .collect(),
+        })
+        .collect()
+}
+
 /// A binary of the workspace, built beside this test (`cargo test
 /// --workspace` builds every package's binaries).
 pub fn binary(name: &str) -> PathBuf {
