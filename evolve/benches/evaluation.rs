@@ -13,8 +13,9 @@ use nonaped_capture::params::RobotParams;
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::run::evolve;
 use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
-use nonaped_evolve::settings::RunSettings;
-use nonaped_schemas::Recorder;
+use nonaped_evolve::settings::{Mode, RecordSettings, RunSettings};
+use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
+use nonaped_schemas::{Recorder, proto};
 use rand::SeedableRng;
 
 fn evaluation(c: &mut Criterion) {
@@ -37,34 +38,42 @@ fn evaluation(c: &mut Criterion) {
     group.finish();
 }
 
-/// One generation recorded with `threads`, into memory: the record's bytes.
-fn record_generation(threads: usize) -> Vec<u8> {
+/// One generation recorded with `threads`, into memory, its poses on the
+/// grid of `pose_grid_bits`: the record's bytes.
+fn record_generation(threads: usize, pose_grid_bits: u32) -> Vec<u8> {
     let settings = RunSettings {
         seed: 7,
         generations: 1,
+        record: RecordSettings { pose_grid_bits },
         ..RunSettings::default()
     };
     let mut robot = SimRobot::new(RobotParams::default()).expect("defaults valid");
     let mut recorder =
         Recorder::new(Cursor::new(Vec::new()), &Default::default()).expect("recorder");
+    recorder
+        .write_run(&settings.run_message(proto::RobotKind::Sim, Mode::Evolve))
+        .expect("/run");
     evolve(&settings, &mut robot, &mut recorder, threads, &mut |_| {}).expect("generation");
     recorder.finish().expect("finish").0.into_inner()
 }
 
 /// The 2-core speed-up is `30_genomes_recorded/2` against `/1`; the record's
 /// size is printed beside it (criterion times, it does not weigh), with
-/// what a default run of 30 generations comes to at that rate.
+/// what a default run of 30 generations comes to at that rate, for the
+/// default pose grid and for exact poses.
 fn generation(c: &mut Criterion) {
-    let bytes = record_generation(2).len() as f64;
-    let per_evaluation = bytes / 30.0;
-    // A default run evaluates 30 genomes, then the slots each generation's
-    // breeding replaced: `evolve --record run.mcap` (seed 1) evaluated 502.
-    eprintln!(
-        "record size: {:.2} MiB for 30 evaluations, {:.1} KiB an evaluation; a default run of about 500 evaluations: {:.0} MiB",
-        bytes / 1048576.0,
-        per_evaluation / 1024.0,
-        per_evaluation * 500.0 / 1048576.0
-    );
+    for (what, bits) in [("default", DEFAULT_POSE_GRID_BITS), ("exact poses", 0)] {
+        let bytes = record_generation(2, bits).len() as f64;
+        let per_evaluation = bytes / 30.0;
+        // A default run evaluates 30 genomes, then the slots each
+        // generation's breeding replaced: seed 1 evaluates 519.
+        eprintln!(
+            "record size ({what}): {:.2} MiB for 30 evaluations, {:.1} KiB an evaluation; a default run of 519 evaluations: {:.0} MiB",
+            bytes / 1048576.0,
+            per_evaluation / 1024.0,
+            per_evaluation * 519.0 / 1048576.0
+        );
+    }
     let mut group = c.benchmark_group("generation");
     group.sample_size(10);
     group.throughput(Throughput::Elements(30));
@@ -72,7 +81,7 @@ fn generation(c: &mut Criterion) {
         group.bench_with_input(
             BenchmarkId::new("30_genomes_recorded", threads),
             &threads,
-            |b, &threads| b.iter(|| record_generation(threads)),
+            |b, &threads| b.iter(|| record_generation(threads, DEFAULT_POSE_GRID_BITS)),
         );
     }
     group.finish();

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
+use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
 
 /// Evolve rhythmic open-loop gaits for the Nonaped and record every valve
 /// command, sensor sample and fitness to an MCAP file.
@@ -231,6 +232,13 @@ pub struct SettingsArgs {
     /// the resumed run's].
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub generations: Option<u32>,
+    /// How finely the record keeps poses (/tf, /robot/points): translations
+    /// rounded to multiples of 2^-BITS m, quaternion components to
+    /// 2^-(BITS+2); 8 to 30, or 0 for the simulation's own f32 values. The
+    /// evolution and every fitness are the same whatever it is [default:
+    /// 16, 15 µm; or the settings file's, or the resumed run's].
+    #[arg(long, value_name = "BITS")]
+    pub pose_grid_bits: Option<u32>,
     #[command(flatten)]
     pub robot: RobotArgs,
     /// Genomes in the population.
@@ -273,6 +281,10 @@ pub struct ReplayArgs {
     /// Overwrite the record if it exists.
     #[arg(long)]
     pub force: bool,
+    /// How finely the record keeps poses, as for a run: 2^-BITS m, or 0 for
+    /// the simulation's own values.
+    #[arg(long, value_name = "BITS", default_value_t = DEFAULT_POSE_GRID_BITS)]
+    pub pose_grid_bits: u32,
     #[command(flatten)]
     pub robot: RobotArgs,
 }

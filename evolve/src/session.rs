@@ -17,7 +17,7 @@ use nonaped_schemas::{EvaluationEntry, RecordError, Recorder, RecorderStats, pro
 
 use crate::resume::{ResumeOptions, Resumption};
 use crate::run::{Progress, RunControl, RunError, RunSummary, evolve_from};
-use crate::settings::{Mode, RunSettings, run_metadata};
+use crate::settings::{Mode, RecordSettings, RunSettings, run_metadata};
 use crate::state::RunState;
 
 /// What to run: settings, the state to start from, and what the record
@@ -264,21 +264,25 @@ pub fn record_sim_run(
 }
 
 /// Evaluates one genome on the simulated robot with `params` and records
-/// it as a run records an evaluation (genome and evaluation id 1).
+/// it as a run records an evaluation (genome and evaluation id 1), its
+/// poses kept as `record` says.
 pub fn record_replay(
     genome: &Genome,
     params: &RobotParams,
+    record: RecordSettings,
     path: &Path,
     overwrite: bool,
     command: &str,
 ) -> Result<(proto::Evaluation, RecorderStats), RunError> {
-    let mut robot = SimRobot::new(params.clone())?;
     let settings = RunSettings {
         seed: 0,
         generations: 1,
         robot: params.clone(),
+        record,
         ..RunSettings::default()
     };
+    settings.validate()?;
+    let mut robot = SimRobot::new(params.clone())?;
     let run = settings.run_message(robot.kind(), Mode::Replay);
     let mut recorder = create_record(path, overwrite, &run, run_metadata(&run, command))?;
     recorder.write_robot(0, &robot.description())?;

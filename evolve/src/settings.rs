@@ -1,5 +1,5 @@
-//! Everything that decides a run: seed, generations, the GA's settings and
-//! the robot's parameters, as one value that is written to and read from
+//! Everything that decides a run: seed, generations, the GA's settings,
+//! the robot's parameters and how finely the record keeps poses, as one value that is written to and read from
 //! TOML or JSON (a study manifest's runs are these) and recorded on `/run`.
 //!
 //! How many threads evaluate is not among them: results do not depend on it.
@@ -9,8 +9,8 @@ use std::path::Path;
 
 use nonaped_capture::params::{ParamsError, RobotParams};
 use nonaped_schemas::contract::{
-    ACTUATOR_COUNT, CONTROL_STEP_NS, GAIT_STEPS, GaConfig, GaConfigError, INIT_STEPS,
-    SCHEMA_VERSION, VALVE_COUNT,
+    ACTUATOR_COUNT, CONTROL_STEP_NS, DEFAULT_POSE_GRID_BITS, GAIT_STEPS, GaConfig, GaConfigError,
+    INIT_STEPS, POSE_GRID_BITS, PoseGrid, SCHEMA_VERSION, VALVE_COUNT,
 };
 use nonaped_schemas::proto;
 use serde::{Deserialize, Serialize};
@@ -32,6 +32,9 @@ pub struct RunSettings {
     /// The simulated robot's parameters (docs/design.md, "Parameters").
     #[serde(default)]
     pub robot: RobotParams,
+    /// What the record keeps, beyond what the run computes with.
+    #[serde(default)]
+    pub record: RecordSettings,
 }
 
 fn default_generations() -> u32 {
@@ -45,7 +48,40 @@ impl Default for RunSettings {
             generations: DEFAULT_GENERATIONS,
             ga: GaConfig::default(),
             robot: RobotParams::default(),
+            record: RecordSettings::default(),
         }
+    }
+}
+
+/// How the record keeps what the run computes: nothing here changes the
+/// evolution or any fitness.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordSettings {
+    /// `/tf` poses and `/robot/points` rounded to multiples of 2^-bits m
+    /// (quaternion components to 2^-(bits + 2)); 0 keeps the simulation's
+    /// f32 values. 16 (15 µm) makes a record about a sixth smaller
+    /// (docs/record.md, "Size").
+    #[serde(default = "default_pose_grid_bits")]
+    pub pose_grid_bits: u32,
+}
+
+fn default_pose_grid_bits() -> u32 {
+    DEFAULT_POSE_GRID_BITS
+}
+
+impl Default for RecordSettings {
+    fn default() -> Self {
+        RecordSettings {
+            pose_grid_bits: DEFAULT_POSE_GRID_BITS,
+        }
+    }
+}
+
+impl RecordSettings {
+    /// The grid of the record's poses.
+    pub fn pose_grid(self) -> PoseGrid {
+        PoseGrid::from_bits(self.pose_grid_bits)
     }
 }
 
@@ -65,6 +101,12 @@ pub enum SettingsError {
     Robot(#[from] ParamsError),
     #[error("generations must be at least 1")]
     Generations,
+    #[error(
+        "pose_grid_bits must be 0 (the simulation's values) or {lo} to {hi}, not {0}",
+        lo = POSE_GRID_BITS.start(),
+        hi = POSE_GRID_BITS.end()
+    )]
+    PoseGridBits(u32),
     #[error("the record's /run has no GA settings")]
     NoGa,
     #[error("seed {0} is larger than TOML's integers hold (2^63 - 1); write the settings as JSON")]
@@ -100,6 +142,10 @@ impl RunSettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         if self.generations == 0 {
             return Err(SettingsError::Generations);
+        }
+        let bits = self.record.pose_grid_bits;
+        if bits != 0 && !POSE_GRID_BITS.contains(&bits) {
+            return Err(SettingsError::PoseGridBits(bits));
         }
         self.ga.validate()?;
         self.robot.validate()?;
@@ -159,6 +205,10 @@ impl RunSettings {
             generations,
             ga,
             robot,
+            // Absent (0) on records before 0.3.0: they kept exact poses.
+            record: RecordSettings {
+                pose_grid_bits: run.pose_grid_bits,
+            },
         })
     }
 
@@ -177,6 +227,7 @@ impl RunSettings {
             gait_steps: GAIT_STEPS,
             valve_count: VALVE_COUNT as u32,
             actuator_count: ACTUATOR_COUNT as u32,
+            pose_grid_bits: self.record.pose_grid_bits,
         }
     }
 }
@@ -217,6 +268,7 @@ pub fn run_metadata(run: &proto::Run, command: &str) -> BTreeMap<String, String>
         "robot_parameters".to_owned(),
         run.robot_parameters_toml.clone(),
     );
+    metadata.insert("pose_grid_bits".to_owned(), run.pose_grid_bits.to_string());
     metadata.insert("command".to_owned(), command.to_owned());
     metadata
 }
@@ -232,6 +284,7 @@ mod tests {
             1u32..10_000,
             (2usize..200, 0usize..200, 0.0f64..=1.0, 1u32..4, 0u32..4),
             (0.1f64..5.0, 1u32..20, 0.0f64..2.0, 0.0f64..10.0),
+            prop_oneof![Just(0u32), POSE_GRID_BITS],
         )
             .prop_map(
                 |(
@@ -239,6 +292,7 @@ mod tests {
                     generations,
                     (population, pairs, crossover, min, extra),
                     (friction, substeps, stroke_scale, push),
+                    pose_grid_bits,
                 )| {
                     let mut robot = RobotParams::default();
                     robot.contact.ground_friction = friction;
@@ -257,6 +311,7 @@ mod tests {
                             max_mutations: min + extra,
                         },
                         robot,
+                        record: RecordSettings { pose_grid_bits },
                     }
                 },
             )
@@ -285,6 +340,19 @@ mod tests {
         assert_eq!(settings.ga.pairs_per_generation, 22);
         assert_eq!(settings.robot.contact.ground_friction, 0.5);
         assert_eq!(settings.robot.actuator, RobotParams::default().actuator);
+        assert_eq!(settings.record.pose_grid_bits, 16);
+        assert_eq!(settings.record.pose_grid(), PoseGrid::Bits(16));
+        let exact =
+            RunSettings::from_toml_str("seed = 9\n[record]\npose_grid_bits = 0\n").expect("parses");
+        assert_eq!(exact.record.pose_grid(), PoseGrid::Exact);
+    }
+
+    #[test]
+    fn a_record_from_before_the_pose_grid_kept_exact_poses() {
+        let mut run = RunSettings::default().run_message(proto::RobotKind::Sim, Mode::Evolve);
+        run.pose_grid_bits = 0;
+        let settings = RunSettings::from_run(&run).expect("from /run");
+        assert_eq!(settings.record.pose_grid(), PoseGrid::Exact);
     }
 
     #[test]
@@ -303,6 +371,17 @@ mod tests {
         let robot =
             RunSettings::from_toml_str("seed = 1\n[robot.solver]\nsubsteps = 0\n").unwrap_err();
         assert!(matches!(robot, SettingsError::Robot(_)), "{robot}");
+        for bits in [1, 7, 31] {
+            let grid = RunSettings::from_toml_str(&format!(
+                "seed = 1\n[record]\npose_grid_bits = {bits}\n"
+            ))
+            .unwrap_err();
+            assert!(
+                matches!(grid, SettingsError::PoseGridBits(b) if b == bits),
+                "{grid}"
+            );
+            assert!(grid.to_string().contains("8 to 30"), "{grid}");
+        }
         let zero = RunSettings::from_json_str(r#"{"seed": 1, "generations": 0}"#).unwrap_err();
         assert!(matches!(zero, SettingsError::Generations));
         // The largest seeds fit JSON, not TOML.

@@ -17,14 +17,14 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use crate::contract::{
-    CONTROL_STEP_NS, CameraShot, RobotGeometry, TRIAL_NS, Topic, TrialEvidence, TrialFailure,
-    TrialResult, ValveSchedule, urdf,
+    CONTROL_STEP_NS, CameraShot, PoseGrid, RobotGeometry, TRIAL_NS, Topic, TrialEvidence,
+    TrialFailure, TrialResult, ValveSchedule, urdf,
 };
 use crate::proto;
 
-/// zstd's level for the chunks (measured on real records: see `ZSTD_LEVEL`'s
-/// note in docs/record.md).
-const ZSTD_LEVEL: u32 = 3;
+/// zstd's level for the chunks (measured on real records: docs/record.md,
+/// "The file" and "Size").
+const ZSTD_LEVEL: u32 = 1;
 
 /// Chunks are closed at this size even between flushes.
 const CHUNK_SIZE_BYTES: u64 = 4 << 20;
@@ -58,6 +58,8 @@ pub enum RecordError {
     Foreign { topic: String },
     #[error("cannot copy the record's /robot")]
     CopyRobot(#[source] prost::DecodeError),
+    #[error("cannot copy the record's /run")]
+    CopyRun(#[source] prost::DecodeError),
 }
 
 /// What was written, returned by [`Recorder::finish`].
@@ -133,6 +135,9 @@ pub struct Recorder<W: Write + Seek> {
     buffer: Vec<u8>,
     /// The robot of the last `/robot`: frame names and foot positions.
     geometry: Option<RobotGeometry>,
+    /// The grid of `/tf` and `/robot/points`, as the record's `/run` says
+    /// (exact until one is written or copied).
+    pose_grid: PoseGrid,
     /// The file, to sync at each flush (records on disk).
     sync: Option<File>,
 }
@@ -230,6 +235,7 @@ impl<W: Write + Seek> Recorder<W> {
             stats: RecorderStats::default(),
             buffer: Vec::with_capacity(4096),
             geometry: None,
+            pose_grid: PoseGrid::Exact,
             sync: None,
         })
     }
@@ -286,8 +292,13 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     /// The run, first: `/run`.
+    ///
+    /// The poses and points of the evaluations after it are kept on the
+    /// grid its `pose_grid_bits` declares.
     pub fn write_run(&mut self, run: &proto::Run) -> Result<(), RecordError> {
-        self.write(Topic::Run, 0, run)
+        self.write(Topic::Run, 0, run)?;
+        self.pose_grid = PoseGrid::from_bits(run.pose_grid_bits);
+        Ok(())
     }
 
     /// The robot as built: `/robot` and its URDF on `/robot_description`.
@@ -359,9 +370,10 @@ impl<W: Write + Seek> Recorder<W> {
             let transforms = crate::contract::transforms_message(
                 geometry.frames(),
                 &sample.body_poses,
+                self.pose_grid,
                 sample_ns,
             );
-            let points = geometry.points_message(sample, sample_ns);
+            let points = geometry.points_message(sample, self.pose_grid, sample_ns);
             self.write(Topic::Tf, sample_ns, &transforms)?;
             if let Some(points) = points {
                 self.write(Topic::RobotPoints, sample_ns, &points)?;
@@ -440,6 +452,11 @@ impl<W: Write + Seek> Recorder<W> {
             let robot = <proto::RobotDescription as prost::Message>::decode(message.data.clone())
                 .map_err(RecordError::CopyRobot)?;
             self.geometry = Some(RobotGeometry::new(&robot));
+        }
+        if topic == Topic::Run {
+            let run = <proto::Run as prost::Message>::decode(message.data.clone())
+                .map_err(RecordError::CopyRun)?;
+            self.pose_grid = PoseGrid::from_bits(run.pose_grid_bits);
         }
         self.write_encoded(topic, message.log_time_ns, &message.data)
     }

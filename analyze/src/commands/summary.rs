@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 
 use nonaped_analyze::metrics::{EvaluationMetrics, by_fitness};
-use nonaped_schemas::contract::Genome;
+use nonaped_schemas::contract::{Genome, PoseGrid};
 use nonaped_schemas::{Completion, proto};
 
 use super::{Outcome, load_one};
@@ -62,6 +62,7 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
         run.gait_steps,
         run.control_step_ns / 1_000_000
     )?;
+    writeln!(out, "poses:        {}", pose_grid(run.pose_grid_bits))?;
     writeln!(out, "generations:  {} recorded", analysis.generations.len())?;
     writeln!(out, "evaluations:  {}", analysis.evaluations.len())?;
     if let Some(late) = &analysis.lateness {
@@ -138,4 +139,16 @@ fn write_best(out: &mut dyn Write, best: &EvaluationMetrics, unit: &str) -> std:
         best.dynamic_fraction
             .map_or("-".to_owned(), |d| format!("{d:.3}"))
     )
+}
+
+/// What `/run`'s `pose_grid_bits` says of the record's poses.
+fn pose_grid(bits: u32) -> String {
+    match PoseGrid::from_bits(bits) {
+        PoseGrid::Exact => "as the robot reported them".to_owned(),
+        grid => format!(
+            "on a grid of 2^-{bits} m ({:.3} µm), quaternion components 2^-{}",
+            grid.translation_step_m().unwrap_or_default() * 1e6,
+            bits + 2
+        ),
+    }
 }

@@ -423,6 +423,7 @@ fn summary_export_and_urdf_describe_the_record() {
         "/robot_description",
         "best:",
         "best genome:",
+        "poses:        on a grid of 2^-16 m (15.259 µm), quaternion components 2^-18",
     ] {
         assert!(text.contains(needle), "{needle} missing:\n{text}");
     }

@@ -21,8 +21,8 @@ pub fn robot_params(args: &RobotArgs) -> anyhow::Result<RobotParams> {
     })
 }
 
-/// The settings the flags describe: a settings file with --seed and
-/// --generations over it, or the flags.
+/// The settings the flags describe: a settings file with --seed,
+/// --generations and --pose-grid-bits over it, or the flags.
 pub fn settings(args: &SettingsArgs) -> anyhow::Result<RunSettings> {
     let mut settings = match &args.settings {
         Some(path) => RunSettings::from_file(path)
@@ -45,6 +45,9 @@ pub fn settings(args: &SettingsArgs) -> anyhow::Result<RunSettings> {
     }
     if let Some(generations) = args.generations {
         settings.generations = generations;
+    }
+    if let Some(bits) = args.pose_grid_bits {
+        settings.record.pose_grid_bits = bits;
     }
     settings.validate()?;
     Ok(settings)

@@ -3,6 +3,7 @@
 use anyhow::Context;
 use indicatif::HumanBytes;
 use nonaped_evolve::session::record_replay;
+use nonaped_evolve::settings::RecordSettings;
 use nonaped_schemas::contract::Genome;
 use nonaped_schemas::proto;
 
@@ -14,9 +15,13 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let genome = Genome::from_json_str(&text)
         .with_context(|| format!("{} is not a genome", args.genome.display()))?;
     let params = super::robot_params(&args.robot)?;
+    let record = RecordSettings {
+        pose_grid_bits: args.pose_grid_bits,
+    };
     let (evaluation, stats) = record_replay(
         &genome,
         &params,
+        record,
         &args.record,
         args.force,
         &super::command_line(),

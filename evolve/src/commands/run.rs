@@ -32,6 +32,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     if threads == 0 {
         anyhow::bail!("--threads must be at least 1");
     }
+    if args.resume.is_some() && args.settings.pose_grid_bits.is_some() {
+        anyhow::bail!(
+            "--pose-grid-bits cannot change with --resume: a resumed run keeps its record's pose grid"
+        );
+    }
     let (mut plan, path) = match (&args.resume, &args.record) {
         (Some(from), record) => (
             resume(from, &args)?,

@@ -97,6 +97,45 @@ fn replayed_genome_is_the_best_of_its_record() {
     let given: serde_json::Value = serde_json::from_str(&json).expect("JSON");
     assert_eq!(printed, given);
 
+    // The poses' grid is the record's, not the trial's: the same fitness
+    // either way, and /run says which.
+    let exact = dir.path().join("exact.mcap");
+    let exact_output = evolve(&[
+        "replay",
+        path_str(&genome),
+        "--record",
+        path_str(&exact),
+        "--pose-grid-bits",
+        "0",
+    ]);
+    assert_success(&exact_output);
+    let fitness = |stdout: &[u8]| {
+        String::from_utf8_lossy(stdout)
+            .lines()
+            .find(|l| l.starts_with("fitness:"))
+            .map(str::to_owned)
+    };
+    assert!(fitness(&output.stdout).is_some());
+    assert_eq!(fitness(&exact_output.stdout), fitness(&output.stdout));
+    for (path, bits) in [(&record, 16), (&exact, 0)] {
+        let recording =
+            nonaped_schemas::Recording::read(path, nonaped_schemas::StreamOptions::SUMMARY)
+                .expect("reads");
+        assert_eq!(recording.run.pose_grid_bits, bits);
+    }
+    assert_one_line_error(
+        &evolve(&[
+            "replay",
+            path_str(&genome),
+            "--record",
+            path_str(&exact),
+            "--force",
+            "--pose-grid-bits",
+            "40",
+        ]),
+        "pose_grid_bits must be 0 (the simulation's values) or 8 to 30, not 40",
+    );
+
     // A cut-off record still gives its best, with exit code 3 (data loss).
     let bytes = std::fs::read(&record).expect("read");
     let cut = dir.path().join("cut.mcap");
@@ -212,6 +251,14 @@ fn bad_ga_sizes_and_paths_are_refused() {
         Some(2)
     );
     assert_eq!(evolve(&["--seed", "minus-one"]).status.code(), Some(2));
+    assert_one_line_error(
+        &evolve(&["--record", record_arg, "--pose-grid-bits", "31"]),
+        "pose_grid_bits must be 0 (the simulation's values) or 8 to 30, not 31",
+    );
+    assert_one_line_error(
+        &evolve(&["--resume", record_arg, "--pose-grid-bits", "12"]),
+        "--pose-grid-bits cannot change with --resume",
+    );
     assert!(!record.exists());
 }
 

@@ -5,7 +5,7 @@ use glam::{DVec2, DVec3};
 
 use super::dvec3;
 use super::sample::timestamp;
-use super::{Pose, StepSample, WORLD_FRAME};
+use super::{Pose, PoseGrid, StepSample, WORLD_FRAME};
 use crate::foxglove_messages as fox;
 use crate::proto;
 
@@ -134,15 +134,21 @@ impl RobotGeometry {
 
     /// `/robot/points` of a sample with poses: the feet (green touching,
     /// grey lifted), the marker (red) and the centre of mass (yellow), in
-    /// `world`, for raw playback. `None` without poses.
-    pub fn points_message(&self, sample: &StepSample, log_time_ns: u64) -> Option<fox::PointCloud> {
+    /// `world`, on the poses' `grid`, for raw playback. `None` without
+    /// poses.
+    pub fn points_message(
+        &self,
+        sample: &StepSample,
+        grid: PoseGrid,
+        log_time_ns: u64,
+    ) -> Option<fox::PointCloud> {
         use fox::packed_element_field::NumericType;
         if sample.body_poses.is_empty() {
             return None;
         }
         let mut data = Vec::with_capacity(16 * (self.feet.len() + 2));
         let mut push = |p: DVec3, rgba: [u8; 4]| {
-            for c in p.to_array() {
+            for c in grid.position(p).to_array() {
                 data.extend_from_slice(&(c as f32).to_le_bytes());
             }
             data.extend_from_slice(&rgba);

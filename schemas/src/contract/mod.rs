@@ -8,7 +8,8 @@
 //! - genomes with their JSON and `/genome` forms ([`Genome`]);
 //! - the GA's settings and their `/run` form ([`GaConfig`]);
 //! - samples, poses and trials ([`StepSample`], [`Pose`], [`Trial`]) and
-//!   their `/sensors`, `/tf` and `/robot/points` forms;
+//!   their `/sensors`, `/tf` and `/robot/points` forms, and the grid
+//!   those poses are kept on ([`PoseGrid`]);
 //! - the robot as built placed by its poses, with the frame names of its
 //!   description ([`RobotGeometry`]), and its URDF ([`urdf`]).
 //!
@@ -18,6 +19,7 @@
 mod ga;
 mod genome;
 mod geometry;
+mod grid;
 mod sample;
 mod topics;
 pub mod urdf;
@@ -26,6 +28,7 @@ mod valves;
 pub use ga::{GaConfig, GaConfigError};
 pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
 pub use geometry::RobotGeometry;
+pub use grid::{DEFAULT_POSE_GRID_BITS, POSE_GRID_BITS, PoseGrid};
 pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,

@@ -5,7 +5,7 @@ use bytes::Bytes;
 use glam::{DQuat, DVec3};
 
 use super::dvec3;
-use super::{ACTUATOR_COUNT, FOOT_COUNT, INIT_STEPS, TRIAL_STEPS, WORLD_FRAME};
+use super::{ACTUATOR_COUNT, FOOT_COUNT, INIT_STEPS, PoseGrid, TRIAL_STEPS, WORLD_FRAME};
 use crate::foxglove_messages as fox;
 use crate::proto;
 
@@ -203,10 +203,12 @@ pub fn timestamp(time_ns: u64) -> fox::Timestamp {
 }
 
 /// The `/tf` message of the known `poses` (one per body, named by
-/// `frames`, the bodies' names in `/robot` order), stamped with its log time.
+/// `frames`, the bodies' names in `/robot` order) on `grid`, stamped with
+/// its log time.
 pub fn transforms_message(
     frames: &[String],
     poses: &[Option<Pose>],
+    grid: PoseGrid,
     log_time_ns: u64,
 ) -> fox::FrameTransforms {
     let stamp = timestamp(log_time_ns);
@@ -214,7 +216,7 @@ pub fn transforms_message(
         transforms: frames
             .iter()
             .zip(poses)
-            .filter_map(|(frame, pose)| Some((frame, (*pose)?)))
+            .filter_map(|(frame, pose)| Some((frame, grid.pose((*pose)?))))
             .map(|(frame, pose)| fox::FrameTransform {
                 timestamp: Some(stamp),
                 parent_frame_id: WORLD_FRAME.to_owned(),
@@ -496,7 +498,7 @@ pub(crate) mod tests {
         ) {
             let frames: Vec<String> = (0..27).map(|i| format!("body{i}")).collect();
             let sensors = prost::Message::encode_to_vec(&sample.to_message(evaluation_id));
-            let tf = prost::Message::encode_to_vec(&transforms_message(&frames, &sample.body_poses, log_time_ns));
+            let tf = prost::Message::encode_to_vec(&transforms_message(&frames, &sample.body_poses, PoseGrid::Exact, log_time_ns));
             let message = <proto::SensorSample as prost::Message>::decode(sensors.as_slice()).expect("decodes");
             prop_assert_eq!(message.evaluation_id, evaluation_id);
             let mut back = StepSample::from_message(&message).expect("follows the contract");
@@ -527,7 +529,7 @@ pub(crate) mod tests {
                 [0.1, -0.2, 0.3, 0.927_361_849_549_570_4],
             ),
         ];
-        let message = transforms_message(&frames, &poses.map(Some), 3_025_000_000);
+        let message = transforms_message(&frames, &poses.map(Some), PoseGrid::Exact, 3_025_000_000);
         let bytes = Bytes::from(prost::Message::encode_to_vec(&message));
         let full =
             <fox::FrameTransforms as prost::Message>::decode(bytes.clone()).expect("decodes");

@@ -5,6 +5,7 @@
 mod damage;
 mod determinism;
 mod fixture;
+mod grid;
 mod hardware;
 mod interop;
 mod partial;

@@ -18,7 +18,7 @@ use nonaped_evolve::run::{Progress, RunError};
 use nonaped_evolve::session::{
     RecordOptions, RunPlan, record_run as record_plan, resume_temp_path,
 };
-use nonaped_evolve::settings::RunSettings;
+use nonaped_evolve::settings::{RecordSettings, RunSettings};
 use nonaped_schemas::contract::Topic;
 use nonaped_schemas::{Recorder, Recording, StreamOptions, proto};
 use prost::Message;
@@ -198,6 +198,41 @@ fn resuming_into_another_record_writes_the_whole_run_there_and_leaves_the_origin
         std::fs::read(&cut_path).expect("read"),
         &bytes[..bytes.len() / 2]
     );
+}
+
+#[test]
+fn a_record_of_exact_poses_resumes_with_exact_poses() {
+    // As a record from before the pose grid (0.3.0) does: its /run has no
+    // pose_grid_bits, which reads as 0.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let full_path = dir.path().join("full.mcap");
+    let settings = RunSettings {
+        record: RecordSettings { pose_grid_bits: 0 },
+        ..small_settings(24)
+    };
+    record_run(&full_path, &settings, 2);
+    let bytes = std::fs::read(&full_path).expect("read");
+    let path = dir.path().join("cut.mcap");
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("write prefix");
+    let plan = RunPlan::resume(&path, &ResumeOptions::default()).expect("resumable");
+    assert_eq!(plan.settings.record.pose_grid_bits, 0);
+    resume_in_place(&path);
+    assert!(message_list(&path) == message_list(&full_path));
+    // The poses after the cut are the simulation's f32 values, off any
+    // grid: the last transform's.
+    let last = messages(&path)
+        .into_iter()
+        .rev()
+        .find(|m| m.topic() == Topic::Tf.name())
+        .expect("a /tf");
+    let transforms =
+        nonaped_schemas::foxglove_messages::FrameTransforms::decode(last.data).expect("decodes");
+    let off_grid = transforms
+        .transforms
+        .iter()
+        .filter_map(|t| t.translation.as_ref())
+        .any(|v| (v.x * 65536.0).fract() != 0.0);
+    assert!(off_grid);
 }
 
 #[test]
