@@ -236,7 +236,8 @@ pub struct SettingsArgs {
     /// rounded to multiples of 2^-BITS m, quaternion components to
     /// 2^-(BITS+2); 8 to 30, or 0 for the simulation's own f32 values. The
     /// evolution and every fitness are the same whatever it is [default:
-    /// 16, 15 µm; or the settings file's, or the resumed run's].
+    /// 16 (15 µm), or the settings file's; a resumed run keeps its
+    /// record's].
     #[arg(long, value_name = "BITS")]
     pub pose_grid_bits: Option<u32>,
     #[command(flatten)]

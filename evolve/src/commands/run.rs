@@ -503,9 +503,10 @@ fn print_summary(recorded: &Recorded, display: &Display, path: &Path, threads: u
     let elapsed = display.started.elapsed().as_secs_f64();
     println!("generations:   {}", summary.generations);
     println!(
-        "evaluations:   {} in {elapsed:.1} s ({:.1} evaluations/s, {threads} threads)",
+        "evaluations:   {} in {elapsed:.1} s ({:.1} evaluations/s, {threads} thread{})",
         summary.evaluations,
-        display.rate(summary.evaluations)
+        display.rate(summary.evaluations),
+        if threads == 1 { "" } else { "s" }
     );
     println!(
         "best fitness:  {:.4} {} (genome {}, cycle period {})",
