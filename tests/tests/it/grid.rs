@@ -2,12 +2,10 @@
 //! default) and everything else exactly as a record of exact poses: the
 //! grid changes what is kept, never what the run does.
 
-use std::process::Command;
-
 use nonaped_evolve::settings::{RecordSettings, RunSettings};
 use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
 
-use crate::support::{message_list, python, record_run, small_settings};
+use crate::support::{message_list, python_script, record_run, small_settings};
 
 /// The topics the grid touches: the poses, the points drawn from them, and
 /// `/run`, which declares the grid.
@@ -44,20 +42,12 @@ fn a_default_record_keeps_poses_on_the_grid_and_all_else_as_an_exact_one() {
 
     // Every pose value rounded by a second implementation (NumPy) of the
     // rule, read by the official reader.
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/check_grid.py");
-    let output = Command::new(python())
-        .arg(script)
-        .arg(&exact)
-        .arg(&grid)
-        .arg(DEFAULT_POSE_GRID_BITS.to_string())
-        .output()
-        .expect("python runs");
-    assert!(
-        output.status.success(),
-        "check_grid.py: {}",
-        String::from_utf8_lossy(&output.stderr)
+    let bits = DEFAULT_POSE_GRID_BITS.to_string();
+    let printed = python_script(
+        "check_grid.py",
+        &[exact.as_os_str(), grid.as_os_str(), bits.as_ref()],
     );
-    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON report");
+    let report: serde_json::Value = serde_json::from_slice(&printed).expect("JSON report");
     let number = |key: &str| report[key].as_f64().expect(key);
     assert_eq!(
         number("values") as u64,

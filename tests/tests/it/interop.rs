@@ -4,27 +4,16 @@
 //! Needs the interpreter that `scripts/test` sets up in NONAPED_PYTHON.
 
 use std::collections::BTreeMap;
-use std::process::Command;
 
-use crate::support::{messages, python, record_run, small_settings};
+use crate::support::{messages, python_script, record_run, small_settings};
 
 #[test]
 fn python_mcap_reader_decodes_every_message_with_the_embedded_schemas() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("run.mcap");
     record_run(&path, &small_settings(3), 2);
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/decode_all.py");
-    let output = Command::new(python())
-        .arg(script)
-        .arg(&path)
-        .output()
-        .expect("python runs");
-    assert!(
-        output.status.success(),
-        "python decoder failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON report");
+    let printed = python_script("decode_all.py", &[path.as_os_str()]);
+    let report: serde_json::Value = serde_json::from_slice(&printed).expect("JSON report");
 
     let mut expected: BTreeMap<String, u64> = BTreeMap::new();
     for message in messages(&path) {
