@@ -1,6 +1,7 @@
 //! Everything that decides a run: seed, generations, the GA's settings,
-//! the robot's parameters and how finely the record keeps poses, as one value that is written to and read from
-//! TOML or JSON (a study manifest's runs are these) and recorded on `/run`.
+//! the robot's parameters and how finely the record keeps poses, as one
+//! value that is written to and read from TOML or JSON (a study manifest's
+//! runs are these) and recorded on `/run`.
 //!
 //! How many threads evaluate is not among them: results do not depend on it.
 
