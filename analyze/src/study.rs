@@ -17,6 +17,7 @@ use polars::prelude::*;
 use serde::Serialize;
 
 use crate::metrics::{EvaluationMetrics, RecordAnalysis, by_fitness};
+use crate::table::column;
 
 /// The paper's fastest hardware gait (Fig. 7: "a speed of 28cm/sec").
 pub const PAPER_SPEED_CM_S: f64 = 28.0;
@@ -180,66 +181,22 @@ impl RunRow {
 /// The table of runs as a DataFrame, for the table's outputs.
 pub fn runs_frame(rows: &[RunRow]) -> PolarsResult<DataFrame> {
     DataFrame::new_infer_height(vec![
-        Column::new(
-            "seed".into(),
-            rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "finished".into(),
-            rows.iter().map(|r| r.finished).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "best_fitness".into(),
-            rows.iter().map(|r| r.best_fitness).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "best_generation".into(),
-            rows.iter().map(|r| r.best_generation).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "best_genome_id".into(),
-            rows.iter().map(|r| r.best_genome_id).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "cycle_period".into(),
-            rows.iter().map(|r| r.cycle_period).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "dynamic_fraction".into(),
-            rows.iter().map(|r| r.dynamic_fraction).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "dynamic_fraction_support".into(),
-            rows.iter()
-                .map(|r| r.dynamic_fraction_support)
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "speed_cm_s".into(),
-            rows.iter().map(|r| r.speed_cm_s).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "evaluations".into(),
-            rows.iter().map(|r| r.evaluations).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "generations".into(),
-            rows.iter().map(|r| r.generations).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "wall_time_s".into(),
-            rows.iter().map(|r| r.wall_time_s).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "best_evaluation_id".into(),
-            rows.iter()
-                .map(|r| r.best_evaluation_id)
-                .collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "record".into(),
-            rows.iter().map(|r| r.record.as_str()).collect::<Vec<_>>(),
-        ),
+        column("seed", rows, |r| r.seed),
+        column("finished", rows, |r| r.finished),
+        column("best_fitness", rows, |r| r.best_fitness),
+        column("best_generation", rows, |r| r.best_generation),
+        column("best_genome_id", rows, |r| r.best_genome_id),
+        column("cycle_period", rows, |r| r.cycle_period),
+        column("dynamic_fraction", rows, |r| r.dynamic_fraction),
+        column("dynamic_fraction_support", rows, |r| {
+            r.dynamic_fraction_support
+        }),
+        column("speed_cm_s", rows, |r| r.speed_cm_s),
+        column("evaluations", rows, |r| r.evaluations),
+        column("generations", rows, |r| r.generations),
+        column("wall_time_s", rows, |r| r.wall_time_s),
+        column("best_evaluation_id", rows, |r| r.best_evaluation_id),
+        column("record", rows, |r| r.record.as_str()),
     ])
 }
 

@@ -17,44 +17,28 @@ pub enum Format {
     Parquet,
 }
 
+/// The column `name`: `value` of each of `rows`.
+pub(crate) fn column<'a, R, V>(name: &str, rows: &'a [R], value: impl Fn(&'a R) -> V) -> Column
+where
+    Series: NamedFrom<Vec<V>, [V]>,
+{
+    Column::new(name.into(), rows.iter().map(value).collect::<Vec<_>>())
+}
+
 /// One row per evaluation: run, evaluation_id, generation, genome_id,
 /// fitness, cycle_period, dynamic_fraction, dynamic_fraction_support.
 pub fn dynamic_fraction_frame(rows: &[&EvaluationMetrics]) -> PolarsResult<DataFrame> {
     DataFrame::new_infer_height(vec![
-        Column::new(
-            "run".into(),
-            rows.iter().map(|r| r.run.as_str()).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "evaluation_id".into(),
-            rows.iter().map(|r| r.evaluation_id).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "generation".into(),
-            rows.iter().map(|r| r.generation).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "genome_id".into(),
-            rows.iter().map(|r| r.genome_id).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "fitness".into(),
-            rows.iter().map(|r| r.fitness).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "cycle_period".into(),
-            rows.iter().map(|r| r.cycle_period).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "dynamic_fraction".into(),
-            rows.iter().map(|r| r.dynamic_fraction).collect::<Vec<_>>(),
-        ),
-        Column::new(
-            "dynamic_fraction_support".into(),
-            rows.iter()
-                .map(|r| r.dynamic_fraction_support)
-                .collect::<Vec<_>>(),
-        ),
+        column("run", rows, |r| r.run.as_str()),
+        column("evaluation_id", rows, |r| r.evaluation_id),
+        column("generation", rows, |r| r.generation),
+        column("genome_id", rows, |r| r.genome_id),
+        column("fitness", rows, |r| r.fitness),
+        column("cycle_period", rows, |r| r.cycle_period),
+        column("dynamic_fraction", rows, |r| r.dynamic_fraction),
+        column("dynamic_fraction_support", rows, |r| {
+            r.dynamic_fraction_support
+        }),
     ])
 }
 
