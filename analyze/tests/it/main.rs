@@ -44,9 +44,9 @@ fn python() -> PathBuf {
 }
 
 /// A small real run: 8 genomes, 3 generations, recorded as `evolve` does.
-fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
-    let path = dir.join(name);
-    let settings = RunSettings {
+/// A run small enough for a test: 8 genomes, 3 generations.
+fn small_settings(seed: u64) -> RunSettings {
+    RunSettings {
         seed,
         generations: 3,
         ga: GaConfig {
@@ -56,8 +56,12 @@ fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
             ..GaConfig::default()
         },
         ..RunSettings::default()
-    };
-    record_sim_run(&path, &settings, 2, false).expect("run recorded");
+    }
+}
+
+fn record_run(dir: &Path, name: &str, seed: u64) -> PathBuf {
+    let path = dir.join(name);
+    record_sim_run(&path, &small_settings(seed), 2, false).expect("run recorded");
     path
 }
 

@@ -11,11 +11,10 @@ use std::process::Command;
 use nonaped_evolve::session::record_sim_run;
 use nonaped_evolve::settings::RunSettings;
 use nonaped_evolve::study::{Manifest, run_path};
-use nonaped_schemas::contract::GaConfig;
 use nonaped_schemas::{RecordReader, proto};
 use prost::Message;
 
-use super::{analyze, assert_success, fractions_by_enumeration, python, s};
+use super::{analyze, assert_success, fractions_by_enumeration, python, s, small_settings};
 
 /// One gait as the raw record says, with its fractions by enumeration.
 #[derive(Debug, Clone)]
@@ -123,17 +122,8 @@ fn number(value: &serde_json::Value) -> Option<f64> {
 fn analyze_study_numbers_match_a_second_computation_from_the_records() {
     let dir = tempfile::tempdir().expect("dir");
     let study = dir.path().join("study");
-    let settings = RunSettings {
-        generations: 3,
-        ga: GaConfig {
-            population_size: 8,
-            pairs_per_generation: 6,
-            shielded: 2,
-            ..GaConfig::default()
-        },
-        ..RunSettings::default()
-    };
-    let manifest = Manifest::new(&settings, 4, 20).expect("manifest");
+    // The manifest gives each run its seed, from 20.
+    let manifest = Manifest::new(&small_settings(1), 4, 20).expect("manifest");
     manifest.write_or_check(&study).expect("written");
     // Runs 0, 1 and 3 finished; run 2 (seed 22) not.
     let started = std::time::Instant::now();

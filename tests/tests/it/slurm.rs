@@ -134,12 +134,13 @@ impl Drop for Cluster {
     }
 }
 
-fn evolve_study(cluster: &Cluster, out: &Path, extra: &[&str]) -> Output {
+/// `evolve study` of `study` (its settings and runs) into `out`, with
+/// `extra`, on the cluster's machine; asserts that it succeeded.
+fn evolve_study(cluster: &Cluster, study: &[&str], out: &Path, extra: &[&str]) -> Output {
     let output = cluster
         .command(binary("evolve").to_str().expect("utf-8 path"))
         .arg("study")
-        // The local study tests' study: 4 runs from seed 40.
-        .args(STUDY)
+        .args(study)
         .arg("--out")
         .arg(out)
         .args(extra)
@@ -196,11 +197,13 @@ fn a_study_on_slurm_equals_the_local_one_and_status_reruns_what_is_missing() {
     let cluster = Cluster::start();
     let dir = tempfile::tempdir().expect("temp dir");
     let local = dir.path().join("local");
-    evolve_study(&cluster, &local, &["--jobs", "2"]);
+    // The local study tests' study: 4 runs from seed 40.
+    evolve_study(&cluster, &STUDY, &local, &["--jobs", "2"]);
 
     let on_slurm = dir.path().join("slurm");
     let submitted = evolve_study(
         &cluster,
+        &STUDY,
         &on_slurm,
         &[
             "--slurm",
@@ -285,18 +288,8 @@ fn scancel_stops_a_bundled_task_cleanly_and_its_task_again_finishes_it() {
     let long = ["--generations", "12", "--runs", "2", "--base-seed", "7"];
     let out = dir.path().join("study");
     let study = |out: &Path, extra: &[&str]| {
-        let output = cluster
-            .command(binary("evolve").to_str().expect("utf-8 path"))
-            .arg("study")
-            .args(["--population", "10", "--pairs", "3", "--shielded", "1"])
-            .args(long)
-            .arg("--out")
-            .arg(out)
-            .args(extra)
-            .output()
-            .expect("runs");
-        succeeded(&output);
-        output
+        let settings = ["--population", "10", "--pairs", "3", "--shielded", "1"];
+        evolve_study(&cluster, &[&settings[..], &long[..]].concat(), out, extra)
     };
     // Both runs in one task, one after the other.
     let job = job_id(&study(
