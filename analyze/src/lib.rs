@@ -13,3 +13,12 @@ pub mod stability;
 pub mod study;
 pub mod table;
 pub mod view;
+
+/// Ids or seeds as text: `3, 7, 12`.
+pub(crate) fn comma_list(values: &[u64]) -> String {
+    values
+        .iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
+}

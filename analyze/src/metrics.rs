@@ -220,7 +220,7 @@ pub struct Selection {
 
 /// A selection that names what the record does not have.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{path} has no evaluation {}", missing.iter().map(u64::to_string).collect::<Vec<_>>().join(", "))]
+#[error("{path} has no evaluation {}", crate::comma_list(missing))]
 pub struct MissingEvaluations {
     pub path: PathBuf,
     pub missing: Vec<u64>,

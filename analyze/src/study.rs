@@ -426,11 +426,7 @@ impl std::fmt::Display for Findings {
             } else {
                 format!(
                     " (not finished, left out: seeds {})",
-                    self.runs_not_finished
-                        .iter()
-                        .map(u64::to_string)
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    crate::comma_list(&self.runs_not_finished)
                 )
             }
         )?;
@@ -438,11 +434,7 @@ impl std::fmt::Display for Findings {
             writeln!(
                 f,
                 "  of which not finished, read as far as written: seeds {}",
-                self.runs_partial
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                crate::comma_list(&self.runs_partial)
             )?;
         }
         writeln!(
