@@ -36,6 +36,17 @@ fn study(out: &Path) -> Command {
     command
 }
 
+/// What `evolve study status` prints of `dir`; it succeeds.
+fn status(dir: &Path) -> String {
+    let output = Command::new(binary("evolve"))
+        .args(["study", "status"])
+        .arg(dir)
+        .output()
+        .expect("runs");
+    succeeded(&output);
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
 fn records(dir: &Path) -> Vec<PathBuf> {
     (40..44)
         .map(|seed| dir.join(format!("run-{seed}.mcap")))
@@ -92,13 +103,7 @@ fn a_study_killed_half_way_redoes_no_finished_run_and_ends_as_the_whole_study() 
         })
         .collect();
     assert!(kept.len() >= 2 && kept.len() < 4, "{} finished", kept.len());
-    let status = Command::new(binary("evolve"))
-        .args(["study", "status"])
-        .arg(&cut)
-        .output()
-        .expect("runs");
-    succeeded(&status);
-    let listing = String::from_utf8_lossy(&status.stdout);
+    let listing = status(&cut);
     assert!(
         listing.contains(&format!("{} of 4 runs finished", kept.len())),
         "{listing}"
@@ -226,13 +231,7 @@ fn a_job_array_a_person_edited_is_kept_and_what_it_says_counts() {
     );
     assert_eq!(std::fs::read_to_string(&path).expect("script"), edited);
     // Run 3 missing: its task is task 1, with the edited throttle.
-    let status = Command::new(binary("evolve"))
-        .args(["study", "status"])
-        .arg(&out)
-        .output()
-        .expect("runs");
-    succeeded(&status);
-    let listing = String::from_utf8_lossy(&status.stdout);
+    let listing = status(&out);
     assert!(
         listing.contains(&format!(
             "on Slurm: sbatch --array=0-1%1 {}",
