@@ -8,7 +8,10 @@ use nonaped_schemas::contract::{ACTUATOR_COUNT, FOOT_COUNT, FOOT_NAMES, StepSamp
 use nonaped_schemas::{
     Completion, EvaluationRecord, ReadError, RecordEvent, RecordStream, StreamOptions, proto,
 };
-use polars::prelude::*;
+
+use crate::table::{
+    Column, TableError, column_of as col, list_column_of as list, table, write_parquet,
+};
 
 /// Errors of exporting a record.
 #[derive(Debug, thiserror::Error)]
@@ -23,7 +26,7 @@ pub enum ExportError {
     #[error("cannot build or write the {table} table")]
     Table {
         table: &'static str,
-        source: PolarsError,
+        source: TableError,
     },
 }
 
@@ -38,21 +41,6 @@ pub struct Exported {
     pub evaluations: usize,
 }
 
-fn col<T: ?Sized, V>(name: &str, values: V) -> Column
-where
-    Series: NamedFrom<V, T>,
-{
-    Column::new(name.into(), values)
-}
-
-/// A list cell.
-fn list<T: ?Sized, V>(values: V) -> Series
-where
-    Series: NamedFrom<V, T>,
-{
-    Series::new(PlSmallStr::EMPTY, values)
-}
-
 /// `genomes.parquet`: a row per evaluated genome.
 #[derive(Default)]
 struct Genomes {
@@ -61,11 +49,11 @@ struct Genomes {
     cycle_period: Vec<u32>,
     slot: Vec<u32>,
     origin: Vec<&'static str>,
-    parent_ids: Vec<Series>,
-    operations: Vec<Series>,
-    init: Vec<Series>,
-    switch_a: Vec<Series>,
-    switch_b: Vec<Series>,
+    parent_ids: Vec<Vec<u64>>,
+    operations: Vec<Vec<String>>,
+    init: Vec<Vec<u32>>,
+    switch_a: Vec<Vec<u32>>,
+    switch_b: Vec<Vec<u32>>,
 }
 
 impl Genomes {
@@ -75,26 +63,26 @@ impl Genomes {
         self.cycle_period.push(g.cycle_period);
         self.slot.push(g.slot);
         self.origin.push(g.origin().as_str_name());
-        self.parent_ids.push(list(g.parent_ids.as_slice()));
-        self.operations.push(list(g.operations.as_slice()));
-        self.init.push(list(g.init.as_slice()));
-        self.switch_a.push(list(g.switch_a.as_slice()));
-        self.switch_b.push(list(g.switch_b.as_slice()));
+        self.parent_ids.push(g.parent_ids.clone());
+        self.operations.push(g.operations.clone());
+        self.init.push(g.init.clone());
+        self.switch_a.push(g.switch_a.clone());
+        self.switch_b.push(g.switch_b.clone());
     }
 
-    fn frame(self) -> PolarsResult<DataFrame> {
-        DataFrame::new_infer_height(vec![
+    fn columns(self) -> Vec<Column> {
+        vec![
             col("genome_id", self.genome_id),
             col("generation", self.generation),
             col("cycle_period", self.cycle_period),
             col("slot", self.slot),
             col("origin", self.origin),
-            col("parent_ids", self.parent_ids),
-            col("operations", self.operations),
-            col("init", self.init),
-            col("switch_a", self.switch_a),
-            col("switch_b", self.switch_b),
-        ])
+            list("parent_ids", &self.parent_ids),
+            list("operations", &self.operations),
+            list("init", &self.init),
+            list("switch_a", &self.switch_a),
+            list("switch_b", &self.switch_b),
+        ]
     }
 }
 
@@ -130,9 +118,9 @@ impl Evaluations {
         self.error.push(e.error.clone());
     }
 
-    fn frame(self) -> PolarsResult<DataFrame> {
+    fn columns(self) -> Vec<Column> {
         let [x, y, z] = self.displacement_m;
-        DataFrame::new_infer_height(vec![
+        vec![
             col("evaluation_id", self.evaluation_id),
             col("genome_id", self.genome_id),
             col("generation", self.generation),
@@ -145,7 +133,7 @@ impl Evaluations {
             col("displacement_z_m", z),
             col("steps", self.steps),
             col("error", self.error),
-        ])
+        ]
     }
 }
 
@@ -166,13 +154,13 @@ impl ValveCommands {
         self.valves.push(c.valves);
     }
 
-    fn frame(self) -> PolarsResult<DataFrame> {
-        DataFrame::new_infer_height(vec![
+    fn columns(self) -> Vec<Column> {
+        vec![
             col("evaluation_id", self.evaluation_id),
             col("step", self.step),
             col("time_ns", self.time_ns),
             col("valves", self.valves),
-        ])
+        ]
     }
 }
 
@@ -206,7 +194,7 @@ impl SensorSamples {
         }
     }
 
-    fn frame(self) -> PolarsResult<DataFrame> {
+    fn columns(self) -> Vec<Column> {
         let mut columns = vec![
             col("evaluation_id", self.evaluation_id),
             col("step", self.step),
@@ -225,7 +213,7 @@ impl SensorSamples {
         for (axis, values) in axes.iter().zip(self.marker_m) {
             columns.push(col(&format!("marker_{axis}_m"), values));
         }
-        DataFrame::new_infer_height(columns)
+        columns
     }
 }
 
@@ -270,33 +258,26 @@ pub fn export_parquet(path: &Path, dir: &Path) -> Result<Exported, ExportError> 
         path: dir.to_owned(),
         source,
     })?;
-    let table = |table: &'static str| move |source| ExportError::Table { table, source };
-    let frames = [
-        ("genomes", tables.genomes.frame().map_err(table("genomes"))?),
-        (
-            "evaluations",
-            tables.evaluations.frame().map_err(table("evaluations"))?,
-        ),
-        (
-            "valve_commands",
-            tables.valves.frame().map_err(table("valve_commands"))?,
-        ),
-        (
-            "sensor_samples",
-            tables.sensors.frame().map_err(table("sensor_samples"))?,
-        ),
+    let tables = [
+        ("genomes", tables.genomes.columns()),
+        ("evaluations", tables.evaluations.columns()),
+        ("valve_commands", tables.valves.columns()),
+        ("sensor_samples", tables.sensors.columns()),
     ];
     let mut written = Vec::new();
-    for (name, mut frame) in frames {
+    for (name, columns) in tables {
+        let failed = |source| ExportError::Table {
+            table: name,
+            source,
+        };
+        let batch = table(columns).map_err(|e| failed(e.into()))?;
         let out = dir.join(format!("{name}.parquet"));
         let file = std::fs::File::create(&out).map_err(|source| ExportError::Create {
             path: out.clone(),
             source,
         })?;
-        ParquetWriter::new(file)
-            .finish(&mut frame)
-            .map_err(table(name))?;
-        written.push((out.display().to_string(), frame.height()));
+        write_parquet(&batch, std::io::BufWriter::new(file)).map_err(|e| failed(e.into()))?;
+        written.push((out.display().to_string(), batch.num_rows()));
     }
     Ok(Exported {
         tables: written,

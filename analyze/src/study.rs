@@ -13,11 +13,12 @@
 
 use std::path::{Path, PathBuf};
 
-use polars::prelude::*;
+use arrow::array::RecordBatch;
+use arrow::error::ArrowError;
 use serde::Serialize;
 
 use crate::metrics::{EvaluationMetrics, RecordAnalysis, by_fitness};
-use crate::table::column;
+use crate::table::{column, table};
 
 /// The paper's fastest hardware gait (Fig. 7: "a speed of 28cm/sec").
 pub const PAPER_SPEED_CM_S: f64 = 28.0;
@@ -178,9 +179,9 @@ impl RunRow {
     }
 }
 
-/// The table of runs as a DataFrame, for the table's outputs.
-pub fn runs_frame(rows: &[RunRow]) -> PolarsResult<DataFrame> {
-    DataFrame::new_infer_height(vec![
+/// The table of runs, for the table's outputs.
+pub fn runs_table(rows: &[RunRow]) -> Result<RecordBatch, ArrowError> {
+    table(vec![
         column("seed", rows, |r| r.seed),
         column("finished", rows, |r| r.finished),
         column("best_fitness", rows, |r| r.best_fitness),

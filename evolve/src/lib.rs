@@ -4,8 +4,8 @@
 //! genome → schedule (the record contract's `Genome::expand`) → robot
 //! (`nonaped-capture`) → trials run in parallel and recorded in slot order
 //! ([`trials`], [`run`]) → record (`nonaped-schemas`); [`session`] starts,
-//! resumes (with [`resume`]) and finishes a run's record. Never links polars
-//! or rerun.
+//! resumes (with [`resume`]) and finishes a run's record. Never links Arrow,
+//! Parquet or the Rerun SDK.
 
 /// rapier allocates and frees small vectors throughout each physics step;
 /// with several trials running in one process, glibc's allocator made the

@@ -17,9 +17,9 @@ pub fn run(args: DynamicFractionArgs) -> anyhow::Result<Outcome> {
     for analysis in &analyses {
         rows.extend(selection.apply(&analysis.path, &analysis.evaluations)?);
     }
-    let mut frame = table::dynamic_fraction_frame(&rows)?;
+    let rows = table::dynamic_fraction_table(&rows)?;
     let mut out = output(&args.output)?;
-    table::write_frame(&mut frame, args.format, &mut out)?;
+    table::write_table(&rows, args.format, &mut out)?;
     out.flush()?;
     Ok(outcome)
 }

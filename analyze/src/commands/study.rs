@@ -6,10 +6,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context;
+use arrow::array::RecordBatch;
 use nonaped_analyze::figures::Gaits;
 use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
 use nonaped_analyze::study::{
-    FitRule, RunRow, StudyError, findings, is_partial, runs_frame, study_runs,
+    FitRule, RunRow, StudyError, findings, is_partial, runs_table, study_runs,
 };
 use nonaped_analyze::table::{self, Format};
 use nonaped_schemas::Completion;
@@ -93,9 +94,9 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
         rule,
     );
 
-    let mut frame = runs_frame(&rows)?;
+    let runs_table = runs_table(&rows)?;
     let mut out = output(&args.output)?;
-    table::write_frame(&mut frame, args.format, &mut out)?;
+    table::write_table(&runs_table, args.format, &mut out)?;
     if args.format == Format::Table && args.output.is_none() {
         writeln!(out)?;
         write!(out, "{found}")?;
@@ -105,7 +106,7 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
     out.flush()?;
 
     if let Some(dir) = &args.out {
-        write_all(dir, &mut frame, &analyses, &found)?;
+        write_all(dir, &runs_table, &analyses, &found)?;
     }
     Ok(outcome)
 }
@@ -113,7 +114,7 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
 /// Every output in `dir`; `runs` is the table of runs.
 fn write_all(
     dir: &Path,
-    runs: &mut polars::prelude::DataFrame,
+    runs: &RecordBatch,
     analyses: &[(u64, RecordAnalysis)],
     found: &nonaped_analyze::study::Findings,
 ) -> anyhow::Result<()> {
@@ -124,7 +125,7 @@ fn write_all(
         ("runs.parquet", Format::Parquet),
     ] {
         let mut file = output(&Some(dir.join(name)))?;
-        table::write_frame(runs, format, &mut file)?;
+        table::write_table(runs, format, &mut file)?;
         file.flush()?;
     }
     let gaits: Vec<_> = analyses
@@ -132,8 +133,8 @@ fn write_all(
         .flat_map(|(_, a)| a.evaluations.iter())
         .collect();
     let mut file = output(&Some(dir.join("gaits.parquet")))?;
-    table::write_frame(
-        &mut table::dynamic_fraction_frame(&gaits)?,
+    table::write_table(
+        &table::dynamic_fraction_table(&gaits)?,
         Format::Parquet,
         &mut file,
     )?;

@@ -1,12 +1,12 @@
 //! The default layout: the robot on the left; contact and valve lanes, then
 //! tabs of plots and the evaluation's text, on the right.
 
-use rerun::blueprint::{
+use super::rerun::blueprint::{
     Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView,
     StateTimelineView, Tabs, TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
 
-use super::SIM_TIME;
+use super::{SIM_TIME, rerun};
 
 /// The layout every recording of `analyze view` starts with; a hardware
 /// record's has the overhead camera under the robot.

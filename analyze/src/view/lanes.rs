@@ -5,7 +5,7 @@
 use nonaped_schemas::contract::{FOOT_NAMES, INIT_STEPS, ValvePair};
 use nonaped_schemas::{StampedCommand, StampedSample};
 
-use super::{Painter, Result, changes};
+use super::{Painter, Result, changes, rerun};
 use crate::metrics::ground_feet;
 use crate::stability::{self, Stability};
 

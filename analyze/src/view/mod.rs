@@ -21,6 +21,21 @@ mod lanes;
 mod plots;
 mod scene;
 
+/// The Rerun SDK's items under the paths its documentation gives them
+/// (`rerun::Points3D`), from the SDK crates themselves: the `rerun` crate
+/// re-exports these, but links a chunk store, a query engine and the data
+/// platform's client besides, which playback does not use.
+pub(crate) mod rerun {
+    pub use re_sdk::log::TimeColumn;
+    pub use re_sdk::{
+        RecordingStream, RecordingStreamBuilder, RecordingStreamError, SerializationError,
+        blueprint, sink,
+    };
+    pub use re_sdk_types::archetypes::*;
+    pub use re_sdk_types::components::{self, Color, MediaType};
+    pub use re_sdk_types::datatypes::Quaternion;
+}
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -5,7 +5,7 @@
 use nonaped_schemas::contract::VALVE_COUNT;
 use nonaped_schemas::{StampedCommand, StampedSample, proto};
 
-use super::{Painter, Result};
+use super::{Painter, Result, rerun};
 use crate::metrics::EvaluationMetrics;
 
 /// The series' names and styles.

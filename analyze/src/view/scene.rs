@@ -10,7 +10,7 @@ use nonaped_schemas::contract::{Pose, ValvePair};
 use nonaped_schemas::{EvaluationRecord, StampedSample, proto};
 
 use super::lanes::{AIR_COLOR, TOUCH_COLOR, UNSUPPORTED_COLOR, pair_color};
-use super::{Painter, Result, f32x3};
+use super::{Painter, Result, f32x3, rerun};
 use crate::stability;
 
 const MARKER_COLOR: u32 = 0xE0_1B_24_FF;

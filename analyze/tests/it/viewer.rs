@@ -393,7 +393,7 @@ fn headless_screenshots_show_the_robot_in_rich_and_raw_playback() {
     assert!(output.status.success(), "{}", text(&output));
     let empty = dir.path().join("empty.rrd");
     {
-        let rec = rerun::RecordingStreamBuilder::new("nonaped")
+        let rec = re_sdk::RecordingStreamBuilder::new("nonaped")
             .save(&empty)
             .expect("empty recording");
         rec.flush_blocking().expect("flushed");
