@@ -341,7 +341,8 @@ mod tests {
 
     #[test]
     fn the_emulated_robot_rests_on_its_six_lower_feet() {
-        let robot = SimRobot::new(crate::params::RobotParams::default()).expect("defaults");
+        let robot =
+            SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("defaults");
         let mut io = SimIo::new(Arc::new(Mutex::new(EmulatedRobot::new(&robot, 0.006))));
         io.apply(crate::daemon::io::RETRACT_ALL).expect("apply");
         let mut contacts = 0;

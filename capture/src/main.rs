@@ -19,7 +19,7 @@ use nonaped_capture::daemon::control::Controller;
 use nonaped_capture::daemon::service::{RobotService, ServiceConfig};
 use nonaped_capture::daemon::{gpio, server};
 use nonaped_capture::link::{DEFAULT_PORT, read_token};
-use nonaped_capture::params::RobotParams;
+use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::proto;
 
 /// The robot's side of the Nonaped link.

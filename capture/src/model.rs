@@ -15,7 +15,7 @@ use glam::{DQuat, DVec3};
 use nonaped_schemas::contract::{ACTUATOR_COUNT, FOOT_COUNT, FOOT_NAMES};
 use nonaped_schemas::proto;
 
-use crate::params::RobotParams;
+use nonaped_schemas::params::RobotParams;
 
 /// Number of rigid bodies: three sections and 24 rods (the paper's 27 parts).
 pub const BODY_COUNT: usize = 27;

@@ -27,7 +27,7 @@ pub enum RunError {
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
-    Params(#[from] nonaped_capture::params::ParamsError),
+    Params(#[from] nonaped_schemas::params::ParamsError),
     #[error("cannot start {threads} evaluation threads")]
     Threads {
         threads: usize,
@@ -523,8 +523,8 @@ fn genome_message(slot: &Slot, id: u64, generation: u32, index: u32) -> proto::G
 
 #[cfg(test)]
 mod tests {
-    use nonaped_capture::params::RobotParams;
     use nonaped_capture::sim::SimRobot;
+    use nonaped_schemas::params::RobotParams;
     use rand::SeedableRng;
 
     use crate::ga::random_genome;

@@ -9,10 +9,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
 use nonaped_schemas::contract::{Genome, RunTiming, TIMING_METADATA_NAME, TrialResult};
+use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{EvaluationEntry, RecordError, Recorder, RecorderStats, proto};
 
 use crate::resume::{ResumeOptions, Resumption};

@@ -8,11 +8,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use nonaped_capture::params::{ParamsError, RobotParams};
 use nonaped_schemas::contract::{
     ACTUATOR_COUNT, CONTROL_STEP_NS, DEFAULT_POSE_GRID_BITS, GAIT_STEPS, GaConfig, GaConfigError,
     INIT_STEPS, POSE_GRID_BITS, PoseGrid, SCHEMA_VERSION, VALVE_COUNT,
 };
+use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
 use serde::{Deserialize, Serialize};
 

@@ -5,18 +5,22 @@
 //! - [`contract`]: what the messages mean, and the conversions between the
 //!   project's values (genomes, schedules, samples, poses, trials, GA
 //!   settings) and the messages;
+//! - [`params`]: the simulated robot's parameter set, which `/run` records
+//!   as TOML (`robot_parameters_toml`) and the simulation is built from;
 //! - [`Recorder`]: writes a run as MCAP, an evaluation at a time;
 //! - [`RecordStream`]: reads a record in one pass, an evaluation at a time,
 //!   also a record whose writer was killed or whose bytes were damaged;
 //!   [`Recording`] collects what it yields; [`RecordReader`] is the raw
 //!   message stream under both.
 //!
-//! Depends on prost, mcap, glam and the foxglove message types only: never on
+//! Depends on prost, mcap, glam, serde (JSON and TOML) and the foxglove
+//! message types only: never on
 //! the simulator, the GA or the analysis stack, so that everything that
 //! produces or reads records (the simulation, a robot's daemon, `analyze`)
 //! shares this one contract.
 
 pub mod contract;
+pub mod params;
 mod reader;
 mod recorder;
 mod recording;

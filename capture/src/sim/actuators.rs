@@ -9,7 +9,7 @@ use rapier3d::prelude::*;
 
 use super::world::robot_groups;
 use crate::model::{ActuatorModel, RobotModel};
-use crate::params::ActuatorParams;
+use nonaped_schemas::params::ActuatorParams;
 
 /// Radius of the small sphere at anchor b of an end stop.
 const STOP_TIP_RADIUS_M: f64 = 0.005;

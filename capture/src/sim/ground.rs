@@ -6,7 +6,7 @@
 use rapier3d::prelude::*;
 
 use super::world::{GROUND_GROUP, ROBOT_GROUP};
-use crate::params::ContactParams;
+use nonaped_schemas::params::ContactParams;
 
 /// Inserts the ground; its collider is the one the feet's contacts are
 /// read against.

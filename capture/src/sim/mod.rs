@@ -52,8 +52,8 @@ use nonaped_schemas::contract::{
 use nonaped_schemas::proto;
 
 use crate::model::RobotModel;
-use crate::params::{ParamsError, RobotParams};
 use crate::robot::{Robot, RobotError};
+use nonaped_schemas::params::{ParamsError, RobotParams};
 use world::SimWorld;
 
 /// The simulated robot.

@@ -7,9 +7,9 @@ pub mod settings;
 pub mod study;
 
 use anyhow::Context;
-use nonaped_capture::params::RobotParams;
 use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::contract::GaConfig;
+use nonaped_schemas::params::RobotParams;
 
 use crate::cli::{RobotArgs, SettingsArgs};
 

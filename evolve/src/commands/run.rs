@@ -13,13 +13,13 @@ use nonaped_capture::camera::CameraConfig;
 use nonaped_capture::camera::source::CameraSpec;
 use nonaped_capture::client::{HardwareRobot, LinkOptions};
 use nonaped_capture::link::read_token;
-use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::resume::ResumeOptions;
 use nonaped_evolve::run::{GenerationProgress, Progress, RunControl, RunError, Stop};
 use nonaped_evolve::session::{RecordOptions, Recorded, RunPlan, record_run};
 use nonaped_schemas::Completion;
+use nonaped_schemas::params::RobotParams;
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 

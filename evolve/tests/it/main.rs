@@ -387,7 +387,7 @@ fn settings_are_written_read_back_and_recorded() {
     assert_eq!(settings.ga.pairs_per_generation, 2);
     assert_eq!(
         settings.robot,
-        nonaped_capture::params::RobotParams::default()
+        nonaped_schemas::params::RobotParams::default()
     );
     // JSON too, the same settings.
     let json = evolve(&[&flags[..], &["--json"]].concat());

@@ -5,11 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use nonaped_capture::params::RobotParams;
 use nonaped_capture::robot::{Robot, RobotError};
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
 use nonaped_schemas::contract::{Trial, ValveSchedule};
+use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{Completion, Recording, StreamOptions, proto};
 
 use crate::support::{record_run as record_small_run, small_settings};
