@@ -1,0 +1,35 @@
+# Sourced by .ci/run and scripts/test: `stage NAME COMMAND...` runs COMMAND,
+# says how long it took, and adds the line to the list that `stages_report`
+# prints, so that a slow run says where its time went. The list is a file
+# (NONAPED_STAGES) shared with the scripts a stage runs, whose own stages
+# are listed indented under it.
+
+# The outermost script keeps the list and prints it when it exits.
+if [ -z "${NONAPED_STAGES:-}" ]; then
+    NONAPED_STAGES="$(mktemp)"
+    export NONAPED_STAGES
+    export NONAPED_STAGE_DEPTH=0
+    trap 'stages_report; rm -f "$NONAPED_STAGES"' EXIT
+fi
+
+stage() {
+    local name="$1" status=0 start took line
+    start="$(date +%s)"
+    shift
+    echo "=== $name" >&2
+    NONAPED_STAGE_DEPTH=$((NONAPED_STAGE_DEPTH + 1)) "$@" || status=$?
+    took=$(($(date +%s) - start))
+    line="$(printf '%*s%s' $((NONAPED_STAGE_DEPTH * 2)) '' "$name")"
+    line="$(printf '%-52s %2d min %02d s' "$line" $((took / 60)) $((took % 60)))"
+    [ "$status" -eq 0 ] || line="$line  FAILED (exit $status)"
+    echo "=== $line" >&2
+    # Nested stages finish first; the file is read in start order below.
+    printf '%s\t%s\t%s\n' "$start" "$NONAPED_STAGE_DEPTH" "$line" >>"$NONAPED_STAGES"
+    return "$status"
+}
+
+# Every stage so far, in the order they started, nested ones indented.
+stages_report() {
+    echo "--- time by stage" >&2
+    sort -s -t "$(printf '\t')" -k1,1n -k2,2n "$NONAPED_STAGES" | cut -f3 >&2
+}
