@@ -9,7 +9,7 @@ if [ -z "${NONAPED_STAGES:-}" ]; then
     NONAPED_STAGES="$(mktemp)"
     export NONAPED_STAGES
     export NONAPED_STAGE_DEPTH=0
-    trap 'stages_report; rm -f "$NONAPED_STAGES"' EXIT
+    trap 'stop_background; stages_report; rm -f "$NONAPED_STAGES"' EXIT
 fi
 
 stage() {
@@ -26,6 +26,46 @@ stage() {
     # Nested stages finish first; the file is read in start order below.
     printf '%s\t%s\t%s\n' "$start" "$NONAPED_STAGE_DEPTH" "$line" >>"$NONAPED_STAGES"
     return "$status"
+}
+
+# `background_stage NAME COMMAND...` starts a stage in the background, its
+# output kept aside until `await_stage NAME` waits for it, prints that
+# output in one piece and returns its status.
+declare -gA stage_pids stage_logs
+background_stage() {
+    local name="$1"
+    shift
+    stage_logs[$name]="$(mktemp)"
+    echo "=== $name: started in the background" >&2
+    stage "$name" "$@" >"${stage_logs[$name]}" 2>&1 &
+    stage_pids[$name]=$!
+}
+await_stage() {
+    local name="$1" status=0
+    wait "${stage_pids[$name]}" || status=$?
+    cat "${stage_logs[$name]}" >&2
+    rm -f "${stage_logs[$name]}"
+    return "$status"
+}
+
+# A script that stops early stops what it started in the background too,
+# with everything those started.
+kill_tree() {
+    local child
+    for child in $(ps -o pid= --ppid "$1" 2>/dev/null); do
+        kill_tree "$child"
+    done
+    kill "$1" 2>/dev/null || true
+}
+stop_background() {
+    local name
+    for name in "${!stage_pids[@]}"; do
+        if kill -0 "${stage_pids[$name]}" 2>/dev/null; then
+            echo "=== $name: stopped" >&2
+            kill_tree "${stage_pids[$name]}"
+        fi
+        rm -f "${stage_logs[$name]}"
+    done
 }
 
 # Every stage so far, in the order they started, nested ones indented.
