@@ -8,23 +8,30 @@
 if [ -z "${NONAPED_STAGES:-}" ]; then
     NONAPED_STAGES="$(mktemp)"
     export NONAPED_STAGES
-    export NONAPED_STAGE_DEPTH=0
+    export NONAPED_STAGE_DEPTH=0 NONAPED_STAGE_PATH=""
     trap 'stop_background; stages_report; rm -f "$NONAPED_STAGES"' EXIT
 fi
 
 stage() {
-    local name="$1" status=0 start took line
+    local name="$1" status=0 start path took line
     start="$(date +%s)"
+    # Where the stage is in the tree of stages: its parent's path and its
+    # own start (in nanoseconds, so that siblings sort in start order).
+    # A background stage's start is when it was started, not when its
+    # subshell got to run.
+    path="$NONAPED_STAGE_PATH/${stage_started:-$(date +%s%N)}"
+    unset stage_started
     shift
     echo "=== $name" >&2
-    NONAPED_STAGE_DEPTH=$((NONAPED_STAGE_DEPTH + 1)) "$@" || status=$?
+    NONAPED_STAGE_DEPTH=$((NONAPED_STAGE_DEPTH + 1)) NONAPED_STAGE_PATH="$path" \
+        "$@" || status=$?
     took=$(($(date +%s) - start))
     line="$(printf '%*s%s' $((NONAPED_STAGE_DEPTH * 2)) '' "$name")"
     line="$(printf '%-52s %2d min %02d s' "$line" $((took / 60)) $((took % 60)))"
     [ "$status" -eq 0 ] || line="$line  FAILED (exit $status)"
     echo "=== $line" >&2
-    # Nested stages finish first; the file is read in start order below.
-    printf '%s\t%s\t%s\n' "$start" "$NONAPED_STAGE_DEPTH" "$line" >>"$NONAPED_STAGES"
+    # Nested stages finish first; the file is read in tree order below.
+    printf '%s\t%s\n' "$path" "$line" >>"$NONAPED_STAGES"
     return "$status"
 }
 
@@ -37,7 +44,7 @@ background_stage() {
     shift
     stage_logs[$name]="$(mktemp)"
     echo "=== $name: started in the background" >&2
-    stage "$name" "$@" >"${stage_logs[$name]}" 2>&1 &
+    stage_started="$(date +%s%N)" stage "$name" "$@" >"${stage_logs[$name]}" 2>&1 &
     stage_pids[$name]=$!
 }
 await_stage() {
@@ -68,8 +75,9 @@ stop_background() {
     done
 }
 
-# Every stage so far, in the order they started, nested ones indented.
+# Every stage so far, in the order they started, each stage's own stages
+# indented under it.
 stages_report() {
     echo "--- time by stage" >&2
-    sort -s -t "$(printf '\t')" -k1,1n -k2,2n "$NONAPED_STAGES" | cut -f3 >&2
+    LC_ALL=C sort -t "$(printf '\t')" -k1,1 "$NONAPED_STAGES" | cut -f2 >&2
 }
