@@ -35,8 +35,10 @@ pub struct EmulatedRobot {
 }
 
 impl EmulatedRobot {
-    pub fn new(robot: &SimRobot, contact_threshold_m: f64) -> EmulatedRobot {
-        let world = LiveWorld::new(robot);
+    /// The robot at rest in the middle of a cage of `cage_m` (length,
+    /// width): the camera's, so that it stays on the images.
+    pub fn new(robot: &SimRobot, contact_threshold_m: f64, cage_m: [f64; 2]) -> EmulatedRobot {
+        let world = LiveWorld::new(robot, cage_m);
         EmulatedRobot {
             last: world.sample(),
             world,
@@ -343,7 +345,11 @@ mod tests {
     fn the_emulated_robot_rests_on_its_six_lower_feet() {
         let robot =
             SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("defaults");
-        let mut io = SimIo::new(Arc::new(Mutex::new(EmulatedRobot::new(&robot, 0.006))));
+        let mut io = SimIo::new(Arc::new(Mutex::new(EmulatedRobot::new(
+            &robot,
+            0.006,
+            CameraConfig::default().cage_m,
+        ))));
         io.apply(crate::daemon::io::RETRACT_ALL).expect("apply");
         let mut contacts = 0;
         for _ in 0..40 {

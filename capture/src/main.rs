@@ -256,6 +256,7 @@ mod emulate {
         let world = Arc::new(Mutex::new(EmulatedRobot::new(
             &robot,
             args.contact_threshold_mm / 1000.0,
+            camera_config.cage_m,
         )));
         let mut loop_config = LoopConfig {
             faults: args

@@ -37,7 +37,11 @@ pub enum RunError {
     Population { found: usize, expected: usize },
     #[error("{0}")]
     Resume(String),
-    #[error("slot {slot} of generation {generation} failed {attempts} times, the last: {reason}")]
+    #[error(
+        "generation {} trial {} (on the record: generation {generation}, slot {slot}) failed {attempts} times, the last: {reason}",
+        generation + 1,
+        slot + 1
+    )]
     GaveUp {
         generation: u32,
         slot: usize,

@@ -3,7 +3,8 @@
 //! 27 rigid bodies: three sections (frame tubes, legs and feet as capsules
 //! and spheres) and 24 rods. Each rod is ball-jointed to a section; the two
 //! rods of an actuator are joined by a prismatic joint along the actuator.
-//! Only the robot's colliders and the ground interact.
+//! Only the robot's colliders and the ground interact (and, in the
+//! emulator's world, the cage's walls).
 //!
 //! The actuator's force (push 47.1 N, pull 39.6 N, the lock's hold, passive
 //! seal friction) and the end stops of its 100 mm stroke act along the
@@ -79,7 +80,7 @@ impl SimRobot {
     /// Runs one trial in a fresh world; its fitness is the centre of mass's
     /// forward displacement over the gait (section 2).
     pub fn simulate(&self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
-        let mut world = SimWorld::build(&self.model);
+        let mut world = SimWorld::build(&self.model, None);
         let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
         for (step, &valves) in schedule.steps().iter().enumerate() {
             let step = step as u32;
@@ -112,6 +113,7 @@ pub struct LiveWorld {
     world: SimWorld,
     geometry: RobotGeometry,
     foot_radii_m: Vec<f64>,
+    cage_m: [f64; 2],
     steps: u64,
 }
 
@@ -124,12 +126,14 @@ impl std::fmt::Debug for LiveWorld {
 }
 
 impl LiveWorld {
-    /// The robot at rest in the middle of the cage.
-    pub fn new(robot: &SimRobot) -> LiveWorld {
+    /// The robot at rest in the middle of a cage of `cage_m` (length along
+    /// x, width along y, metres), whose walls it cannot leave.
+    pub fn new(robot: &SimRobot, cage_m: [f64; 2]) -> LiveWorld {
         let model = Arc::clone(&robot.model);
         let description = model.description();
         LiveWorld {
-            world: SimWorld::build(&model),
+            world: SimWorld::build(&model, Some(cage_m)),
+            cage_m,
             geometry: RobotGeometry::new(&description),
             foot_radii_m: description.feet.iter().map(|f| f.radius_m).collect(),
             model,
@@ -139,7 +143,7 @@ impl LiveWorld {
 
     /// Back at rest in the middle of the cage.
     pub fn return_to_start(&mut self) {
-        self.world = SimWorld::build(&self.model);
+        self.world = SimWorld::build(&self.model, Some(self.cage_m));
     }
 
     /// Sets the valves for the steps that follow.

@@ -12,7 +12,8 @@ use rapier3d::prelude::*;
 use super::{actuators, ground, sections};
 use crate::model::{self, BODY_COUNT, RobotModel};
 
-/// The robot's colliders touch the ground and nothing else of the robot.
+/// The robot's colliders touch the ground (and the emulator's cage walls)
+/// and nothing else of the robot.
 pub(super) const ROBOT_GROUP: Group = Group::GROUP_1;
 pub(super) const GROUND_GROUP: Group = Group::GROUP_2;
 
@@ -35,8 +36,10 @@ pub(super) struct SimWorld {
 }
 
 impl SimWorld {
-    /// A world with the robot at rest on the ground.
-    pub(super) fn build(model: &Arc<RobotModel>) -> SimWorld {
+    /// A world with the robot at rest on the ground, in the middle of a
+    /// cage of `cage_m` (length, width) if given; the GA's trials have none,
+    /// as in the paper's simulation.
+    pub(super) fn build(model: &Arc<RobotModel>, cage_m: Option<[f64; 2]>) -> SimWorld {
         let solver = &model.params.solver;
         let mut physics = PhysicsWorld::new();
         physics.gravity = Vector::new(0.0, 0.0, -(solver.gravity_m_per_s2 as f32));
@@ -58,6 +61,10 @@ impl SimWorld {
         let ground = ground::insert(&mut physics, &model.params.contact);
         let (mut bodies, feet) = sections::insert(&mut physics, model);
         let strokes = actuators::insert(&mut physics, model, &mut bodies);
+        // After the robot, so that its handles are those of a world without.
+        if let Some(cage_m) = cage_m {
+            ground::insert_walls(&mut physics, &model.params.contact, cage_m);
+        }
         debug_assert_eq!(bodies.len(), BODY_COUNT);
         SimWorld {
             model: Arc::clone(model),

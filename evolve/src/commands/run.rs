@@ -452,8 +452,9 @@ impl Display {
                 };
                 self.bar.suspend(|| {
                     eprintln!(
-                        "generation {} slot {slot}: attempt {attempt} failed ({reason}); {next}",
-                        generation + 1
+                        "generation {} trial {}: attempt {attempt} failed ({reason}); {next}",
+                        generation + 1,
+                        slot + 1
                     )
                 });
             }

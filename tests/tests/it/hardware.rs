@@ -231,6 +231,90 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     assert!(std::fs::metadata(&rrd).expect("rrd written").len() > 100_000);
 }
 
+/// The README's emulator example, its lines run as written (the viewer's
+/// line aside: `view --save` is tested above) from a fresh emulator: seed
+/// 1's sideways gaits once walked the emulated robot out of the camera's
+/// image at generation 0, trial 27, before the emulator had the cage's walls.
+#[test]
+fn the_readme_emulator_example_runs_all_three_generations_as_written() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md"))
+        .expect("the README");
+    let block = readme
+        .split("Without a robot, the emulator serves")
+        .nth(1)
+        .and_then(|rest| rest.split("```sh\n").nth(1))
+        .and_then(|block| block.split("```").next())
+        .expect("the README's emulator example");
+    let lines: Vec<&str> = block
+        .lines()
+        .map(|line| line.split(" #").next().unwrap_or(line).trim())
+        .filter(|line| !line.is_empty() && !line.starts_with("analyze view"))
+        .collect();
+    let dir = tempfile::tempdir().expect("dir");
+    let bin = binary("evolve")
+        .parent()
+        .expect("the binaries' folder")
+        .to_owned();
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let shell = |line: &str| {
+        let mut command = Command::new("sh");
+        command
+            .args(["-c", &format!("exec {line}")])
+            .current_dir(dir.path())
+            .env("PATH", &path);
+        command
+    };
+    let mut emulator = None;
+    let mut outputs = Vec::new();
+    for line in &lines {
+        if let Some(background) = line.strip_suffix('&') {
+            let mut child = shell(background.trim())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("the emulator starts");
+            let mut first = String::new();
+            BufReader::new(child.stdout.take().expect("stdout"))
+                .read_line(&mut first)
+                .expect("reads");
+            assert!(first.starts_with("listening on "), "{line}: {first:?}");
+            emulator = Some(KillOnDrop(child));
+        } else {
+            let output = shell(line).output().expect("runs");
+            succeeded(&output);
+            outputs.push((line.to_string(), output));
+        }
+    }
+    assert!(emulator.is_some(), "no emulator in {lines:?}");
+    let recording = read(&dir.path().join("hw.mcap"));
+    assert_eq!(recording.run.robot_kind(), proto::RobotKind::Emulator);
+    assert_eq!(recording.generations.len(), 3);
+    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
+    assert_complete(&recording, recording.evaluations.len());
+    let (_, summary) = outputs
+        .iter()
+        .find(|(line, _)| line.starts_with("analyze summary"))
+        .expect("the README analyses the record");
+    let summary = String::from_utf8_lossy(&summary.stdout);
+    assert!(summary.contains("0 failed attempts"), "{summary}");
+}
+
+/// A child process killed (SIGTERM) and waited for when dropped.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.0.id().to_string()])
+            .status();
+        let _ = self.0.wait();
+    }
+}
+
 #[test]
 fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
     // Real time: how soon the robot notices is a matter of its 25 ms steps.
