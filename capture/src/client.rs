@@ -405,10 +405,12 @@ impl HardwareRobot {
                 }
             })
             .map_err(|status| match status.code() {
-                // Refusals the operator must see to: the run stops.
+                // Refusals the operator must see to (a daemon whose loop
+                // died says Internal): the run stops.
                 tonic::Code::PermissionDenied
                 | tonic::Code::FailedPrecondition
-                | tonic::Code::InvalidArgument => RobotError::Stopped(format!(
+                | tonic::Code::InvalidArgument
+                | tonic::Code::Internal => RobotError::Stopped(format!(
                     "the robot refused the trial: {}",
                     status.message()
                 )),

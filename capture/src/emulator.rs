@@ -114,6 +114,7 @@ stall@trial=N,step=S,ms=M    the control loop stops M ms at step S of trial N
 drop-contacts@trial=N,step=S[,steps=K]  no contact readings for K steps (default 1) from S
 hide-marker@trial=N          the camera's first image after trial N starts shows no marker
 refuse-start@trial=N         the robot refuses to start trial N
+panic@trial=N,step=S         the control loop panics after applying step S of trial N
 (trials are counted from 1 as the daemon receives them, retries included)";
 
 impl FromStr for Fault {
@@ -172,9 +173,13 @@ impl FromStr for Fault {
                 steps: steps.unwrap_or(1),
             }),
             "hide-marker" => Fault::HideMarker { trial },
+            "panic" => Fault::Loop(LoopFault::Panic {
+                trial,
+                step: need_step()?,
+            }),
             other => {
                 return Err(format!(
-                    "{text:?}: unknown fault {other:?}; the faults are drop-link, delay, stall, drop-contacts, hide-marker, refuse-start"
+                    "{text:?}: unknown fault {other:?}; the faults are drop-link, delay, stall, drop-contacts, hide-marker, refuse-start, panic"
                 ));
             }
         })
@@ -327,6 +332,10 @@ mod tests {
             }))
         );
         assert_eq!(
+            "panic@trial=2,step=50".parse::<Fault>(),
+            Ok(Fault::Loop(LoopFault::Panic { trial: 2, step: 50 }))
+        );
+        assert_eq!(
             "hide-marker@trial=1".parse::<Fault>(),
             Ok(Fault::HideMarker { trial: 1 })
         );
@@ -334,6 +343,7 @@ mod tests {
             "drop-link",
             "drop-link@step=3",
             "stall@trial=1,step=2",
+            "panic@trial=1",
             "nap@trial=1",
             "delay@trial=0,step=1,ms=2",
         ] {

@@ -177,7 +177,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
     );
     runtime()?.block_on(async {
         let listener = server::bind(args.link.listen).await?;
-        server::serve(listener, server::routes(service)).await?;
+        server::serve(listener, server::routes(service.clone()), service).await?;
         anyhow::Ok(())
     })
 }
@@ -316,12 +316,12 @@ mod emulate {
             robot: world,
             service: service.clone(),
         };
-        let routes = server::routes(service)
+        let routes = server::routes(service.clone())
             .add_service(OverheadCameraServer::new(camera))
             .add_service(EmulatorServer::new(emulator));
         runtime()?.block_on(async {
             let listener = server::bind(args.link.listen).await?;
-            server::serve(listener, routes).await?;
+            server::serve(listener, routes, service).await?;
             anyhow::Ok(())
         })
     }

@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use nonaped_capture::daemon::clock::VirtualClock;
-use nonaped_capture::daemon::control::{Controller, LoopConfig};
+use nonaped_capture::daemon::control::{Controller, LoopConfig, LoopFault};
 use nonaped_capture::daemon::io::{FakeIo, retracts_all};
 use nonaped_capture::daemon::server;
 use nonaped_capture::daemon::service::{RobotService, ServiceConfig};
@@ -19,14 +19,21 @@ struct Daemon {
     io: FakeIo,
     url: String,
     runtime: tokio::runtime::Runtime,
+    served: tokio::task::JoinHandle<Result<(), server::ServeError>>,
 }
 
 fn daemon() -> Daemon {
+    daemon_with(Vec::new())
+}
+
+/// A daemon whose loop injects `faults`.
+fn daemon_with(faults: Vec<LoopFault>) -> Daemon {
     let clock = VirtualClock::new();
     let io = FakeIo::new(clock.reader());
     let config = LoopConfig {
         // Virtual time runs far ahead of the test's real heartbeats.
         heartbeat_timeout_ns: u64::MAX,
+        faults,
         ..LoopConfig::default()
     };
     let controller = Controller::spawn(io.clone(), clock, config).expect("the loop starts");
@@ -53,8 +60,17 @@ fn daemon() -> Daemon {
         .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
         .expect("bind");
     let url = format!("http://{}", listener.local_addr().expect("address"));
-    runtime.spawn(server::serve(listener, server::routes(service)));
-    Daemon { io, url, runtime }
+    let served = runtime.spawn(server::serve(
+        listener,
+        server::routes(service.clone()),
+        service,
+    ));
+    Daemon {
+        io,
+        url,
+        runtime,
+        served,
+    }
 }
 
 impl Daemon {
@@ -248,4 +264,76 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
         .block_on(client.goodbye(session))
         .expect("goodbye");
     assert!(daemon.hello(&mut other, PROTOCOL_VERSION, TOKEN).is_ok());
+}
+
+#[test]
+fn a_panic_in_the_control_loop_retracts_faults_the_daemon_and_ends_it_with_an_error() {
+    let daemon = daemon_with(vec![LoopFault::Panic { trial: 1, step: 50 }]);
+    let mut client = daemon.client();
+    let hello = daemon
+        .hello(&mut client, PROTOCOL_VERSION, TOKEN)
+        .expect("welcome");
+    let schedule = schedule();
+    let messages = daemon
+        .trial(&mut client, &hello.session, schedule.clone())
+        .expect("the stream ends");
+    // Steps 0 to 49 reported, then the stream ends with no outcome.
+    assert!(
+        messages
+            .iter()
+            .all(|m| !matches!(m.kind, Some(trial_downlink::Kind::Outcome(_))))
+    );
+    // The last word the valves got is all-retract, right after step 50's.
+    let words: Vec<u32> = daemon.io.applied().iter().map(|a| a.valves).collect();
+    assert_eq!(words[words.len() - 2], schedule[50]);
+    assert!(retracts_all(*words.last().expect("words")));
+    let session = proto::SessionRequest {
+        session: hello.session.clone(),
+    };
+    let status = daemon
+        .runtime
+        .block_on(client.status(session.clone()))
+        .expect("status")
+        .into_inner();
+    assert_eq!(status.state, proto::ControllerState::Faulted as i32);
+    assert!(
+        status
+            .faults
+            .iter()
+            .any(|f| f.reason == proto::AbortReason::LoopDied as i32
+                && f.detail.contains("panicked"))
+    );
+    // EStop and Retract fail loudly rather than answer a stale status;
+    // another trial is refused.
+    let estop = daemon
+        .runtime
+        .block_on(client.e_stop(proto::EStopRequest {
+            session: hello.session.clone(),
+            token: String::new(),
+        }))
+        .expect_err("no loop to stop");
+    assert_eq!(estop.code(), tonic::Code::Internal);
+    assert!(estop.message().contains("panicked"), "{}", estop.message());
+    let retract = daemon
+        .runtime
+        .block_on(client.retract(session))
+        .expect_err("no loop to retract");
+    assert_eq!(retract.code(), tonic::Code::Internal);
+    let refused = daemon
+        .trial(&mut client, &hello.session, schedule)
+        .expect_err("refused");
+    assert_eq!(refused.code(), tonic::Code::Internal);
+    assert_eq!(
+        daemon.io.applied().len(),
+        words.len(),
+        "nothing moved after"
+    );
+    // The daemon stops serving, with the loop's death as its error.
+    let served = daemon
+        .runtime
+        .block_on(async { tokio::time::timeout(Duration::from_secs(10), daemon.served).await })
+        .expect("the daemon stops within its grace")
+        .expect("joins");
+    let err = served.expect_err("an error");
+    assert!(err.to_string().contains("panicked"), "{err}");
 }

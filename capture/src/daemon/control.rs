@@ -13,6 +13,7 @@
 //! the loop never waits for the network; the live status is published with
 //! a `try_lock`, and an update it cannot publish is dropped and counted.
 
+use std::ops::{Deref, DerefMut};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
@@ -67,6 +68,8 @@ pub enum LoopFault {
     Stall { trial: u64, step: u32, ns: u64 },
     /// No contact readings from step `step` for `steps` steps.
     DropContacts { trial: u64, step: u32, steps: u32 },
+    /// The loop's thread panics at step `step`, after applying its word.
+    Panic { trial: u64, step: u32 },
 }
 
 /// What the host's side of a trial tells the loop: when it last heard a
@@ -144,6 +147,71 @@ struct Shared {
     /// The last trial a lost link or a silent host aborted, until a client
     /// has been told.
     last_abort: Mutex<Option<proto::TrialAbort>>,
+    /// Why the loop's thread died, once it has.
+    died: Mutex<Option<String>>,
+}
+
+impl Shared {
+    /// The loop's thread is gone (its guard has retracted): faulted for good.
+    fn die(&self, why: String) {
+        let mut status = self
+            .status
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        status.state = proto::ControllerState::Faulted as i32;
+        status.faults.push(proto::Fault {
+            reason: AbortReason::LoopDied as i32,
+            detail: why.clone(),
+            unix_ns: super::clock::unix_now_ns(),
+        });
+        drop(status);
+        *self
+            .died
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(why);
+    }
+
+    fn died(&self) -> Option<String> {
+        self.died
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .clone()
+    }
+}
+
+/// The loop's I/O, retracting every actuator when dropped: however the
+/// loop's thread ends, a panic's unwinding included, the last word the
+/// valves get is all-retract.
+struct RetractOnDrop<I: RobotIo>(I);
+
+impl<I: RobotIo> Drop for RetractOnDrop<I> {
+    fn drop(&mut self) {
+        if let Err(err) = self.0.apply(RETRACT_ALL) {
+            eprintln!("the control loop ends and cannot retract: {err}");
+        }
+    }
+}
+
+impl<I: RobotIo> Deref for RetractOnDrop<I> {
+    type Target = I;
+    fn deref(&self) -> &I {
+        &self.0
+    }
+}
+
+impl<I: RobotIo> DerefMut for RetractOnDrop<I> {
+    fn deref_mut(&mut self) -> &mut I {
+        &mut self.0
+    }
+}
+
+/// What a panic said, for the journal and the status.
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_owned())
 }
 
 /// The handle on the control loop's thread. Dropping it stops the loop,
@@ -179,20 +247,33 @@ impl Controller {
         let sensed_feet = io.sensed_feet();
         let link_clock = clock.link_clock();
         let state = LoopState::new(io, clock, config.clone(), Arc::clone(&shared), receiver);
+        let on_death = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("control-loop".to_owned())
             .spawn(move || {
-                let mut state = state;
-                let warning = if state.config.realtime {
-                    super::rt::prepare_realtime().err()
-                } else {
-                    None
-                };
-                // Everything retracted before anyone can ask for anything.
-                state.retract();
-                state.publish(proto::ControllerState::Idle);
-                let _ = ready.send(warning);
-                state.run();
+                // The state, its I/O guard with it, is dropped inside: a
+                // panic retracts while it unwinds, before `die` below.
+                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+                    let mut state = state;
+                    let warning = if state.config.realtime {
+                        super::rt::prepare_realtime().err()
+                    } else {
+                        None
+                    };
+                    // Everything retracted before anyone can ask for anything.
+                    state.retract();
+                    state.publish(proto::ControllerState::Idle);
+                    let _ = ready.send(warning);
+                    state.run();
+                }));
+                if let Err(payload) = ran {
+                    let why = format!(
+                        "the control loop panicked ({}); every actuator was retracted",
+                        panic_message(payload.as_ref())
+                    );
+                    eprintln!("{why}");
+                    on_death.die(why);
+                }
             })
             .map_err(|err| StartError(err.to_string()))?;
         let realtime_warning = started
@@ -229,21 +310,58 @@ impl Controller {
         mpsc::sync_channel(steps + 4)
     }
 
+    /// Why the loop's thread died (a panic), once it has: the controller
+    /// then takes no command, and the daemon must exit.
+    pub fn died(&self) -> Option<String> {
+        self.shared.died()
+    }
+
+    /// The error of a command the loop cannot take.
+    fn gone(&self) -> String {
+        self.died()
+            .unwrap_or_else(|| "the control loop has stopped".to_owned())
+    }
+
     /// Hands the loop a trial. Its events come on `job.events`.
     pub fn run_trial(&self, job: TrialJob) -> Result<(), String> {
+        if let Some(why) = self.died() {
+            return Err(why);
+        }
         self.commands
             .try_send(Command::Trial(job))
-            .map_err(|_| "the control loop is busy or stopped".to_owned())
+            .map_err(|err| match err {
+                TrySendError::Full(_) => "the control loop is busy".to_owned(),
+                TrySendError::Disconnected(_) => self.gone(),
+            })
     }
 
-    /// Retracts every actuator, aborting a running trial.
-    pub fn retract(&self) {
-        let _ = self.commands.send(Command::Retract);
+    /// Retracts every actuator, aborting a running trial; fails when the
+    /// loop is gone (it retracted as it went).
+    pub fn retract(&self) -> Result<(), String> {
+        if self.died().is_some() {
+            return Err(self.gone());
+        }
+        self.commands
+            .send(Command::Retract)
+            .map_err(|_| self.gone())
     }
 
-    /// Aborts any trial, retracts and latches a fault.
-    pub fn estop(&self, why: impl Into<String>) {
-        let _ = self.commands.send(Command::EStop(why.into()));
+    /// Aborts any trial, retracts and latches a fault; fails when the loop
+    /// is gone.
+    pub fn estop(&self, why: impl Into<String>) -> Result<(), String> {
+        if self.died().is_some() {
+            return Err(self.gone());
+        }
+        self.commands
+            .send(Command::EStop(why.into()))
+            .map_err(|_| self.gone())
+    }
+
+    /// Tells the loop to stop: a running trial is aborted (reason shutdown)
+    /// and everything retracted at its next step, then the loop ends.
+    /// Returns at once; [`Controller::shutdown`] waits for it.
+    pub fn stop(&self) {
+        let _ = self.commands.try_send(Command::Shutdown);
     }
 
     /// Clears latched faults; refused while a trial runs or the e-stop
@@ -275,7 +393,8 @@ impl Controller {
         self.shared.last_abort.lock().ok()?.take()
     }
 
-    /// Stops the loop (retracting everything) and waits for it.
+    /// Stops the loop (retracting everything, aborting a running trial at
+    /// its next step) and waits for it.
     pub fn shutdown(&mut self) {
         let _ = self.commands.send(Command::Shutdown);
         if let Some(thread) = self.thread.take() {
@@ -397,7 +516,7 @@ impl Abort {
 }
 
 struct LoopState<C: Clock, I: RobotIo> {
-    io: I,
+    io: RetractOnDrop<I>,
     clock: C,
     config: LoopConfig,
     shared: Arc<Shared>,
@@ -408,6 +527,8 @@ struct LoopState<C: Clock, I: RobotIo> {
     contacts: u16,
     lateness: Lateness,
     realtime: bool,
+    /// A Shutdown came during a trial: the loop ends after it.
+    stopping: bool,
 }
 
 impl<C: Clock, I: RobotIo> LoopState<C, I> {
@@ -419,7 +540,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         commands: Receiver<Command>,
     ) -> Self {
         LoopState {
-            io,
+            io: RetractOnDrop(io),
             clock,
             realtime: config.realtime,
             config,
@@ -430,6 +551,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             valves: 0,
             contacts: 0,
             lateness: Lateness::new(),
+            stopping: false,
         }
     }
 
@@ -439,7 +561,13 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 .commands
                 .recv_timeout(std::time::Duration::from_nanos(self.config.step_ns))
             {
-                Ok(Command::Trial(job)) => self.trial(job),
+                Ok(Command::Trial(job)) => {
+                    self.trial(job);
+                    if self.stopping {
+                        self.publish(proto::ControllerState::Idle);
+                        return;
+                    }
+                }
                 Ok(Command::Retract) => self.retract(),
                 Ok(Command::EStop(why)) => {
                     self.retract();
@@ -560,8 +688,14 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 step: s,
                 steps,
             } => t == trial && (s..s.saturating_add(steps)).contains(&step),
-            LoopFault::Stall { .. } => false,
+            LoopFault::Stall { .. } | LoopFault::Panic { .. } => false,
         })
+    }
+
+    fn panics_at(&self, trial: u64, step: u32) -> bool {
+        self.config.faults.iter().any(
+            |f| matches!(*f, LoopFault::Panic { trial: t, step: s } if t == trial && s == step),
+        )
     }
 
     /// Whatever stops the trial before its next step: the link, the host,
@@ -591,6 +725,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 "a client asked to retract",
             )),
             Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => {
+                self.stopping = true;
                 Some(Abort::new(AbortReason::Shutdown, "the daemon is stopping"))
             }
             Ok(Command::Trial(other)) => {
@@ -737,6 +872,9 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             }
             self.valves = word;
             applied += 1;
+            if self.panics_at(trial, k as u32) {
+                panic!("injected fault: panic at step {k} of trial {trial}");
+            }
             pending = Some(proto::StepReport {
                 step: k as u32,
                 valves: word,
@@ -973,6 +1111,92 @@ mod tests {
     }
 
     #[test]
+    fn a_panic_in_the_loop_retracts_as_it_unwinds_and_the_controller_refuses_everything_after() {
+        let (mut controller, io, clock) = start(LoopConfig {
+            faults: vec![LoopFault::Panic { trial: 1, step: 50 }],
+            ..patient()
+        });
+        let schedule = schedule();
+        let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
+        // Words 0 to 50 applied, step 49's report the last (step 50's
+        // contacts were never read), and no outcome: the queue's sender
+        // went with the thread.
+        assert!(matches!(events.first(), Some(LoopEvent::Started(_))));
+        let reports = steps(&events);
+        assert_eq!(reports.len(), 50);
+        assert!(matches!(events.last(), Some(LoopEvent::Step(s)) if s.step == 49));
+        let applied = io.applied();
+        let last = applied.last().expect("words applied");
+        assert!(retracts_all(last.valves), "last word {:#08x}", last.valves);
+        assert_eq!(applied[applied.len() - 2].valves, schedule[50]);
+        let why = (0..1000)
+            .find_map(|_| {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+                controller.died()
+            })
+            .expect("the controller knows its loop died");
+        assert!(why.contains("injected fault: panic at step 50"), "{why}");
+        let status = controller.status();
+        assert_eq!(status.state, proto::ControllerState::Faulted as i32);
+        assert_eq!(
+            status.faults.last().map(|f| f.reason),
+            Some(AbortReason::LoopDied as i32)
+        );
+        assert!(controller.estop("after").is_err());
+        assert!(controller.retract().is_err());
+        let (events, _) = Controller::event_queue(1);
+        let refused = controller.run_trial(TrialJob {
+            trial_id: 8,
+            valves: vec![0],
+            watch: Arc::new(LinkWatch::new(clock.reader())),
+            events,
+        });
+        assert!(refused.is_err_and(|why| why.contains("panicked")));
+        assert_eq!(io.applied().len(), applied.len(), "nothing moved after");
+        controller.shutdown();
+    }
+
+    #[test]
+    fn shutdown_during_a_trial_aborts_it_at_the_next_step_and_returns() {
+        // On the real clock (a virtual one would finish the trial first),
+        // with 2 ms steps.
+        let clock = crate::daemon::clock::MonotonicClock::new();
+        let io = FakeIo::new(clock.link_clock());
+        let mut controller = Controller::spawn(
+            io.clone(),
+            clock,
+            LoopConfig {
+                step_ns: 2_000_000,
+                ..patient()
+            },
+        )
+        .expect("the loop starts");
+        let watch = controller.watch();
+        let (events, received) = Controller::event_queue(TRIAL_STEPS as usize);
+        controller
+            .run_trial(TrialJob {
+                trial_id: 3,
+                valves: schedule(),
+                watch,
+                events,
+            })
+            .expect("queued");
+        // Some steps in, then stopped from another thread.
+        let mut seen = Vec::new();
+        while seen.len() < 20 {
+            seen.push(received.recv().expect("an event"));
+        }
+        controller.shutdown();
+        seen.extend(received.iter());
+        let done = outcome(&seen);
+        assert!(!done.completed);
+        assert_eq!(done.reason, AbortReason::Shutdown as i32);
+        assert!(done.steps < TRIAL_STEPS);
+        let last = io.applied().last().expect("applied").valves;
+        assert!(retracts_all(last));
+    }
+
+    #[test]
     fn an_estop_command_latches_and_a_schedule_too_long_is_refused_before_any_valve_moves() {
         let (mut controller, io, clock) = start(LoopConfig::default());
         let before = io.applied().len();
@@ -983,7 +1207,7 @@ mod tests {
         let empty = trial(&controller, &clock, Vec::new(), |_| {});
         assert!(matches!(empty.as_slice(), [LoopEvent::Refused(_)]));
         assert_eq!(io.applied().len(), before);
-        controller.estop("test");
+        controller.estop("test").expect("the loop takes it");
         // The status shows the fault once the loop has taken the command.
         let faulted = (0..1000).find_map(|_| {
             std::thread::sleep(std::time::Duration::from_millis(1));

@@ -1,8 +1,13 @@
 //! Serving the daemon: the listening socket (loopback unless told), the
-//! gRPC server with its services, and a clean stop on SIGINT or SIGTERM
-//! (the control loop retracts everything as it ends).
+//! gRPC server with its services, and its stop: on SIGINT, SIGTERM, SIGHUP
+//! or SIGQUIT the control loop retracts everything at once (a running trial
+//! is aborted), and when the loop has died the daemon exits non-zero.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::Notify;
 
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
@@ -32,37 +37,109 @@ pub fn routes(control: RobotService) -> Routes {
     Routes::new(RobotControlServer::new(control))
 }
 
-/// Serves `routes` on `listener` until SIGINT or SIGTERM.
-pub async fn serve(listener: TcpListener, routes: Routes) -> Result<(), tonic::transport::Error> {
-    tonic::transport::Server::builder()
-        .add_routes(routes)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stop_signal())
-        .await
+/// How long the streams of trials in flight get to end after a stop.
+const DRAIN: Duration = Duration::from_millis(500);
+/// How long a daemon whose control loop died keeps answering (Status and
+/// Hello say faulted, trials are refused) before it exits.
+const DEAD_GRACE: Duration = Duration::from_secs(1);
+
+/// Why the daemon stopped serving.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Transport(#[from] tonic::transport::Error),
+    /// The control loop died: the daemon exits non-zero for its supervisor.
+    #[error("{0}")]
+    LoopDied(String),
 }
 
-/// The first SIGINT or SIGTERM.
-async fn stop_signal() {
+/// Serves `routes` on `listener` until SIGINT, SIGTERM, SIGHUP or SIGQUIT,
+/// or until the control loop of `control` dies. The first signal stops the
+/// loop at once (a running trial is aborted, reason shutdown, and every
+/// actuator retracted at its next step); the streams in flight then get
+/// [`DRAIN`] to end, and a second signal ends them at once.
+pub async fn serve(
+    listener: TcpListener,
+    routes: Routes,
+    control: RobotService,
+) -> Result<(), ServeError> {
+    let stopped = Arc::new(Notify::new());
+    let stopping = {
+        let stopped = Arc::clone(&stopped);
+        let control = control.clone();
+        async move {
+            tokio::select! {
+                name = signal_named() => {
+                    eprintln!("{name}: stopping, every actuator retracted now");
+                }
+                why = died(&control) => {
+                    eprintln!("stopping: {why}");
+                    tokio::time::sleep(DEAD_GRACE).await;
+                }
+            }
+            control.controller().stop();
+            stopped.notify_one();
+        }
+    };
+    let server = tonic::transport::Server::builder()
+        .add_routes(routes)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stopping);
+    tokio::pin!(server);
+    let drained = async {
+        stopped.notified().await;
+        tokio::select! {
+            () = tokio::time::sleep(DRAIN) => {
+                eprintln!("stopping: streams still open after {} ms, closed", DRAIN.as_millis());
+            }
+            name = signal_named() => eprintln!("{name} again: stopping at once"),
+        }
+    };
+    tokio::select! {
+        served = &mut server => served?,
+        () = drained => {}
+    }
+    match control.controller().died() {
+        Some(why) => Err(ServeError::LoopDied(why)),
+        None => Ok(()),
+    }
+}
+
+/// Once the control loop has died: why.
+async fn died(control: &RobotService) -> String {
+    loop {
+        if let Some(why) = control.controller().died() {
+            return why;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// The next SIGINT, SIGTERM, SIGHUP or SIGQUIT, by name.
+async fn signal_named() -> &'static str {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{SignalKind, signal};
-        match (
+        let streams = (
             signal(SignalKind::interrupt()),
             signal(SignalKind::terminate()),
-        ) {
-            (Ok(mut int), Ok(mut term)) => {
-                tokio::select! {
-                    _ = int.recv() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            _ => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
+            signal(SignalKind::hangup()),
+            signal(SignalKind::quit()),
+        );
+        let (Ok(mut int), Ok(mut term), Ok(mut hup), Ok(mut quit)) = streams else {
+            eprintln!("warning: cannot watch SIGTERM, SIGHUP and SIGQUIT; Ctrl-C stops the daemon");
+            let _ = tokio::signal::ctrl_c().await;
+            return "SIGINT";
+        };
+        tokio::select! {
+            _ = int.recv() => "SIGINT",
+            _ = term.recv() => "SIGTERM",
+            _ = hup.recv() => "SIGHUP",
+            _ = quit.recv() => "SIGQUIT",
         }
     }
     #[cfg(not(unix))]
     {
         let _ = tokio::signal::ctrl_c().await;
+        "Ctrl-C"
     }
-    eprintln!("stopping: retracting every actuator");
 }

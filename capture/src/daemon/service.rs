@@ -149,6 +149,19 @@ impl RobotService {
         status
     }
 
+    /// A command the control loop did not take: once the loop has died,
+    /// an internal error saying so (the daemon is faulted and exits);
+    /// otherwise the robot is busy.
+    fn refusal(&self, why: String) -> Status {
+        if self.shared.controller.died().is_some() {
+            Status::internal(format!(
+                "{why}: this daemon is faulted and exits; its supervisor restarts it"
+            ))
+        } else {
+            Status::unavailable(why)
+        }
+    }
+
     fn fault(&self, trial: u64, matches: impl Fn(&LinkFault) -> bool) -> Option<LinkFault> {
         self.shared
             .config
@@ -321,7 +334,7 @@ impl RobotControl for RobotService {
                 watch: Arc::clone(&watch),
                 events,
             })
-            .map_err(Status::unavailable)?;
+            .map_err(|why| self.refusal(why))?;
 
         // Heartbeats in; a broken or closed stream is a lost link.
         let reader_watch = Arc::clone(&watch);
@@ -376,7 +389,10 @@ impl RobotControl for RobotService {
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
         self.owner(&request.get_ref().session)?;
-        self.shared.controller.retract();
+        self.shared
+            .controller
+            .retract()
+            .map_err(|why| self.refusal(why))?;
         Ok(Response::new(self.status()))
     }
 
@@ -398,7 +414,10 @@ impl RobotControl for RobotService {
         if !by_token {
             self.owner(&stop.session)?;
         }
-        self.shared.controller.estop("EStop requested by a client");
+        self.shared
+            .controller
+            .estop("EStop requested by a client")
+            .map_err(|why| self.refusal(why))?;
         // The loop takes the command within a step; the status shows it then.
         tokio::time::sleep(Duration::from_nanos(
             2 * self.shared.controller.config().step_ns,

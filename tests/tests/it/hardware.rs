@@ -87,6 +87,9 @@ impl Emulator {
 
 impl Drop for Emulator {
     fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(Some(_))) {
+            return;
+        }
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status();
@@ -229,6 +232,147 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     let view = analyze(&["view", "--save", rrd.to_str().expect("utf-8"), path]);
     succeeded(&view);
     assert!(std::fs::metadata(&rrd).expect("rrd written").len() > 100_000);
+}
+
+impl Emulator {
+    /// Sends the emulator signal `name` (TERM, HUP, …).
+    fn signal(&self, name: &str) {
+        let sent = Command::new("kill")
+            .args([&format!("-{name}"), &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(sent.success());
+    }
+
+    /// Its exit status, if it exits within `limit`.
+    fn exits_within(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = std::time::Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("waits") {
+                return Some(status);
+            }
+            if std::time::Instant::now() > deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+#[test]
+fn a_panic_in_the_control_loop_retracts_ends_the_daemon_non_zero_and_the_run_keeps_its_trials() {
+    let mut emulator = Emulator::start(
+        &["--speed", "max", "--fault", "panic@trial=2,step=50"],
+        RELAXED_LINK,
+    );
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "3")
+        .output()
+        .expect("evolve runs");
+    // The host stops at once on the faulted daemon, its record finished.
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("panicked"), "{stderr}");
+    let recording = read(&record);
+    assert_complete(&recording, 1);
+    assert_eq!(recording.attempts.len(), 1, "{:?}", recording.attempts);
+    let attempt = &recording.attempts[0];
+    assert_eq!(attempt.slot, 1);
+    assert!(
+        attempt.reason.contains("ended before the trial's outcome"),
+        "{}",
+        attempt.reason
+    );
+    // The daemon says so and exits non-zero for its supervisor.
+    let status = emulator
+        .exits_within(Duration::from_secs(10))
+        .expect("the daemon exits");
+    assert_eq!(status.code(), Some(1));
+    let line = emulator.journal_line("the control loop panicked");
+    assert!(
+        line.contains("step 50 of trial 2") && line.contains("every actuator was retracted"),
+        "{line}"
+    );
+}
+
+#[test]
+fn sigterm_sighup_and_sigquit_mid_trial_retract_at_once_and_the_daemon_exits_within_a_second() {
+    for signal in ["TERM", "HUP", "QUIT"] {
+        // Real time: a trial takes 5.25 s.
+        let mut emulator = Emulator::start(&[], RELAXED_LINK);
+        let dir = tempfile::tempdir().expect("dir");
+        let record = dir.path().join("hw.mcap");
+        let evolve = emulator
+            .evolve(&record, "1", "3")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("evolve starts");
+        // Into the first trial (the camera's image before it is quick).
+        std::thread::sleep(Duration::from_millis(2000));
+        emulator.signal(signal);
+        let status = emulator
+            .exits_within(Duration::from_secs(1))
+            .unwrap_or_else(|| panic!("SIG{signal}: still running a second later"));
+        assert!(status.success(), "SIG{signal}: {status:?}");
+        let journal = emulator.journal();
+        assert!(
+            journal.contains(&format!(
+                "SIG{signal}: stopping, every actuator retracted now"
+            )),
+            "{journal}"
+        );
+        // The trial was cut short by the stop, not run to its end.
+        let line = emulator.journal_line("trial 1 ");
+        assert!(
+            line.contains("aborted (ABORT_REASON_SHUTDOWN"),
+            "SIG{signal}: {line}"
+        );
+        let steps: u32 = line
+            .split(" after ")
+            .nth(1)
+            .and_then(|rest| rest.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{line}"));
+        assert!((20..200).contains(&steps), "SIG{signal}: {line}");
+        // The host loses its robot: a failed attempt, never a fitness.
+        let host = evolve.wait_with_output().expect("evolve ends");
+        assert_eq!(host.status.code(), Some(1), "SIG{signal}");
+        let recording = read(&record);
+        assert!(recording.evaluations.is_empty());
+        assert!(!recording.attempts.is_empty());
+    }
+}
+
+#[test]
+fn a_second_sigint_stops_the_daemon_at_once_while_a_stream_drains() {
+    // Every report held back a second: the trial's stream would keep the
+    // daemon draining after the first SIGINT.
+    let mut emulator = Emulator::start(&["--fault", "delay@trial=1,step=0,ms=1000"], RELAXED_LINK);
+    let dir = tempfile::tempdir().expect("dir");
+    let mut evolve = emulator
+        .evolve(&dir.path().join("hw.mcap"), "1", "3")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("evolve starts");
+    std::thread::sleep(Duration::from_millis(1500));
+    emulator.signal("INT");
+    std::thread::sleep(Duration::from_millis(100));
+    emulator.signal("INT");
+    let status = emulator
+        .exits_within(Duration::from_secs(1))
+        .expect("exits at once");
+    assert!(status.success(), "{status:?}");
+    let journal = emulator.journal();
+    assert!(journal.contains("SIGINT: stopping"), "{journal}");
+    assert!(
+        journal.contains("SIGINT again: stopping at once"),
+        "{journal}"
+    );
+    let _ = evolve.wait();
 }
 
 /// The README's emulator example, its lines run as written (the viewer's
