@@ -283,19 +283,28 @@ fn a_panic_in_the_control_loop_retracts_faults_the_daemon_and_ends_it_with_an_er
             .iter()
             .all(|m| !matches!(m.kind, Some(trial_downlink::Kind::Outcome(_))))
     );
+    let session = proto::SessionRequest {
+        session: hello.session.clone(),
+    };
+    // Faulted once the unwinding is over (the stream ends as it starts).
+    let status = (0..500)
+        .find_map(|_| {
+            let status = daemon
+                .runtime
+                .block_on(client.status(session.clone()))
+                .expect("status")
+                .into_inner();
+            if status.state == proto::ControllerState::Faulted as i32 {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+            None
+        })
+        .expect("the daemon says it is faulted");
     // The last word the valves got is all-retract, right after step 50's.
     let words: Vec<u32> = daemon.io.applied().iter().map(|a| a.valves).collect();
     assert_eq!(words[words.len() - 2], schedule[50]);
     assert!(retracts_all(*words.last().expect("words")));
-    let session = proto::SessionRequest {
-        session: hello.session.clone(),
-    };
-    let status = daemon
-        .runtime
-        .block_on(client.status(session.clone()))
-        .expect("status")
-        .into_inner();
-    assert_eq!(status.state, proto::ControllerState::Faulted as i32);
     assert!(
         status
             .faults

@@ -1125,10 +1125,8 @@ mod tests {
         let reports = steps(&events);
         assert_eq!(reports.len(), 50);
         assert!(matches!(events.last(), Some(LoopEvent::Step(s)) if s.step == 49));
-        let applied = io.applied();
-        let last = applied.last().expect("words applied");
-        assert!(retracts_all(last.valves), "last word {:#08x}", last.valves);
-        assert_eq!(applied[applied.len() - 2].valves, schedule[50]);
+        // (The queue closes as the unwinding starts; the controller knows
+        // of the death once it is over.)
         let why = (0..1000)
             .find_map(|_| {
                 std::thread::sleep(std::time::Duration::from_millis(1));
@@ -1136,6 +1134,10 @@ mod tests {
             })
             .expect("the controller knows its loop died");
         assert!(why.contains("injected fault: panic at step 50"), "{why}");
+        let applied = io.applied();
+        let last = applied.last().expect("words applied");
+        assert!(retracts_all(last.valves), "last word {:#08x}", last.valves);
+        assert_eq!(applied[applied.len() - 2].valves, schedule[50]);
         let status = controller.status();
         assert_eq!(status.state, proto::ControllerState::Faulted as i32);
         assert_eq!(
