@@ -24,7 +24,8 @@ use nonaped_schemas::proto;
 
 /// The robot's side of the Nonaped link.
 ///
-/// Exit codes: 0 success, 1 error, 2 bad arguments.
+/// Exit codes: 0 success (a daemon stopped by a signal included), 1 error
+/// (a daemon whose control loop died included), 2 bad arguments.
 #[derive(Debug, Parser)]
 #[command(name = "capture", version)]
 struct Cli {
@@ -39,7 +40,11 @@ enum Command {
     ///
     /// Every actuator is retracted at start-up, before and after every
     /// trial, on any error, on EStop or the e-stop input, when the host
-    /// disconnects or its heartbeats stop. Stop it with Ctrl-C or SIGTERM.
+    /// disconnects or its heartbeats stop. Ctrl-C, SIGTERM, SIGHUP or
+    /// SIGQUIT stop it, retracting at once (a second one skips waiting for
+    /// the streams to end); when its control loop dies (it retracts as it
+    /// dies) it exits with status 1, for systemd to restart it
+    /// (capture/systemd/nonaped-capture.service).
     Serve(ServeArgs),
     /// Run the same daemon on the simulated robot, with an overhead camera
     /// and faults, to test the whole hardware path without hardware.
