@@ -322,6 +322,15 @@ impl Controller {
             .unwrap_or_else(|| "the control loop has stopped".to_owned())
     }
 
+    /// Hands the loop a command (waiting for room on its queue); fails
+    /// when the loop is gone.
+    fn command(&self, command: Command) -> Result<(), String> {
+        if let Some(why) = self.died() {
+            return Err(why);
+        }
+        self.commands.send(command).map_err(|_| self.gone())
+    }
+
     /// Hands the loop a trial. Its events come on `job.events`.
     pub fn run_trial(&self, job: TrialJob) -> Result<(), String> {
         if let Some(why) = self.died() {
@@ -338,23 +347,13 @@ impl Controller {
     /// Retracts every actuator, aborting a running trial; fails when the
     /// loop is gone (it retracted as it went).
     pub fn retract(&self) -> Result<(), String> {
-        if self.died().is_some() {
-            return Err(self.gone());
-        }
-        self.commands
-            .send(Command::Retract)
-            .map_err(|_| self.gone())
+        self.command(Command::Retract)
     }
 
     /// Aborts any trial, retracts and latches a fault; fails when the loop
     /// is gone.
     pub fn estop(&self, why: impl Into<String>) -> Result<(), String> {
-        if self.died().is_some() {
-            return Err(self.gone());
-        }
-        self.commands
-            .send(Command::EStop(why.into()))
-            .map_err(|_| self.gone())
+        self.command(Command::EStop(why.into()))
     }
 
     /// Tells the loop to stop: a running trial is aborted (reason shutdown)
@@ -368,12 +367,8 @@ impl Controller {
     /// input is pressed.
     pub fn reset(&self) -> Result<(), String> {
         let (reply, answer) = mpsc::sync_channel(1);
-        self.commands
-            .send(Command::Reset(reply))
-            .map_err(|_| "the control loop has stopped".to_owned())?;
-        answer
-            .recv()
-            .map_err(|_| "the control loop has stopped".to_owned())?
+        self.command(Command::Reset(reply))?;
+        answer.recv().map_err(|_| self.gone())?
     }
 
     /// The live status.

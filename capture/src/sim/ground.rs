@@ -9,19 +9,28 @@ use rapier3d::prelude::*;
 use super::world::{GROUND_GROUP, ROBOT_GROUP};
 use nonaped_schemas::params::ContactParams;
 
+/// A collider of the robot's surroundings (the ground, the cage's walls):
+/// the ground's material, touching the robot's colliders only.
+fn surroundings(collider: ColliderBuilder, contact: &ContactParams) -> ColliderBuilder {
+    collider
+        .friction(contact.ground_friction as f32)
+        .restitution(contact.restitution as f32)
+        .collision_groups(InteractionGroups::new(
+            GROUND_GROUP,
+            ROBOT_GROUP,
+            InteractionTestMode::And,
+        ))
+}
+
 /// Inserts the ground; its collider is the one the feet's contacts are
 /// read against.
 pub(super) fn insert(physics: &mut PhysicsWorld, contact: &ContactParams) -> ColliderHandle {
     let body = physics.bodies.insert(RigidBodyBuilder::fixed());
     physics.colliders.insert_with_parent(
-        ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))
-            .friction(contact.ground_friction as f32)
-            .restitution(contact.restitution as f32)
-            .collision_groups(InteractionGroups::new(
-                GROUND_GROUP,
-                ROBOT_GROUP,
-                InteractionTestMode::And,
-            )),
+        surroundings(
+            ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z)),
+            contact,
+        ),
         body,
         &mut physics.bodies,
     )
@@ -61,15 +70,11 @@ pub(super) fn insert_walls(physics: &mut PhysicsWorld, contact: &ContactParams, 
     ];
     for (centre, extents) in walls {
         physics.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(extents.x, extents.y, HEIGHT_M / 2.0)
-                .translation(Vector::new(centre.x, centre.y, HEIGHT_M / 2.0))
-                .friction(contact.ground_friction as f32)
-                .restitution(contact.restitution as f32)
-                .collision_groups(InteractionGroups::new(
-                    GROUND_GROUP,
-                    ROBOT_GROUP,
-                    InteractionTestMode::And,
-                )),
+            surroundings(
+                ColliderBuilder::cuboid(extents.x, extents.y, HEIGHT_M / 2.0)
+                    .translation(Vector::new(centre.x, centre.y, HEIGHT_M / 2.0)),
+                contact,
+            ),
             body,
             &mut physics.bodies,
         );

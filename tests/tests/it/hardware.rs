@@ -22,7 +22,7 @@ const RELAXED_TIMING: &str = "late_threshold_ms = 24\nmax_misses = 30";
 
 /// A `capture emulate` on a free port of loopback; stopped when dropped.
 struct Emulator {
-    child: Child,
+    child: KillOnDrop,
     url: String,
     journal: PathBuf,
     token: PathBuf,
@@ -59,7 +59,7 @@ impl Emulator {
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
             .to_owned();
         Emulator {
-            child,
+            child: KillOnDrop(child),
             url: format!("grpc://{address}"),
             journal,
             token,
@@ -85,15 +85,19 @@ impl Emulator {
     }
 }
 
-impl Drop for Emulator {
+/// A child process stopped (SIGTERM) and waited for when dropped, unless
+/// it has already ended.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
     fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(Some(_))) {
+        if matches!(self.0.try_wait(), Ok(Some(_))) {
             return;
         }
         let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
+            .args(["-TERM", &self.0.id().to_string()])
             .status();
-        let _ = self.child.wait();
+        let _ = self.0.wait();
     }
 }
 
@@ -238,7 +242,7 @@ impl Emulator {
     /// Sends the emulator signal `name` (TERM, HUP, …).
     fn signal(&self, name: &str) {
         let sent = Command::new("kill")
-            .args([&format!("-{name}"), &self.child.id().to_string()])
+            .args([&format!("-{name}"), &self.child.0.id().to_string()])
             .status()
             .expect("kill runs");
         assert!(sent.success());
@@ -248,7 +252,7 @@ impl Emulator {
     fn exits_within(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
         let deadline = std::time::Instant::now() + limit;
         loop {
-            if let Some(status) = self.child.try_wait().expect("waits") {
+            if let Some(status) = self.child.0.try_wait().expect("waits") {
                 return Some(status);
             }
             if std::time::Instant::now() > deadline {
@@ -445,18 +449,6 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
         .expect("the README analyses the record");
     let summary = String::from_utf8_lossy(&summary.stdout);
     assert!(summary.contains("0 failed attempts"), "{summary}");
-}
-
-/// A child process killed (SIGTERM) and waited for when dropped.
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.0.id().to_string()])
-            .status();
-        let _ = self.0.wait();
-    }
 }
 
 #[test]
