@@ -79,6 +79,7 @@ fn the_gpio_backend_drives_and_reads_simulated_kernel_lines() {
         contacts_active_low: true,
         estop: Some(30),
         estop_active_low: false,
+        watchdog: Some(31),
     };
     let mut io = GpioIo::open(&config).expect("the lines are granted");
     io.apply(RETRACT_ALL).expect("applied");
@@ -107,4 +108,10 @@ fn the_gpio_backend_drives_and_reads_simulated_kernel_lines() {
     assert!(!io.estop().expect("read"));
     chip.pull(30, true);
     assert!(io.estop().expect("read"));
+    // The watchdog line starts low and flips at every toggle.
+    assert!(!chip.output(31));
+    for k in 1..=4 {
+        io.toggle_watchdog().expect("flipped");
+        assert_eq!(chip.output(31), k % 2 == 1, "after toggle {k}");
+    }
 }

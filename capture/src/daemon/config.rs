@@ -43,6 +43,11 @@ pub struct GpioConfig {
     /// switch to ground opens when pressed: false).
     #[serde(default)]
     pub estop_active_low: bool,
+    /// Line offset of the hardware watchdog output, if the valve supply
+    /// has one: the loop flips it every step (20 Hz square wave), and a
+    /// charge pump or relay keeps the supply on only while it flips.
+    #[serde(default)]
+    pub watchdog: Option<u32>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -129,6 +134,7 @@ impl DaemonConfig {
             }
             let mut all: Vec<u32> = gpio.valves.iter().chain(&gpio.contacts).copied().collect();
             all.extend(gpio.estop);
+            all.extend(gpio.watchdog);
             all.sort_unstable();
             if let Some(w) = all.windows(2).find(|w| w[0] == w[1]) {
                 return invalid(format!("line {} is given twice", w[0]));

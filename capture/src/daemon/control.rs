@@ -551,11 +551,11 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     }
 
     fn run(mut self) {
+        let tick = std::time::Duration::from_nanos(self.config.step_ns);
+        let mut next_tick = std::time::Instant::now() + tick;
         loop {
-            match self
-                .commands
-                .recv_timeout(std::time::Duration::from_nanos(self.config.step_ns))
-            {
+            let wait = next_tick.saturating_duration_since(std::time::Instant::now());
+            match self.commands.recv_timeout(wait) {
                 Ok(Command::Trial(job)) => {
                     self.trial(job);
                     if self.stopping {
@@ -576,15 +576,31 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                     self.publish(proto::ControllerState::Idle);
                     return;
                 }
-                Err(RecvTimeoutError::Timeout) => {
-                    if let Some(abort) = self.estop_input() {
-                        self.retract();
-                        self.latch(abort);
-                    }
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            // Once a step of real time, whatever commands come meanwhile:
+            // the watchdog flips and the e-stop input is read.
+            let now = std::time::Instant::now();
+            if now >= next_tick {
+                next_tick = (next_tick + tick).max(now);
+                if let Some(abort) = self.toggle_watchdog().or_else(|| self.estop_input()) {
+                    self.retract();
+                    self.latch(abort);
                 }
             }
             self.publish(self.idle_state());
         }
+    }
+
+    /// Flips the watchdog output; a failure is an I/O fault (the supply's
+    /// relay will drop: the daemon says why).
+    fn toggle_watchdog(&mut self) -> Option<Abort> {
+        self.io.toggle_watchdog().err().map(|err| {
+            Abort::new(
+                AbortReason::IoError,
+                format!("cannot flip the watchdog line: {err}"),
+            )
+        })
     }
 
     fn idle_state(&self) -> proto::ControllerState {
@@ -867,6 +883,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             }
             self.valves = word;
             applied += 1;
+            abort = self.toggle_watchdog();
             if self.panics_at(trial, k as u32) {
                 panic!("injected fault: panic at step {k} of trial {trial}");
             }
@@ -1150,6 +1167,55 @@ mod tests {
         });
         assert!(refused.is_err_and(|why| why.contains("panicked")));
         assert_eq!(io.applied().len(), applied.len(), "nothing moved after");
+        controller.shutdown();
+    }
+
+    #[test]
+    fn the_watchdog_flips_every_step_and_stops_when_the_loop_dies() {
+        let (mut controller, io, clock) = start(LoopConfig {
+            faults: vec![LoopFault::Panic {
+                trial: 1,
+                step: 100,
+            }],
+            ..patient()
+        });
+        // Idle: once a step of real time (the virtual clock stands still,
+        // so the toggles are counted, not timed).
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let idle = io.toggles().len();
+        assert!((5..=13).contains(&idle), "{idle} toggles in 300 ms idle");
+        // A trial: one toggle per step, 25 ms apart on the loop's clock,
+        // each right after its word.
+        let before = io.toggles().len();
+        let _ = trial(&controller, &clock, schedule(), |w| w.beat());
+        let _ = (0..1000).find_map(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            controller.died()
+        });
+        let toggles = io.toggles();
+        let in_trial = &toggles[before..];
+        assert_eq!(in_trial.len(), 101, "steps 0 to 100 flipped it");
+        let applied = io.applied();
+        let first = applied[2].time_ns;
+        for (k, &t) in in_trial.iter().enumerate() {
+            assert_eq!(t, first + k as u64 * CONTROL_STEP_NS, "toggle {k}");
+        }
+        // Dead: not one toggle more.
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        assert_eq!(io.toggles().len(), toggles.len());
+        controller.shutdown();
+    }
+
+    #[test]
+    fn the_watchdog_flips_while_commands_keep_coming() {
+        let (mut controller, io, _clock) = start(patient());
+        let started = std::time::Instant::now();
+        while started.elapsed() < std::time::Duration::from_millis(300) {
+            controller.retract().expect("retracts");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let n = io.toggles().len();
+        assert!((5..=13).contains(&n), "{n} toggles in 300 ms of commands");
         controller.shutdown();
     }
 

@@ -1,7 +1,8 @@
 //! The robot's lines on the Linux GPIO character device (gpiocdev, uAPI v2):
 //! 24 valve outputs, 6 contact inputs and an optional e-stop input, with
-//! the polarity the configuration gives. All outputs start inactive
-//! (valves closed) and the loop retracts at once.
+//! the polarity the configuration gives, and an optional watchdog output
+//! the loop flips every step. All outputs start inactive (valves closed)
+//! and the loop retracts at once.
 
 use super::config::GpioConfig;
 use super::io::{IoError, RobotIo};
@@ -23,6 +24,8 @@ mod linux {
         valve_lines: Vec<u32>,
         contact_lines: Vec<u32>,
         estop_line: Option<u32>,
+        /// The watchdog output and the level it was last set to.
+        watchdog: Option<(gpiocdev::Request, u32, bool)>,
         /// Reused for every write and read: no allocation in the loop.
         out: Values,
         contacts_in: Values,
@@ -70,8 +73,26 @@ mod linux {
                 "cannot request the input lines on {}",
                 config.chip
             )))?;
+            let watchdog = match config.watchdog {
+                Some(line) => Some((
+                    gpiocdev::Request::builder()
+                        .on_chip(&config.chip)
+                        .with_consumer("nonaped-watchdog")
+                        .with_line(line)
+                        .as_output(Value::Inactive)
+                        .request()
+                        .map_err(io_err(&format!(
+                            "cannot request the watchdog line on {}",
+                            config.chip
+                        )))?,
+                    line,
+                    false,
+                )),
+                None => None,
+            };
             Ok(GpioIo {
                 valves,
+                watchdog,
                 inputs,
                 out: Values::from_offsets(&config.valves),
                 contacts_in: Values::from_offsets(&config.contacts),
@@ -119,6 +140,21 @@ mod linux {
                 .values(&mut self.estop_in)
                 .map_err(io_err("cannot read the e-stop line"))?;
             Ok(self.estop_in.get(line) == Some(Value::Active))
+        }
+
+        fn toggle_watchdog(&mut self) -> Result<(), IoError> {
+            let Some((request, line, level)) = &mut self.watchdog else {
+                return Ok(());
+            };
+            *level = !*level;
+            let value = if *level {
+                Value::Active
+            } else {
+                Value::Inactive
+            };
+            request
+                .set_value(*line, value)
+                .map_err(io_err("cannot set the watchdog line"))
         }
     }
 }

@@ -42,6 +42,13 @@ pub trait RobotIo: Send + 'static {
     /// Whether the e-stop input is pressed (false without one).
     fn estop(&mut self) -> Result<bool, IoError>;
 
+    /// Flips the hardware watchdog output, if the robot has one: the loop
+    /// calls it once a step, and a charge pump or relay on the valve supply
+    /// keeps the air on only while it keeps flipping.
+    fn toggle_watchdog(&mut self) -> Result<(), IoError> {
+        Ok(())
+    }
+
     /// The feet with a contact sensor (bit i for foot i).
     fn sensed_feet(&self) -> u16 {
         LOWER_FEET
@@ -70,6 +77,10 @@ impl RobotIo for Box<dyn RobotIo> {
         (**self).estop()
     }
 
+    fn toggle_watchdog(&mut self) -> Result<(), IoError> {
+        (**self).toggle_watchdog()
+    }
+
     fn sensed_feet(&self) -> u16 {
         (**self).sensed_feet()
     }
@@ -91,7 +102,12 @@ pub struct FakeIo {
     pub estop: Arc<AtomicBool>,
     /// What happens at the n-th `apply` (counted from 0, start-up included).
     pub script: Arc<Mutex<BTreeMap<usize, FakeEvent>>>,
+    /// The loop's time of every watchdog toggle.
+    pub watchdog: Arc<Mutex<Vec<u64>>>,
+    /// The contact reads from this one on (counted from 0) fail.
+    pub contacts_fail_from: Arc<AtomicUsize>,
     applies: Arc<AtomicUsize>,
+    reads: Arc<AtomicUsize>,
     /// The loop's clock, for the times in the log.
     clock: super::clock::TimeReader,
 }
@@ -104,7 +120,10 @@ impl FakeIo {
             contacts: Arc::new(Mutex::new(LOWER_FEET)),
             estop: Arc::default(),
             script: Arc::default(),
+            watchdog: Arc::default(),
+            contacts_fail_from: Arc::new(AtomicUsize::new(usize::MAX)),
             applies: Arc::default(),
+            reads: Arc::default(),
             clock,
         }
     }
@@ -119,6 +138,16 @@ impl FakeIo {
     /// Every valve word applied so far.
     pub fn applied(&self) -> Vec<Applied> {
         self.log.lock().map(|log| log.clone()).unwrap_or_default()
+    }
+
+    /// The loop's time of every watchdog toggle so far.
+    pub fn toggles(&self) -> Vec<u64> {
+        self.watchdog.lock().map(|w| w.clone()).unwrap_or_default()
+    }
+
+    /// The `n`-th contact read (from 0) and every one after it fail.
+    pub fn fail_contacts_from(&self, n: usize) {
+        self.contacts_fail_from.store(n, Ordering::SeqCst);
     }
 }
 
@@ -141,11 +170,23 @@ impl RobotIo for FakeIo {
     }
 
     fn contacts(&mut self) -> Result<u16, IoError> {
+        let n = self.reads.fetch_add(1, Ordering::SeqCst);
+        if n >= self.contacts_fail_from.load(Ordering::SeqCst) {
+            return Err(IoError("the contact lines failed (injected)".to_owned()));
+        }
         Ok(self.contacts.lock().map(|c| *c).unwrap_or(0))
     }
 
     fn estop(&mut self) -> Result<bool, IoError> {
         Ok(self.estop.load(Ordering::SeqCst))
+    }
+
+    fn toggle_watchdog(&mut self) -> Result<(), IoError> {
+        let time_ns = self.clock.now();
+        if let Ok(mut toggles) = self.watchdog.lock() {
+            toggles.push(time_ns);
+        }
+        Ok(())
     }
 }
 
