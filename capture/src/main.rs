@@ -9,6 +9,8 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -25,7 +27,8 @@ use nonaped_schemas::proto;
 /// The robot's side of the Nonaped link.
 ///
 /// Exit codes: 0 success (a daemon stopped by a signal included), 1 error
-/// (a daemon whose control loop died included), 2 bad arguments.
+/// (a daemon whose control loop died included, a check stopped by the
+/// e-stop), 2 bad arguments, 130 a check stopped by a signal.
 #[derive(Debug, Parser)]
 #[command(name = "capture", version)]
 struct Cli {
@@ -51,6 +54,12 @@ enum Command {
     #[cfg(feature = "sim")]
     Emulate(EmulateArgs),
     /// Bring-up: open each valve in turn and print the contact inputs live.
+    ///
+    /// Every actuator is retracted before, between valves and at the end,
+    /// and the check stops retracted when the e-stop input is pressed
+    /// (exit 1), on Ctrl-C, SIGTERM, SIGHUP or SIGQUIT (exit 130) and on
+    /// any I/O error (exit 1). It flips the `[gpio] watchdog` line as the
+    /// daemon does.
     Check(CheckArgs),
 }
 
@@ -117,13 +126,13 @@ struct CheckArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Serve(args) => serve(args),
+        Command::Serve(args) => serve(args).map(|()| ExitCode::SUCCESS),
         #[cfg(feature = "sim")]
-        Command::Emulate(args) => emulate::run(args),
+        Command::Emulate(args) => emulate::run(args).map(|()| ExitCode::SUCCESS),
         Command::Check(args) => check(args),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE
@@ -187,49 +196,43 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
     })
 }
 
-fn check(args: CheckArgs) -> anyhow::Result<()> {
-    use nonaped_capture::daemon::io::RETRACT_ALL;
+fn check(args: CheckArgs) -> anyhow::Result<ExitCode> {
+    use nonaped_capture::daemon::check::{self, CheckEnd, CheckPlan};
     let config = DaemonConfig::from_toml_file(&args.config)?;
     let Some(gpio_config) = config.gpio.as_ref() else {
         anyhow::bail!("no [gpio] table in {}", args.config.display());
     };
-    let mut io = gpio::open(gpio_config)?;
-    io.apply(RETRACT_ALL)?;
-    let hold = Duration::from_millis(args.hold_ms);
-    let mut round = 0;
-    while args.rounds == 0 || round < args.rounds {
-        round += 1;
-        for valve in 0..nonaped_schemas::contract::VALVE_COUNT {
-            let actuator = valve / 2 + 1;
-            let role = if valve % 2 == 0 { "extend" } else { "retract" };
-            let started = std::time::Instant::now();
-            io.apply(1 << valve)?;
-            while started.elapsed() < hold {
-                let contacts = io.contacts()?;
-                let feet: String = nonaped_schemas::contract::FOOT_NAMES[..6]
-                    .iter()
-                    .enumerate()
-                    .map(|(i, name)| {
-                        if contacts >> i & 1 == 1 {
-                            format!("{name}:on  ")
-                        } else {
-                            format!("{name}:off ")
-                        }
-                    })
-                    .collect();
-                let estop = if io.estop()? { "E-STOP PRESSED" } else { "" };
-                eprint!(
-                    "\rvalve {:2} (actuator {actuator:2} {role:7}) open | {feet}{estop}   ",
-                    valve + 1
-                );
-                std::thread::sleep(Duration::from_millis(25));
-            }
-            io.apply(RETRACT_ALL)?;
+    let io = gpio::open(gpio_config)?;
+    // Ctrl-C and the signals that stop the daemon stop the check, retracted.
+    let stop = Arc::new(AtomicBool::new(false));
+    let runtime = runtime()?;
+    {
+        let stop = Arc::clone(&stop);
+        runtime.spawn(async move {
+            let name = nonaped_capture::daemon::server::signal_named().await;
+            eprintln!("\n{name}: stopping");
+            stop.store(true, Ordering::SeqCst);
+        });
+    }
+    let plan = CheckPlan::new(Duration::from_millis(args.hold_ms), args.rounds);
+    let end = check::run(io, plan, &stop, |line| eprint!("\r{line}   "));
+    eprintln!();
+    match end? {
+        CheckEnd::Done => {
+            eprintln!("done: every actuator retracted");
+            Ok(ExitCode::SUCCESS)
+        }
+        CheckEnd::EStop { valve } => {
+            eprintln!(
+                "the e-stop was pressed while valve {valve} was open: every actuator retracted"
+            );
+            Ok(ExitCode::FAILURE)
+        }
+        CheckEnd::Stopped { valve } => {
+            eprintln!("stopped while valve {valve} was open: every actuator retracted");
+            Ok(ExitCode::from(130))
         }
     }
-    eprintln!();
-    io.apply(RETRACT_ALL)?;
-    Ok(())
 }
 
 #[cfg(feature = "sim")]

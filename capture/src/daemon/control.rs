@@ -13,7 +13,6 @@
 //! the loop never waits for the network; the live status is published with
 //! a `try_lock`, and an update it cannot publish is dropped and counted.
 
-use std::ops::{Deref, DerefMut};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
@@ -24,7 +23,7 @@ use nonaped_schemas::proto;
 use proto::AbortReason;
 
 use super::clock::Clock;
-use super::io::{RETRACT_ALL, RobotIo};
+use super::io::{RETRACT_ALL, RetractOnDrop, RobotIo};
 
 /// How the loop runs trials and when it gives up on one.
 #[derive(Debug, Clone, PartialEq)]
@@ -176,32 +175,6 @@ impl Shared {
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner())
             .clone()
-    }
-}
-
-/// The loop's I/O, retracting every actuator when dropped: however the
-/// loop's thread ends, a panic's unwinding included, the last word the
-/// valves get is all-retract.
-struct RetractOnDrop<I: RobotIo>(I);
-
-impl<I: RobotIo> Drop for RetractOnDrop<I> {
-    fn drop(&mut self) {
-        if let Err(err) = self.0.apply(RETRACT_ALL) {
-            eprintln!("the control loop ends and cannot retract: {err}");
-        }
-    }
-}
-
-impl<I: RobotIo> Deref for RetractOnDrop<I> {
-    type Target = I;
-    fn deref(&self) -> &I {
-        &self.0
-    }
-}
-
-impl<I: RobotIo> DerefMut for RetractOnDrop<I> {
-    fn deref_mut(&mut self) -> &mut I {
-        &mut self.0
     }
 }
 
@@ -535,7 +508,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         commands: Receiver<Command>,
     ) -> Self {
         LoopState {
-            io: RetractOnDrop(io),
+            io: RetractOnDrop::new(io),
             clock,
             realtime: config.realtime,
             config,

@@ -4,6 +4,7 @@
 //! `capture emulate` the simulation, [`FakeIo`] a test's script.
 
 use std::collections::BTreeMap;
+use std::ops::{Deref, DerefMut};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -52,6 +53,50 @@ pub trait RobotIo: Send + 'static {
     /// The feet with a contact sensor (bit i for foot i).
     fn sensed_feet(&self) -> u16 {
         LOWER_FEET
+    }
+}
+
+/// A robot's lines that retract every actuator when dropped: however the
+/// code holding them ends, a panic's unwinding included, the last word the
+/// valves get is all-retract. The control loop and `capture check` hold
+/// their lines in one.
+pub struct RetractOnDrop<I: RobotIo>(I);
+
+impl<I: RobotIo> RetractOnDrop<I> {
+    pub fn new(io: I) -> RetractOnDrop<I> {
+        RetractOnDrop(io)
+    }
+
+    /// Applies the all-retract word now.
+    pub fn retract(&mut self) -> Result<(), IoError> {
+        self.0.apply(RETRACT_ALL)
+    }
+}
+
+impl<I: RobotIo> std::fmt::Debug for RetractOnDrop<I> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RetractOnDrop")
+    }
+}
+
+impl<I: RobotIo> Drop for RetractOnDrop<I> {
+    fn drop(&mut self) {
+        if let Err(err) = self.0.apply(RETRACT_ALL) {
+            eprintln!("the robot's lines are let go and cannot retract: {err}");
+        }
+    }
+}
+
+impl<I: RobotIo> Deref for RetractOnDrop<I> {
+    type Target = I;
+    fn deref(&self) -> &I {
+        &self.0
+    }
+}
+
+impl<I: RobotIo> DerefMut for RetractOnDrop<I> {
+    fn deref_mut(&mut self) -> &mut I {
+        &mut self.0
     }
 }
 

@@ -115,7 +115,7 @@ async fn died(control: &RobotService) -> String {
 }
 
 /// The next SIGINT, SIGTERM, SIGHUP or SIGQUIT, by name.
-async fn signal_named() -> &'static str {
+pub async fn signal_named() -> &'static str {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{SignalKind, signal};
