@@ -314,6 +314,80 @@ impl Emulator for EmulatorControl {
 mod tests {
     use super::*;
 
+    /// The marker's position when the outcome of a gait ending extended
+    /// arrives (what the camera draws for the after-image), and 2 s later.
+    fn marker_at_outcome_and_at_rest(settle_ns: u64) -> (glam::DVec3, glam::DVec3) {
+        use crate::daemon::clock::VirtualClock;
+        use crate::daemon::control::{Controller, LinkWatch, LoopConfig, LoopEvent, TrialJob};
+        use nonaped_schemas::contract::{TRIAL_STEPS, ValvePair};
+        let sim = SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("robot");
+        let robot = Arc::new(Mutex::new(EmulatedRobot::new(&sim, 0.006, [3.05, 1.22])));
+        let clock = VirtualClock::new();
+        let config = LoopConfig {
+            heartbeat_timeout_ns: u64::MAX,
+            settle_ns,
+            ..LoopConfig::default()
+        };
+        let mut controller =
+            Controller::spawn(SimIo::new(Arc::clone(&robot)), clock.clone(), config)
+                .expect("the loop starts");
+        // Push and pull in turn, every actuator pushed at the end.
+        let valves: Vec<u32> = (0..TRIAL_STEPS)
+            .map(|k| {
+                let pair = if (k / 15) % 2 == 0 {
+                    ValvePair::Pull
+                } else {
+                    ValvePair::Push
+                };
+                if k >= TRIAL_STEPS - 20 {
+                    ValvePair::Push.everywhere()
+                } else {
+                    pair.everywhere()
+                }
+            })
+            .collect();
+        let (events, received) = Controller::event_queue(valves.len());
+        controller
+            .run_trial(TrialJob {
+                trial_id: 1,
+                valves,
+                watch: Arc::new(LinkWatch::new(clock.reader())),
+                events,
+            })
+            .expect("queued");
+        let outcome = received
+            .iter()
+            .find_map(|event| match event {
+                LoopEvent::Outcome(outcome) => Some(outcome),
+                _ => None,
+            })
+            .expect("an outcome");
+        assert!(outcome.completed, "{outcome:?}");
+        let at_outcome = robot.lock().expect("world").marker_m();
+        controller.shutdown();
+        let mut io = SimIo::new(Arc::clone(&robot));
+        for _ in 0..80 {
+            io.contacts().expect("a step");
+        }
+        let at_rest = robot.lock().expect("world").marker_m();
+        (at_outcome, at_rest)
+    }
+
+    #[test]
+    fn the_after_image_sees_the_robot_at_rest() {
+        let (shot, rest) = marker_at_outcome_and_at_rest(500_000_000);
+        let moved = (shot - rest).length();
+        assert!(
+            moved < 0.001,
+            "the marker moved {:.2} mm after the shot",
+            moved * 1e3
+        );
+        // Without the settle time the shot catches it moving.
+        let (shot, rest) = marker_at_outcome_and_at_rest(0);
+        let moved = (shot - rest).length();
+        assert!(moved > 0.001, "only {:.2} mm without settling", moved * 1e3);
+    }
+
     #[test]
     fn faults_parse_as_the_help_says() {
         assert_eq!(

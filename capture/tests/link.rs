@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use nonaped_capture::daemon::clock::VirtualClock;
+use nonaped_capture::daemon::clock::{Clock, MonotonicClock, VirtualClock};
 use nonaped_capture::daemon::control::{Controller, LoopConfig, LoopFault};
 use nonaped_capture::daemon::io::{FakeIo, retracts_all};
 use nonaped_capture::daemon::server;
@@ -36,6 +36,26 @@ fn daemon_with(faults: Vec<LoopFault>) -> Daemon {
         faults,
         ..LoopConfig::default()
     };
+    daemon_on(io, clock, config)
+}
+
+/// A daemon whose trials take real time: 5 ms steps, lateness no fault
+/// (the test machine is busy).
+fn daemon_in_real_time() -> Daemon {
+    let clock = MonotonicClock::new();
+    let io = FakeIo::new(clock.link_clock());
+    let config = LoopConfig {
+        step_ns: 5_000_000,
+        heartbeat_timeout_ns: u64::MAX,
+        late_threshold_ns: 1_000_000_000,
+        max_late_ns: 1_000_000_000,
+        settle_ns: 10_000_000,
+        ..LoopConfig::default()
+    };
+    daemon_on(io, clock, config)
+}
+
+fn daemon_on(io: FakeIo, clock: impl Clock, config: LoopConfig) -> Daemon {
     let controller = Controller::spawn(io.clone(), clock, config).expect("the loop starts");
     let service = RobotService::new(
         controller,
@@ -128,6 +148,114 @@ impl Daemon {
             Ok(out)
         })
     }
+}
+
+/// The refusal that is a stream's only message.
+fn only_refusal(messages: &[proto::TrialDownlink]) -> &proto::TrialRefused {
+    match messages {
+        [
+            proto::TrialDownlink {
+                kind: Some(trial_downlink::Kind::Refused(refused)),
+            },
+        ] => refused,
+        other => panic!("not a refusal: {other:?}"),
+    }
+}
+
+impl Daemon {
+    /// The daemon's LastTrial answer.
+    fn last_trial(
+        &self,
+        client: &mut RobotControlClient<Channel>,
+        session: &str,
+    ) -> Vec<proto::TrialDownlink> {
+        self.runtime.block_on(async {
+            let mut stream = client
+                .last_trial(proto::SessionRequest {
+                    session: session.to_owned(),
+                })
+                .await
+                .expect("LastTrial")
+                .into_inner();
+            let mut log = Vec::new();
+            while let Some(message) = stream.message().await.expect("a message") {
+                log.push(message);
+            }
+            log
+        })
+    }
+}
+
+#[test]
+fn a_trial_asked_for_while_another_runs_is_refused_busy_and_refusals_keep_last_trial() {
+    let daemon = daemon_in_real_time();
+    let mut client = daemon.client();
+    let owner = daemon
+        .hello(&mut client, PROTOCOL_VERSION, TOKEN)
+        .expect("hello");
+    // A first trial, 1.05 s, from a second connection of the same owner.
+    let first = {
+        let url = daemon.url.clone();
+        let session = owner.session.clone();
+        std::thread::spawn(move || {
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            runtime.block_on(async {
+                let mut client = RobotControlClient::connect(url).await.expect("connects");
+                let (uplink, rx) = tokio::sync::mpsc::channel(4);
+                let start = proto::TrialUplink {
+                    kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
+                        session,
+                        trial_id: 41,
+                        valves: schedule(),
+                    })),
+                };
+                uplink.send(start).await.expect("queued");
+                let mut stream = client
+                    .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                    .await
+                    .expect("started")
+                    .into_inner();
+                let mut n = 0;
+                while let Some(_message) = stream.message().await.expect("a message") {
+                    n += 1;
+                }
+                drop(uplink);
+                n
+            })
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let busy = daemon
+        .trial(&mut client, &owner.session, vec![0; 5])
+        .expect("a typed refusal, not a broken link");
+    assert_eq!(only_refusal(&busy).reason(), proto::RefusalReason::Busy);
+    // The first trial ran on, whole.
+    assert_eq!(first.join().expect("the first trial"), 1 + 210 + 1);
+    let kept = daemon.last_trial(&mut client, &owner.session);
+    assert_eq!(kept.len(), 212);
+    assert!(matches!(
+        &kept[0].kind,
+        Some(trial_downlink::Kind::Started(s)) if s.trial_id == 41
+    ));
+    // A latched fault's refusal keeps it too.
+    daemon
+        .runtime
+        .block_on(client.e_stop(proto::EStopRequest {
+            session: owner.session.clone(),
+            token: String::new(),
+        }))
+        .expect("stopped");
+    let latched = daemon
+        .trial(&mut client, &owner.session, vec![0; 5])
+        .expect("a typed refusal");
+    assert_eq!(
+        only_refusal(&latched).reason(),
+        proto::RefusalReason::FaultLatched
+    );
+    assert_eq!(daemon.last_trial(&mut client, &owner.session), kept);
 }
 
 fn schedule() -> Vec<u32> {
@@ -241,8 +369,10 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
     assert_eq!(stopped.state, proto::ControllerState::Faulted as i32);
     let latched = daemon
         .trial(&mut client, &owner.session, schedule())
-        .expect_err("latched");
-    assert!(latched.message().contains("Reset"), "{}", latched.message());
+        .expect("a typed refusal, not a broken link");
+    let refused = only_refusal(&latched);
+    assert_eq!(refused.reason(), proto::RefusalReason::FaultLatched);
+    assert!(refused.detail.contains("Reset"), "{}", refused.detail);
     assert!(retracts_all(
         daemon.io.applied().last().expect("applied").valves
     ));

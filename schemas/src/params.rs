@@ -188,9 +188,9 @@ impl Default for SolverParams {
     fn default() -> Self {
         SolverParams {
             substeps: 2,
-            solver_iterations: 3,
+            solver_iterations: 4,
             pgs_iterations: 2,
-            stabilization_iterations: 1,
+            stabilization_iterations: 0,
             warmstart_joints: false,
             allowed_penetration_m: 0.001,
             contact_natural_frequency_hz: 60.0,

@@ -407,6 +407,8 @@ impl<W: Write + Seek> Recorder<W> {
             end_unix_ns: evidence.map_or(0, |e| e.finish_unix_ns),
             retried: attempt.retried,
             fitness_kind: failure.kind as i32,
+            skipped_steps: evidence.map_or(0, |e| e.skipped_steps),
+            max_lateness_ns: evidence.map_or(0, |e| e.max_lateness_ns),
         };
         self.write(Topic::Attempt, attempt.log_time_ns, &message)?;
         self.flush()

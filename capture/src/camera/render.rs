@@ -35,8 +35,10 @@ pub struct Strip {
 
 impl Scene {
     /// A scene drawn from `rng`: moderate noise and lighting, a strip of
-    /// tape along one of the cage's long walls, where the run never lets
-    /// the marker go (the edge margin), so that the two never touch.
+    /// tape along one of the cage's long walls, inside the edge margin: the
+    /// run carries the robot back from there after a trial, but a trial
+    /// can end with the marker on the tape (one red blob, not a ball: a
+    /// failed attempt, as with a real cage's clutter).
     pub fn random(config: &CameraConfig, rng: &mut ChaCha8Rng) -> Scene {
         let [l, t, r, b] = config.cage_px;
         let (_, sy) = config.scale();

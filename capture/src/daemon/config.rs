@@ -58,6 +58,10 @@ pub struct TimingConfig {
     pub miss_window: u32,
     pub max_misses: u32,
     pub max_trial_steps: u32,
+    /// A trial with a step this late, or a skipped one, is a failed attempt.
+    pub max_late_ms: f64,
+    /// The robot rests this long after a trial before the after-image.
+    pub settle_ms: u64,
 }
 
 impl Default for TimingConfig {
@@ -69,6 +73,8 @@ impl Default for TimingConfig {
             miss_window: defaults.miss_window,
             max_misses: defaults.max_misses,
             max_trial_steps: defaults.max_trial_steps,
+            max_late_ms: defaults.max_late_ns as f64 / 1e6,
+            settle_ms: defaults.settle_ns / 1_000_000,
         }
     }
 }
@@ -157,6 +163,12 @@ impl DaemonConfig {
                 10 * TRIAL_STEPS
             ));
         }
+        if !positive(t.max_late_ms) {
+            return invalid("loop.max_late_ms must be positive".to_owned());
+        }
+        if t.settle_ms > 10_000 {
+            return invalid("loop.settle_ms must be 0 to 10000".to_owned());
+        }
         if !positive(self.session.lease_s) {
             return invalid("session.lease_s must be positive".to_owned());
         }
@@ -172,6 +184,8 @@ impl DaemonConfig {
             miss_window: t.miss_window,
             max_misses: t.max_misses,
             max_trial_steps: t.max_trial_steps,
+            max_late_ns: (t.max_late_ms * 1e6) as u64,
+            settle_ns: t.settle_ms * 1_000_000,
             realtime,
             ..LoopConfig::default()
         }

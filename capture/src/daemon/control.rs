@@ -39,6 +39,13 @@ pub struct LoopConfig {
     /// (at most 64) is a fault.
     pub miss_window: u32,
     pub max_misses: u32,
+    /// A trial with a step applied later than this after its deadline, or
+    /// with a skipped step, ends late (never a fitness); the trial goes on
+    /// to its end on the clock's slots.
+    pub max_late_ns: u64,
+    /// After the final retract the robot rests this long (the contacts
+    /// read, the watchdog flipped, once a step) before the outcome goes out.
+    pub settle_ns: u64,
     /// Ask for SCHED_FIFO and locked memory (the robot's daemon; not tests).
     pub realtime: bool,
     /// Stalls and dropped contact readings to inject (the emulator's faults).
@@ -54,6 +61,8 @@ impl Default for LoopConfig {
             late_threshold_ns: 5_000_000,
             miss_window: 40,
             max_misses: 4,
+            max_late_ns: CONTROL_STEP_NS / 2,
+            settle_ns: 500_000_000,
             realtime: false,
             faults: Vec::new(),
         }
@@ -124,7 +133,7 @@ pub struct TrialJob {
 /// a `Step` per step applied, then the `Outcome`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum LoopEvent {
-    Refused(String),
+    Refused(proto::TrialRefused),
     Started(proto::TrialStarted),
     Step(proto::StepReport),
     Outcome(proto::TrialOutcome),
@@ -456,6 +465,14 @@ impl Lateness {
     }
 }
 
+/// A trial the loop does not start.
+fn refused(reason: proto::RefusalReason, detail: impl Into<String>) -> LoopEvent {
+    LoopEvent::Refused(proto::TrialRefused {
+        reason: reason as i32,
+        detail: detail.into(),
+    })
+}
+
 /// Why a trial stopped early, and whether that latches.
 struct Abort {
     reason: AbortReason,
@@ -685,6 +702,11 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     /// Whatever stops the trial before its next step: the link, the host,
     /// the e-stop, a command.
     fn check(&mut self, job: &TrialJob) -> Option<Abort> {
+        self.check_link(job).or_else(|| self.check_robot())
+    }
+
+    /// The host: its link and its heartbeats.
+    fn check_link(&self, job: &TrialJob) -> Option<Abort> {
         if job.watch.lost.load(Ordering::SeqCst) {
             return Some(Abort::new(AbortReason::LinkLost, "the host's link dropped"));
         }
@@ -699,6 +721,11 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 ),
             ));
         }
+        None
+    }
+
+    /// The robot's side: the e-stop input and the commands that came.
+    fn check_robot(&mut self) -> Option<Abort> {
         if let Some(abort) = self.estop_input() {
             return Some(abort);
         }
@@ -713,9 +740,10 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 Some(Abort::new(AbortReason::Shutdown, "the daemon is stopping"))
             }
             Ok(Command::Trial(other)) => {
-                let _ = other
-                    .events
-                    .try_send(LoopEvent::Refused("a trial is already running".to_owned()));
+                let _ = other.events.try_send(refused(
+                    proto::RefusalReason::Busy,
+                    "another trial is running",
+                ));
                 None
             }
             Ok(Command::Reset(reply)) => {
@@ -739,22 +767,28 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             let reason = AbortReason::try_from(fault.reason).unwrap_or_default();
             self.send(
                 &job,
-                LoopEvent::Refused(format!(
-                    "a fault is latched ({}: {}); Reset first",
-                    reason.as_str_name(),
-                    fault.detail
-                )),
+                refused(
+                    proto::RefusalReason::FaultLatched,
+                    format!(
+                        "a fault is latched ({}: {}); Reset first",
+                        reason.as_str_name(),
+                        fault.detail
+                    ),
+                ),
             );
             return;
         }
         if job.valves.is_empty() || job.valves.len() > self.config.max_trial_steps as usize {
             self.send(
                 &job,
-                LoopEvent::Refused(format!(
-                    "a schedule of {} steps (1 to {} allowed)",
-                    job.valves.len(),
-                    self.config.max_trial_steps
-                )),
+                refused(
+                    proto::RefusalReason::BadSchedule,
+                    format!(
+                        "a schedule of {} steps (1 to {} allowed)",
+                        job.valves.len(),
+                        self.config.max_trial_steps
+                    ),
+                ),
             );
             return;
         }
@@ -763,7 +797,10 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         if !self.faults.is_empty() {
             self.send(
                 &job,
-                LoopEvent::Refused("cannot retract before the trial".to_owned()),
+                refused(
+                    proto::RefusalReason::FaultLatched,
+                    "cannot retract before the trial (the fault is latched)",
+                ),
             );
             return;
         }
@@ -779,101 +816,34 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 start_unix_ns: self.clock.wall_ns(t0),
             }),
         );
-        let window_mask = if self.config.miss_window >= 64 {
-            u64::MAX
-        } else {
-            (1u64 << self.config.miss_window) - 1
-        };
-        let mut window = 0u64;
-        let mut late_steps = 0u32;
-        let mut max_lateness = 0i64;
-        let mut applied = 0u32;
-        let mut pending: Option<proto::StepReport> = None;
-        let mut abort = None;
-        let steps = job.valves.len();
-        for k in 0..=steps {
-            let deadline = t0 + k as u64 * step_ns;
-            self.clock.sleep_until(deadline);
-            if let Some(ns) = self.stall_at(trial, k as u32) {
-                self.clock.stall(ns);
-            }
-            // The end of step k - 1: its contacts.
-            if let Some(mut report) = pending.take() {
-                if self.contacts_dropped(trial, report.step) {
-                    report.contacts_missing = true;
-                } else {
-                    match self.io.contacts() {
-                        Ok(contacts) => {
-                            self.contacts = contacts;
-                            report.contacts = u32::from(contacts);
-                        }
-                        Err(err) => {
-                            report.contacts_missing = true;
-                            abort = Some(Abort::new(
-                                AbortReason::IoError,
-                                format!("cannot read the contact sensors: {err}"),
-                            ));
-                        }
-                    }
-                }
-                self.send(&job, LoopEvent::Step(report));
-            }
-            if abort.is_some() || k == steps {
-                break;
-            }
-            abort = self.check(&job);
-            if abort.is_some() {
-                break;
-            }
-            let now = self.clock.now_ns();
-            let lateness = now as i64 - deadline as i64;
-            let late = lateness > self.config.late_threshold_ns as i64;
-            self.lateness.record(lateness, late);
-            max_lateness = max_lateness.max(lateness);
-            window = (window << 1 | u64::from(late)) & window_mask;
-            if late {
-                late_steps += 1;
-                if window.count_ones() > self.config.max_misses {
-                    abort = Some(Abort::new(
-                        AbortReason::MissedSteps,
-                        format!(
-                            "{} of the last {} steps missed their deadline by more than {} ms",
-                            window.count_ones(),
-                            self.config.miss_window,
-                            self.config.late_threshold_ns as f64 / 1e6
-                        ),
-                    ));
-                    break;
-                }
-            }
-            let word = job.valves[k];
-            if let Err(err) = self.io.apply(word) {
-                abort = Some(Abort::new(
-                    AbortReason::IoError,
-                    format!("cannot set the valves: {err}"),
-                ));
-                break;
-            }
-            self.valves = word;
-            applied += 1;
-            abort = self.toggle_watchdog();
-            if self.panics_at(trial, k as u32) {
-                panic!("injected fault: panic at step {k} of trial {trial}");
-            }
-            pending = Some(proto::StepReport {
-                step: k as u32,
-                valves: word,
-                applied_unix_ns: self.clock.wall_ns(now),
-                lateness_ns: lateness,
-                contacts: 0,
-                contacts_missing: false,
-                time_ns: (k as u64 + 1) * step_ns,
-            });
-            self.publish(proto::ControllerState::Running);
-        }
+        let mut run = TrialRun::new(trial, t0, self.config.miss_window);
+        let mut abort = self.steps(&job, &mut run);
         // Retracted after every trial, whatever happened.
         self.retract();
+        if let Some(mut report) = run.pending.take() {
+            // Applied, then aborted before the step's end: reported all the
+            // same, without contacts.
+            report.contacts_missing = true;
+            self.send(&job, LoopEvent::Step(report));
+        }
         let end_unix_ns = self.clock.wall_ns(self.clock.now_ns());
+        if abort.is_none() && run.late.is_none() {
+            // At rest before the after-image.
+            abort = self.settle();
+        }
+        if abort.is_none()
+            && let Some(late) = run.late.take()
+        {
+            abort = Some(Abort::new(
+                AbortReason::Late,
+                format!(
+                    "{late}; {} steps skipped, the latest applied {:.1} ms late (limit {:.1} ms)",
+                    run.skipped,
+                    run.max_lateness as f64 / 1e6,
+                    self.config.max_late_ns as f64 / 1e6
+                ),
+            ));
+        }
         let outcome = proto::TrialOutcome {
             trial_id: job.trial_id,
             completed: abort.is_none(),
@@ -881,10 +851,12 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             detail: abort
                 .as_ref()
                 .map_or_else(String::new, |a| a.detail.clone()),
-            steps: applied,
-            late_steps,
-            max_lateness_ns: max_lateness,
+            steps: run.applied,
+            late_steps: run.late_steps,
+            max_lateness_ns: run.max_lateness,
             end_unix_ns,
+            skipped_steps: run.skipped,
+            settled_unix_ns: self.clock.wall_ns(self.clock.now_ns()),
         };
         if let Some(abort) = abort {
             if matches!(
@@ -896,7 +868,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                     trial_id: job.trial_id,
                     reason: abort.reason as i32,
                     detail: abort.detail.clone(),
-                    steps: applied,
+                    steps: run.applied,
                     unix_ns: end_unix_ns,
                 });
             }
@@ -907,6 +879,234 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         // The status tells the trial's end by the time its outcome does.
         self.publish(self.idle_state());
         self.send(&job, LoopEvent::Outcome(outcome));
+    }
+
+    /// Runs the schedule's steps on their deadlines until its end or an
+    /// abort. At deadline k the contacts end step k − 1, then word k is
+    /// applied; after a stall the loop goes on at the slot the clock is in,
+    /// the steps it passed reported skipped, never sent late in a burst.
+    fn steps(&mut self, job: &TrialJob, run: &mut TrialRun) -> Option<Abort> {
+        let step_ns = self.config.step_ns;
+        let steps = job.valves.len();
+        let mut k = 0;
+        loop {
+            let deadline = run.t0 + k as u64 * step_ns;
+            self.clock.sleep_until(deadline);
+            if let Some(ns) = self.stall_at(run.trial, k as u32) {
+                self.clock.stall(ns);
+            }
+            if let Some(abort) = self.report_pending(job, run) {
+                return Some(abort);
+            }
+            if k >= steps {
+                return None;
+            }
+            if let Some(abort) = self.check(job) {
+                return Some(abort);
+            }
+            let now = self.clock.now_ns();
+            if now >= deadline + step_ns {
+                // A stall: the clock is in a later step's slot. Every step
+                // whose slot has passed is skipped, and the one the clock
+                // is in unless it is still on time, and the loop resumes on
+                // a deadline: never words microseconds apart.
+                let on_time = self.config.late_threshold_ns;
+                let mut j = k;
+                while j < steps && now > run.t0 + j as u64 * step_ns + on_time {
+                    if let Some(abort) = self.skip(job, run, j, now) {
+                        return Some(abort);
+                    }
+                    j += 1;
+                }
+                run.late.get_or_insert_with(|| {
+                    format!(
+                        "the loop was {:.1} ms behind at step {k}: steps {k} to {} skipped",
+                        (now - deadline) as f64 / 1e6,
+                        j - 1
+                    )
+                });
+                k = j;
+                continue;
+            }
+            if let Some(abort) = self.apply_step(job, run, k) {
+                return Some(abort);
+            }
+            k += 1;
+        }
+    }
+
+    /// Step k's word, applied on its slot: lateness stamped after the write.
+    fn apply_step(&mut self, job: &TrialJob, run: &mut TrialRun, k: usize) -> Option<Abort> {
+        let deadline = run.t0 + k as u64 * self.config.step_ns;
+        let word = job.valves[k];
+        if let Err(err) = self.io.apply(word) {
+            return Some(Abort::new(
+                AbortReason::IoError,
+                format!("cannot set the valves: {err}"),
+            ));
+        }
+        let applied_at = self.clock.now_ns();
+        self.valves = word;
+        run.applied += 1;
+        let lateness = applied_at as i64 - deadline as i64;
+        if lateness > self.config.max_late_ns as i64 {
+            run.late.get_or_insert_with(|| {
+                format!("step {k} was applied {:.1} ms late", lateness as f64 / 1e6)
+            });
+        }
+        let missed = self.count(run, lateness).or_else(|| self.toggle_watchdog());
+        if self.panics_at(run.trial, k as u32) {
+            panic!("injected fault: panic at step {k} of trial {}", run.trial);
+        }
+        run.pending = Some(proto::StepReport {
+            step: k as u32,
+            valves: word,
+            applied_unix_ns: self.clock.wall_ns(applied_at),
+            lateness_ns: lateness,
+            contacts: 0,
+            contacts_missing: false,
+            time_ns: (k as u64 + 1) * self.config.step_ns,
+            skipped: false,
+        });
+        self.publish(proto::ControllerState::Running);
+        missed
+    }
+
+    /// Step k passed while the loop stalled: reported skipped, a miss.
+    fn skip(&mut self, job: &TrialJob, run: &mut TrialRun, k: usize, now: u64) -> Option<Abort> {
+        let deadline = run.t0 + k as u64 * self.config.step_ns;
+        let lateness = now as i64 - deadline as i64;
+        run.skipped += 1;
+        let missed = self.count(run, lateness);
+        self.send(
+            job,
+            LoopEvent::Step(proto::StepReport {
+                step: k as u32,
+                valves: job.valves[k],
+                applied_unix_ns: 0,
+                lateness_ns: lateness,
+                contacts: 0,
+                contacts_missing: true,
+                time_ns: (k as u64 + 1) * self.config.step_ns,
+                skipped: true,
+            }),
+        );
+        missed
+    }
+
+    /// A step's lateness into the statistics and the miss window: too many
+    /// misses is a fault.
+    fn count(&mut self, run: &mut TrialRun, lateness: i64) -> Option<Abort> {
+        let late = lateness > self.config.late_threshold_ns as i64;
+        self.lateness.record(lateness, late);
+        run.max_lateness = run.max_lateness.max(lateness);
+        run.window = (run.window << 1 | u64::from(late)) & run.window_mask;
+        if !late {
+            return None;
+        }
+        run.late_steps += 1;
+        (run.window.count_ones() > self.config.max_misses).then(|| {
+            Abort::new(
+                AbortReason::MissedSteps,
+                format!(
+                    "{} of the last {} steps missed their deadline by more than {} ms",
+                    run.window.count_ones(),
+                    self.config.miss_window,
+                    self.config.late_threshold_ns as f64 / 1e6
+                ),
+            )
+        })
+    }
+
+    /// The end of the last applied step: its contacts, and its report.
+    fn report_pending(&mut self, job: &TrialJob, run: &mut TrialRun) -> Option<Abort> {
+        let mut report = run.pending.take()?;
+        let mut abort = None;
+        if self.contacts_dropped(run.trial, report.step) {
+            report.contacts_missing = true;
+        } else {
+            match self.io.contacts() {
+                Ok(contacts) => {
+                    self.contacts = contacts;
+                    report.contacts = u32::from(contacts);
+                }
+                Err(err) => {
+                    report.contacts_missing = true;
+                    abort = Some(Abort::new(
+                        AbortReason::IoError,
+                        format!("cannot read the contact sensors: {err}"),
+                    ));
+                }
+            }
+        }
+        self.send(job, LoopEvent::Step(report));
+        abort
+    }
+
+    /// The robot rests, retracted, for the configured settle time, a step
+    /// at a time (the contacts read, which runs the emulator's physics; the
+    /// watchdog flipped), watching the e-stop and the commands. The trial's
+    /// steps are done: a link lost now loses only the outcome's delivery,
+    /// and the host takes the trial from LastTrial.
+    fn settle(&mut self) -> Option<Abort> {
+        let step_ns = self.config.step_ns;
+        let start = self.clock.now_ns();
+        for i in 1..=self.config.settle_ns.div_ceil(step_ns) {
+            self.clock.sleep_until(start + i * step_ns);
+            match self.io.contacts() {
+                Ok(contacts) => self.contacts = contacts,
+                Err(err) => {
+                    return Some(Abort::new(
+                        AbortReason::IoError,
+                        format!("cannot read the contact sensors while settling: {err}"),
+                    ));
+                }
+            }
+            if let Some(abort) = self.toggle_watchdog().or_else(|| self.check_robot()) {
+                return Some(abort);
+            }
+        }
+        None
+    }
+}
+
+/// One trial's progress as the loop runs it.
+struct TrialRun {
+    /// The daemon's count of it, from 1.
+    trial: u64,
+    /// The deadline of step 0 on the loop's clock.
+    t0: u64,
+    /// The last steps' misses, a bit each (newest lowest).
+    window: u64,
+    window_mask: u64,
+    late_steps: u32,
+    skipped: u32,
+    max_lateness: i64,
+    applied: u32,
+    /// The first reason its timing is not the genome's, if any.
+    late: Option<String>,
+    /// The last applied step, reported once its contacts are read.
+    pending: Option<proto::StepReport>,
+}
+
+impl TrialRun {
+    fn new(trial: u64, t0: u64, miss_window: u32) -> TrialRun {
+        TrialRun {
+            trial,
+            t0,
+            window: 0,
+            window_mask: if miss_window >= 64 {
+                u64::MAX
+            } else {
+                (1u64 << miss_window) - 1
+            },
+            late_steps: 0,
+            skipped: 0,
+            max_lateness: 0,
+            applied: 0,
+            late: None,
+            pending: None,
+        }
     }
 }
 
@@ -1024,7 +1224,11 @@ mod tests {
 
     #[test]
     fn silent_heartbeats_abort_within_the_timeout_and_are_reported_once() {
-        let (mut controller, io, clock) = start(LoopConfig::default());
+        // No settling: the virtual clock would run it past the timeout.
+        let (mut controller, io, clock) = start(LoopConfig {
+            settle_ns: 0,
+            ..LoopConfig::default()
+        });
         // No heartbeat at all: 100 ms is four steps.
         let events = trial(&controller, &clock, schedule(), |_| {});
         let done = outcome(&events);
@@ -1049,6 +1253,34 @@ mod tests {
         // Not latched: the next trial runs.
         let config_ok = trial(&controller, &clock, vec![0; 3], |w| w.beat());
         assert!(outcome(&config_ok).completed);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn the_robot_rests_retracted_before_the_outcome_and_a_silent_host_then_costs_nothing() {
+        let (mut controller, io, clock) = start(patient());
+        let toggles = io.toggles().len();
+        let events = trial(&controller, &clock, vec![0x55_5555; 4], |w| w.beat());
+        let done = outcome(&events);
+        assert!(done.completed, "{done:?}");
+        // 500 ms: 20 steps of rest, a toggle each, after the final retract.
+        assert_eq!(done.settled_unix_ns - done.end_unix_ns, 500_000_000);
+        let applied = io.applied();
+        assert!(retracts_all(applied.last().expect("words").valves));
+        assert_eq!(applied.len(), 2 + 4 + 1, "nothing moves while it rests");
+        let toggles = &io.toggles()[toggles..];
+        assert_eq!(toggles.len(), 4 + 20);
+        // (The last step's toggle is one step before the retract.)
+        assert_eq!(toggles[23] - toggles[3], 21 * CONTROL_STEP_NS);
+        controller.shutdown();
+        // The steps are done: a host silent (its 100 ms long past on the
+        // virtual clock) or a link lost while the robot rests costs nothing,
+        // the outcome is kept for LastTrial.
+        let (mut controller, _io, clock) = start(LoopConfig::default());
+        let events = trial(&controller, &clock, vec![0; 3], |w| w.beat());
+        let done = outcome(&events);
+        assert!(done.completed, "{done:?}");
+        assert_eq!(done.settled_unix_ns - done.end_unix_ns, 500_000_000);
         controller.shutdown();
     }
 
@@ -1078,7 +1310,7 @@ mod tests {
         let before = io.applied().len();
         let refused = trial(&controller, &clock, schedule(), |_| {});
         assert!(
-            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("ESTOP_INPUT"))
+            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.detail.contains("ESTOP_INPUT") && why.reason() == proto::RefusalReason::FaultLatched)
         );
         assert_eq!(io.applied().len(), before);
         // Reset is refused while the input is pressed, then works.
@@ -1238,7 +1470,7 @@ mod tests {
         let before = io.applied().len();
         let refused = trial(&controller, &clock, vec![0; 211], |_| {});
         assert!(
-            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.contains("211 steps"))
+            matches!(refused.as_slice(), [LoopEvent::Refused(why)] if why.detail.contains("211 steps") && why.reason() == proto::RefusalReason::BadSchedule)
         );
         let empty = trial(&controller, &clock, Vec::new(), |_| {});
         assert!(matches!(empty.as_slice(), [LoopEvent::Refused(_)]));
@@ -1257,12 +1489,14 @@ mod tests {
     }
 
     #[test]
-    fn stalls_are_counted_as_misses_and_too_many_raise_a_fault() {
+    fn steps_late_beyond_the_threshold_are_misses_and_too_many_raise_a_fault() {
+        // 10 ms late at each of steps 20 to 25: a miss each (over 5 ms),
+        // none late enough to skip.
         let faults = (20..26)
             .map(|step| LoopFault::Stall {
                 trial: 1,
                 step,
-                ns: 30_000_000,
+                ns: 10_000_000,
             })
             .collect();
         let config = LoopConfig {
@@ -1273,13 +1507,14 @@ mod tests {
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
         let done = outcome(&events);
         assert_eq!(done.reason, AbortReason::MissedSteps as i32, "{done:?}");
-        // Five misses in the window is one more than allowed.
+        // Five misses in the window is one more than allowed: the fifth
+        // (step 24) was applied, and reported, then the trial ended.
         assert_eq!(done.late_steps, 5);
-        assert_eq!(done.steps, 24);
+        assert_eq!(done.steps, 25);
         let reports = steps(&events);
-        assert_eq!(reports[20].lateness_ns, 30_000_000);
-        // Stalls add up while the deadlines stay where they were.
-        assert_eq!(reports[21].lateness_ns, 35_000_000);
+        assert_eq!(reports.len(), 25);
+        assert!(reports[20..].iter().all(|r| r.lateness_ns == 10_000_000));
+        assert!(reports[24].contacts_missing);
         assert!(retracts_all(io.applied().last().expect("applied").valves));
         let status = controller.status();
         assert!(status.timing.expect("timing").late_steps >= 5);
@@ -1290,28 +1525,96 @@ mod tests {
     }
 
     #[test]
-    fn after_a_stall_the_loop_is_back_on_its_deadlines() {
+    fn after_a_stall_the_loop_skips_to_the_clocks_slot_and_the_trial_is_late() {
         let config = LoopConfig {
             faults: vec![LoopFault::Stall {
                 trial: 1,
                 step: 20,
-                ns: 30_000_000,
+                ns: 60_000_000,
             }],
             ..patient()
         };
         let (mut controller, io, clock) = start(config);
+        let schedule = schedule();
+        let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
+        let done = outcome(&events);
+        // Ran to the end, but not as the genome says: never a fitness.
+        assert!(!done.completed);
+        assert_eq!(done.reason, AbortReason::Late as i32, "{done:?}");
+        // At step 20's deadline the clock was 10 ms into step 22's slot:
+        // 20, 21 and 22 skipped, the loop back on time at step 23.
+        assert_eq!(done.skipped_steps, 3);
+        assert_eq!(done.steps, TRIAL_STEPS - 3);
+        assert!(
+            done.detail.contains("steps 20 to 22 skipped"),
+            "{}",
+            done.detail
+        );
+        // Every step reported once, in order, the skipped ones marked.
+        let reports = steps(&events);
+        assert_eq!(reports.len(), TRIAL_STEPS as usize);
+        assert!(reports.iter().enumerate().all(|(k, r)| r.step == k as u32));
+        let skipped: Vec<u32> = reports
+            .iter()
+            .filter(|r| r.skipped)
+            .map(|r| r.step)
+            .collect();
+        assert_eq!(skipped, vec![20, 21, 22]);
+        assert!(reports[20..23].iter().all(|r| r.contacts_missing));
+        let lateness: Vec<i64> = reports[20..23].iter().map(|r| r.lateness_ns).collect();
+        assert_eq!(lateness, vec![60_000_000, 35_000_000, 10_000_000]);
+        assert!(
+            reports[23..]
+                .iter()
+                .all(|r| r.lateness_ns == 0 && !r.skipped)
+        );
+        // No burst: no two words applied closer than 20 ms, and the phase
+        // never drifts (step k at t0 + k·25 ms from step 23 on).
+        let applied = io.applied();
+        let trial_words = &applied[2..2 + TRIAL_STEPS as usize - 3];
+        for pair in trial_words.windows(2) {
+            assert!(
+                pair[1].time_ns - pair[0].time_ns >= 20_000_000,
+                "words {} ms apart",
+                (pair[1].time_ns - pair[0].time_ns) as f64 / 1e6
+            );
+        }
+        let words: Vec<u32> = trial_words.iter().map(|a| a.valves).collect();
+        let expected: Vec<u32> = schedule
+            .iter()
+            .enumerate()
+            .filter(|&(k, _)| !(20..23).contains(&k))
+            .map(|(_, &w)| w)
+            .collect();
+        assert_eq!(words, expected);
+        let t0 = applied[2].time_ns;
+        assert_eq!(applied[2 + 20].time_ns, t0 + 23 * CONTROL_STEP_NS);
+        // Not latched: the next trial runs.
+        let next = trial(&controller, &clock, vec![0; 3], |w| w.beat());
+        assert!(outcome(&next).completed);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn a_step_later_than_max_late_makes_the_trial_late_without_skipping() {
+        let config = LoopConfig {
+            faults: vec![LoopFault::Stall {
+                trial: 1,
+                step: 30,
+                ns: 20_000_000,
+            }],
+            ..patient()
+        };
+        let (mut controller, _io, clock) = start(config);
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
         let done = outcome(&events);
-        assert!(done.completed);
-        assert_eq!(done.late_steps, 1);
-        let reports = steps(&events);
-        assert_eq!(reports[20].lateness_ns, 30_000_000);
-        assert_eq!(reports[21].lateness_ns, 5_000_000);
-        assert!(reports[22..].iter().all(|r| r.lateness_ns == 0));
-        // The phase never drifts: step k is applied at t0 + k·25 ms.
-        let applied = io.applied();
-        let t0 = applied[2].time_ns;
-        assert_eq!(applied[2 + 100].time_ns, t0 + 100 * CONTROL_STEP_NS);
+        assert_eq!(done.reason, AbortReason::Late as i32, "{done:?}");
+        assert_eq!((done.skipped_steps, done.steps), (0, TRIAL_STEPS));
+        assert!(
+            done.detail.contains("step 30 was applied 20.0 ms late"),
+            "{}",
+            done.detail
+        );
         controller.shutdown();
     }
 

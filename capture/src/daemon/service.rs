@@ -183,17 +183,24 @@ fn fault_trial(fault: &LinkFault) -> u64 {
 /// The daemon's log line of a trial, on stderr, for the operator (and the
 /// tests): how it ended, that everything was retracted, its timing.
 fn journal(trial: u64, outcome: &proto::TrialOutcome) {
+    let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
     let how = if outcome.completed {
         "completed".to_owned()
+    } else if reason == proto::AbortReason::Late {
+        format!(
+            "ran late, not to be scored ({}: {})",
+            reason.as_str_name(),
+            outcome.detail
+        )
     } else {
-        let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
         format!("aborted ({}: {})", reason.as_str_name(), outcome.detail)
     };
     eprintln!(
-        "trial {trial} (host's {}): {how} after {} steps; all actuators retracted; {} late steps, latest {:.3} ms",
+        "trial {trial} (host's {}): {how} after {} steps; all actuators retracted; {} late steps, {} skipped, latest {:.3} ms",
         outcome.trial_id,
         outcome.steps,
         outcome.late_steps,
+        outcome.skipped_steps,
         outcome.max_lateness_ns as f64 / 1e6
     );
 }
@@ -274,6 +281,8 @@ impl RobotControl for RobotService {
                 heartbeat_timeout_ns: loop_config.heartbeat_timeout_ns,
                 session_lease_ns: lease.as_nanos() as u64,
                 sensed_feet: u32::from(self.shared.controller.sensed_feet()),
+                max_late_ns: loop_config.max_late_ns,
+                settle_ns: loop_config.settle_ns,
             }),
             daemon_version: env!("CARGO_PKG_VERSION").to_owned(),
             robot_parameters_toml: self.shared.config.parameters_toml.clone(),
@@ -463,7 +472,11 @@ impl RobotService {
         let mut connected = true;
         while let Ok(event) = events.recv() {
             let (message, last, step) = match event {
-                LoopEvent::Refused(why) => (Err(Status::failed_precondition(why)), true, None),
+                LoopEvent::Refused(refused) => (
+                    Ok(downlink(trial_downlink::Kind::Refused(refused))),
+                    true,
+                    None,
+                ),
                 LoopEvent::Started(started) => (
                     Ok(downlink(trial_downlink::Kind::Started(started))),
                     false,
@@ -486,7 +499,9 @@ impl RobotService {
                     )
                 }
             };
-            if let Ok(message) = &message {
+            if let Ok(message) = &message
+                && !matches!(message.kind, Some(trial_downlink::Kind::Refused(_)))
+            {
                 log.push(message.clone());
             }
             if connected {
@@ -524,6 +539,10 @@ impl RobotService {
                 break;
             }
         }
-        *lock(&self.shared.last_trial) = log;
+        // A trial the loop refused never started: the last one that did
+        // stays for LastTrial.
+        if !log.is_empty() {
+            *lock(&self.shared.last_trial) = log;
+        }
     }
 }

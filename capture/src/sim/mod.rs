@@ -216,6 +216,50 @@ mod tests {
         pair.everywhere()
     }
 
+    /// How far the marker moves in 10 s while the robot holds `valves`,
+    /// after 2 s to get there, in a world that lives on (the emulator's).
+    fn creep_m(params: RobotParams, valves: u32) -> f64 {
+        let robot = SimRobot::new(params).expect("valid");
+        let mut world = LiveWorld::new(&robot, [3.05, 1.22]);
+        world.set_valves(valves);
+        for _ in 0..80 {
+            world.step();
+        }
+        let before = world.sample().marker_m;
+        for _ in 0..400 {
+            world.step();
+        }
+        (world.sample().marker_m - before).length()
+    }
+
+    #[test]
+    fn a_robot_holding_its_valves_stays_where_it_is() {
+        // Push, pull and lock pairs only (a passive actuator sags under
+        // load, as the real one does): nothing drives the robot, so it
+        // must not slide. With rapier's stabilization iteration it crept
+        // 5 to 211 mm in these 10 s (all-push 211, all-pull 52).
+        let words = [
+            all(ValvePair::Push),
+            all(ValvePair::Pull),
+            all(ValvePair::Lock),
+            0xA5_A5A5,
+            0x5A_5A5A,
+            0xFE_DCBA,
+        ];
+        for valves in words {
+            let creep = creep_m(RobotParams::default(), valves);
+            assert!(creep < 0.001, "{valves:#08x}: crept {:.2} mm", creep * 1e3);
+        }
+        let mut stabilized = RobotParams::default();
+        stabilized.solver.stabilization_iterations = 1;
+        let creep = creep_m(stabilized, all(ValvePair::Push));
+        assert!(
+            creep > 0.05,
+            "with the stabilization iteration: {:.2} mm",
+            creep * 1e3
+        );
+    }
+
     fn worst_overrun_m(trial: &Trial, stroke_m: f64) -> f64 {
         trial
             .samples

@@ -73,6 +73,8 @@ pub struct StepTiming {
     pub applied_unix_ns: u64,
     /// Against the step's deadline on the robot's clock; negative when early.
     pub lateness_ns: i64,
+    /// The robot skipped the step after a stall: its word was not applied.
+    pub skipped: bool,
 }
 
 /// The six lower feet, the ones a hardware robot senses.
@@ -149,6 +151,7 @@ impl StepSample {
             contacts_missing: self.contacts_missing,
             applied_unix_ns: self.timing.map_or(0, |t| t.applied_unix_ns),
             lateness_ns: self.timing.map_or(0, |t| t.lateness_ns),
+            skipped: self.timing.is_some_and(|t| t.skipped),
         }
     }
 
@@ -174,9 +177,10 @@ impl StepSample {
                 })?,
         };
         let measured = |v: Option<&proto::Vector3>| v.map_or(DVec3::NAN, |v| dvec3(Some(v)));
-        let timing = (message.applied_unix_ns != 0).then_some(StepTiming {
+        let timing = (message.applied_unix_ns != 0 || message.skipped).then_some(StepTiming {
             applied_unix_ns: message.applied_unix_ns,
             lateness_ns: message.lateness_ns,
+            skipped: message.skipped,
         });
         Ok(StepSample {
             step,
@@ -365,6 +369,10 @@ pub struct TrialEvidence {
     /// When the host was done with it (its last image).
     pub finish_unix_ns: u64,
     pub camera: Vec<CameraShot>,
+    /// Steps the robot skipped after a stall.
+    pub skipped_steps: u32,
+    /// The latest step's lateness on the robot's clock, ns.
+    pub max_lateness_ns: i64,
 }
 
 /// One overhead camera image and the marker found in it.

@@ -1,7 +1,9 @@
 //! The record this version writes for a fixed seed is, message for message,
 //! the one committed in `tests/fixtures/`, written by `evolve --record
 //! fixture.mcap --seed 7 --generations 2 --population 4 --pairs 2 --shielded
-//! 1` (written again by 0.3.0, whose record keeps poses on a 2⁻¹⁶ m grid;
+//! 1` (written again by 0.4.0, whose simulation changed on purpose: no
+//! stabilization iteration, which made a resting robot creep, and four
+//! solver iterations; by 0.3.0, whose record keeps poses on a 2⁻¹⁶ m grid;
 //! 0.2.0's simulation had changed on purpose: a half-space ground, no
 //! continuous collision detection, three solver iterations). Byte for byte on the topics that carry the run's results, and within 1e-9 on the
 //! robot's description and the poses, whose arithmetic may change. Both

@@ -441,14 +441,25 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
     let recording = read(&dir.path().join("hw.mcap"));
     assert_eq!(recording.run.robot_kind(), proto::RobotKind::Emulator);
     assert_eq!(recording.generations.len(), 3);
-    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
     assert_complete(&recording, recording.evaluations.len());
+    // A gait may end with the marker against the wall's tape (one blob,
+    // not a ball): such a trial is a failed attempt, tried again from the
+    // middle, never the end of the run.
+    assert!(recording.attempts.len() <= 3, "{:?}", recording.attempts);
+    for attempt in &recording.attempts {
+        assert!(attempt.retried, "{attempt:?}");
+        assert!(attempt.reason.contains("no marker"), "{attempt:?}");
+    }
     let (_, summary) = outputs
         .iter()
         .find(|(line, _)| line.starts_with("analyze summary"))
         .expect("the README analyses the record");
     let summary = String::from_utf8_lossy(&summary.stdout);
-    assert!(summary.contains("0 failed attempts"), "{summary}");
+    let attempts = recording.attempts.len();
+    assert!(
+        summary.contains(&format!("{attempts} failed attempt")),
+        "{summary}"
+    );
 }
 
 #[test]
@@ -535,6 +546,48 @@ fn a_stalled_loop_counts_its_misses_latches_a_fault_and_stops_the_run_cleanly() 
     assert_complete(&recording, 1);
     let line = emulator.journal_line("MISSED_STEPS");
     assert!(line.contains("5 late steps"), "{line}");
+}
+
+#[test]
+fn a_stall_skips_steps_instead_of_bursting_and_the_late_trial_is_retried_unscored() {
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "stall@trial=2,step=50,ms=60"],
+        RELAXED_LINK,
+    );
+    let (_dir, recording) = emulator.evolved("1", "3");
+    // Every evaluation scored once, from trials that ran on time.
+    assert_complete(&recording, 3);
+    assert_eq!(recording.attempts.len(), 1, "{:?}", recording.attempts);
+    let attempt = &recording.attempts[0];
+    assert!(
+        attempt.reason.contains("ABORT_REASON_LATE"),
+        "{}",
+        attempt.reason
+    );
+    assert!(
+        attempt.reason.contains("steps 50 to 52 skipped"),
+        "{}",
+        attempt.reason
+    );
+    assert!(attempt.retried);
+    assert_eq!(attempt.evaluation_id, 2);
+    assert_eq!(attempt.skipped_steps, 3);
+    assert_eq!(attempt.max_lateness_ns, 60_000_000);
+    assert_eq!(attempt.steps, 207);
+    // The evaluation's own samples (the retry's) have no skipped step and
+    // none later than half a step.
+    for e in &recording.evaluations {
+        assert!(
+            e.samples.iter().all(|s| s
+                .sample
+                .timing
+                .is_some_and(|t| !t.skipped && t.lateness_ns <= 12_500_000)),
+            "evaluation {}",
+            e.evaluation.id
+        );
+    }
+    let line = emulator.journal_line("ABORT_REASON_LATE");
+    assert!(line.starts_with("trial 2 "), "{line}");
 }
 
 #[test]

@@ -10,7 +10,7 @@ use nonaped_schemas::contract::{
     CameraShot, Fitness, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule, timestamp,
 };
 use nonaped_schemas::foxglove_messages as fox;
-use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
+use nonaped_schemas::proto;
 use tokio::runtime::Runtime;
 use tonic::transport::Channel;
 
@@ -22,6 +22,10 @@ use crate::link::services::emulator_client::EmulatorClient;
 use crate::link::services::overhead_camera_client::OverheadCameraClient;
 use crate::link::services::robot_control_client::RobotControlClient;
 use crate::robot::{Robot, RobotError};
+
+mod run;
+
+use run::RobotRun;
 
 /// How to reach the robot and its camera.
 #[derive(Debug, Clone)]
@@ -77,30 +81,6 @@ impl std::fmt::Debug for Camera {
 
 /// Asks a person to act (carry the robot back) and returns once they have.
 pub type OperatorPrompt = Box<dyn FnMut(&str) + Send>;
-
-/// What the robot sent back of one trial.
-struct RobotRun {
-    started: Option<proto::TrialStarted>,
-    reports: Vec<proto::StepReport>,
-    outcome: Option<proto::TrialOutcome>,
-    /// Why the reports stopped short of the outcome.
-    broken: Option<String>,
-}
-
-impl RobotRun {
-    fn broken(
-        started: Option<proto::TrialStarted>,
-        reports: Vec<proto::StepReport>,
-        why: String,
-    ) -> RobotRun {
-        RobotRun {
-            started,
-            reports,
-            outcome: None,
-            broken: Some(why),
-        }
-    }
-}
 
 /// A robot on the other end of the link.
 pub struct HardwareRobot {
@@ -301,127 +281,6 @@ impl HardwareRobot {
         Ok((shot, found.position_px))
     }
 
-    /// Runs the schedule on the robot: its reports and outcome.
-    fn run_on_robot(&mut self, schedule: &ValveSchedule) -> Result<RobotRun, RobotError> {
-        self.trials += 1;
-        let start = proto::TrialUplink {
-            kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
-                session: self.session.clone(),
-                trial_id: self.trials,
-                valves: schedule.steps().to_vec(),
-            })),
-        };
-        let period = self
-            .hello
-            .limits
-            .as_ref()
-            .map_or(Duration::from_millis(20), |l| {
-                Duration::from_nanos(l.heartbeat_timeout_ns / 5)
-            });
-        let steps = schedule.steps().len() as u64;
-        let step_ns = self
-            .hello
-            .limits
-            .as_ref()
-            .map_or(25_000_000, |l| l.control_step_ns);
-        let limit = Duration::from_nanos(steps * step_ns) + Duration::from_secs(10);
-        let mut control = self.control.clone();
-        self.runtime
-            .block_on(async move {
-                let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
-                let _ = uplink.send(start).await;
-                let heartbeats = tokio::spawn(async move {
-                    let mut every = tokio::time::interval(period);
-                    let mut sequence = 0;
-                    loop {
-                        every.tick().await;
-                        sequence += 1;
-                        let beat = proto::TrialUplink {
-                            kind: Some(trial_uplink::Kind::Heartbeat(proto::Heartbeat {
-                                sequence,
-                            })),
-                        };
-                        if uplink.send(beat).await.is_err() {
-                            break;
-                        }
-                    }
-                });
-                let result = tokio::time::timeout(limit, async {
-                    let mut started = None;
-                    let mut reports = Vec::with_capacity(steps as usize);
-                    let response = control
-                        .run_trial(tokio_stream::wrappers::ReceiverStream::new(uplink_rx))
-                        .await;
-                    let mut stream = match response {
-                        Ok(response) => response.into_inner(),
-                        Err(status) => return Err(status),
-                    };
-                    loop {
-                        match stream.message().await {
-                            Ok(Some(message)) => match message.kind {
-                                Some(trial_downlink::Kind::Started(s)) => started = Some(s),
-                                Some(trial_downlink::Kind::Step(report)) => reports.push(report),
-                                Some(trial_downlink::Kind::Outcome(outcome)) => {
-                                    return Ok(RobotRun {
-                                        started,
-                                        reports,
-                                        outcome: Some(outcome),
-                                        broken: None,
-                                    });
-                                }
-                                None => {}
-                            },
-                            Ok(None) => {
-                                return Ok(RobotRun::broken(
-                                    started,
-                                    reports,
-                                    "the robot's stream ended before the trial's outcome"
-                                        .to_owned(),
-                                ));
-                            }
-                            Err(status) => {
-                                return Ok(RobotRun::broken(
-                                    started,
-                                    reports,
-                                    format!("the link to the robot broke: {}", status.message()),
-                                ));
-                            }
-                        }
-                    }
-                })
-                .await;
-                heartbeats.abort();
-                match result {
-                    Err(_) => Ok(RobotRun::broken(
-                        None,
-                        Vec::new(),
-                        format!(
-                            "no outcome from the robot within {:.0} s",
-                            limit.as_secs_f64()
-                        ),
-                    )),
-                    Ok(Err(status)) => Err(status),
-                    Ok(Ok(parts)) => Ok(parts),
-                }
-            })
-            .map_err(|status| match status.code() {
-                // Refusals the operator must see to (a daemon whose loop
-                // died says Internal): the run stops.
-                tonic::Code::PermissionDenied
-                | tonic::Code::FailedPrecondition
-                | tonic::Code::InvalidArgument
-                | tonic::Code::Internal => RobotError::Stopped(format!(
-                    "the robot refused the trial: {}",
-                    status.message()
-                )),
-                _ => RobotError::Attempt {
-                    reason: format!("the robot did not start the trial: {}", status.message()),
-                    steps: 0,
-                    evidence: None,
-                },
-            })
-    }
-
     /// After a trial that left the marker near a wall: the emulator puts
     /// the robot back itself; a person carries the physical one.
     fn keep_in_cage(&mut self, x_m: f64, y_m: f64) -> Result<(), RobotError> {
@@ -525,11 +384,11 @@ impl Robot for HardwareRobot {
             reports,
             outcome,
             broken,
-        } = self.run_on_robot(schedule)?;
+        } = self.run_when_free(schedule)?;
         evidence.start_unix_ns = started
             .as_ref()
             .map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);
-        let applied = reports.len() as u32;
+        let applied = reports.iter().filter(|r| !r.skipped).count() as u32;
         let fail = |mut evidence: TrialEvidence, why: String| {
             evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
             attempt(why, applied, evidence)
@@ -541,6 +400,8 @@ impl Robot for HardwareRobot {
             return Err(fail(evidence, "no outcome".to_owned()));
         };
         evidence.end_unix_ns = outcome.end_unix_ns;
+        evidence.skipped_steps = outcome.skipped_steps;
+        evidence.max_lateness_ns = outcome.max_lateness_ns;
         if !outcome.completed {
             let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
             let why = format!(
@@ -600,6 +461,7 @@ impl Robot for HardwareRobot {
                     StepTiming {
                         applied_unix_ns: r.applied_unix_ns,
                         lateness_ns: r.lateness_ns,
+                        skipped: r.skipped,
                     },
                 );
                 sample.contacts_missing = r.contacts_missing;
