@@ -281,6 +281,26 @@ impl HardwareRobot {
         Ok((shot, found.position_px))
     }
 
+    /// The image before a trial and the marker in it (into `evidence`);
+    /// out of the camera's sight, the robot is carried back (by the
+    /// emulator, or by a person when one is asked) and looked at again.
+    fn before_image(&mut self, evidence: &mut TrialEvidence) -> Result<(f64, f64), RobotError> {
+        let before = self.shot(proto::CameraPhase::Before);
+        let (mut shot, mut before_px) = before.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        if before_px.is_none() {
+            let why = shot.detection.error.clone();
+            self.carry_back(&format!("the camera cannot find the marker ({why})"))?;
+            let again = self.shot(proto::CameraPhase::Before);
+            (shot, before_px) = again.map_err(|err| attempt(err, 0, evidence.clone()))?;
+        }
+        let why = shot.detection.error.clone();
+        evidence.camera.push(shot);
+        before_px.ok_or_else(|| {
+            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+            attempt(format!("before the trial: {why}"), 0, evidence.clone())
+        })
+    }
+
     /// After a trial that left the marker near a wall: the emulator puts
     /// the robot back itself; a person carries the physical one.
     fn keep_in_cage(&mut self, x_m: f64, y_m: f64) -> Result<(), RobotError> {
@@ -359,32 +379,25 @@ impl Robot for HardwareRobot {
     }
 
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
-        let mut evidence = TrialEvidence {
-            begin_unix_ns: crate::daemon::clock::unix_now_ns(),
-            ..TrialEvidence::default()
-        };
-        let before = self.shot(proto::CameraPhase::Before);
-        let (mut shot, mut before_px) = before.map_err(|err| attempt(err, 0, evidence.clone()))?;
-        if before_px.is_none() {
-            // Out of the camera's sight: carried back (by the emulator, or
-            // by a person when one is asked), then looked at again.
-            let why = shot.detection.error.clone();
-            self.carry_back(&format!("the camera cannot find the marker ({why})"))?;
-            let again = self.shot(proto::CameraPhase::Before);
-            (shot, before_px) = again.map_err(|err| attempt(err, 0, evidence.clone()))?;
-        }
-        evidence.camera.push(shot);
-        let Some(before_px) = before_px else {
-            let why = evidence.camera[0].detection.error.clone();
-            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
-            return Err(attempt(format!("before the trial: {why}"), 0, evidence));
+        let mut waits = 0;
+        // The before-image, then the trial; a robot busy with an earlier
+        // client's trial is waited for and looked at again (it moved).
+        let (mut evidence, before_px, run) = loop {
+            let mut evidence = TrialEvidence {
+                begin_unix_ns: crate::daemon::clock::unix_now_ns(),
+                ..TrialEvidence::default()
+            };
+            let before_px = self.before_image(&mut evidence)?;
+            if let Some(run) = self.run_once(schedule, &mut waits)? {
+                break (evidence, before_px, run);
+            }
         };
         let RobotRun {
             started,
             reports,
             outcome,
             broken,
-        } = self.run_when_free(schedule)?;
+        } = run;
         evidence.start_unix_ns = started
             .as_ref()
             .map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);

@@ -70,41 +70,42 @@ impl RobotRun {
 }
 
 impl HardwareRobot {
-    /// Runs the schedule once the robot is free: a robot busy with an
-    /// earlier client's trial is waited for; a latched fault or a schedule
-    /// the robot does not take stops the run. A stream that broke is
-    /// answered from `LastTrial` when the robot finished the trial.
-    pub(super) fn run_when_free(
+    /// Runs the schedule: its run, or `None` when the robot was busy with
+    /// an earlier client's trial (it has been waited for, `waits` counts
+    /// it: the caller looks at the robot again and asks again). A latched
+    /// fault or a schedule the robot does not take stops the run. A stream
+    /// that broke is answered from `LastTrial` when the robot finished the
+    /// trial.
+    pub(super) fn run_once(
         &mut self,
         schedule: &ValveSchedule,
-    ) -> Result<RobotRun, RobotError> {
-        let mut waits = 0;
-        loop {
-            let refused = match self.run_on_robot(schedule)? {
-                Received::Run(run) if run.broken.is_some() => return Ok(self.recover(run)),
-                Received::Run(run) => return Ok(run),
-                Received::Refused(refused) => refused,
-            };
-            let reason = refused.reason();
-            let why = format!(
-                "the robot refused the trial ({}): {}",
-                reason.as_str_name(),
-                refused.detail
-            );
-            if reason != proto::RefusalReason::Busy {
-                return Err(RobotError::Stopped(why));
-            }
-            waits += 1;
-            if waits > BUSY_WAITS {
-                return Err(RobotError::Attempt {
-                    reason: format!("{why}, {BUSY_WAITS} times"),
-                    steps: 0,
-                    evidence: None,
-                });
-            }
-            eprintln!("{why}; waiting for it to end");
-            self.wait_until_idle(self.trial_limit(schedule))?;
+        waits: &mut u32,
+    ) -> Result<Option<RobotRun>, RobotError> {
+        let refused = match self.run_on_robot(schedule)? {
+            Received::Run(run) if run.broken.is_some() => return Ok(Some(self.recover(run))),
+            Received::Run(run) => return Ok(Some(run)),
+            Received::Refused(refused) => refused,
+        };
+        let reason = refused.reason();
+        let why = format!(
+            "the robot refused the trial ({}): {}",
+            reason.as_str_name(),
+            refused.detail
+        );
+        if reason != proto::RefusalReason::Busy {
+            return Err(RobotError::Stopped(why));
         }
+        *waits += 1;
+        if *waits > BUSY_WAITS {
+            return Err(RobotError::Attempt {
+                reason: format!("{why}, {BUSY_WAITS} times"),
+                steps: 0,
+                evidence: None,
+            });
+        }
+        eprintln!("{why}; waiting for it to end");
+        self.wait_until_idle(self.trial_limit(schedule))?;
+        Ok(None)
     }
 
     /// The longest a trial of `schedule` can take, with its rest and a margin.

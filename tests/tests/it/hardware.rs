@@ -495,6 +495,152 @@ fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
 }
 
 #[test]
+fn a_link_dropped_after_the_last_step_keeps_the_trial_from_last_trial() {
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "drop-link@trial=2,step=209"],
+        RELAXED_LINK,
+    );
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "3")
+        .output()
+        .expect("evolve runs");
+    succeeded(&output);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("trial 2 taken from the robot's LastTrial"),
+        "{stderr}"
+    );
+    // Scored once from the trial the robot ran, never run again.
+    let recording = read(&record);
+    assert_complete(&recording, 3);
+    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
+    let journal = emulator.journal();
+    let trials = journal
+        .lines()
+        .filter(|l| l.contains("all actuators retracted"))
+        .count();
+    assert_eq!(trials, 3, "{journal}");
+    assert!(emulator.journal_line("trial 2 ").contains("completed"));
+}
+
+/// An earlier host's whole trial on the emulator at `url`: its session
+/// handed back (Goodbye) as soon as the trial has started, the trial
+/// heartbeated to its end. Returns once it has started; the thread ends
+/// with the trial, with the number of messages the stream gave and when
+/// the robot had come to rest after it (wall clock).
+fn an_earlier_hosts_trial(url: &str, token: &str) -> std::thread::JoinHandle<(usize, u64)> {
+    use nonaped_capture::link::services::robot_control_client::RobotControlClient;
+    use nonaped_schemas::proto::{trial_downlink, trial_uplink};
+    let endpoint = url.replace("grpc://", "http://");
+    let token = token.to_owned();
+    let (started, has_started) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .expect("runtime");
+        runtime.block_on(async move {
+            let mut client = RobotControlClient::connect(endpoint)
+                .await
+                .expect("connects");
+            let hello = client
+                .hello(proto::HelloRequest {
+                    protocol_version: nonaped_capture::link::PROTOCOL_VERSION,
+                    token,
+                    client: "an earlier host".to_owned(),
+                })
+                .await
+                .expect("hello")
+                .into_inner();
+            let (uplink, rx) = tokio::sync::mpsc::channel(8);
+            let start = proto::TrialUplink {
+                kind: Some(trial_uplink::Kind::Start(proto::TrialStart {
+                    session: hello.session.clone(),
+                    trial_id: 1,
+                    valves: vec![0x55_5555; 210],
+                })),
+            };
+            uplink.send(start).await.expect("queued");
+            let beats = tokio::spawn(async move {
+                let mut every = tokio::time::interval(Duration::from_millis(20));
+                for sequence in 1.. {
+                    every.tick().await;
+                    let beat = proto::TrialUplink {
+                        kind: Some(trial_uplink::Kind::Heartbeat(proto::Heartbeat { sequence })),
+                    };
+                    if uplink.send(beat).await.is_err() {
+                        break;
+                    }
+                }
+            });
+            let mut stream = client
+                .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .await
+                .expect("the trial starts")
+                .into_inner();
+            let mut messages = 0;
+            let mut settled = 0;
+            while let Some(message) = stream.message().await.expect("a message") {
+                messages += 1;
+                if let Some(trial_downlink::Kind::Outcome(outcome)) = &message.kind {
+                    settled = outcome.settled_unix_ns;
+                }
+                if matches!(message.kind, Some(trial_downlink::Kind::Started(_))) {
+                    client
+                        .goodbye(proto::SessionRequest {
+                            session: hello.session.clone(),
+                        })
+                        .await
+                        .expect("goodbye");
+                    let _ = started.send(());
+                }
+            }
+            beats.abort();
+            (messages, settled)
+        })
+    });
+    has_started.recv().expect("the earlier trial started");
+    thread
+}
+
+#[test]
+fn a_robot_busy_with_an_earlier_hosts_trial_is_waited_for() {
+    // Real time: the earlier trial lasts 5.25 s.
+    let emulator = Emulator::start(&["--speed", "realtime"], RELAXED_TIMING);
+    let earlier = an_earlier_hosts_trial(&emulator.url, "test-token");
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "2")
+        .output()
+        .expect("evolve runs");
+    succeeded(&output);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("REFUSAL_REASON_BUSY") && stderr.contains("waiting for it to end"),
+        "{stderr}"
+    );
+    // The earlier trial ran whole; the run's trials after it, none lost,
+    // every image of them taken once the robot was at rest again.
+    let (messages, settled) = earlier.join().expect("the earlier trial");
+    assert_eq!(messages, 1 + 210 + 1);
+    let recording = read(&record);
+    assert_complete(&recording, 2);
+    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
+    for e in &recording.evaluations {
+        for m in e.markers.iter().filter(|m| m.found) {
+            assert!(
+                m.image_unix_ns > settled,
+                "an image of the robot still moving: {m:?}"
+            );
+        }
+    }
+}
+
+#[test]
 fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
     let emulator = Emulator::start(
         &["--speed", "max", "--fault", "hide-marker@trial=2"],
