@@ -298,6 +298,7 @@ impl Emulator for EmulatorControl {
         &self,
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
+        self.service.mover(&request, &request.get_ref().session)?;
         let status = self.service.owned_status(&request.get_ref().session)?;
         if status.state == proto::ControllerState::Running as i32 {
             return Err(Status::failed_precondition("a trial is running"));

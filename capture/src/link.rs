@@ -11,17 +11,43 @@ pub mod services {
 /// The protocol's version: `Hello` refuses a client that speaks another.
 pub const PROTOCOL_VERSION: u32 = 1;
 
+/// The request metadata key of the daemon's token: every call that moves
+/// the robot carries it beside the session it opened.
+pub const TOKEN_METADATA: &str = "x-nonaped-token";
+
 /// The port `capture serve` and `capture emulate` listen on unless told.
 pub const DEFAULT_PORT: u16 = 50051;
 
 /// Reads a token file: its first line, trimmed; empty files are refused.
 pub fn read_token(path: &std::path::Path) -> Result<String, String> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(path)
+            .map_err(|err| format!("cannot read the token file {}: {err}", path.display()))?
+            .permissions()
+            .mode();
+        if mode & 0o077 != 0 {
+            return Err(format!(
+                "the token file {} is open to others (mode {:04o}): `chmod 600 {}`, as ssh asks of a key file",
+                path.display(),
+                mode & 0o7777,
+                path.display()
+            ));
+        }
+    }
     let text = std::fs::read_to_string(path)
         .map_err(|err| format!("cannot read the token file {}: {err}", path.display()))?;
     let token = text.lines().next().unwrap_or("").trim().to_owned();
     if token.is_empty() {
         return Err(format!(
             "the token file {} is empty: put a secret on its first line",
+            path.display()
+        ));
+    }
+    if !token.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err(format!(
+            "the token in {} must be printable ASCII without spaces (it travels as gRPC metadata)",
             path.display()
         ));
     }

@@ -68,9 +68,21 @@ struct LinkArgs {
     /// Address to listen on; port 0 picks a free port and prints it.
     #[arg(long, value_name = "ADDR:PORT", default_value_t = SocketAddr::from(([127, 0, 0, 1], DEFAULT_PORT)))]
     listen: SocketAddr,
-    /// A file whose first line is the token clients must present.
+    /// A file whose first line is the token clients must present (mode
+    /// 600: one readable by others is refused).
     #[arg(long, value_name = "FILE")]
     token_file: PathBuf,
+    /// TLS on the link: the daemon's certificate (PEM); with --tls-key.
+    /// Hosts then use grpcs://HOST:PORT and --tls-ca.
+    #[arg(long, value_name = "CERT.pem", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The certificate's private key (PEM).
+    #[arg(long, value_name = "KEY.pem", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Listen beyond loopback without TLS (refused otherwise): the token
+    /// then crosses the network in clear.
+    #[arg(long)]
+    insecure: bool,
     /// The daemon's configuration: GPIO lines, loop limits, session lease (TOML).
     #[arg(long, value_name = "DAEMON.toml")]
     config: Option<PathBuf>,
@@ -163,7 +175,26 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("cannot start the service's runtime")
 }
 
+/// The link's TLS identity, if asked for; refuses to listen beyond
+/// loopback without one unless `--insecure`.
+fn link_tls(link: &LinkArgs) -> anyhow::Result<Option<tonic::transport::ServerTlsConfig>> {
+    let tls = match (&link.tls_cert, &link.tls_key) {
+        (Some(cert), Some(key)) => Some(server::tls_config(cert, key).map_err(anyhow::Error::msg)?),
+        _ => None,
+    };
+    server::check_exposure(link.listen, tls.is_some(), link.insecure)
+        .map_err(anyhow::Error::msg)?;
+    if tls.is_none() && !link.listen.ip().is_loopback() {
+        eprintln!(
+            "warning: listening on {} without TLS (--insecure): the token crosses the network in clear",
+            link.listen
+        );
+    }
+    Ok(tls)
+}
+
 fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let tls = link_tls(&args.link)?;
     let token = read_token(&args.link.token_file).map_err(anyhow::Error::msg)?;
     let config = daemon_config(args.link.config.as_ref())?;
     let Some(gpio_config) = config.gpio.as_ref() else {
@@ -191,7 +222,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
     );
     runtime()?.block_on(async {
         let listener = server::bind(args.link.listen).await?;
-        server::serve(listener, server::routes(service.clone()), service).await?;
+        server::serve(listener, tls, server::routes(service.clone()), service).await?;
         anyhow::Ok(())
     })
 }
@@ -250,6 +281,7 @@ mod emulate {
     use super::*;
 
     pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
+        let tls = link_tls(&args.link)?;
         let token = read_token(&args.link.token_file).map_err(anyhow::Error::msg)?;
         let config = daemon_config(args.link.config.as_ref())?;
         let params = robot_params(args.link.robot.as_ref())?;
@@ -329,7 +361,7 @@ mod emulate {
             .add_service(EmulatorServer::new(emulator));
         runtime()?.block_on(async {
             let listener = server::bind(args.link.listen).await?;
-            server::serve(listener, routes, service).await?;
+            server::serve(listener, tls, routes, service).await?;
             anyhow::Ok(())
         })
     }

@@ -82,6 +82,7 @@ fn daemon_on(io: FakeIo, clock: impl Clock, config: LoopConfig) -> Daemon {
     let url = format!("http://{}", listener.local_addr().expect("address"));
     let served = runtime.spawn(server::serve(
         listener,
+        None,
         server::routes(service.clone()),
         service,
     ));
@@ -133,7 +134,7 @@ impl Daemon {
             let (uplink, rx) = tokio::sync::mpsc::channel(4);
             uplink.send(start).await.expect("queued");
             let mut stream = client
-                .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .run_trial(moving(tokio_stream::wrappers::ReceiverStream::new(rx)))
                 .await?
                 .into_inner();
             let mut out = Vec::new();
@@ -214,7 +215,7 @@ fn a_trial_asked_for_while_another_runs_is_refused_busy_and_refusals_keep_last_t
                 };
                 uplink.send(start).await.expect("queued");
                 let mut stream = client
-                    .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                    .run_trial(moving(tokio_stream::wrappers::ReceiverStream::new(rx)))
                     .await
                     .expect("started")
                     .into_inner();
@@ -256,6 +257,16 @@ fn a_trial_asked_for_while_another_runs_is_refused_busy_and_refusals_keep_last_t
         proto::RefusalReason::FaultLatched
     );
     assert_eq!(daemon.last_trial(&mut client, &owner.session), kept);
+}
+
+/// A request that moves the robot: the token on its metadata.
+fn moving<T>(message: T) -> tonic::Request<T> {
+    let mut request = tonic::Request::new(message);
+    request.metadata_mut().insert(
+        nonaped_capture::link::TOKEN_METADATA,
+        TOKEN.parse().expect("ASCII"),
+    );
+    request
 }
 
 fn schedule() -> Vec<u32> {
@@ -357,6 +368,16 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
         .expect_err("refused");
     assert_eq!(stranger.code(), tonic::Code::PermissionDenied);
     assert_eq!(daemon.io.applied().len(), before);
+    // The owner's session alone does not move the robot: the token rides
+    // on every call that does.
+    let bare = daemon
+        .runtime
+        .block_on(client.retract(proto::SessionRequest {
+            session: owner.session.clone(),
+        }))
+        .expect_err("no token");
+    assert_eq!(bare.code(), tonic::Code::Unauthenticated);
+    assert_eq!(daemon.io.applied().len(), before);
     // EStop by token from anyone; it latches, so the owner's trial is refused.
     let stopped = daemon
         .runtime
@@ -382,7 +403,7 @@ fn bad_schedules_move_nothing_and_strangers_are_turned_away() {
     };
     daemon
         .runtime
-        .block_on(client.reset(session.clone()))
+        .block_on(client.reset(moving(session.clone())))
         .expect("reset");
     assert!(
         daemon
@@ -455,7 +476,7 @@ fn a_panic_in_the_control_loop_retracts_faults_the_daemon_and_ends_it_with_an_er
     assert!(estop.message().contains("panicked"), "{}", estop.message());
     let retract = daemon
         .runtime
-        .block_on(client.retract(session))
+        .block_on(client.retract(moving(session)))
         .expect_err("no loop to retract");
     assert_eq!(retract.code(), tonic::Code::Internal);
     let refused = daemon

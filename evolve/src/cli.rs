@@ -188,14 +188,19 @@ pub struct RunArgs {
     /// Threads evaluating trials (default: all cores); results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// The robot: `sim` (the rapier3d model) or `grpc://HOST:PORT`, a
-    /// robot's `capture serve` daemon or a `capture emulate`. A robot
-    /// daemon's own parameters replace --config.
+    /// The robot: `sim` (the rapier3d model) or `grpc://HOST:PORT` (or
+    /// `grpcs://HOST:PORT`, TLS), a robot's `capture serve` daemon or a
+    /// `capture emulate`. A robot daemon's own parameters replace --config.
     #[arg(long, value_name = "sim|grpc://HOST:PORT", default_value = "sim")]
     pub robot: String,
-    /// With a grpc:// robot: the file whose first line is the daemon's token.
+    /// With a grpc:// robot: the file whose first line is the daemon's
+    /// token (mode 600: one readable by others is refused).
     #[arg(long, value_name = "FILE")]
     pub token_file: Option<PathBuf>,
+    /// With a grpcs:// robot (TLS): the certificate (PEM) the daemon's is
+    /// signed by, or the daemon's own.
+    #[arg(long, value_name = "CA.pem")]
+    pub tls_ca: Option<PathBuf>,
     /// With a grpc:// robot: the overhead camera, `emulator` (the
     /// emulator's own), `dir:PATH` (the newest PNG a camera program writes
     /// there) or `v4l2:/dev/videoN`.

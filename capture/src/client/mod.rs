@@ -30,8 +30,11 @@ use run::RobotRun;
 /// How to reach the robot and its camera.
 #[derive(Debug, Clone)]
 pub struct LinkOptions {
-    /// `grpc://HOST:PORT`.
+    /// `grpc://HOST:PORT`, or `grpcs://HOST:PORT` for TLS.
     pub url: String,
+    /// With grpcs://: the certificate (PEM) the daemon's is signed by, or
+    /// the daemon's own; the daemon's certificate must name HOST.
+    pub tls_ca: Option<std::path::PathBuf>,
     pub token: String,
     pub camera: CameraSpec,
     pub camera_config: CameraConfig,
@@ -45,8 +48,10 @@ pub struct LinkOptions {
 /// What went wrong opening the link.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    #[error("{0:?} is not a robot address: use grpc://HOST:PORT")]
+    #[error("{0:?} is not a robot address: use grpc://HOST:PORT or grpcs://HOST:PORT (TLS)")]
     Url(String),
+    #[error("{0}")]
+    Tls(String),
     #[error("cannot start the link's runtime")]
     Runtime(#[source] std::io::Error),
     #[error("cannot reach the robot at {url}")]
@@ -90,6 +95,8 @@ pub struct HardwareRobot {
     camera: Camera,
     camera_config: CameraConfig,
     session: String,
+    /// Sent with every call that moves the robot, beside the session.
+    token: tonic::metadata::MetadataValue<tonic::metadata::Ascii>,
     hello: proto::HelloReply,
     url: String,
     trials: u64,
@@ -108,6 +115,39 @@ impl std::fmt::Debug for HardwareRobot {
     }
 }
 
+/// The endpoint of a robot's URL, and its TLS settings for grpcs://.
+fn endpoint(
+    options: &LinkOptions,
+) -> Result<(String, Option<tonic::transport::ClientTlsConfig>), LinkError> {
+    let url = &options.url;
+    let bad = || LinkError::Url(url.clone());
+    if let Some(address) = url.strip_prefix("grpc://") {
+        if address.is_empty() {
+            return Err(bad());
+        }
+        if options.tls_ca.is_some() {
+            return Err(LinkError::Tls(format!(
+                "--tls-ca is for a grpcs:// robot; {url} is plaintext"
+            )));
+        }
+        return Ok((format!("http://{address}"), None));
+    }
+    let address = url
+        .strip_prefix("grpcs://")
+        .filter(|a| !a.is_empty())
+        .ok_or_else(bad)?;
+    let Some(ca) = &options.tls_ca else {
+        return Err(LinkError::Tls(format!(
+            "{url} needs --tls-ca CA.pem: the certificate the daemon's is signed by (or the daemon's own)"
+        )));
+    };
+    let pem = std::fs::read(ca)
+        .map_err(|err| LinkError::Tls(format!("cannot read {}: {err}", ca.display())))?;
+    let tls = tonic::transport::ClientTlsConfig::new()
+        .ca_certificate(tonic::transport::Certificate::from_pem(pem));
+    Ok((format!("https://{address}"), Some(tls)))
+}
+
 fn status_message(status: &tonic::Status) -> String {
     status.message().to_owned()
 }
@@ -115,20 +155,21 @@ fn status_message(status: &tonic::Status) -> String {
 impl HardwareRobot {
     /// Opens a session on the robot at `options.url`.
     pub fn connect(options: LinkOptions) -> Result<HardwareRobot, LinkError> {
-        let address = options
-            .url
-            .strip_prefix("grpc://")
-            .filter(|a| !a.is_empty())
-            .ok_or_else(|| LinkError::Url(options.url.clone()))?;
-        let endpoint = format!("http://{address}");
+        let (endpoint, tls) = endpoint(&options)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
             .map_err(LinkError::Runtime)?;
         let channel = runtime.block_on(async {
-            Channel::from_shared(endpoint.clone())
-                .map_err(|_| LinkError::Url(options.url.clone()))?
+            let mut endpoint = Channel::from_shared(endpoint.clone())
+                .map_err(|_| LinkError::Url(options.url.clone()))?;
+            if let Some(tls) = tls {
+                endpoint = endpoint
+                    .tls_config(tls)
+                    .map_err(|err| LinkError::Tls(format!("TLS to {}: {err}", options.url)))?;
+            }
+            endpoint
                 .connect_timeout(Duration::from_secs(5))
                 .tcp_nodelay(true)
                 .connect()
@@ -210,6 +251,10 @@ impl HardwareRobot {
                 }
             })
         };
+        let token = options
+            .token
+            .parse()
+            .map_err(|_| LinkError::Url("the token is not printable ASCII".to_owned()))?;
         Ok(HardwareRobot {
             runtime,
             control,
@@ -217,12 +262,22 @@ impl HardwareRobot {
             camera,
             camera_config: options.camera_config,
             session,
+            token,
             hello,
             url: options.url,
             trials: 0,
             keepalive,
             on_edge: None,
         })
+    }
+
+    /// A request that moves the robot: with the token on its metadata.
+    fn moving<T>(&self, message: T) -> tonic::Request<T> {
+        let mut request = tonic::Request::new(message);
+        request
+            .metadata_mut()
+            .insert(crate::link::TOKEN_METADATA, self.token.clone());
+        request
     }
 
     /// What the daemon said when the session opened.
@@ -318,10 +373,10 @@ impl HardwareRobot {
     /// person is asked for the physical robot (or the run stops when no one
     /// can be asked).
     fn carry_back(&mut self, message: &str) -> Result<(), RobotError> {
+        let request = self.moving(proto::SessionRequest {
+            session: self.session.clone(),
+        });
         if let Some(emulator) = self.emulator.as_mut() {
-            let request = proto::SessionRequest {
-                session: self.session.clone(),
-            };
             self.runtime
                 .block_on(emulator.return_to_start(request))
                 .map_err(|status| {

@@ -208,16 +208,14 @@ impl HardwareRobot {
         let steps = schedule.steps().len();
         let limit = self.trial_limit(schedule);
         let mut control = self.control.clone();
+        let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
+        let request = self.moving(tokio_stream::wrappers::ReceiverStream::new(uplink_rx));
         self.runtime
             .block_on(async move {
-                let (uplink, uplink_rx) = tokio::sync::mpsc::channel(8);
                 let _ = uplink.send(start).await;
                 let heartbeats = tokio::spawn(heartbeats(uplink, period));
                 let result = tokio::time::timeout(limit, async {
-                    let stream = control
-                        .run_trial(tokio_stream::wrappers::ReceiverStream::new(uplink_rx))
-                        .await?
-                        .into_inner();
+                    let stream = control.run_trial(request).await?.into_inner();
                     Ok(receive(stream, steps).await)
                 })
                 .await;

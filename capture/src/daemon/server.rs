@@ -1,9 +1,10 @@
-//! Serving the daemon: the listening socket (loopback unless told), the
-//! gRPC server with its services, and its stop: on SIGINT, SIGTERM, SIGHUP
+//! Serving the daemon: the listening socket (loopback unless told; beyond
+//! it with TLS or `--insecure`), the gRPC server with its services, and its stop: on SIGINT, SIGTERM, SIGHUP
 //! or SIGQUIT the control loop retracts everything at once (a running trial
 //! is aborted), and when the loop has died the daemon exits non-zero.
 
 use std::net::SocketAddr;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -12,9 +13,31 @@ use tokio::sync::Notify;
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::service::Routes;
+use tonic::transport::{Identity, ServerTlsConfig};
 
 use super::service::RobotService;
 use crate::link::services::robot_control_server::RobotControlServer;
+
+/// Whether the daemon may listen on `addr`: beyond loopback only with TLS,
+/// or when told `--insecure` (the token then crosses the network in clear).
+pub fn check_exposure(addr: SocketAddr, tls: bool, insecure: bool) -> Result<(), String> {
+    if addr.ip().is_loopback() || tls || insecure {
+        return Ok(());
+    }
+    Err(format!(
+        "listening on {addr}, beyond this computer, without TLS would send the token in clear: give --tls-cert and --tls-key, or --insecure on a network only the lab uses"
+    ))
+}
+
+/// The daemon's TLS identity from a PEM certificate (chain) and its key.
+pub fn tls_config(cert: &Path, key: &Path) -> Result<ServerTlsConfig, String> {
+    let read = |path: &Path, what: &str| {
+        std::fs::read(path)
+            .map_err(|err| format!("cannot read the TLS {what} {}: {err}", path.display()))
+    };
+    let identity = Identity::from_pem(read(cert, "certificate")?, read(key, "key")?);
+    Ok(ServerTlsConfig::new().identity(identity))
+}
 
 /// Binds `addr` (port 0: a free one) and says where on stdout, flushed, so
 /// that a script can read the port.
@@ -24,11 +47,6 @@ pub async fn bind(addr: SocketAddr) -> std::io::Result<TcpListener> {
     println!("listening on {local}");
     use std::io::Write;
     std::io::stdout().flush()?;
-    if !local.ip().is_loopback() {
-        eprintln!(
-            "warning: listening on {local}, beyond this computer: anyone on the network with the token can drive the robot"
-        );
-    }
     Ok(listener)
 }
 
@@ -60,6 +78,7 @@ pub enum ServeError {
 /// [`DRAIN`] to end, and a second signal ends them at once.
 pub async fn serve(
     listener: TcpListener,
+    tls: Option<ServerTlsConfig>,
     routes: Routes,
     control: RobotService,
 ) -> Result<(), ServeError> {
@@ -81,7 +100,11 @@ pub async fn serve(
             stopped.notify_one();
         }
     };
-    let server = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls)?;
+    }
+    let server = builder
         .add_routes(routes)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stopping);
     tokio::pin!(server);

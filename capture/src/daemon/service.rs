@@ -16,8 +16,8 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::control::{Controller, LinkWatch, LoopEvent, TrialJob};
-use crate::link::PROTOCOL_VERSION;
 use crate::link::services::robot_control_server::RobotControl;
+use crate::link::{PROTOCOL_VERSION, TOKEN_METADATA};
 
 /// What the service tells clients and how it judges them.
 #[derive(Debug, Clone)]
@@ -120,6 +120,22 @@ impl RobotService {
         }
     }
 
+    /// A call that moves the robot: the token on its metadata
+    /// ([`TOKEN_METADATA`]) and the owner's session.
+    pub fn mover<T>(&self, request: &Request<T>, session: &str) -> Result<(), Status> {
+        let token = request
+            .metadata()
+            .get(TOKEN_METADATA)
+            .and_then(|value| value.to_str().ok())
+            .unwrap_or("");
+        if !same_secret(token, &self.shared.config.token) {
+            return Err(Status::unauthenticated(format!(
+                "a call that moves the robot needs the daemon's token in its {TOKEN_METADATA} metadata"
+            )));
+        }
+        self.owner(session)
+    }
+
     /// The status, for the owner of the robot only.
     pub fn owned_status(&self, session: &str) -> Result<proto::ControllerStatus, Status> {
         self.owner(session)?;
@@ -209,13 +225,26 @@ fn downlink(kind: trial_downlink::Kind) -> proto::TrialDownlink {
     proto::TrialDownlink { kind: Some(kind) }
 }
 
-/// A session id: not a secret (the token is), only unguessable enough that
-/// one client cannot pass for another by accident.
+/// A session id: 128 bits from the operating system's random source, so
+/// that no one can guess the owner's session (the token is still checked
+/// at Hello). `n` is mixed in should the source ever fail.
 fn session_id(n: u64) -> String {
-    use rand::{Rng, SeedableRng};
-    let seed = crate::daemon::clock::unix_now_ns() ^ (u64::from(std::process::id()) << 32) ^ n;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    format!("{:016x}{:016x}", rng.random::<u64>(), rng.random::<u64>())
+    let mut bytes = [0u8; 16];
+    let mut filled = 0;
+    while filled < bytes.len() {
+        match rustix::rand::getrandom(&mut bytes[filled..], rustix::rand::GetRandomFlags::empty()) {
+            Err(rustix::io::Errno::INTR) => {}
+            Ok(0) | Err(_) => break,
+            Ok(k) => filled += k,
+        }
+    }
+    if filled < bytes.len() {
+        // No random source (a kernel before 3.17): still unique, logged.
+        eprintln!("warning: the kernel's random source failed; session ids are guessable");
+        bytes[..8].copy_from_slice(&crate::daemon::clock::unix_now_ns().to_le_bytes());
+        bytes[8..].copy_from_slice(&(n ^ u64::from(std::process::id()) << 32).to_le_bytes());
+    }
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 type DownlinkStream = Pin<Box<dyn Stream<Item = Result<proto::TrialDownlink, Status>> + Send>>;
@@ -295,6 +324,7 @@ impl RobotControl for RobotService {
         &self,
         request: Request<Streaming<proto::TrialUplink>>,
     ) -> Result<Response<Self::RunTrialStream>, Status> {
+        let metadata_only = Request::from_parts(request.metadata().clone(), Default::default(), ());
         let mut inbound = request.into_inner();
         let first = inbound
             .message()
@@ -305,7 +335,7 @@ impl RobotControl for RobotService {
                 "a trial's first message must be its TrialStart",
             ));
         };
-        self.owner(&start.session)?;
+        self.mover(&metadata_only, &start.session)?;
         let max = self.shared.controller.config().max_trial_steps as usize;
         if start.valves.is_empty() || start.valves.len() > max {
             return Err(Status::invalid_argument(format!(
@@ -397,7 +427,7 @@ impl RobotControl for RobotService {
         &self,
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
-        self.owner(&request.get_ref().session)?;
+        self.mover(&request, &request.get_ref().session)?;
         self.shared
             .controller
             .retract()
@@ -439,7 +469,7 @@ impl RobotControl for RobotService {
         &self,
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
-        self.owner(&request.get_ref().session)?;
+        self.mover(&request, &request.get_ref().session)?;
         let controller = self.clone();
         tokio::task::spawn_blocking(move || controller.shared.controller.reset())
             .await

@@ -155,6 +155,9 @@ fn resume_command(args: &RunArgs, path: &Path, generations: u32) -> String {
         if let Some(token) = &args.token_file {
             words.push(format!("--token-file {}", quote(token)));
         }
+        if let Some(ca) = &args.tls_ca {
+            words.push(format!("--tls-ca {}", quote(ca)));
+        }
         words.push(format!("--camera {}", args.camera));
         if let Some(config) = &args.camera_config {
             words.push(format!("--camera-config {}", quote(config)));
@@ -264,8 +267,11 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
     if args.robot == "sim" {
         return Ok(Box::new(SimRobot::new(plan.settings.robot.clone())?));
     }
-    if !args.robot.starts_with("grpc://") {
-        anyhow::bail!("--robot {:?}: use sim or grpc://HOST:PORT", args.robot);
+    if !args.robot.starts_with("grpc://") && !args.robot.starts_with("grpcs://") {
+        anyhow::bail!(
+            "--robot {:?}: use sim, grpc://HOST:PORT or grpcs://HOST:PORT (TLS)",
+            args.robot
+        );
     }
     let Some(token_file) = &args.token_file else {
         anyhow::bail!(
@@ -281,6 +287,7 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
     };
     let mut robot = HardwareRobot::connect(LinkOptions {
         url: args.robot.clone(),
+        tls_ca: args.tls_ca.clone(),
         token,
         camera,
         camera_config,

@@ -34,14 +34,26 @@ impl Emulator {
     /// others: `loop_config` (the daemon's `[loop]` table) keeps what a
     /// test does not look at from tripping over a busy machine.
     fn start(extra: &[&str], loop_config: &str) -> Emulator {
+        Emulator::try_start(extra, loop_config).unwrap_or_else(|journal| panic!("{journal}"))
+    }
+
+    /// An emulator, or what it said when it did not start.
+    fn try_start(extra: &[&str], loop_config: &str) -> Result<Emulator, String> {
         let dir = tempfile::tempdir().expect("dir");
         let token = dir.path().join("token");
-        std::fs::write(&token, "test-token\n").expect("token");
+        write_secret(&token, "test-token\n");
         let config = dir.path().join("daemon.toml");
         std::fs::write(&config, format!("[loop]\n{loop_config}\n")).expect("config");
         let journal = dir.path().join("journal.txt");
+        let listen = if extra.contains(&"--listen") {
+            &[][..]
+        } else {
+            &["--listen", "127.0.0.1:0"][..]
+        };
         let mut child = Command::new(binary("capture"))
-            .args(["emulate", "--listen", "127.0.0.1:0", "--token-file"])
+            .arg("emulate")
+            .args(listen)
+            .arg("--token-file")
             .arg(&token)
             .arg("--config")
             .arg(&config)
@@ -53,18 +65,17 @@ impl Emulator {
         let stdout = child.stdout.take().expect("stdout");
         let mut line = String::new();
         BufReader::new(stdout).read_line(&mut line).expect("reads");
-        let address = line
-            .trim()
-            .strip_prefix("listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-            .to_owned();
-        Emulator {
-            child: KillOnDrop(child),
+        let Some(address) = line.trim().strip_prefix("listening on ") else {
+            let _ = child.wait();
+            return Err(std::fs::read_to_string(&journal).unwrap_or_default());
+        };
+        Ok(Emulator {
             url: format!("grpc://{address}"),
+            child: KillOnDrop(child),
             journal,
             token,
             _dir: dir,
-        }
+        })
     }
 
     fn journal(&self) -> String {
@@ -73,9 +84,14 @@ impl Emulator {
 
     /// `evolve` against this emulator, with a small GA.
     fn evolve(&self, record: &Path, generations: &str, population: &str) -> Command {
+        self.evolve_at(&self.url, record, generations, population)
+    }
+
+    /// `evolve` against this emulator at `url` (grpcs://, say).
+    fn evolve_at(&self, url: &str, record: &Path, generations: &str, population: &str) -> Command {
         let mut command = Command::new(binary("evolve"));
         command
-            .args(["--robot", &self.url, "--token-file"])
+            .args(["--robot", url, "--token-file"])
             .arg(&self.token)
             .args(["--camera", "emulator", "--record"])
             .arg(record)
@@ -125,6 +141,13 @@ impl Emulator {
             .unwrap_or_else(|| panic!("no {needle} in the journal:\n{journal}"))
             .to_owned()
     }
+}
+
+/// A file only its owner may read, as a token file must be.
+fn write_secret(path: &Path, text: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::write(path, text).expect("written");
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).expect("chmod");
 }
 
 fn read(record: &Path) -> Recording {
@@ -408,10 +431,17 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
         bin.display(),
         std::env::var("PATH").unwrap_or_default()
     );
-    let shell = |line: &str| {
+    // A background line is the shell's process itself (exec), so that
+    // stopping it stops the program.
+    let shell = |line: &str, background: bool| {
+        let script = if background {
+            format!("exec {line}")
+        } else {
+            line.to_owned()
+        };
         let mut command = Command::new("sh");
         command
-            .args(["-c", &format!("exec {line}")])
+            .args(["-c", &script])
             .current_dir(dir.path())
             .env("PATH", &path);
         command
@@ -420,7 +450,7 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
     let mut outputs = Vec::new();
     for line in &lines {
         if let Some(background) = line.strip_suffix('&') {
-            let mut child = shell(background.trim())
+            let mut child = shell(background.trim(), true)
                 .stdout(Stdio::piped())
                 .stderr(Stdio::null())
                 .spawn()
@@ -432,7 +462,7 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
             assert!(first.starts_with("listening on "), "{line}: {first:?}");
             emulator = Some(KillOnDrop(child));
         } else {
-            let output = shell(line).output().expect("runs");
+            let output = shell(line, false).output().expect("runs");
             succeeded(&output);
             outputs.push((line.to_string(), output));
         }
@@ -546,6 +576,7 @@ fn an_earlier_hosts_trial(url: &str, token: &str) -> std::thread::JoinHandle<(us
             let mut client = RobotControlClient::connect(endpoint)
                 .await
                 .expect("connects");
+            let token_value = token.clone();
             let hello = client
                 .hello(proto::HelloRequest {
                     protocol_version: nonaped_capture::link::PROTOCOL_VERSION,
@@ -576,8 +607,13 @@ fn an_earlier_hosts_trial(url: &str, token: &str) -> std::thread::JoinHandle<(us
                     }
                 }
             });
+            let mut request = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+            request.metadata_mut().insert(
+                nonaped_capture::link::TOKEN_METADATA,
+                token_value.parse().expect("ASCII"),
+            );
             let mut stream = client
-                .run_trial(tokio_stream::wrappers::ReceiverStream::new(rx))
+                .run_trial(request)
                 .await
                 .expect("the trial starts")
                 .into_inner();
@@ -638,6 +674,155 @@ fn a_robot_busy_with_an_earlier_hosts_trial_is_waited_for() {
             );
         }
     }
+}
+
+/// A certificate authority and a daemon certificate it signed for
+/// 127.0.0.1 and localhost, made with openssl in `dir`; also a second,
+/// unrelated authority. Returns (ca, cert, key, other ca).
+fn certificates(dir: &Path) -> [PathBuf; 4] {
+    let openssl = |args: &[&str]| {
+        let output = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl runs (scripts/test installs it)");
+        assert!(
+            output.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    };
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    for ca in ["ca", "other-ca"] {
+        let mut args = vec!["req", "-x509", "-days", "2", "-subj"];
+        let subject = format!("/CN=nonaped test {ca}");
+        let (key, cert) = (format!("{ca}.key"), format!("{ca}.pem"));
+        args.push(&subject);
+        args.extend(ec);
+        args.extend(["-keyout", &key, "-out", &cert]);
+        openssl(&args);
+    }
+    let mut args = vec!["req", "-new", "-subj", "/CN=robot"];
+    args.extend(ec);
+    args.extend(["-keyout", "robot.key", "-out", "robot.csr"]);
+    openssl(&args);
+    std::fs::write(
+        dir.join("san.ext"),
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\n",
+    )
+    .expect("ext");
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "robot.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "san.ext",
+        "-out",
+        "robot.crt",
+    ]);
+    ["ca.pem", "robot.crt", "robot.key", "other-ca.pem"].map(|f| dir.join(f))
+}
+
+#[test]
+fn over_tls_only_the_right_authority_gets_a_session_and_plaintext_is_refused() {
+    let certs = tempfile::tempdir().expect("dir");
+    let [ca, cert, key, other] = certificates(certs.path());
+    let (cert, key) = (cert.display().to_string(), key.display().to_string());
+    let emulator = Emulator::start(
+        &["--speed", "max", "--tls-cert", &cert, "--tls-key", &key],
+        RELAXED_LINK,
+    );
+    let secure = emulator.url.replace("grpc://", "grpcs://");
+    let dir = tempfile::tempdir().expect("dir");
+    // The right authority: a whole run over TLS.
+    let record = dir.path().join("tls.mcap");
+    let output = emulator
+        .evolve_at(&secure, &record, "1", "2")
+        .arg("--tls-ca")
+        .arg(&ca)
+        .output()
+        .expect("evolve runs");
+    succeeded(&output);
+    assert_complete(&read(&record), 2);
+    // Another authority: no session.
+    let output = emulator
+        .evolve_at(&secure, &dir.path().join("wrong.mcap"), "1", "2")
+        .arg("--tls-ca")
+        .arg(&other)
+        .output()
+        .expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("cannot reach the robot"), "{stderr}");
+    // Plaintext to a TLS daemon: no session either.
+    let output = emulator
+        .evolve(&dir.path().join("plain.mcap"), "1", "2")
+        .output()
+        .expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    // grpcs:// without an authority is an error before anything is sent.
+    let output = emulator
+        .evolve_at(&secure, &dir.path().join("none.mcap"), "1", "2")
+        .output()
+        .expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("needs --tls-ca"), "{stderr}");
+}
+
+#[test]
+fn an_open_token_file_and_a_network_listen_without_tls_are_refused() {
+    // A token file others can read, at either end.
+    let dir = tempfile::tempdir().expect("dir");
+    let open = dir.path().join("open-token");
+    std::fs::write(&open, "test-token\n").expect("token");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    }
+    let output = Command::new(binary("capture"))
+        .args(["emulate", "--listen", "127.0.0.1:0", "--token-file"])
+        .arg(&open)
+        .output()
+        .expect("capture runs");
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("mode 0644") && stderr.contains("chmod 600"),
+        "{stderr}"
+    );
+    let emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
+    let output = Command::new(binary("evolve"))
+        .args(["--robot", &emulator.url, "--token-file"])
+        .arg(&open)
+        .args(["--record"])
+        .arg(dir.path().join("run.mcap"))
+        .output()
+        .expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("chmod 600"));
+    // Beyond loopback: refused without TLS, started with --insecure.
+    let refused = Emulator::try_start(&["--listen", "0.0.0.0:0"], RELAXED_LINK)
+        .err()
+        .expect("refused");
+    assert!(refused.contains("without TLS"), "{refused}");
+    let insecure = Emulator::try_start(&["--listen", "0.0.0.0:0", "--insecure"], RELAXED_LINK)
+        .expect("started with --insecure");
+    assert!(insecure.journal().contains("in clear"));
 }
 
 #[test]
