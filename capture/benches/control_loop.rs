@@ -54,7 +54,7 @@ fn main() {
                 trial_id: trial,
                 valves: (0..210u32).map(|k| k * 7919 % (1 << 24)).collect(),
                 watch: Arc::clone(&watch),
-                events,
+                sink: Box::new(events),
             })
             .expect("queued");
         let _keep: Arc<LinkWatch> = watch;

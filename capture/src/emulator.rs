@@ -353,7 +353,7 @@ mod tests {
                 trial_id: 1,
                 valves,
                 watch: Arc::new(LinkWatch::new(clock.reader())),
-                events,
+                sink: Box::new(events),
             })
             .expect("queued");
         let outcome = received

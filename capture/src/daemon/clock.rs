@@ -51,6 +51,10 @@ pub trait Clock: Send + 'static {
 
     /// A reader of [`Clock::link_ns`] for the network side.
     fn link_clock(&self) -> TimeReader;
+
+    /// Samples the wall clock's offset again (once a trial: NTP may have
+    /// slewed it since), so that the reports' wall-clock times stay true.
+    fn resync_wall(&mut self) {}
 }
 
 /// Wall-clock now, ns since the Unix epoch.
@@ -113,6 +117,10 @@ impl Clock for MonotonicClock {
 
     fn wall_ns(&self, time_ns: u64) -> u64 {
         (i128::from(time_ns) + self.wall_offset_ns).max(0) as u64
+    }
+
+    fn resync_wall(&mut self) {
+        self.wall_offset_ns = i128::from(unix_now_ns()) - i128::from(monotonic_ns());
     }
 
     fn link_ns(&self) -> u64 {

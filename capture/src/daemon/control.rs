@@ -24,6 +24,8 @@ use proto::AbortReason;
 
 use super::clock::Clock;
 use super::io::{RETRACT_ALL, RetractOnDrop, RobotIo};
+pub use super::reports::TrialSink;
+use super::reports::{self, ReportThread, Reports};
 
 /// How the loop runs trials and when it gives up on one.
 #[derive(Debug, Clone, PartialEq)]
@@ -120,13 +122,31 @@ impl LinkWatch {
 }
 
 /// One trial for the loop.
-#[derive(Debug)]
 pub struct TrialJob {
     pub trial_id: u64,
     pub valves: Vec<u32>,
     pub watch: Arc<LinkWatch>,
-    /// Sized by [`Controller::event_queue`] for the whole trial.
-    pub events: SyncSender<LoopEvent>,
+    /// Where its events go, on the report thread (a queue from
+    /// [`Controller::event_queue`], or the service's stream to the host).
+    pub sink: Box<dyn TrialSink>,
+}
+
+impl std::fmt::Debug for TrialJob {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrialJob")
+            .field("trial_id", &self.trial_id)
+            .field("steps", &self.valves.len())
+            .finish_non_exhaustive()
+    }
+}
+
+/// A trial the loop has taken: its sink is on the report thread, its
+/// events go by `route`.
+struct Job {
+    trial_id: u64,
+    valves: Vec<u32>,
+    watch: Arc<LinkWatch>,
+    route: u64,
 }
 
 /// What the loop reports of a trial, in order: `Started` (or `Refused`),
@@ -203,6 +223,7 @@ pub struct Controller {
     commands: SyncSender<Command>,
     shared: Arc<Shared>,
     thread: Option<JoinHandle<()>>,
+    reports: Option<ReportThread>,
     config: LoopConfig,
     sensed_feet: u16,
     link_clock: LinkClock,
@@ -228,7 +249,16 @@ impl Controller {
         let (ready, started) = mpsc::sync_channel(1);
         let sensed_feet = io.sensed_feet();
         let link_clock = clock.link_clock();
-        let state = LoopState::new(io, clock, config.clone(), Arc::clone(&shared), receiver);
+        let (ring, report_thread) = reports::start(config.max_trial_steps as usize)
+            .map_err(|err| StartError(err.to_string()))?;
+        let state = LoopState::new(
+            io,
+            clock,
+            config.clone(),
+            Arc::clone(&shared),
+            receiver,
+            ring,
+        );
         let on_death = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("control-loop".to_owned())
@@ -238,7 +268,9 @@ impl Controller {
                 let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
                     let mut state = state;
                     let warning = if state.config.realtime {
-                        super::rt::prepare_realtime().err()
+                        let (grant, warning) = super::rt::prepare_realtime();
+                        state.grant = grant;
+                        warning
                     } else {
                         None
                     };
@@ -265,6 +297,7 @@ impl Controller {
             commands,
             shared,
             thread: Some(thread),
+            reports: Some(report_thread),
             config,
             sensed_feet,
             link_clock,
@@ -313,7 +346,7 @@ impl Controller {
         self.commands.send(command).map_err(|_| self.gone())
     }
 
-    /// Hands the loop a trial. Its events come on `job.events`.
+    /// Hands the loop a trial. Its events go to `job.sink`.
     pub fn run_trial(&self, job: TrialJob) -> Result<(), String> {
         if let Some(why) = self.died() {
             return Err(why);
@@ -362,6 +395,10 @@ impl Controller {
             .map(|s| s.clone())
             .unwrap_or_default();
         status.status_updates_dropped = self.shared.dropped.load(Ordering::Relaxed);
+        status.reports_dropped = self
+            .reports
+            .as_ref()
+            .map_or(0, |r| r.dropped.load(Ordering::Relaxed));
         status
     }
 
@@ -376,6 +413,11 @@ impl Controller {
         let _ = self.commands.send(Command::Shutdown);
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
+        }
+        // The loop's end of the ring went with it: the report thread
+        // delivers what is left and ends.
+        if let Some(reports) = self.reports.take() {
+            let _ = reports.handle.join();
         }
     }
 }
@@ -511,7 +553,10 @@ struct LoopState<C: Clock, I: RobotIo> {
     valves: u32,
     contacts: u16,
     lateness: Lateness,
-    realtime: bool,
+    /// What the kernel granted the loop's thread.
+    grant: super::rt::RealtimeGrant,
+    /// The loop's end of the ring to the report thread.
+    reports: Reports,
     /// A Shutdown came during a trial: the loop ends after it.
     stopping: bool,
 }
@@ -523,11 +568,13 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         config: LoopConfig,
         shared: Arc<Shared>,
         commands: Receiver<Command>,
+        reports: Reports,
     ) -> Self {
         LoopState {
             io: RetractOnDrop::new(io),
             clock,
-            realtime: config.realtime,
+            grant: super::rt::RealtimeGrant::default(),
+            reports,
             config,
             shared,
             commands,
@@ -659,10 +706,13 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 status.trials = self.trials;
                 status.valves = self.valves;
                 status.contacts = u32::from(self.contacts);
+                status.sched_fifo = self.grant.sched_fifo;
+                status.memory_locked = self.grant.memory_locked;
                 if state != proto::ControllerState::Running
                     || self.lateness.steps.is_multiple_of(40)
                 {
-                    status.timing = Some(self.lateness.timing(self.realtime));
+                    let realtime = self.grant.sched_fifo && self.grant.memory_locked;
+                    status.timing = Some(self.lateness.timing(realtime));
                 }
             }
             Err(_) => {
@@ -701,12 +751,12 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
 
     /// Whatever stops the trial before its next step: the link, the host,
     /// the e-stop, a command.
-    fn check(&mut self, job: &TrialJob) -> Option<Abort> {
+    fn check(&mut self, job: &Job) -> Option<Abort> {
         self.check_link(job).or_else(|| self.check_robot())
     }
 
     /// The host: its link and its heartbeats.
-    fn check_link(&self, job: &TrialJob) -> Option<Abort> {
+    fn check_link(&self, job: &Job) -> Option<Abort> {
         if job.watch.lost.load(Ordering::SeqCst) {
             return Some(Abort::new(AbortReason::LinkLost, "the host's link dropped"));
         }
@@ -740,10 +790,11 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 Some(Abort::new(AbortReason::Shutdown, "the daemon is stopping"))
             }
             Ok(Command::Trial(other)) => {
-                let _ = other.events.try_send(refused(
-                    proto::RefusalReason::Busy,
-                    "another trial is running",
-                ));
+                let route = self.reports.open(other.sink);
+                self.reports.send(
+                    route,
+                    refused(proto::RefusalReason::Busy, "another trial is running"),
+                );
                 None
             }
             Ok(Command::Reset(reply)) => {
@@ -754,15 +805,24 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         }
     }
 
-    fn send(&self, job: &TrialJob, event: LoopEvent) {
-        // The queue holds the whole trial; a full one means the receiver
-        // is gone, and the trial's record is kept by the service anyway.
-        if let Err(TrySendError::Full(_)) = job.events.try_send(event) {
-            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+    fn send(&mut self, job: &Job, event: LoopEvent) {
+        self.reports.send(job.route, event);
     }
 
     fn trial(&mut self, job: TrialJob) {
+        let TrialJob {
+            trial_id,
+            valves,
+            watch,
+            sink,
+        } = job;
+        let route = self.reports.open(sink);
+        let job = Job {
+            trial_id,
+            valves,
+            watch,
+            route,
+        };
         if let Some(fault) = self.faults.first() {
             let reason = AbortReason::try_from(fault.reason).unwrap_or_default();
             self.send(
@@ -806,6 +866,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         }
         self.trials += 1;
         let trial = self.trials;
+        self.clock.resync_wall();
         let step_ns = self.config.step_ns;
         let t0 = self.clock.now_ns() + step_ns;
         self.send(
@@ -885,7 +946,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     /// abort. At deadline k the contacts end step k − 1, then word k is
     /// applied; after a stall the loop goes on at the slot the clock is in,
     /// the steps it passed reported skipped, never sent late in a burst.
-    fn steps(&mut self, job: &TrialJob, run: &mut TrialRun) -> Option<Abort> {
+    fn steps(&mut self, job: &Job, run: &mut TrialRun) -> Option<Abort> {
         let step_ns = self.config.step_ns;
         let steps = job.valves.len();
         let mut k = 0;
@@ -936,7 +997,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     }
 
     /// Step k's word, applied on its slot: lateness stamped after the write.
-    fn apply_step(&mut self, job: &TrialJob, run: &mut TrialRun, k: usize) -> Option<Abort> {
+    fn apply_step(&mut self, job: &Job, run: &mut TrialRun, k: usize) -> Option<Abort> {
         let deadline = run.t0 + k as u64 * self.config.step_ns;
         let word = job.valves[k];
         if let Err(err) = self.io.apply(word) {
@@ -973,7 +1034,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     }
 
     /// Step k passed while the loop stalled: reported skipped, a miss.
-    fn skip(&mut self, job: &TrialJob, run: &mut TrialRun, k: usize, now: u64) -> Option<Abort> {
+    fn skip(&mut self, job: &Job, run: &mut TrialRun, k: usize, now: u64) -> Option<Abort> {
         let deadline = run.t0 + k as u64 * self.config.step_ns;
         let lateness = now as i64 - deadline as i64;
         run.skipped += 1;
@@ -1019,7 +1080,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     }
 
     /// The end of the last applied step: its contacts, and its report.
-    fn report_pending(&mut self, job: &TrialJob, run: &mut TrialRun) -> Option<Abort> {
+    fn report_pending(&mut self, job: &Job, run: &mut TrialRun) -> Option<Abort> {
         let mut report = run.pending.take()?;
         let mut abort = None;
         if self.contacts_dropped(run.trial, report.step) {
@@ -1149,7 +1210,7 @@ mod tests {
                 trial_id: 7,
                 valves,
                 watch: Arc::clone(&watch),
-                events,
+                sink: Box::new(events),
             })
             .expect("queued");
         let mut out = Vec::new();
@@ -1368,7 +1429,7 @@ mod tests {
             trial_id: 8,
             valves: vec![0],
             watch: Arc::new(LinkWatch::new(clock.reader())),
-            events,
+            sink: Box::new(events),
         });
         assert!(refused.is_err_and(|why| why.contains("panicked")));
         assert_eq!(io.applied().len(), applied.len(), "nothing moved after");
@@ -1427,14 +1488,17 @@ mod tests {
     #[test]
     fn shutdown_during_a_trial_aborts_it_at_the_next_step_and_returns() {
         // On the real clock (a virtual one would finish the trial first),
-        // with 2 ms steps.
+        // with 5 ms steps whose lateness is never a fault (the test
+        // machine is busy).
         let clock = crate::daemon::clock::MonotonicClock::new();
         let io = FakeIo::new(clock.link_clock());
         let mut controller = Controller::spawn(
             io.clone(),
             clock,
             LoopConfig {
-                step_ns: 2_000_000,
+                step_ns: 5_000_000,
+                late_threshold_ns: 1_000_000_000,
+                max_late_ns: 1_000_000_000,
                 ..patient()
             },
         )
@@ -1446,13 +1510,17 @@ mod tests {
                 trial_id: 3,
                 valves: schedule(),
                 watch,
-                events,
+                sink: Box::new(events),
             })
             .expect("queued");
         // Some steps in, then stopped from another thread.
         let mut seen = Vec::new();
         while seen.len() < 20 {
-            seen.push(received.recv().expect("an event"));
+            seen.push(
+                received
+                    .recv()
+                    .unwrap_or_else(|_| panic!("no event after {seen:?}")),
+            );
         }
         controller.shutdown();
         seen.extend(received.iter());

@@ -185,6 +185,17 @@ impl FakeIo {
         self.log.lock().map(|log| log.clone()).unwrap_or_default()
     }
 
+    /// Room for `n` more applies and toggles in the logs, so that logging
+    /// allocates nothing (the allocation test's loop).
+    pub fn reserve(&self, n: usize) {
+        if let Ok(mut log) = self.log.lock() {
+            log.reserve(n);
+        }
+        if let Ok(mut toggles) = self.watchdog.lock() {
+            toggles.reserve(n);
+        }
+    }
+
     /// The loop's time of every watchdog toggle so far.
     pub fn toggles(&self) -> Vec<u64> {
         self.watchdog.lock().map(|w| w.clone()).unwrap_or_default()

@@ -13,6 +13,7 @@ pub mod config;
 pub mod control;
 pub mod gpio;
 pub mod io;
+mod reports;
 pub mod rt;
 pub mod server;
 pub mod service;

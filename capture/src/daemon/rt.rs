@@ -5,28 +5,37 @@
 /// handlers run at 50).
 pub const LOOP_PRIORITY: u8 = 80;
 
+/// What the kernel granted the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RealtimeGrant {
+    pub sched_fifo: bool,
+    pub memory_locked: bool,
+}
+
 /// Locks the process's memory and gives the calling thread SCHED_FIFO.
 /// Both need privileges (CAP_IPC_LOCK, CAP_SYS_NICE or an rtprio limit);
-/// without them the loop still runs, on ordinary scheduling, and the error
-/// says what was refused.
-pub fn prepare_realtime() -> Result<(), String> {
+/// without them the loop still runs, on ordinary scheduling: what was
+/// granted, and a warning that says what was refused.
+pub fn prepare_realtime() -> (RealtimeGrant, Option<String>) {
     let mut refused = Vec::new();
-    if let Err(err) =
-        rustix::mm::mlockall(rustix::mm::MlockAllFlags::CURRENT | rustix::mm::MlockAllFlags::FUTURE)
-    {
-        refused.push(format!("mlockall: {err}"));
+    let mut grant = RealtimeGrant::default();
+    match rustix::mm::mlockall(
+        rustix::mm::MlockAllFlags::CURRENT | rustix::mm::MlockAllFlags::FUTURE,
+    ) {
+        Ok(()) => grant.memory_locked = true,
+        Err(err) => refused.push(format!("mlockall: {err}")),
     }
-    if let Err(err) = set_fifo() {
-        refused.push(format!("SCHED_FIFO priority {LOOP_PRIORITY}: {err}"));
+    match set_fifo() {
+        Ok(()) => grant.sched_fifo = true,
+        Err(err) => refused.push(format!("SCHED_FIFO priority {LOOP_PRIORITY}: {err}")),
     }
-    if refused.is_empty() {
-        Ok(())
-    } else {
-        Err(format!(
+    let warning = (!refused.is_empty()).then(|| {
+        format!(
             "the control loop runs without real-time guarantees ({}); run as root, or grant CAP_SYS_NICE and CAP_IPC_LOCK (or `ulimit -r 99 -l unlimited`), for a robot",
             refused.join("; ")
-        ))
-    }
+        )
+    });
+    (grant, warning)
 }
 
 #[cfg(unix)]

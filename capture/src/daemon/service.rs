@@ -15,7 +15,7 @@ use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::control::{Controller, LinkWatch, LoopEvent, TrialJob};
+use super::control::{Controller, LinkWatch, LoopEvent, TrialJob, TrialSink};
 use crate::link::services::robot_control_server::RobotControl;
 use crate::link::{PROTOCOL_VERSION, TOKEN_METADATA};
 
@@ -364,14 +364,25 @@ impl RobotControl for RobotService {
         }
         let steps = start.valves.len();
         let watch = self.shared.controller.watch();
-        let (events, loop_events) = Controller::event_queue(steps);
+        // Reports out: the loop's report thread hands them to this sink,
+        // which streams them to the client; whatever the client misses is
+        // kept for LastTrial.
+        let (sender, receiver) = tokio::sync::mpsc::channel(steps + 8);
+        let sink = ClientSink {
+            service: self.clone(),
+            trial,
+            watch: Arc::clone(&watch),
+            client: sender,
+            log: Vec::with_capacity(steps + 2),
+            connected: true,
+        };
         self.shared
             .controller
             .run_trial(TrialJob {
                 trial_id: start.trial_id,
                 valves: start.valves,
                 watch: Arc::clone(&watch),
-                events,
+                sink: Box::new(sink),
             })
             .map_err(|why| self.refusal(why))?;
 
@@ -397,14 +408,6 @@ impl RobotControl for RobotService {
             }
         });
 
-        // Reports out, from a thread of their own that waits on the loop's
-        // queue; whatever the client misses is kept for LastTrial.
-        let (sender, receiver) = tokio::sync::mpsc::channel(steps + 8);
-        let service = self.clone();
-        std::thread::Builder::new()
-            .name(format!("trial-{trial}-reports"))
-            .spawn(move || service.forward(trial, &watch, &loop_events, &sender))
-            .map_err(|err| Status::internal(format!("cannot start the report thread: {err}")))?;
         Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
     }
 
@@ -488,91 +491,80 @@ impl RobotControl for RobotService {
     }
 }
 
-impl RobotService {
-    /// Forwards a trial's events from the loop to the client, with the
-    /// link faults of trial `trial`, and keeps them all for LastTrial.
-    fn forward(
-        &self,
-        trial: u64,
-        watch: &LinkWatch,
-        events: &std::sync::mpsc::Receiver<LoopEvent>,
-        client: &tokio::sync::mpsc::Sender<Result<proto::TrialDownlink, Status>>,
-    ) {
-        let mut log = Vec::new();
-        let mut connected = true;
-        while let Ok(event) = events.recv() {
-            let (message, last, step) = match event {
-                LoopEvent::Refused(refused) => (
-                    Ok(downlink(trial_downlink::Kind::Refused(refused))),
-                    true,
-                    None,
-                ),
-                LoopEvent::Started(started) => (
-                    Ok(downlink(trial_downlink::Kind::Started(started))),
-                    false,
-                    None,
-                ),
-                LoopEvent::Step(report) => {
-                    let step = report.step;
-                    (
-                        Ok(downlink(trial_downlink::Kind::Step(report))),
-                        false,
-                        Some(step),
-                    )
-                }
-                LoopEvent::Outcome(outcome) => {
-                    journal(trial, &outcome);
-                    (
-                        Ok(downlink(trial_downlink::Kind::Outcome(outcome))),
-                        true,
-                        None,
-                    )
-                }
-            };
-            if let Ok(message) = &message
-                && !matches!(message.kind, Some(trial_downlink::Kind::Refused(_)))
-            {
-                log.push(message.clone());
+/// A trial's events on their way to the host that asked for it: streamed
+/// (with the emulator's link faults for trial `trial`), and kept whole for
+/// `LastTrial` once the trial has ended. Runs on the loop's report thread.
+struct ClientSink {
+    service: RobotService,
+    trial: u64,
+    watch: Arc<LinkWatch>,
+    client: tokio::sync::mpsc::Sender<Result<proto::TrialDownlink, Status>>,
+    log: Vec<proto::TrialDownlink>,
+    connected: bool,
+}
+
+impl TrialSink for ClientSink {
+    fn event(&mut self, event: LoopEvent) {
+        let trial = self.trial;
+        let (message, step) = match event {
+            LoopEvent::Refused(refused) => (downlink(trial_downlink::Kind::Refused(refused)), None),
+            LoopEvent::Started(started) => (downlink(trial_downlink::Kind::Started(started)), None),
+            LoopEvent::Step(report) => {
+                let step = report.step;
+                (downlink(trial_downlink::Kind::Step(report)), Some(step))
             }
-            if connected {
-                let dropped = step.is_some_and(|s| {
-                    self.fault(
-                        trial,
-                        |f| matches!(f, LinkFault::DropLink { step, .. } if *step == s),
-                    )
-                    .is_some()
-                });
-                if dropped {
-                    let _ = client.blocking_send(Err(Status::unavailable(format!(
-                        "the link dropped at step {} of trial {trial} (injected fault)",
-                        step.unwrap_or(0)
-                    ))));
-                    connected = false;
-                    watch.lose();
-                } else {
-                    let delay = step.and_then(|s| {
-                        match self.fault(trial, |f| matches!(f, LinkFault::Delay { .. })) {
-                            Some(LinkFault::Delay { step: from, ms, .. }) if s >= from => Some(ms),
-                            _ => None,
-                        }
-                    });
-                    if let Some(ms) = delay {
-                        std::thread::sleep(Duration::from_millis(ms));
-                    }
-                    if client.blocking_send(message).is_err() {
-                        connected = false;
-                        watch.lose();
-                    }
-                }
+            LoopEvent::Outcome(outcome) => {
+                journal(trial, &outcome);
+                (downlink(trial_downlink::Kind::Outcome(outcome)), None)
             }
-            if last {
-                break;
-            }
+        };
+        // A trial the loop refused never started: not one for LastTrial.
+        if !matches!(message.kind, Some(trial_downlink::Kind::Refused(_))) {
+            self.log.push(message.clone());
         }
-        // A trial the loop refused never started: the last one that did
-        // stays for LastTrial.
-        if !log.is_empty() {
-            *lock(&self.shared.last_trial) = log;
+        if !self.connected {
+            return;
+        }
+        let service = &self.service;
+        let dropped = step.is_some_and(|s| {
+            service
+                .fault(
+                    trial,
+                    |f| matches!(f, LinkFault::DropLink { step, .. } if *step == s),
+                )
+                .is_some()
+        });
+        if dropped {
+            let _ = self.client.blocking_send(Err(Status::unavailable(format!(
+                "the link dropped at step {} of trial {trial} (injected fault)",
+                step.unwrap_or(0)
+            ))));
+            self.connected = false;
+            self.watch.lose();
+            return;
+        }
+        let delay = step.and_then(|s| {
+            match service.fault(trial, |f| matches!(f, LinkFault::Delay { .. })) {
+                Some(LinkFault::Delay { step: from, ms, .. }) if s >= from => Some(ms),
+                _ => None,
+            }
+        });
+        if let Some(ms) = delay {
+            std::thread::sleep(Duration::from_millis(ms));
+        }
+        if self.client.blocking_send(Ok(message)).is_err() {
+            self.connected = false;
+            self.watch.lose();
+        }
+    }
+}
+
+impl Drop for ClientSink {
+    /// The trial has ended (or the loop has): the last trial that started
+    /// is LastTrial's; a refused one leaves the one before.
+    fn drop(&mut self) {
+        if !self.log.is_empty() {
+            *lock(&self.service.shared.last_trial) = std::mem::take(&mut self.log);
         }
     }
 }
