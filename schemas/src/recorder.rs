@@ -16,6 +16,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 
+use crate::contract::StepSample;
 use crate::contract::{
     CONTROL_STEP_NS, CameraShot, PoseGrid, RobotGeometry, TRIAL_NS, Topic, TrialEvidence,
     TrialFailure, TrialResult, ValveSchedule, urdf,
@@ -140,6 +141,8 @@ pub struct Recorder<W: Write + Seek> {
     pose_grid: PoseGrid,
     /// The file, to sync at each flush (records on disk).
     sync: Option<File>,
+    /// The last message's log time.
+    last_log_ns: u64,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for Recorder<W> {
@@ -237,10 +240,12 @@ impl<W: Write + Seek> Recorder<W> {
             geometry: None,
             pose_grid: PoseGrid::Exact,
             sync: None,
+            last_log_ns: 0,
         })
     }
 
-    /// Writes one protobuf message on `topic` at `log_time_ns` (also its publish time).
+    /// Writes one protobuf message on `topic` at `log_time_ns` (also its
+    /// publish time; never before the last message's).
     pub fn write<M: prost::Message>(
         &mut self,
         topic: Topic,
@@ -268,6 +273,11 @@ impl<W: Write + Seek> Recorder<W> {
         data: &[u8],
     ) -> Result<(), RecordError> {
         let writer = self.writer.as_mut().ok_or(RecordError::Finished)?;
+        // Log times never go back (docs/record.md, "Time"): a time before
+        // the last message's (a robot's clock stepped back) is written as
+        // that one's; the message's own fields keep the times as measured.
+        let log_time_ns = log_time_ns.max(self.last_log_ns);
+        self.last_log_ns = log_time_ns;
         let channel_id = match self.channel_ids.get(&topic) {
             Some(&id) => id,
             None => {
@@ -335,6 +345,7 @@ impl<W: Write + Seek> Recorder<W> {
         };
         // Steps at the robot's own times where it reported them (hardware).
         let start_ns = evidence.map_or(entry.start_ns, |e| e.start_unix_ns);
+        let robot_times = evidence.map(|e| robot_step_times(samples, start_ns, e.end_unix_ns));
         let phase = proto::CameraPhase::Before as i32;
         self.write_camera(evidence, evaluation_id, entry.attempt, |shot| {
             shot.detection.phase == phase
@@ -344,9 +355,8 @@ impl<W: Write + Seek> Recorder<W> {
             let step = step as u32;
             let command_ns = u64::from(step) * CONTROL_STEP_NS;
             let applied = sample.and_then(|s| s.applied_valves);
-            let command_log_ns = sample
-                .and_then(|s| s.timing)
-                .map_or(start_ns + command_ns, |t| t.applied_unix_ns);
+            let times = robot_times.as_ref().and_then(|t| t.get(step as usize));
+            let command_log_ns = times.map_or(start_ns + command_ns, |&(valves, _)| valves);
             self.write(
                 Topic::Valves,
                 command_log_ns,
@@ -361,7 +371,7 @@ impl<W: Write + Seek> Recorder<W> {
             let Some(sample) = sample else {
                 continue;
             };
-            let sample_ns = start_ns + sample.time_ns;
+            let sample_ns = times.map_or(start_ns + sample.time_ns, |&(_, sensors)| sensors);
             self.write(Topic::Sensors, sample_ns, &sample.to_message(evaluation_id))?;
             if sample.body_poses.is_empty() {
                 continue;
@@ -522,4 +532,30 @@ impl<W: Write + Seek> Recorder<W> {
         self.stats.bytes = sink.stream_position()?;
         Ok((sink, std::mem::take(&mut self.stats)))
     }
+}
+
+/// A hardware trial's log times, per step: `/valves` when the robot applied
+/// the word, `/sensors` when it read the step's contacts (as it applied the
+/// next word, or the next it applied after a skip; the last step's as it
+/// retracted, at `end_ns`). A skipped step (nothing applied) takes the time
+/// before it; none goes back. The step-0 deadline `start_ns` is the floor.
+fn robot_step_times(samples: &[StepSample], start_ns: u64, end_ns: u64) -> Vec<(u64, u64)> {
+    let applied: Vec<Option<u64>> = samples
+        .iter()
+        .map(|s| s.timing.map(|t| t.applied_unix_ns).filter(|&t| t > 0))
+        .collect();
+    let mut last = start_ns;
+    let mut times = Vec::with_capacity(samples.len());
+    for (k, sample) in samples.iter().enumerate() {
+        let valves = applied[k].unwrap_or(last).max(last);
+        let read = match applied[k + 1..].iter().flatten().next() {
+            Some(&next) => next,
+            None if end_ns > 0 => end_ns,
+            None => start_ns + sample.time_ns,
+        };
+        let sensors = read.max(valves);
+        times.push((valves, sensors));
+        last = sensors;
+    }
+    times
 }

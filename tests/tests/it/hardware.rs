@@ -143,6 +143,28 @@ impl Emulator {
     }
 }
 
+/// Every message of a record, in file order (read by the mcap crate, not
+/// our reader), logged no earlier than the one before it.
+fn assert_log_times_never_go_back(record: &Path) {
+    let bytes = std::fs::read(record).expect("the record");
+    let mut last: Option<(String, u64)> = None;
+    let mut messages = 0;
+    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let message = message.expect("a message");
+        let topic = message.channel.topic.clone();
+        if let Some((before, time)) = &last {
+            assert!(
+                message.log_time >= *time,
+                "message {messages} ({topic} at {}) logged before the one ahead of it ({before} at {time})",
+                message.log_time
+            );
+        }
+        last = Some((topic, message.log_time));
+        messages += 1;
+    }
+    assert!(messages > 0);
+}
+
 /// A file only its owner may read, as a token file must be.
 fn write_secret(path: &Path, text: &str) {
     use std::os::unix::fs::PermissionsExt;
@@ -468,6 +490,7 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
         }
     }
     assert!(emulator.is_some(), "no emulator in {lines:?}");
+    assert_log_times_never_go_back(&dir.path().join("hw.mcap"));
     let recording = read(&dir.path().join("hw.mcap"));
     assert_eq!(recording.run.robot_kind(), proto::RobotKind::Emulator);
     assert_eq!(recording.generations.len(), 3);
