@@ -117,6 +117,14 @@ pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
     Ok(out.into_inner())
 }
 
+/// Encodes an image as baseline JPEG at `quality` (1 to 100).
+pub fn encode_jpeg(image: &RgbImage, quality: u8) -> Result<Vec<u8>, image::ImageError> {
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+        .encode_image(image)?;
+    Ok(out)
+}
+
 /// The fraction of pixel (x, y)'s area (centre coordinates) where `inside`
 /// holds, on an 8×8 grid, computed only near an edge.
 fn coverage(inside: impl Fn(f64, f64) -> bool, x: f64, y: f64) -> f64 {

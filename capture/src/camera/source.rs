@@ -129,9 +129,10 @@ impl DirCamera {
 pub fn decode(frame: &Frame) -> Result<image::RgbImage, String> {
     let format = match frame.format.as_str() {
         "png" => image::ImageFormat::Png,
+        "jpeg" => image::ImageFormat::Jpeg,
         other => {
             return Err(format!(
-                "cannot decode a {other} image: this build reads PNG frames (set the camera program to write PNG)"
+                "cannot decode a {other} image: frames are read as PNG or JPEG (set the camera program to write one)"
             ));
         }
     };

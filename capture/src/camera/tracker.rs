@@ -239,6 +239,54 @@ mod tests {
     }
 
     #[test]
+    fn on_the_recorded_jpeg_the_marker_is_still_within_half_a_pixel_at_a_tenth_of_the_size() {
+        // What the host records (JPEG at the default quality) and tracks
+        // on: 40 random scenes as JPEG (and 4 of them as PNG, for the size).
+        let config = CameraConfig::default();
+        let quality = crate::camera::DEFAULT_JPEG_QUALITY;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let [l, t, r, b] = config.cage_px;
+        let (mut worst, mut jpeg_bytes, mut png_bytes) = (0.0f64, 0, 0);
+        for i in 0..40 {
+            let scene = Scene::random(&config, &mut rng);
+            let truth = (
+                rng.random_range(l + 60.0..r - 60.0),
+                rng.random_range(t + 60.0..b - 60.0),
+            );
+            let image = render(&config, &scene, Some(truth), &mut rng);
+            let jpeg = crate::camera::render::encode_jpeg(&image, quality).expect("encodes");
+            jpeg_bytes += jpeg.len();
+            if i < 4 {
+                png_bytes += 10
+                    * crate::camera::render::encode_png(&image)
+                        .expect("encodes")
+                        .len();
+            }
+            let back = image::load_from_memory_with_format(&jpeg, image::ImageFormat::Jpeg)
+                .expect("decodes")
+                .to_rgb8();
+            let found = find_marker(&back, &config);
+            let (u, v) = found
+                .position_px
+                .unwrap_or_else(|| panic!("image {i}: {found:?}"));
+            worst = worst.max((u - truth.0).hypot(v - truth.1));
+        }
+        println!(
+            "JPEG at quality {quality}: {} KiB an image (PNG {} KiB), worst error {worst:.3} px",
+            jpeg_bytes / 40 / 1024,
+            png_bytes / 40 / 1024
+        );
+        assert!(worst < 0.5, "{worst} px");
+        // Both images of an evaluation within 150 KiB.
+        assert!(
+            2 * jpeg_bytes / 40 <= 150 * 1024,
+            "{} bytes an image",
+            jpeg_bytes / 40
+        );
+        assert!(jpeg_bytes * 10 < png_bytes);
+    }
+
+    #[test]
     fn no_ball_or_two_balls_is_no_position() {
         let config = CameraConfig::default();
         let mut rng = ChaCha8Rng::seed_from_u64(5);

@@ -318,7 +318,16 @@ impl HardwareRobot {
         &mut self,
         phase: proto::CameraPhase,
     ) -> Result<(CameraShot, Option<(f64, f64)>), String> {
-        let frame = self.capture()?;
+        let mut frame = self.capture()?;
+        // Recorded as JPEG (a JPEG frame as it came), and the marker found
+        // in the image as recorded, so that the record tells the same.
+        if frame.format != "jpeg" {
+            let image = decode(&frame)?;
+            frame.data =
+                crate::camera::render::encode_jpeg(&image, self.camera_config.jpeg_quality)
+                    .map_err(|err| format!("cannot encode the camera's image: {err}"))?;
+            frame.format = "jpeg".to_owned();
+        }
         let image = decode(&frame)?;
         let found = find_marker(&image, &self.camera_config);
         let mut detection = found.to_message(&self.camera_config, phase);

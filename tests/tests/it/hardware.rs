@@ -277,6 +277,16 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
         report["schemas"]["/camera/marker"],
         "nonaped.v1.MarkerDetection"
     );
+    // JPEG, as Pillow reads them, of the camera's size; both images of an
+    // evaluation in at most 150 KiB (PNG took about 1.1 MiB).
+    assert_eq!(report["image_formats"], serde_json::json!(["jpeg:JPEG"]));
+    assert_eq!(report["image_sizes"], serde_json::json!([[840, 360]]));
+    let per_evaluation = report["image_bytes"].as_u64().expect("bytes") / evaluations as u64;
+    println!("camera images: {} KiB an evaluation", per_evaluation / 1024);
+    assert!(
+        per_evaluation <= 150 * 1024,
+        "{per_evaluation} bytes an evaluation"
+    );
     let rrd = dir.path().join("hw.rrd");
     let view = analyze(&["view", "--save", rrd.to_str().expect("utf-8"), path]);
     succeeded(&view);
@@ -472,16 +482,21 @@ fn the_readme_emulator_example_runs_all_three_generations_as_written() {
     let mut outputs = Vec::new();
     for line in &lines {
         if let Some(background) = line.strip_suffix('&') {
+            let journal = dir.path().join("background.log");
             let mut child = shell(background.trim(), true)
                 .stdout(Stdio::piped())
-                .stderr(Stdio::null())
+                .stderr(std::fs::File::create(&journal).expect("a log"))
                 .spawn()
                 .expect("the emulator starts");
             let mut first = String::new();
             BufReader::new(child.stdout.take().expect("stdout"))
                 .read_line(&mut first)
                 .expect("reads");
-            assert!(first.starts_with("listening on "), "{line}: {first:?}");
+            assert!(
+                first.starts_with("listening on "),
+                "{line}: {first:?} (port 50051 taken by another run of this test?)\n{}",
+                std::fs::read_to_string(&journal).unwrap_or_default()
+            );
             emulator = Some(KillOnDrop(child));
         } else {
             let output = shell(line, false).output().expect("runs");
