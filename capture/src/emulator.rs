@@ -104,6 +104,32 @@ pub enum Fault {
     HideMarker {
         trial: u64,
     },
+    /// The camera's first image after trial `trial` starts takes `ms`.
+    StallCamera {
+        trial: u64,
+        ms: u64,
+    },
+    /// Carrying the robot back fails once after trial `trial` started.
+    NoCarry {
+        trial: u64,
+    },
+}
+
+/// Faults that fire once, at the first chance after their trial started.
+#[derive(Debug, Default)]
+struct OnceAfter(Vec<(u64, AtomicBool)>);
+
+impl OnceAfter {
+    fn new(trials: impl Iterator<Item = u64>) -> OnceAfter {
+        OnceAfter(trials.map(|t| (t, AtomicBool::new(false))).collect())
+    }
+
+    /// Whether one fires now, the daemon's trial count being `started`.
+    fn fires(&self, started: u64) -> bool {
+        self.0
+            .iter()
+            .any(|(trial, done)| *trial == started && !done.swap(true, Ordering::SeqCst))
+    }
 }
 
 /// The faults `--fault` knows, for `--help`.
@@ -113,6 +139,8 @@ delay@trial=N,step=S,ms=M    every report of trial N from step S on is held back
 stall@trial=N,step=S,ms=M    the control loop stops M ms at step S of trial N
 drop-contacts@trial=N,step=S[,steps=K]  no contact readings for K steps (default 1) from S
 hide-marker@trial=N          the camera's first image after trial N starts shows no marker
+stall-camera@trial=N,ms=M    the camera's first image after trial N starts takes M ms
+no-carry@trial=N             carrying the robot back fails once after trial N started
 refuse-start@trial=N         the robot refuses to start trial N
 panic@trial=N,step=S         the control loop panics after applying step S of trial N
 (trials are counted from 1 as the daemon receives them, retries included)";
@@ -173,13 +201,18 @@ impl FromStr for Fault {
                 steps: steps.unwrap_or(1),
             }),
             "hide-marker" => Fault::HideMarker { trial },
+            "stall-camera" => Fault::StallCamera {
+                trial,
+                ms: need_ms()?,
+            },
+            "no-carry" => Fault::NoCarry { trial },
             "panic" => Fault::Loop(LoopFault::Panic {
                 trial,
                 step: need_step()?,
             }),
             other => {
                 return Err(format!(
-                    "{text:?}: unknown fault {other:?}; the faults are drop-link, delay, stall, drop-contacts, hide-marker, refuse-start, panic"
+                    "{text:?}: unknown fault {other:?}; the faults are drop-link, delay, stall, drop-contacts, hide-marker, stall-camera, no-carry, refuse-start, panic"
                 ));
             }
         })
@@ -192,8 +225,11 @@ pub struct EmulatedCamera {
     config: CameraConfig,
     scene: Scene,
     rng: Mutex<ChaCha8Rng>,
-    /// Trials whose first later image hides the marker, with whether it has.
-    hide: Vec<(u64, AtomicBool)>,
+    /// Trials whose first later image hides the marker.
+    hide: OnceAfter,
+    /// Trials whose first later image is late, and by how much.
+    stall: Vec<(u64, u64)>,
+    stalled: OnceAfter,
     trials: Arc<dyn Fn() -> u64 + Send + Sync>,
     token_check: Arc<dyn Fn(&str) -> bool + Send + Sync>,
 }
@@ -225,13 +261,21 @@ impl EmulatedCamera {
             config,
             scene,
             rng: Mutex::new(rng),
-            hide: faults
+            hide: OnceAfter::new(faults.iter().filter_map(|f| match f {
+                Fault::HideMarker { trial } => Some(*trial),
+                _ => None,
+            })),
+            stall: faults
                 .iter()
                 .filter_map(|f| match f {
-                    Fault::HideMarker { trial } => Some((*trial, AtomicBool::new(false))),
+                    Fault::StallCamera { trial, ms } => Some((*trial, *ms)),
                     _ => None,
                 })
                 .collect(),
+            stalled: OnceAfter::new(faults.iter().filter_map(|f| match f {
+                Fault::StallCamera { trial, .. } => Some(*trial),
+                _ => None,
+            })),
             trials,
             token_check: session_ok,
         }
@@ -245,10 +289,15 @@ impl EmulatedCamera {
             .map_err(|_| "the emulated robot's world is poisoned".to_owned())?
             .marker_m();
         let started = (self.trials)();
-        let hidden = self
-            .hide
-            .iter()
-            .any(|(trial, done)| *trial == started && !done.swap(true, Ordering::SeqCst));
+        let hidden = self.hide.fires(started);
+        if self.stalled.fires(started) {
+            let ms = self
+                .stall
+                .iter()
+                .find(|(trial, _)| *trial == started)
+                .map_or(0, |(_, ms)| *ms);
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
         let at = (!hidden && marker.is_finite()).then(|| self.config.to_pixel(marker.x, marker.y));
         let mut rng = self
             .rng
@@ -290,6 +339,25 @@ impl OverheadCamera for Arc<EmulatedCamera> {
 pub struct EmulatorControl {
     pub robot: Arc<Mutex<EmulatedRobot>>,
     pub service: crate::daemon::service::RobotService,
+    /// Trials after which carrying back fails once (the `no-carry` fault).
+    no_carry: Arc<OnceAfter>,
+}
+
+impl EmulatorControl {
+    pub fn new(
+        robot: Arc<Mutex<EmulatedRobot>>,
+        service: crate::daemon::service::RobotService,
+        faults: &[Fault],
+    ) -> EmulatorControl {
+        EmulatorControl {
+            robot,
+            service,
+            no_carry: Arc::new(OnceAfter::new(faults.iter().filter_map(|f| match f {
+                Fault::NoCarry { trial } => Some(*trial),
+                _ => None,
+            }))),
+        }
+    }
 }
 
 #[tonic::async_trait]
@@ -302,6 +370,11 @@ impl Emulator for EmulatorControl {
         let status = self.service.owned_status(&request.get_ref().session)?;
         if status.state == proto::ControllerState::Running as i32 {
             return Err(Status::failed_precondition("a trial is running"));
+        }
+        if self.no_carry.fires(self.service.trials_requested()) {
+            return Err(Status::unavailable(
+                "the robot could not be carried back (injected fault)",
+            ));
         }
         self.robot
             .lock()

@@ -352,10 +352,7 @@ mod emulate {
             trials,
             session_ok,
         ));
-        let emulator = EmulatorControl {
-            robot: world,
-            service: service.clone(),
-        };
+        let emulator = EmulatorControl::new(world, service.clone(), &args.faults);
         let routes = server::routes(service.clone())
             .add_service(OverheadCameraServer::new(camera))
             .add_service(EmulatorServer::new(emulator));

@@ -84,6 +84,13 @@ impl std::fmt::Debug for Camera {
     }
 }
 
+/// How long the host waits for a camera image.
+pub const CAMERA_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long the robot waits after the operator says it is back, counted
+/// down, before it moves.
+const COUNTDOWN_S: u64 = 3;
+
 /// Asks a person to act (carry the robot back) and returns once they have.
 pub type OperatorPrompt = Box<dyn FnMut(&str) + Send>;
 
@@ -103,6 +110,9 @@ pub struct HardwareRobot {
     keepalive: tokio::task::JoinHandle<()>,
     /// Operator prompts go here (the emulator carries itself back).
     pub on_edge: Option<OperatorPrompt>,
+    /// Why the run must stop before the next trial: the last one was
+    /// measured and kept, but the robot could not be put back after it.
+    stop_before_next: Option<String>,
 }
 
 impl std::fmt::Debug for HardwareRobot {
@@ -268,6 +278,7 @@ impl HardwareRobot {
             trials: 0,
             keepalive,
             on_edge: None,
+            stop_before_next: None,
         })
     }
 
@@ -296,20 +307,43 @@ impl HardwareRobot {
             .map_err(|status| RobotError::Stopped(status_message(&status)))
     }
 
+    /// A frame from the camera, within [`CAMERA_TIMEOUT`]: a camera that
+    /// gives none is a failed attempt, never a host that hangs.
     fn capture(&mut self) -> Result<Frame, String> {
+        let late = || {
+            format!(
+                "the camera gave no image within {} s",
+                CAMERA_TIMEOUT.as_secs()
+            )
+        };
         match &mut self.camera {
             Camera::Emulator(client) => {
                 let request = proto::CaptureRequest {
                     session: self.session.clone(),
                 };
                 self.runtime
-                    .block_on(client.capture(request))
+                    .block_on(async {
+                        tokio::time::timeout(CAMERA_TIMEOUT, client.capture(request)).await
+                    })
+                    .map_err(|_| late())?
                     .map(|r| Frame::from(r.into_inner()))
                     .map_err(|status| format!("the camera failed: {}", status.message()))
             }
             Camera::Dir(dir) => dir.capture(),
             #[cfg(target_os = "linux")]
-            Camera::V4l2(camera) => camera.capture(),
+            Camera::V4l2(camera) => {
+                // A device that stops delivering blocks its reader: the
+                // read runs on a thread of its own, left behind if stuck.
+                let camera = camera.clone();
+                let (sender, frame) = std::sync::mpsc::sync_channel(1);
+                std::thread::Builder::new()
+                    .name("v4l2-capture".to_owned())
+                    .spawn(move || {
+                        let _ = sender.send(camera.capture());
+                    })
+                    .map_err(|err| format!("cannot start the camera's thread: {err}"))?;
+                frame.recv_timeout(CAMERA_TIMEOUT).map_err(|_| late())?
+            }
         }
     }
 
@@ -399,6 +433,12 @@ impl HardwareRobot {
         match self.on_edge.as_mut() {
             Some(prompt) => {
                 prompt(message);
+                // Hands off the robot: it moves after a countdown.
+                for left in (1..=COUNTDOWN_S).rev() {
+                    eprint!("\rthe robot moves in {left} s ");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+                eprintln!("\rthe robot moves now  ");
                 Ok(())
             }
             None => Err(RobotError::Stopped(format!(
@@ -443,6 +483,9 @@ impl Robot for HardwareRobot {
     }
 
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
+        if let Some(why) = self.stop_before_next.take() {
+            return Err(RobotError::Stopped(why));
+        }
         let mut waits = 0;
         // The before-image, then the trial; a robot busy with an earlier
         // client's trial is waited for and looked at again (it moved).
@@ -555,7 +598,11 @@ impl Robot for HardwareRobot {
             marker_displacement_m: Some(glam::DVec3::new(du / sx, -dv / sy, 0.0)),
         };
         let (x_m, y_m) = self.camera_config.to_cage(after_px.0, after_px.1);
-        self.keep_in_cage(x_m, y_m)?;
+        // The trial is measured: kept even when the robot cannot be put
+        // back, and the run stops before the next one moves it.
+        if let Err(err) = self.keep_in_cage(x_m, y_m) {
+            self.stop_before_next = Some(err.to_string());
+        }
         Ok(Trial {
             samples,
             fitness,

@@ -864,6 +864,63 @@ fn an_open_token_file_and_a_network_listen_without_tls_are_refused() {
 }
 
 #[test]
+fn a_camera_that_gives_no_image_is_a_failed_attempt_not_a_hung_host() {
+    // Trial 2's after-image takes 8 s; the host waits 5.
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "stall-camera@trial=2,ms=8000"],
+        RELAXED_LINK,
+    );
+    let started = std::time::Instant::now();
+    let (_dir, recording) = emulator.evolved("1", "3");
+    assert!(started.elapsed() < Duration::from_secs(60));
+    assert_complete(&recording, 3);
+    assert_eq!(recording.attempts.len(), 1, "{:?}", recording.attempts);
+    let attempt = &recording.attempts[0];
+    assert!(
+        attempt
+            .reason
+            .contains("the camera gave no image within 5 s"),
+        "{}",
+        attempt.reason
+    );
+    assert!(attempt.retried);
+}
+
+#[test]
+fn a_measured_trial_is_kept_when_the_robot_cannot_be_put_back_and_the_run_stops_before_the_next() {
+    // Every trial ends within the edge margin (0.6 m of a 1.22 m cage), so
+    // the host asks for the robot back after the first; that fails once.
+    let emulator = Emulator::start(
+        &["--speed", "max", "--fault", "no-carry@trial=1"],
+        RELAXED_LINK,
+    );
+    let dir = tempfile::tempdir().expect("dir");
+    let camera = dir.path().join("camera.toml");
+    std::fs::write(&camera, "edge_margin_m = 0.6\n").expect("camera.toml");
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "3")
+        .arg("--camera-config")
+        .arg(&camera)
+        .output()
+        .expect("evolve runs");
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("could not carry it back"), "{stderr}");
+    // The first trial was measured before the failure: on the record.
+    let recording = read(&record);
+    assert_complete(&recording, 1);
+    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
+    assert_eq!(
+        emulator
+            .journal()
+            .matches("all actuators retracted")
+            .count(),
+        1
+    );
+}
+
+#[test]
 fn a_hidden_marker_is_never_scored_and_the_trial_is_tried_again() {
     let emulator = Emulator::start(
         &["--speed", "max", "--fault", "hide-marker@trial=2"],
