@@ -236,7 +236,8 @@ pub struct ViewArgs {
     pub timeout: f64,
     /// Play a record still being written (an hours-long hardware run):
     /// each evaluation as it reaches the file, until its writer finishes it
-    /// (or Ctrl-C).
+    /// (or Ctrl-C). Each time the file grows it is read on from where the
+    /// last reading stopped, never again from the start.
     #[arg(long, conflicts_with = "best")]
     pub follow: bool,
 }

@@ -201,6 +201,10 @@ pub struct RecordReader {
     /// Messages handed out so far, by channel id.
     counts: Vec<u64>,
     bytes_read: Arc<AtomicU64>,
+    /// Bytes the readers before the last `resume` read, and where the
+    /// current one started.
+    earlier_bytes: u64,
+    start_offset: u64,
     /// Where the chunk or record being read starts in the file.
     block_offset: u64,
     completion: Option<Completion>,
@@ -616,22 +620,54 @@ impl RecordReader {
     }
 
     fn start(path: &Path, file: Box<dyn Read + Send>, file_len: u64) -> Result<Self, ReadError> {
+        let bytes_read = Arc::new(AtomicU64::new(0));
+        let (threads, blocks) = RecordReader::produce(path, file, file_len, 0, &bytes_read)?;
+        Ok(RecordReader {
+            threads,
+            path: path.to_owned(),
+            blocks,
+            chunk: Bytes::new(),
+            position: 0,
+            schemas: HashMap::new(),
+            channels: Vec::new(),
+            metadata: BTreeMap::new(),
+            counts: Vec::new(),
+            bytes_read,
+            earlier_bytes: 0,
+            start_offset: 0,
+            block_offset: 0,
+            completion: None,
+            failed: false,
+        })
+    }
+
+    /// The reading thread and the decompressing ones over `file`, read
+    /// from byte `from` (0: the start, its magic checked; else the start of
+    /// a record, the record after the last one read before).
+    fn produce(
+        path: &Path,
+        file: Box<dyn Read + Send>,
+        file_len: u64,
+        from: u64,
+        bytes_read: &Arc<AtomicU64>,
+    ) -> Result<(Vec<JoinHandle<()>>, Receiver<Block>), ReadError> {
         // Chunks come whole, to be decompressed by threads of our own; no
         // record is longer than the file.
         let options = LinearReaderOptions::default()
             .with_emit_chunks(true)
+            .with_skip_start_magic(from > 0)
             .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
-        let bytes_read = Arc::new(AtomicU64::new(0));
+        bytes_read.store(from, Ordering::Relaxed);
         let (decompressors, mut threads) = start_decompressors(path)?;
         let producer = Producer {
             path: path.to_owned(),
             file,
             reader: LinearReader::new_with_options(options),
             bytes_read: bytes_read.clone(),
-            saw_record: false,
+            saw_record: from > 0,
             saw_footer: false,
-            // After the magic.
-            consumed: 8,
+            // After the magic, or where asked.
+            consumed: from.max(8),
             decompressors,
             file_len,
         };
@@ -644,21 +680,53 @@ impl RecordReader {
                 source,
             })?;
         threads.insert(0, reading);
-        Ok(RecordReader {
-            threads,
-            path: path.to_owned(),
-            blocks,
-            chunk: Bytes::new(),
-            position: 0,
-            schemas: HashMap::new(),
-            channels: Vec::new(),
-            metadata: BTreeMap::new(),
-            counts: Vec::new(),
-            bytes_read,
-            block_offset: 0,
-            completion: None,
-            failed: false,
-        })
+        Ok((threads, blocks))
+    }
+
+    /// Reads on in a file still being written, after its reader found it
+    /// cut (`Completion::Truncated`): from the end of the last whole
+    /// record, so that nothing read before is read again (but the record
+    /// the cut was in), with the schemas and channels already known.
+    /// `Ok(false)` when there is nothing to read on from (a finished or a
+    /// damaged file).
+    pub fn resume(&mut self) -> Result<bool, ReadError> {
+        let Some(Completion::Truncated { offset }) = self.completion.clone() else {
+            return Ok(false);
+        };
+        if self.failed {
+            return Ok(false);
+        }
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+        let open = |source| ReadError::Open {
+            path: self.path.clone(),
+            source,
+        };
+        let mut file = File::open(&self.path).map_err(open)?;
+        let file_len = file.metadata().map_err(open)?.len();
+        std::io::Seek::seek(&mut file, std::io::SeekFrom::Start(offset)).map_err(open)?;
+        self.earlier_bytes += self.bytes_read().saturating_sub(self.start_offset);
+        self.start_offset = offset;
+        let (threads, blocks) = RecordReader::produce(
+            &self.path,
+            Box::new(file),
+            file_len,
+            offset,
+            &self.bytes_read,
+        )?;
+        self.threads = threads;
+        self.blocks = blocks;
+        self.chunk = Bytes::new();
+        self.position = 0;
+        self.completion = None;
+        Ok(true)
+    }
+
+    /// Bytes read from the file in all, by every reader since it was
+    /// opened (what `resume` saves is what this does not count).
+    pub fn total_bytes_read(&self) -> u64 {
+        self.earlier_bytes + self.bytes_read().saturating_sub(self.start_offset)
     }
 
     /// How the file ended; `None` until the stream is exhausted.

@@ -287,7 +287,49 @@ impl RecordStream {
         })
     }
 
+    /// Reads on in a record still being written, once the stream has come
+    /// to its end as it was (`Completion::Truncated`): the evaluations not
+    /// yet whole stay open, and the reader goes on from the last whole
+    /// record, so following a record costs the bytes it grows by, not its
+    /// length. `Ok(false)` when there is nothing to read on from (finished,
+    /// damaged).
+    pub fn resume(&mut self) -> Result<bool, ReadError> {
+        if !matches!(
+            self.end.as_ref().map(|e| &e.completion),
+            Some(Completion::Truncated { .. })
+        ) {
+            return Ok(false);
+        }
+        if !self.reader.resume()? {
+            return Ok(false);
+        }
+        self.end = None;
+        Ok(true)
+    }
+
+    /// Bytes read from the file in all, resumed readers included.
+    pub fn total_bytes_read(&self) -> u64 {
+        self.reader.total_bytes_read()
+    }
+
     fn finish(&mut self, completion: Completion) {
+        // A record cut where a writer is still at work: what is open stays
+        // open for `resume`; the count of what would be dropped is given.
+        if matches!(completion, Completion::Truncated { .. }) {
+            let dropped = self
+                .open
+                .values()
+                .map(|open| (open.commands.len() + open.samples.len()) as u64)
+                .sum();
+            self.end = Some(StreamEnd {
+                completion,
+                message_counts: self.reader.message_counts(),
+                bytes_read: self.reader.bytes_read(),
+                dropped_step_messages: dropped,
+                metadata: self.reader.metadata().clone(),
+            });
+            return;
+        }
         let dropped = self
             .open
             .drain()

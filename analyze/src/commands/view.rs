@@ -46,6 +46,14 @@ pub fn run(args: ViewArgs) -> anyhow::Result<Outcome> {
         (_, err) => err.into(),
     })?;
     let outcome = Outcome::of(&args.file, &report.completion, "showed", report.evaluations);
+    if args.follow {
+        let len = std::fs::metadata(&args.file).map_or(0, |m| m.len());
+        eprintln!(
+            "followed {}: read {} bytes of its {len}",
+            args.file.display(),
+            report.bytes_read
+        );
+    }
     match &destination {
         Destination::Save(path) => eprintln!(
             "wrote {} ({} evaluations, {} steps); open it with `rerun {}`",

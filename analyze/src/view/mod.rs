@@ -75,6 +75,9 @@ pub struct ViewReport {
     pub steps: u64,
     /// How the record ended; a cut-off record plays up to the cut.
     pub completion: Completion,
+    /// Bytes read from the record in all (following a growing record, about
+    /// its length: each poll reads on from where the last stopped).
+    pub bytes_read: u64,
 }
 
 /// Errors of `analyze view`.
@@ -171,14 +174,18 @@ pub fn view(
                 | RecordEvent::Attempt(_) => {}
             }
         }
-        let completion = stream.into_end().completion;
+        let completion = stream
+            .end()
+            .map_or(Completion::Finished, |end| end.completion.clone());
         let Some(poll) = follow else {
             break completion;
         };
-        if completion == Completion::Finished {
+        if !matches!(completion, Completion::Truncated { .. }) {
             break completion;
         }
-        // Wait for the writer to add to the file, then read it again.
+        // Wait for the writer to add to the file, then read on from where
+        // the reading stopped (not from the start: an hours-long run costs
+        // the same per trial at its end as at its beginning).
         loop {
             std::thread::sleep(poll);
             let len = file_len(path);
@@ -187,8 +194,11 @@ pub fn view(
                 break;
             }
         }
-        stream = RecordStream::open(path, StreamOptions::PARTS.with_images())?;
+        if !stream.resume()? {
+            break completion;
+        }
     };
+    let bytes_read = stream.total_bytes_read();
     // The fittest, in record order.
     fittest.sort_by_key(|(m, _)| m.evaluation_id);
     for (metrics, record) in &fittest {
@@ -214,6 +224,7 @@ pub fn view(
         evaluations: playback.evaluations,
         steps: playback.steps,
         completion,
+        bytes_read,
     })
 }
 

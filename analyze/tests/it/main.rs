@@ -640,7 +640,8 @@ fn view_follow_plays_a_record_as_its_writer_adds_to_it() {
     // The first part of the file, as a writer that has not finished it
     // leaves it; the rest comes later.
     let growing = dir.path().join("growing.mcap");
-    let cut = bytes.len() / 2;
+    let pieces = 8;
+    let cut = bytes.len() / pieces;
     std::fs::write(&growing, &bytes[..cut]).expect("write");
     let rrd = dir.path().join("out.rrd");
     let child = Command::new(env!("CARGO_BIN_EXE_analyze"))
@@ -649,14 +650,21 @@ fn view_follow_plays_a_record_as_its_writer_adds_to_it() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("analyze starts");
-    std::thread::sleep(std::time::Duration::from_millis(1500));
-    {
+    // The rest in pieces, each after the viewer has read the last (it
+    // polls every 0.5 s).
+    for k in 1..pieces {
+        std::thread::sleep(std::time::Duration::from_millis(1200));
         use std::io::Write;
         let mut file = std::fs::OpenOptions::new()
             .append(true)
             .open(&growing)
             .expect("open");
-        file.write_all(&bytes[cut..]).expect("append");
+        let end = if k + 1 == pieces {
+            bytes.len()
+        } else {
+            (k + 1) * cut
+        };
+        file.write_all(&bytes[k * cut..end]).expect("append");
     }
     let output = child.wait_with_output().expect("analyze ends");
     assert_success(&output);
@@ -664,6 +672,21 @@ fn view_follow_plays_a_record_as_its_writer_adds_to_it() {
     assert!(
         stderr.contains(&format!("({expected} evaluations")),
         "{stderr}"
+    );
+    // It read on from where it stopped: about the file once (a cut chunk
+    // is read again when whole), not the file from its start at each of
+    // the 8 growths (which would be 4.5 times it).
+    let read: u64 = stderr
+        .split("read ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no bytes read in {stderr}"));
+    let len = bytes.len() as u64;
+    println!("followed: read {read} bytes of {len}");
+    assert!(
+        read >= len && read < len + len / 2,
+        "read {read} bytes of {len}"
     );
     // Sent once each: the count is the record's, not more.
     assert!(std::fs::metadata(&rrd).expect("rrd").len() > 0);
