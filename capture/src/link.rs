@@ -8,6 +8,14 @@ pub mod services {
     include!(concat!(env!("OUT_DIR"), "/nonaped.v1.rs"));
 }
 
+/// Wall-clock now, ns since the Unix epoch: the times both ends of the
+/// link stamp their messages, images and records with.
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// The protocol's version: `Hello` refuses a client that speaks another.
 pub const PROTOCOL_VERSION: u32 = 1;
 

@@ -53,7 +53,7 @@ impl V4l2Camera {
                 .dequeue(|_| Ok(()))
                 .map_err(|e| at("cannot read a frame", e))?;
         }
-        let unix_ns = crate::daemon::clock::unix_now_ns();
+        let unix_ns = crate::link::unix_now_ns();
         let image = stream
             .dequeue(|buffer| Ok(to_rgb(&buffer, format, width, height, stride)))
             .map_err(|e| at("cannot read a frame", e))?

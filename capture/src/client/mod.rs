@@ -158,6 +158,119 @@ fn endpoint(
     Ok((format!("https://{address}"), Some(tls)))
 }
 
+/// The connection to the robot's daemon (TLS for grpcs://).
+fn open_channel(runtime: &Runtime, options: &LinkOptions) -> Result<Channel, LinkError> {
+    let (endpoint, tls) = endpoint(options)?;
+    runtime.block_on(async {
+        let mut endpoint =
+            Channel::from_shared(endpoint).map_err(|_| LinkError::Url(options.url.clone()))?;
+        if let Some(tls) = tls {
+            endpoint = endpoint
+                .tls_config(tls)
+                .map_err(|err| LinkError::Tls(format!("TLS to {}: {err}", options.url)))?;
+        }
+        endpoint
+            .connect_timeout(Duration::from_secs(5))
+            .tcp_nodelay(true)
+            .connect()
+            .await
+            .map_err(|source| LinkError::Connect {
+                url: options.url.clone(),
+                source,
+            })
+    })
+}
+
+/// The session: `Hello` with the token, waiting up to `wait_in_use` for a
+/// robot another session holds (a killed host's lapses within seconds).
+fn say_hello(
+    runtime: &Runtime,
+    control: &mut RobotControlClient<Channel>,
+    options: &LinkOptions,
+) -> Result<proto::HelloReply, LinkError> {
+    let asked = std::time::Instant::now();
+    loop {
+        let reply = runtime.block_on(control.hello(proto::HelloRequest {
+            protocol_version: PROTOCOL_VERSION,
+            token: options.token.clone(),
+            client: options.client.clone(),
+        }));
+        match reply {
+            Err(status)
+                if status.code() == tonic::Code::ResourceExhausted
+                    && asked.elapsed() < options.wait_in_use =>
+            {
+                std::thread::sleep(Duration::from_millis(250));
+            }
+            Err(status) => {
+                return Err(LinkError::Refused {
+                    url: options.url.clone(),
+                    message: status_message(&status),
+                });
+            }
+            Ok(reply) => return Ok(reply.into_inner()),
+        }
+    }
+}
+
+/// The overhead camera `options` names.
+fn open_camera(
+    options: &LinkOptions,
+    emulator: bool,
+    channel: &Channel,
+) -> Result<Camera, LinkError> {
+    Ok(match &options.camera {
+        CameraSpec::Emulator => {
+            if !emulator {
+                return Err(LinkError::Camera(format!(
+                    "--camera emulator needs a `capture emulate` daemon; {} is a physical robot: use dir:PATH",
+                    options.url
+                )));
+            }
+            Camera::Emulator(OverheadCameraClient::new(channel.clone()))
+        }
+        CameraSpec::Dir(dir) => Camera::Dir(DirCamera {
+            dir: dir.clone(),
+            timeout: Duration::from_secs(10),
+        }),
+        #[cfg(target_os = "linux")]
+        CameraSpec::V4l2(device) => Camera::V4l2(crate::camera::v4l2::V4l2Camera {
+            device: device.clone(),
+        }),
+        #[cfg(not(target_os = "linux"))]
+        CameraSpec::V4l2(device) => {
+            return Err(LinkError::Camera(format!(
+                "{}: V4L2 devices exist on Linux only; use --camera dir:PATH",
+                device.display()
+            )));
+        }
+    })
+}
+
+/// Keeps the session's lease while the host thinks between trials.
+fn keep_alive(
+    runtime: &Runtime,
+    control: &RobotControlClient<Channel>,
+    hello: &proto::HelloReply,
+) -> tokio::task::JoinHandle<()> {
+    let lease = hello.limits.as_ref().map_or(Duration::from_secs(10), |l| {
+        Duration::from_nanos(l.session_lease_ns)
+    });
+    let mut control = control.clone();
+    let session = hello.session.clone();
+    runtime.spawn(async move {
+        let mut every = tokio::time::interval((lease / 4).max(Duration::from_millis(100)));
+        loop {
+            every.tick().await;
+            let _ = control
+                .status(proto::SessionRequest {
+                    session: session.clone(),
+                })
+                .await;
+        }
+    })
+}
+
 fn status_message(status: &tonic::Status) -> String {
     status.message().to_owned()
 }
@@ -165,102 +278,19 @@ fn status_message(status: &tonic::Status) -> String {
 impl HardwareRobot {
     /// Opens a session on the robot at `options.url`.
     pub fn connect(options: LinkOptions) -> Result<HardwareRobot, LinkError> {
-        let (endpoint, tls) = endpoint(&options)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
             .map_err(LinkError::Runtime)?;
-        let channel = runtime.block_on(async {
-            let mut endpoint = Channel::from_shared(endpoint.clone())
-                .map_err(|_| LinkError::Url(options.url.clone()))?;
-            if let Some(tls) = tls {
-                endpoint = endpoint
-                    .tls_config(tls)
-                    .map_err(|err| LinkError::Tls(format!("TLS to {}: {err}", options.url)))?;
-            }
-            endpoint
-                .connect_timeout(Duration::from_secs(5))
-                .tcp_nodelay(true)
-                .connect()
-                .await
-                .map_err(|source| LinkError::Connect {
-                    url: options.url.clone(),
-                    source,
-                })
-        })?;
+        let channel = open_channel(&runtime, &options)?;
         let mut control = RobotControlClient::new(channel.clone());
-        let asked = std::time::Instant::now();
-        let hello = loop {
-            let reply = runtime.block_on(control.hello(proto::HelloRequest {
-                protocol_version: PROTOCOL_VERSION,
-                token: options.token.clone(),
-                client: options.client.clone(),
-            }));
-            match reply {
-                Err(status)
-                    if status.code() == tonic::Code::ResourceExhausted
-                        && asked.elapsed() < options.wait_in_use =>
-                {
-                    std::thread::sleep(Duration::from_millis(250));
-                }
-                Err(status) => {
-                    return Err(LinkError::Refused {
-                        url: options.url.clone(),
-                        message: status_message(&status),
-                    });
-                }
-                Ok(reply) => break reply.into_inner(),
-            }
-        };
+        let hello = say_hello(&runtime, &mut control, &options)?;
         let session = hello.session.clone();
         let emulator = (hello.robot_kind() == proto::RobotKind::Emulator)
             .then(|| EmulatorClient::new(channel.clone()));
-        let camera = match &options.camera {
-            CameraSpec::Emulator => {
-                if emulator.is_none() {
-                    return Err(LinkError::Camera(format!(
-                        "--camera emulator needs a `capture emulate` daemon; {} is a physical robot: use dir:PATH",
-                        options.url
-                    )));
-                }
-                Camera::Emulator(OverheadCameraClient::new(channel.clone()))
-            }
-            CameraSpec::Dir(dir) => Camera::Dir(DirCamera {
-                dir: dir.clone(),
-                timeout: Duration::from_secs(10),
-            }),
-            #[cfg(target_os = "linux")]
-            CameraSpec::V4l2(device) => Camera::V4l2(crate::camera::v4l2::V4l2Camera {
-                device: device.clone(),
-            }),
-            #[cfg(not(target_os = "linux"))]
-            CameraSpec::V4l2(device) => {
-                return Err(LinkError::Camera(format!(
-                    "{}: V4L2 devices exist on Linux only; use --camera dir:PATH",
-                    device.display()
-                )));
-            }
-        };
-        // Keeps the session's lease while the host thinks between trials.
-        let lease = hello.limits.as_ref().map_or(Duration::from_secs(10), |l| {
-            Duration::from_nanos(l.session_lease_ns)
-        });
-        let keepalive = {
-            let mut control = control.clone();
-            let session = session.clone();
-            runtime.spawn(async move {
-                let mut every = tokio::time::interval((lease / 4).max(Duration::from_millis(100)));
-                loop {
-                    every.tick().await;
-                    let _ = control
-                        .status(proto::SessionRequest {
-                            session: session.clone(),
-                        })
-                        .await;
-                }
-            })
-        };
+        let camera = open_camera(&options, emulator.is_some(), &channel)?;
+        let keepalive = keep_alive(&runtime, &control, &hello);
         let token = options
             .token
             .parse()
@@ -394,7 +424,7 @@ impl HardwareRobot {
         let why = shot.detection.error.clone();
         evidence.camera.push(shot);
         before_px.ok_or_else(|| {
-            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+            evidence.finish_unix_ns = crate::link::unix_now_ns();
             attempt(format!("before the trial: {why}"), 0, evidence.clone())
         })
     }
@@ -491,7 +521,7 @@ impl Robot for HardwareRobot {
         // client's trial is waited for and looked at again (it moved).
         let (mut evidence, before_px, run) = loop {
             let mut evidence = TrialEvidence {
-                begin_unix_ns: crate::daemon::clock::unix_now_ns(),
+                begin_unix_ns: crate::link::unix_now_ns(),
                 ..TrialEvidence::default()
             };
             let before_px = self.before_image(&mut evidence)?;
@@ -510,7 +540,7 @@ impl Robot for HardwareRobot {
             .map_or(evidence.begin_unix_ns, |s| s.start_unix_ns);
         let applied = reports.iter().filter(|r| !r.skipped).count() as u32;
         let fail = |mut evidence: TrialEvidence, why: String| {
-            evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+            evidence.finish_unix_ns = crate::link::unix_now_ns();
             attempt(why, applied, evidence)
         };
         if let Some(why) = broken {
@@ -559,7 +589,7 @@ impl Robot for HardwareRobot {
             Err(err) => return Err(fail(evidence, err)),
         };
         evidence.camera.push(shot);
-        evidence.finish_unix_ns = crate::daemon::clock::unix_now_ns();
+        evidence.finish_unix_ns = crate::link::unix_now_ns();
         let Some(after_px) = after_px else {
             let why = evidence.camera[1].detection.error.clone();
             return Err(fail(evidence, format!("after the trial: {why}")));

@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 /// A shared reader of a clock, for the network side and for fakes.
 #[derive(Clone)]
@@ -57,12 +57,7 @@ pub trait Clock: Send + 'static {
     fn resync_wall(&mut self) {}
 }
 
-/// Wall-clock now, ns since the Unix epoch.
-pub fn unix_now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
+pub use crate::link::unix_now_ns;
 
 /// The robot's clock: `CLOCK_MONOTONIC`, slept on with absolute deadlines.
 #[derive(Debug, Clone)]
