@@ -18,9 +18,9 @@ use tonic::{Request, Response, Status};
 
 use crate::camera::CameraConfig;
 use crate::camera::render::{Scene, encode_png, render};
-use crate::daemon::control::LoopFault;
 use crate::daemon::io::{IoError, RobotIo};
 use crate::daemon::service::LinkFault;
+use crate::faults::LoopFault;
 use crate::link::services::emulator_server::Emulator;
 use crate::link::services::overhead_camera_server::OverheadCamera;
 use crate::link::unix_now_ns;

@@ -17,7 +17,8 @@
 //!   fresh world per trial or one that lives on;
 //! - **the emulator** ([`emulator`], feature `sim`): the daemon's own
 //!   service and loop on a living simulated world, its camera, and the
-//!   faults it injects.
+//!   faults it injects, kept out of the loop ([`faults`]: a `RobotIo` and a
+//!   `Clock` around the real ones).
 //!
 //! Samples, trials and schedules are the record contract's types
 //! (`nonaped_schemas::contract`), so that whatever produces them can write
@@ -31,6 +32,8 @@ pub mod client;
 pub mod daemon;
 #[cfg(feature = "sim")]
 pub mod emulator;
+#[cfg_attr(not(feature = "sim"), allow(dead_code))]
+pub mod faults;
 pub mod link;
 pub mod model;
 pub mod robot;

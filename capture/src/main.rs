@@ -274,6 +274,7 @@ mod emulate {
     use nonaped_capture::daemon::clock::{MonotonicClock, VirtualClock};
     use nonaped_capture::daemon::control::{Controller, LoopConfig};
     use nonaped_capture::emulator::{EmulatedCamera, EmulatedRobot, EmulatorControl, Fault, SimIo};
+    use nonaped_capture::faults::Faults;
     use nonaped_capture::link::services::emulator_server::EmulatorServer;
     use nonaped_capture::link::services::overhead_camera_server::OverheadCameraServer;
     use nonaped_capture::sim::SimRobot;
@@ -298,25 +299,28 @@ mod emulate {
             args.contact_threshold_mm / 1000.0,
             camera_config.cage_m,
         )));
-        let mut loop_config = LoopConfig {
-            faults: args
-                .faults
+        let loop_config: LoopConfig = config.loop_config(false);
+        // The loop's faults act through its I/O and its clock, never in it.
+        let faults = Faults::new(
+            args.faults
                 .iter()
                 .filter_map(|f| match f {
                     Fault::Loop(f) => Some(*f),
                     _ => None,
                 })
                 .collect(),
-            ..config.loop_config(false)
-        };
-        let io = SimIo::new(Arc::clone(&world));
+        );
+        let io = faults.io(SimIo::new(Arc::clone(&world)));
         let controller = if args.speed == "max" {
             // The stall of a virtual clock is virtual too: misses are
             // counted the same.
-            loop_config.realtime = false;
-            Controller::spawn(io, VirtualClock::with_real_link(), loop_config)?
+            Controller::spawn(
+                io,
+                faults.clock(VirtualClock::with_real_link()),
+                loop_config,
+            )?
         } else {
-            Controller::spawn(io, MonotonicClock::new(), loop_config)?
+            Controller::spawn(io, faults.clock(MonotonicClock::new()), loop_config)?
         };
         let service = RobotService::new(
             controller,

@@ -4,10 +4,11 @@
 use std::time::Duration;
 
 use nonaped_capture::daemon::clock::{Clock, MonotonicClock, VirtualClock};
-use nonaped_capture::daemon::control::{Controller, LoopConfig, LoopFault};
+use nonaped_capture::daemon::control::{Controller, LoopConfig};
 use nonaped_capture::daemon::io::{FakeIo, retracts_all};
 use nonaped_capture::daemon::server;
 use nonaped_capture::daemon::service::{RobotService, ServiceConfig};
+use nonaped_capture::faults::{Faults, LoopFault};
 use nonaped_capture::link::PROTOCOL_VERSION;
 use nonaped_capture::link::services::robot_control_client::RobotControlClient;
 use nonaped_schemas::proto::{self, trial_downlink, trial_uplink};
@@ -33,10 +34,10 @@ fn daemon_with(faults: Vec<LoopFault>) -> Daemon {
     let config = LoopConfig {
         // Virtual time runs far ahead of the test's real heartbeats.
         heartbeat_timeout_ns: u64::MAX,
-        faults,
         ..LoopConfig::default()
     };
-    daemon_on(io, clock, config)
+    let faults = Faults::new(faults);
+    daemon_on(io.clone(), faults.io(io), faults.clock(clock), config)
 }
 
 /// A daemon whose trials take real time: 5 ms steps, lateness no fault
@@ -52,11 +53,18 @@ fn daemon_in_real_time() -> Daemon {
         settle_ns: 10_000_000,
         ..LoopConfig::default()
     };
-    daemon_on(io, clock, config)
+    daemon_on(io.clone(), io, clock, config)
 }
 
-fn daemon_on(io: FakeIo, clock: impl Clock, config: LoopConfig) -> Daemon {
-    let controller = Controller::spawn(io.clone(), clock, config).expect("the loop starts");
+/// A daemon on `lines` (`io`, perhaps with faults around it), the fake
+/// the test looks at.
+fn daemon_on(
+    io: FakeIo,
+    lines: impl nonaped_capture::daemon::io::RobotIo,
+    clock: impl Clock,
+    config: LoopConfig,
+) -> Daemon {
+    let controller = Controller::spawn(lines, clock, config).expect("the loop starts");
     let service = RobotService::new(
         controller,
         ServiceConfig {
@@ -220,11 +228,13 @@ fn a_trial_asked_for_while_another_runs_is_refused_busy_and_refusals_keep_last_t
                     .expect("started")
                     .into_inner();
                 let mut n = 0;
-                while let Some(_message) = stream.message().await.expect("a message") {
+                let mut last = None;
+                while let Some(message) = stream.message().await.expect("a message") {
                     n += 1;
+                    last = Some(message);
                 }
                 drop(uplink);
-                n
+                (n, last)
             })
         })
     };
@@ -234,7 +244,8 @@ fn a_trial_asked_for_while_another_runs_is_refused_busy_and_refusals_keep_last_t
         .expect("a typed refusal, not a broken link");
     assert_eq!(only_refusal(&busy).reason(), proto::RefusalReason::Busy);
     // The first trial ran on, whole.
-    assert_eq!(first.join().expect("the first trial"), 1 + 210 + 1);
+    let (messages, last) = first.join().expect("the first trial");
+    assert_eq!(messages, 1 + 210 + 1, "the last: {last:?}");
     let kept = daemon.last_trial(&mut client, &owner.session);
     assert_eq!(kept.len(), 212);
     assert!(matches!(

@@ -38,9 +38,6 @@ pub trait Clock: Send + 'static {
     /// Sleeps until `deadline_ns` on that timeline (at once when it has passed).
     fn sleep_until(&mut self, deadline_ns: u64);
 
-    /// Holds the loop for `ns` (an injected stall).
-    fn stall(&mut self, ns: u64);
-
     /// The wall clock (ns since the Unix epoch) at `time_ns` of the timeline.
     fn wall_ns(&self, time_ns: u64) -> u64;
 
@@ -104,10 +101,6 @@ impl Clock for MonotonicClock {
                 break;
             }
         }
-    }
-
-    fn stall(&mut self, ns: u64) {
-        std::thread::sleep(std::time::Duration::from_nanos(ns));
     }
 
     fn wall_ns(&self, time_ns: u64) -> u64 {
@@ -184,10 +177,6 @@ impl Clock for VirtualClock {
         self.now.fetch_max(deadline_ns, Ordering::SeqCst);
     }
 
-    fn stall(&mut self, ns: u64) {
-        self.advance(ns);
-    }
-
     fn wall_ns(&self, time_ns: u64) -> u64 {
         match self.real_link {
             // Real time passes as the emulator steps: stamp with it.
@@ -236,7 +225,7 @@ mod tests {
         assert_eq!(clock.now_ns(), start + 25);
         clock.sleep_until(start);
         assert_eq!(clock.now_ns(), start + 25);
-        clock.stall(5);
+        clock.advance(5);
         assert_eq!(clock.link_ns(), start + 30);
     }
 }

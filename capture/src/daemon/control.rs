@@ -50,8 +50,6 @@ pub struct LoopConfig {
     pub settle_ns: u64,
     /// Ask for SCHED_FIFO and locked memory (the robot's daemon; not tests).
     pub realtime: bool,
-    /// Stalls and dropped contact readings to inject (the emulator's faults).
-    pub faults: Vec<LoopFault>,
 }
 
 impl Default for LoopConfig {
@@ -66,20 +64,8 @@ impl Default for LoopConfig {
             max_late_ns: CONTROL_STEP_NS / 2,
             settle_ns: 500_000_000,
             realtime: false,
-            faults: Vec::new(),
         }
     }
-}
-
-/// A fault the loop injects into its own trial `trial` (the daemon's count, from 1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LoopFault {
-    /// The loop stops for `ns` at step `step`.
-    Stall { trial: u64, step: u32, ns: u64 },
-    /// No contact readings from step `step` for `steps` steps.
-    DropContacts { trial: u64, step: u32, steps: u32 },
-    /// The loop's thread panics at step `step`, after applying its word.
-    Panic { trial: u64, step: u32 },
 }
 
 /// What the host's side of a trial tells the loop: when it last heard a
@@ -721,34 +707,6 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         }
     }
 
-    fn stall_at(&self, trial: u64, step: u32) -> Option<u64> {
-        self.config.faults.iter().find_map(|f| match *f {
-            LoopFault::Stall {
-                trial: t,
-                step: s,
-                ns,
-            } if t == trial && s == step => Some(ns),
-            _ => None,
-        })
-    }
-
-    fn contacts_dropped(&self, trial: u64, step: u32) -> bool {
-        self.config.faults.iter().any(|f| match *f {
-            LoopFault::DropContacts {
-                trial: t,
-                step: s,
-                steps,
-            } => t == trial && (s..s.saturating_add(steps)).contains(&step),
-            LoopFault::Stall { .. } | LoopFault::Panic { .. } => false,
-        })
-    }
-
-    fn panics_at(&self, trial: u64, step: u32) -> bool {
-        self.config.faults.iter().any(
-            |f| matches!(*f, LoopFault::Panic { trial: t, step: s } if t == trial && s == step),
-        )
-    }
-
     /// Whatever stops the trial before its next step: the link, the host,
     /// the e-stop, a command.
     fn check(&mut self, job: &Job) -> Option<Abort> {
@@ -952,10 +910,8 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         let mut k = 0;
         loop {
             let deadline = run.t0 + k as u64 * step_ns;
+            self.io.begin_step(run.trial, k as u32);
             self.clock.sleep_until(deadline);
-            if let Some(ns) = self.stall_at(run.trial, k as u32) {
-                self.clock.stall(ns);
-            }
             if let Some(abort) = self.report_pending(job, run) {
                 return Some(abort);
             }
@@ -971,7 +927,9 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
                 // whose slot has passed is skipped, and the one the clock
                 // is in unless it is still on time, and the loop resumes on
                 // a deadline: never words microseconds apart.
-                let on_time = self.config.late_threshold_ns;
+                // (Within the slot whatever the configured threshold: a
+                // passed slot is always skipped, never waited out.)
+                let on_time = self.config.late_threshold_ns.min(step_ns - 1);
                 let mut j = k;
                 while j < steps && now > run.t0 + j as u64 * step_ns + on_time {
                     if let Some(abort) = self.skip(job, run, j, now) {
@@ -1016,9 +974,6 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             });
         }
         let missed = self.count(run, lateness).or_else(|| self.toggle_watchdog());
-        if self.panics_at(run.trial, k as u32) {
-            panic!("injected fault: panic at step {k} of trial {}", run.trial);
-        }
         run.pending = Some(proto::StepReport {
             step: k as u32,
             valves: word,
@@ -1083,21 +1038,18 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
     fn report_pending(&mut self, job: &Job, run: &mut TrialRun) -> Option<Abort> {
         let mut report = run.pending.take()?;
         let mut abort = None;
-        if self.contacts_dropped(run.trial, report.step) {
-            report.contacts_missing = true;
-        } else {
-            match self.io.contacts() {
-                Ok(contacts) => {
-                    self.contacts = contacts;
-                    report.contacts = u32::from(contacts);
-                }
-                Err(err) => {
-                    report.contacts_missing = true;
-                    abort = Some(Abort::new(
-                        AbortReason::IoError,
-                        format!("cannot read the contact sensors: {err}"),
-                    ));
-                }
+        match self.io.try_contacts() {
+            Ok(Some(contacts)) => {
+                self.contacts = contacts;
+                report.contacts = u32::from(contacts);
+            }
+            Ok(None) => report.contacts_missing = true,
+            Err(err) => {
+                report.contacts_missing = true;
+                abort = Some(Abort::new(
+                    AbortReason::IoError,
+                    format!("cannot read the contact sensors: {err}"),
+                ));
             }
         }
         self.send(job, LoopEvent::Step(report));
@@ -1176,6 +1128,7 @@ mod tests {
     use super::*;
     use crate::daemon::clock::VirtualClock;
     use crate::daemon::io::{FakeIo, retracts_all};
+    use crate::faults::LoopFault;
 
     /// The loop with no heartbeat timeout (on the virtual clock, time runs
     /// far ahead of any test's heartbeats).
@@ -1187,10 +1140,21 @@ mod tests {
     }
 
     fn start(config: LoopConfig) -> (Controller, FakeIo, VirtualClock) {
+        start_faulty(config, Vec::new())
+    }
+
+    /// The loop on the fake I/O and a virtual clock, with the emulator's
+    /// `faults` injected through them.
+    fn start_faulty(
+        config: LoopConfig,
+        faults: Vec<LoopFault>,
+    ) -> (Controller, FakeIo, VirtualClock) {
         let clock = VirtualClock::new();
         let io = FakeIo::new(clock.reader());
+        let faults = crate::faults::Faults::new(faults);
         let controller =
-            Controller::spawn(io.clone(), clock.clone(), config).expect("the loop starts");
+            Controller::spawn(faults.io(io.clone()), faults.clock(clock.clone()), config)
+                .expect("the loop starts");
         (controller, io, clock)
     }
 
@@ -1390,10 +1354,8 @@ mod tests {
 
     #[test]
     fn a_panic_in_the_loop_retracts_as_it_unwinds_and_the_controller_refuses_everything_after() {
-        let (mut controller, io, clock) = start(LoopConfig {
-            faults: vec![LoopFault::Panic { trial: 1, step: 50 }],
-            ..patient()
-        });
+        let (mut controller, io, clock) =
+            start_faulty(patient(), vec![LoopFault::Panic { trial: 1, step: 50 }]);
         let schedule = schedule();
         let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
         // Words 0 to 50 applied, step 49's report the last (step 50's
@@ -1438,13 +1400,13 @@ mod tests {
 
     #[test]
     fn the_watchdog_flips_every_step_and_stops_when_the_loop_dies() {
-        let (mut controller, io, clock) = start(LoopConfig {
-            faults: vec![LoopFault::Panic {
+        let (mut controller, io, clock) = start_faulty(
+            patient(),
+            vec![LoopFault::Panic {
                 trial: 1,
                 step: 100,
             }],
-            ..patient()
-        });
+        );
         // Idle: once a step of real time (the virtual clock stands still,
         // so the toggles are counted, not timed).
         std::thread::sleep(std::time::Duration::from_millis(300));
@@ -1460,7 +1422,8 @@ mod tests {
         });
         let toggles = io.toggles();
         let in_trial = &toggles[before..];
-        assert_eq!(in_trial.len(), 101, "steps 0 to 100 flipped it");
+        // Steps 0 to 99 flipped it; the loop died right after step 100's word.
+        assert_eq!(in_trial.len(), 100, "steps 0 to 99 flipped it");
         let applied = io.applied();
         let first = applied[2].time_ns;
         for (k, &t) in in_trial.iter().enumerate() {
@@ -1567,11 +1530,7 @@ mod tests {
                 ns: 10_000_000,
             })
             .collect();
-        let config = LoopConfig {
-            faults,
-            ..patient()
-        };
-        let (mut controller, io, clock) = start(config);
+        let (mut controller, io, clock) = start_faulty(patient(), faults);
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
         let done = outcome(&events);
         assert_eq!(done.reason, AbortReason::MissedSteps as i32, "{done:?}");
@@ -1594,15 +1553,14 @@ mod tests {
 
     #[test]
     fn after_a_stall_the_loop_skips_to_the_clocks_slot_and_the_trial_is_late() {
-        let config = LoopConfig {
-            faults: vec![LoopFault::Stall {
+        let (mut controller, io, clock) = start_faulty(
+            patient(),
+            vec![LoopFault::Stall {
                 trial: 1,
                 step: 20,
                 ns: 60_000_000,
             }],
-            ..patient()
-        };
-        let (mut controller, io, clock) = start(config);
+        );
         let schedule = schedule();
         let events = trial(&controller, &clock, schedule.clone(), |w| w.beat());
         let done = outcome(&events);
@@ -1664,16 +1622,52 @@ mod tests {
     }
 
     #[test]
-    fn a_step_later_than_max_late_makes_the_trial_late_without_skipping() {
+    fn a_miss_threshold_longer_than_a_step_still_skips_a_passed_slot() {
+        // 100 ms allowed before a miss, 25 ms steps: a 30 ms stall at step
+        // 20 passes step 20's slot, which is skipped (not waited out, the
+        // loop spinning until 100 ms had gone).
         let config = LoopConfig {
-            faults: vec![LoopFault::Stall {
+            late_threshold_ns: 100_000_000,
+            ..patient()
+        };
+        let faults = vec![LoopFault::Stall {
+            trial: 1,
+            step: 20,
+            ns: 30_000_000,
+        }];
+        let (mut controller, _io, clock) = start_faulty(config, faults);
+        let (events, received) = Controller::event_queue(TRIAL_STEPS as usize);
+        controller
+            .run_trial(TrialJob {
+                trial_id: 1,
+                valves: schedule(),
+                watch: Arc::new(LinkWatch::new(clock.reader())),
+                sink: Box::new(events),
+            })
+            .expect("queued");
+        let mut done = None;
+        while let Ok(event) = received.recv_timeout(std::time::Duration::from_secs(10)) {
+            if let LoopEvent::Outcome(outcome) = event {
+                done = Some(outcome);
+                break;
+            }
+        }
+        let done = done.expect("an outcome within 10 s: the loop does not spin");
+        assert_eq!(done.reason, AbortReason::Late as i32, "{done:?}");
+        assert_eq!(done.skipped_steps, 1);
+        controller.shutdown();
+    }
+
+    #[test]
+    fn a_step_later_than_max_late_makes_the_trial_late_without_skipping() {
+        let (mut controller, _io, clock) = start_faulty(
+            patient(),
+            vec![LoopFault::Stall {
                 trial: 1,
                 step: 30,
                 ns: 20_000_000,
             }],
-            ..patient()
-        };
-        let (mut controller, _io, clock) = start(config);
+        );
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
         let done = outcome(&events);
         assert_eq!(done.reason, AbortReason::Late as i32, "{done:?}");
@@ -1700,15 +1694,14 @@ mod tests {
 
     #[test]
     fn dropped_contact_readings_are_marked_missing() {
-        let config = LoopConfig {
-            faults: vec![LoopFault::DropContacts {
+        let (mut controller, _io, clock) = start_faulty(
+            patient(),
+            vec![LoopFault::DropContacts {
                 trial: 1,
                 step: 100,
                 steps: 5,
             }],
-            ..patient()
-        };
-        let (mut controller, _io, clock) = start(config);
+        );
         let events = trial(&controller, &clock, schedule(), |w| w.beat());
         let missing: Vec<u32> = steps(&events)
             .iter()

@@ -43,6 +43,18 @@ pub trait RobotIo: Send + 'static {
     /// Whether the e-stop input is pressed (false without one).
     fn estop(&mut self) -> Result<bool, IoError>;
 
+    /// Reads the contact inputs, or `None` when this step has no reading
+    /// (missing, not failed: the step is reported without contacts).
+    fn try_contacts(&mut self) -> Result<Option<u16>, IoError> {
+        self.contacts().map(Some)
+    }
+
+    /// The loop is about to run step `step` of its trial `trial` (counted
+    /// from 1): for I/O that acts by the step (the emulator's faults).
+    fn begin_step(&mut self, trial: u64, step: u32) {
+        let _ = (trial, step);
+    }
+
     /// Flips the hardware watchdog output, if the robot has one: the loop
     /// calls it once a step, and a charge pump or relay on the valve supply
     /// keeps the air on only while it keeps flipping.
@@ -124,6 +136,14 @@ impl RobotIo for Box<dyn RobotIo> {
 
     fn toggle_watchdog(&mut self) -> Result<(), IoError> {
         (**self).toggle_watchdog()
+    }
+
+    fn try_contacts(&mut self) -> Result<Option<u16>, IoError> {
+        (**self).try_contacts()
+    }
+
+    fn begin_step(&mut self, trial: u64, step: u32) {
+        (**self).begin_step(trial, step);
     }
 
     fn sensed_feet(&self) -> u16 {
