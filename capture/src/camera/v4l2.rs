@@ -1,10 +1,16 @@
 //! A Video4Linux capture device as the overhead camera (`--camera
 //! v4l2:/dev/videoN`), through linuxvideo (the kernel's V4L2 ioctls, no C
-//! library). Each capture opens the device, lets a few frames pass (a
-//! camera hands out frames it buffered before it was asked) and keeps the
-//! next, converted to RGB and encoded as PNG for the record.
+//! library). The device is opened once, on a thread of its own that keeps
+//! it streaming: the first frames are let pass while the camera's exposure
+//! settles, then the newest frame is always at hand, and a capture takes
+//! the first frame taken after it was asked for. MJPEG frames (what most
+//! webcams give at full size) are kept as the JPEG they are; RGB, BGRA and
+//! YUYV frames are converted to RGB and recorded as the host records
+//! images.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
 
 use image::RgbImage;
 use linuxvideo::format::{PixFormat, PixelFormat};
@@ -12,8 +18,9 @@ use linuxvideo::{BufType, Device};
 
 use super::source::Frame;
 
-/// Frames dropped before the one kept.
-const STALE_FRAMES: usize = 3;
+/// Frames let pass after the device starts streaming, for its exposure
+/// and white balance to settle (about a second at 30 frames/s).
+pub const WARM_UP_FRAMES: usize = 30;
 
 /// The camera at a V4L2 device node.
 #[derive(Debug, Clone)]
@@ -21,11 +28,44 @@ pub struct V4l2Camera {
     pub device: PathBuf,
 }
 
-/// The pixel formats converted here, in order of preference.
-const FORMATS: [PixelFormat; 3] = [PixelFormat::RGB3, PixelFormat::ABGR32, PixelFormat::YUYV];
+/// The pixel formats taken, in order of preference.
+const FORMATS: [PixelFormat; 4] = [
+    PixelFormat::RGB3,
+    PixelFormat::ABGR32,
+    PixelFormat::YUYV,
+    PixelFormat::MJPG,
+];
+
+/// Where frames come from, one at a time, blocking: a streaming device (or
+/// a test's fake).
+pub trait FrameSource: Send + 'static {
+    fn next_frame(&mut self) -> Result<Frame, String>;
+}
+
+/// A device streaming in one of [`FORMATS`].
+pub struct DeviceStream {
+    stream: linuxvideo::stream::ReadStream,
+    format: PixelFormat,
+    width: u32,
+    height: u32,
+    stride: usize,
+    frame_id: String,
+    device: PathBuf,
+}
+
+impl std::fmt::Debug for DeviceStream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeviceStream")
+            .field("device", &self.device)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .finish_non_exhaustive()
+    }
+}
 
 impl V4l2Camera {
-    pub fn capture(&self) -> Result<Frame, String> {
+    /// Opens the device and starts it streaming.
+    pub fn open(&self) -> Result<DeviceStream, String> {
         let at =
             |what: &str, err: std::io::Error| format!("{}: {what}: {err}", self.device.display());
         let device = Device::open(&self.device).map_err(|e| at("cannot open", e))?;
@@ -38,7 +78,7 @@ impl V4l2Camera {
             .find(|f| offered.contains(f))
             .ok_or_else(|| {
                 format!(
-                    "{}: offers none of RGB3, AR24, YUYV (it offers {offered:?})",
+                    "{}: offers none of RGB3, AR24, YUYV, MJPG (it offers {offered:?})",
                     self.device.display()
                 )
             })?;
@@ -47,24 +87,140 @@ impl V4l2Camera {
             .map_err(|e| at("cannot start capturing", e))?;
         let (width, height) = (capture.format().width(), capture.format().height());
         let stride = capture.format().bytes_per_line() as usize;
-        let mut stream = capture.into_stream().map_err(|e| at("cannot stream", e))?;
-        for _ in 0..STALE_FRAMES {
-            stream
-                .dequeue(|_| Ok(()))
-                .map_err(|e| at("cannot read a frame", e))?;
-        }
-        let unix_ns = crate::link::unix_now_ns();
-        let image = stream
-            .dequeue(|buffer| Ok(to_rgb(&buffer, format, width, height, stride)))
-            .map_err(|e| at("cannot read a frame", e))?
+        let stream = capture.into_stream().map_err(|e| at("cannot stream", e))?;
+        Ok(DeviceStream {
+            stream,
+            format,
+            width,
+            height,
+            stride,
+            frame_id: frame_id(&self.device),
+            device: self.device.clone(),
+        })
+    }
+}
+
+impl FrameSource for DeviceStream {
+    fn next_frame(&mut self) -> Result<Frame, String> {
+        let (format, width, height, stride) = (self.format, self.width, self.height, self.stride);
+        let frame = self
+            .stream
+            .dequeue(|buffer| {
+                let unix_ns = crate::link::unix_now_ns();
+                if format == PixelFormat::MJPG {
+                    return Ok(Some((unix_ns, "jpeg", buffer.to_vec())));
+                }
+                let Some(image) = to_rgb(&buffer, format, width, height, stride) else {
+                    return Ok(None);
+                };
+                // Kept lossless until the host records it.
+                let png = super::render::encode_png(&image).map_err(std::io::Error::other)?;
+                Ok(Some((unix_ns, "png", png)))
+            })
+            .map_err(|e| format!("{}: cannot read a frame: {e}", self.device.display()))?
             .ok_or_else(|| format!("{}: a frame shorter than its format", self.device.display()))?;
-        let data = super::render::encode_png(&image).map_err(|e| e.to_string())?;
+        let (unix_ns, format, data) = frame;
         Ok(Frame {
             unix_ns,
-            format: "png".to_owned(),
+            format: format.to_owned(),
             data,
-            frame_id: frame_id(&self.device),
+            frame_id: self.frame_id.clone(),
         })
+    }
+}
+
+/// What the streaming thread shares: the newest frame, or why it stopped.
+#[derive(Default)]
+struct Latest {
+    frame: Option<Frame>,
+    failed: Option<String>,
+    /// Frames taken since warm-up.
+    count: u64,
+}
+
+/// A camera kept streaming on a thread of its own.
+pub struct LiveCamera {
+    latest: Arc<(Mutex<Latest>, Condvar)>,
+}
+
+impl std::fmt::Debug for LiveCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LiveCamera")
+    }
+}
+
+impl LiveCamera {
+    /// Streams from `open`'s source on a thread of its own, letting
+    /// `warm_up` frames pass first.
+    pub fn start<S: FrameSource>(
+        open: impl FnOnce() -> Result<S, String> + Send + 'static,
+        warm_up: usize,
+    ) -> Result<LiveCamera, String> {
+        let latest: Arc<(Mutex<Latest>, Condvar)> = Arc::default();
+        let shared = Arc::clone(&latest);
+        std::thread::Builder::new()
+            .name("camera".to_owned())
+            .spawn(move || {
+                let (state, fresh) = &*shared;
+                let fail = |why: String| {
+                    if let Ok(mut latest) = state.lock() {
+                        latest.failed = Some(why);
+                    }
+                    fresh.notify_all();
+                };
+                let mut source = match open() {
+                    Ok(source) => source,
+                    Err(why) => return fail(why),
+                };
+                for _ in 0..warm_up {
+                    if let Err(why) = source.next_frame() {
+                        return fail(why);
+                    }
+                }
+                loop {
+                    match source.next_frame() {
+                        Ok(frame) => {
+                            if let Ok(mut latest) = state.lock() {
+                                latest.frame = Some(frame);
+                                latest.count += 1;
+                            }
+                            fresh.notify_all();
+                        }
+                        Err(why) => return fail(why),
+                    }
+                }
+            })
+            .map_err(|err| format!("cannot start the camera's thread: {err}"))?;
+        Ok(LiveCamera { latest })
+    }
+
+    /// The first frame taken after now, within `timeout`.
+    pub fn capture(&self, timeout: Duration) -> Result<Frame, String> {
+        let (state, fresh) = &*self.latest;
+        let asked = crate::link::unix_now_ns();
+        let deadline = Instant::now() + timeout;
+        let mut latest = state
+            .lock()
+            .map_err(|_| "the camera's thread panicked".to_owned())?;
+        loop {
+            if let Some(why) = &latest.failed {
+                return Err(why.clone());
+            }
+            if let Some(frame) = latest.frame.as_ref().filter(|f| f.unix_ns >= asked) {
+                return Ok(frame.clone());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(format!(
+                    "the camera gave no image within {} s",
+                    timeout.as_secs()
+                ));
+            }
+            latest = fresh
+                .wait_timeout(latest, left)
+                .map_err(|_| "the camera's thread panicked".to_owned())?
+                .0;
+        }
     }
 }
 
@@ -130,7 +286,81 @@ fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
 
 #[cfg(test)]
 mod tests {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
     use super::*;
+
+    /// A camera that makes a frame every `period`, numbered, or stops.
+    struct Fake {
+        made: Arc<AtomicUsize>,
+        period: Duration,
+        stop_after: usize,
+    }
+
+    impl FrameSource for Fake {
+        fn next_frame(&mut self) -> Result<Frame, String> {
+            let n = self.made.fetch_add(1, Ordering::SeqCst);
+            if n >= self.stop_after {
+                // A device that stops delivering: its read blocks.
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+            std::thread::sleep(self.period);
+            Ok(Frame {
+                unix_ns: crate::link::unix_now_ns(),
+                format: "jpeg".to_owned(),
+                data: vec![n as u8],
+                frame_id: "fake".to_owned(),
+            })
+        }
+    }
+
+    #[test]
+    fn a_live_camera_opens_once_lets_the_warm_up_pass_and_gives_a_frame_newer_than_the_ask() {
+        let opened = Arc::new(AtomicUsize::new(0));
+        let made = Arc::new(AtomicUsize::new(0));
+        let (o, m) = (Arc::clone(&opened), Arc::clone(&made));
+        let camera = LiveCamera::start(
+            move || {
+                o.fetch_add(1, Ordering::SeqCst);
+                Ok(Fake {
+                    made: m,
+                    period: Duration::from_millis(5),
+                    stop_after: 60,
+                })
+            },
+            10,
+        )
+        .expect("starts");
+        let mut seen = Vec::new();
+        for _ in 0..3 {
+            let asked = crate::link::unix_now_ns();
+            let frame = camera.capture(Duration::from_secs(2)).expect("a frame");
+            assert!(frame.unix_ns >= asked, "an old frame");
+            seen.push(frame.data[0]);
+        }
+        // Never a warm-up frame (0 to 9); newer each time; the device
+        // opened once for all of them.
+        assert!(seen.iter().all(|&n| n >= 10), "{seen:?}");
+        assert!(seen.windows(2).all(|w| w[1] > w[0]), "{seen:?}");
+        assert_eq!(opened.load(Ordering::SeqCst), 1);
+        // A device that stops delivering: a timeout, not a hang.
+        while made.load(Ordering::SeqCst) <= 60 {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        let late = camera
+            .capture(Duration::from_millis(300))
+            .expect_err("no frame");
+        assert!(late.contains("no image within"), "{late}");
+    }
+
+    #[test]
+    fn a_camera_that_cannot_open_says_why() {
+        let camera = LiveCamera::start(|| Err::<Fake, _>("no such device".to_owned()), 0)
+            .expect("the thread starts");
+        let err = camera.capture(Duration::from_secs(2)).expect_err("fails");
+        assert_eq!(err, "no such device");
+    }
 
     #[test]
     fn frames_convert_to_rgb_whatever_the_pixel_format() {

@@ -4,6 +4,7 @@
 //! their fitness with the overhead camera: the marker's displacement in
 //! pixels between the image before and the image after.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use nonaped_schemas::contract::{
@@ -70,7 +71,7 @@ enum Camera {
     Emulator(OverheadCameraClient<Channel>),
     Dir(DirCamera),
     #[cfg(target_os = "linux")]
-    V4l2(crate::camera::v4l2::V4l2Camera),
+    V4l2(PathBuf, crate::camera::v4l2::LiveCamera),
 }
 
 impl std::fmt::Debug for Camera {
@@ -79,7 +80,7 @@ impl std::fmt::Debug for Camera {
             Camera::Emulator(_) => f.write_str("Camera::Emulator"),
             Camera::Dir(dir) => write!(f, "Camera::Dir({})", dir.dir.display()),
             #[cfg(target_os = "linux")]
-            Camera::V4l2(camera) => write!(f, "Camera::V4l2({})", camera.device.display()),
+            Camera::V4l2(device, _) => write!(f, "Camera::V4l2({})", device.display()),
         }
     }
 }
@@ -234,9 +235,16 @@ fn open_camera(
             timeout: Duration::from_secs(10),
         }),
         #[cfg(target_os = "linux")]
-        CameraSpec::V4l2(device) => Camera::V4l2(crate::camera::v4l2::V4l2Camera {
-            device: device.clone(),
-        }),
+        CameraSpec::V4l2(device) => {
+            // Opened now and kept streaming for the whole run.
+            use crate::camera::v4l2::{LiveCamera, V4l2Camera, WARM_UP_FRAMES};
+            let camera = V4l2Camera {
+                device: device.clone(),
+            };
+            let live = LiveCamera::start(move || camera.open(), WARM_UP_FRAMES)
+                .map_err(LinkError::Camera)?;
+            Camera::V4l2(device.clone(), live)
+        }
         #[cfg(not(target_os = "linux"))]
         CameraSpec::V4l2(device) => {
             return Err(LinkError::Camera(format!(
@@ -361,19 +369,7 @@ impl HardwareRobot {
             }
             Camera::Dir(dir) => dir.capture(),
             #[cfg(target_os = "linux")]
-            Camera::V4l2(camera) => {
-                // A device that stops delivering blocks its reader: the
-                // read runs on a thread of its own, left behind if stuck.
-                let camera = camera.clone();
-                let (sender, frame) = std::sync::mpsc::sync_channel(1);
-                std::thread::Builder::new()
-                    .name("v4l2-capture".to_owned())
-                    .spawn(move || {
-                        let _ = sender.send(camera.capture());
-                    })
-                    .map_err(|err| format!("cannot start the camera's thread: {err}"))?;
-                frame.recv_timeout(CAMERA_TIMEOUT).map_err(|_| late())?
-            }
+            Camera::V4l2(_, live) => live.capture(CAMERA_TIMEOUT),
         }
     }
 
