@@ -425,6 +425,48 @@ impl HardwareRobot {
         })
     }
 
+    /// The samples of a trial's reports: what a hardware robot measures.
+    fn samples(&self, reports: &[proto::StepReport]) -> Vec<StepSample> {
+        let sensed = self
+            .hello
+            .limits
+            .as_ref()
+            .map_or(0x3f, |l| l.sensed_feet as u16);
+        reports
+            .iter()
+            .map(|r| {
+                let mut sample = StepSample::sensed(
+                    r.step,
+                    r.time_ns,
+                    r.contacts as u16,
+                    sensed,
+                    r.valves,
+                    StepTiming {
+                        applied_unix_ns: r.applied_unix_ns,
+                        lateness_ns: r.lateness_ns,
+                        skipped: r.skipped,
+                    },
+                );
+                sample.contacts_missing = r.contacts_missing;
+                sample
+            })
+            .collect()
+    }
+
+    /// The fitness of a marker seen at `before` and then `after` (pixels):
+    /// its displacement, as the paper measures it, and in metres.
+    fn fitness(&self, before: (f64, f64), after: (f64, f64)) -> Fitness {
+        let (du, dv) = (after.0 - before.0, after.1 - before.1);
+        let (sx, sy) = self.camera_config.scale();
+        Fitness {
+            value: du.hypot(dv),
+            kind: proto::FitnessKind::MarkerDisplacementPx,
+            displacement_m: None,
+            // Image y runs down, the cage's y left.
+            marker_displacement_m: Some(glam::DVec3::new(du / sx, -dv / sy, 0.0)),
+        }
+    }
+
     /// After a trial that left the marker near a wall: the emulator puts
     /// the robot back itself; a person carries the physical one.
     fn keep_in_cage(&mut self, x_m: f64, y_m: f64) -> Result<(), RobotError> {
@@ -485,6 +527,36 @@ impl Drop for HardwareRobot {
             tokio::time::timeout(Duration::from_secs(2), control.goodbye(request)).await
         });
     }
+}
+
+/// Why an outcome gives no fitness, if it does not: `Ok` a failed
+/// attempt's reason (tried again), `Err` why the run must stop (a fault the
+/// robot latched).
+fn unscored(outcome: &proto::TrialOutcome) -> Option<Result<String, String>> {
+    if outcome.completed {
+        return None;
+    }
+    let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
+    let why = format!(
+        "the robot aborted the trial after {} steps ({}): {}",
+        outcome.steps,
+        reason.as_str_name(),
+        outcome.detail
+    );
+    let latched = matches!(
+        reason,
+        proto::AbortReason::EstopCommand
+            | proto::AbortReason::EstopInput
+            | proto::AbortReason::MissedSteps
+            | proto::AbortReason::IoError
+    );
+    Some(if latched {
+        Err(format!(
+            "{why}; the fault is latched until someone resets the robot"
+        ))
+    } else {
+        Ok(why)
+    })
 }
 
 fn attempt(reason: String, steps: u32, evidence: TrialEvidence) -> RobotError {
@@ -548,26 +620,10 @@ impl Robot for HardwareRobot {
         evidence.end_unix_ns = outcome.end_unix_ns;
         evidence.skipped_steps = outcome.skipped_steps;
         evidence.max_lateness_ns = outcome.max_lateness_ns;
-        if !outcome.completed {
-            let reason = proto::AbortReason::try_from(outcome.reason).unwrap_or_default();
-            let why = format!(
-                "the robot aborted the trial after {} steps ({}): {}",
-                outcome.steps,
-                reason.as_str_name(),
-                outcome.detail
-            );
-            if matches!(
-                reason,
-                proto::AbortReason::EstopCommand
-                    | proto::AbortReason::EstopInput
-                    | proto::AbortReason::MissedSteps
-                    | proto::AbortReason::IoError
-            ) {
-                return Err(RobotError::Stopped(format!(
-                    "{why}; the fault is latched until someone resets the robot"
-                )));
-            }
-            return Err(fail(evidence, why));
+        match unscored(&outcome) {
+            None => {}
+            Some(Err(stop)) => return Err(RobotError::Stopped(stop)),
+            Some(Ok(why)) => return Err(fail(evidence, why)),
         }
         if reports.len() != schedule.steps().len() {
             return Err(fail(
@@ -590,39 +646,8 @@ impl Robot for HardwareRobot {
             let why = evidence.camera[1].detection.error.clone();
             return Err(fail(evidence, format!("after the trial: {why}")));
         };
-        let sensed = self
-            .hello
-            .limits
-            .as_ref()
-            .map_or(0x3f, |l| l.sensed_feet as u16);
-        let samples = reports
-            .iter()
-            .map(|r| {
-                let mut sample = StepSample::sensed(
-                    r.step,
-                    r.time_ns,
-                    r.contacts as u16,
-                    sensed,
-                    r.valves,
-                    StepTiming {
-                        applied_unix_ns: r.applied_unix_ns,
-                        lateness_ns: r.lateness_ns,
-                        skipped: r.skipped,
-                    },
-                );
-                sample.contacts_missing = r.contacts_missing;
-                sample
-            })
-            .collect();
-        let (du, dv) = (after_px.0 - before_px.0, after_px.1 - before_px.1);
-        let (sx, sy) = self.camera_config.scale();
-        let fitness = Fitness {
-            value: du.hypot(dv),
-            kind: proto::FitnessKind::MarkerDisplacementPx,
-            displacement_m: None,
-            // Image y runs down, the cage's y left.
-            marker_displacement_m: Some(glam::DVec3::new(du / sx, -dv / sy, 0.0)),
-        };
+        let samples = self.samples(&reports);
+        let fitness = self.fitness(before_px, after_px);
         let (x_m, y_m) = self.camera_config.to_cage(after_px.0, after_px.1);
         // The trial is measured: kept even when the robot cannot be put
         // back, and the run stops before the next one moves it.
