@@ -24,8 +24,8 @@ use proto::AbortReason;
 
 use super::clock::Clock;
 use super::io::{RETRACT_ALL, RetractOnDrop, RobotIo};
-pub use super::reports::TrialSink;
 use super::reports::{self, ReportThread, Reports};
+pub use super::reports::{LoopEvent, TrialSink};
 
 /// How the loop runs trials and when it gives up on one.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,16 +133,6 @@ struct Job {
     valves: Vec<u32>,
     watch: Arc<LinkWatch>,
     route: u64,
-}
-
-/// What the loop reports of a trial, in order: `Started` (or `Refused`),
-/// a `Step` per step applied, then the `Outcome`.
-#[derive(Debug, Clone, PartialEq)]
-pub enum LoopEvent {
-    Refused(proto::TrialRefused),
-    Started(proto::TrialStarted),
-    Step(proto::StepReport),
-    Outcome(proto::TrialOutcome),
 }
 
 enum Command {

@@ -13,7 +13,17 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::{JoinHandle, Thread};
 use std::time::Duration;
 
-use super::control::LoopEvent;
+use nonaped_schemas::proto;
+
+/// What the loop reports of a trial, in order: `Started` (or `Refused`),
+/// a `Step` per step applied, then the `Outcome`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LoopEvent {
+    Refused(proto::TrialRefused),
+    Started(proto::TrialStarted),
+    Step(proto::StepReport),
+    Outcome(proto::TrialOutcome),
+}
 
 /// Where one trial's events go, on the report thread. Dropped after the
 /// trial's last event (its `Outcome` or `Refused`), or when the loop ends.
