@@ -117,6 +117,17 @@ pub fn resume_temp_path(record: &Path) -> PathBuf {
     record.with_file_name(format!(".{name}.resuming"))
 }
 
+/// Removes the temporary copy a resume of `record` in place leaves when
+/// it is killed before renaming it over the record (the record itself is
+/// whole: it is never written to). Whether there was one.
+pub fn remove_stale_resume(record: &Path) -> std::io::Result<bool> {
+    match std::fs::remove_file(resume_temp_path(record)) {
+        Ok(()) => Ok(true),
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(err) => Err(err),
+    }
+}
+
 /// Runs `plan` on `robot` and records it to `options.path`. If the run
 /// fails or is stopped, the record is finished all the same, holding every
 /// evaluation before the failure.

@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nonaped_capture::camera::CameraConfig;
 use nonaped_capture::camera::source::CameraSpec;
@@ -38,10 +39,21 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let (mut plan, path) = match (&args.resume, &args.record) {
-        (Some(from), record) => (
-            resume(from, &args)?,
-            record.clone().unwrap_or_else(|| from.clone()),
-        ),
+        (Some(from), record) => match resume(from, &args) {
+            Ok(plan) => (plan, record.clone().unwrap_or_else(|| from.clone())),
+            // A run already done: nothing to do is no failure (a scheduler
+            // that requeues a task resumes it blindly).
+            Err(err)
+                if matches!(
+                    err.downcast_ref::<RunError>(),
+                    Some(RunError::AlreadyRan { .. })
+                ) =>
+            {
+                eprintln!("nothing to do: {err}");
+                return Ok(ExitCode::SUCCESS);
+            }
+            Err(err) => return Err(err),
+        },
         (None, Some(record)) => (
             RunPlan::new(super::settings(&args.settings)?),
             record.clone(),
@@ -326,6 +338,19 @@ fn hostname() -> String {
 /// The plan that goes on with the run recorded in `from`, with a warning
 /// when that record was not read whole.
 fn resume(from: &Path, args: &RunArgs) -> anyhow::Result<RunPlan> {
+    let stale = nonaped_evolve::session::remove_stale_resume(from).with_context(|| {
+        format!(
+            "cannot remove {}, left by a resume that was stopped",
+            nonaped_evolve::session::resume_temp_path(from).display()
+        )
+    })?;
+    if stale {
+        eprintln!(
+            "note: removed {}, the copy a resume stopped before it was done left behind ({} is whole)",
+            nonaped_evolve::session::resume_temp_path(from).display(),
+            from.display()
+        );
+    }
     let options = ResumeOptions {
         generations: args.settings.generations,
         allow_different: args.allow_different,

@@ -35,6 +35,17 @@ fn assert_one_line_error(output: &Output, needle: &str) {
     assert!(lines[0].contains(needle), "{needle:?} not in {stderr}");
 }
 
+/// A resume with nothing left to do: it says so and succeeds (a scheduler
+/// that requeues a finished task resumes it blindly).
+fn assert_nothing_to_do(output: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(0), "stderr: {stderr}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "one line expected: {stderr}");
+    assert!(lines[0].starts_with("nothing to do: "), "{stderr}");
+    assert!(lines[0].contains(needle), "{needle:?} not in {stderr}");
+}
+
 fn genome_file(dir: &Path, name: &str, json: &str) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, json).expect("write genome");
@@ -314,9 +325,13 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
     args.extend(TINY);
     assert!(evolve(&args).status.success());
     let (first_arg, rest_arg) = (path_str(&first), path_str(&rest));
-    assert_one_line_error(
+    assert_nothing_to_do(
         &evolve(&["--resume", first_arg, "--record", rest_arg]),
         "already ran all 1 generations; pass --generations N",
+    );
+    assert!(
+        !rest.exists(),
+        "nothing written when there is nothing to do"
     );
     // Seed, GA sizes and parameters come from the record.
     let conflict = evolve(&["--resume", first_arg, "--record", rest_arg, "--seed", "3"]);
@@ -336,16 +351,37 @@ fn resume_goes_on_from_a_record_and_refuses_what_it_cannot_do() {
     assert!(best.status.success());
     // The whole run went to the other record; the first is as it was, and
     // extends in place to the same run.
-    assert_one_line_error(
+    assert_nothing_to_do(
         &evolve(&["--resume", first_arg, "--record", rest_arg]),
         "already ran all 1 generations; pass --generations N",
     );
     let in_place = evolve(&["--resume", first_arg, "--generations", "2"]);
     assert_success(&in_place);
     assert_eq!(evolve(&["best", first_arg]).stdout, best.stdout);
-    assert_one_line_error(
+    let before = std::fs::read(first_arg).expect("the record");
+    // What a resume killed during its copy leaves beside the record goes
+    // with the next resume, whatever that one has to do.
+    let stale = dir.path().join(".first.mcap.resuming");
+    std::fs::write(&stale, &before[..before.len() / 3]).expect("a stale copy");
+    let output = evolve(&["--resume", first_arg]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(0), "{stderr}");
+    assert!(
+        stderr.contains("note: removed") && stderr.contains(".first.mcap.resuming"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("nothing to do: ") && stderr.contains("already ran all 2 generations"),
+        "{stderr}"
+    );
+    assert!(!stale.exists());
+    assert_nothing_to_do(
         &evolve(&["--resume", first_arg]),
         "already ran all 2 generations",
+    );
+    assert!(
+        std::fs::read(first_arg).expect("the record") == before,
+        "left as it was"
     );
 }
 
