@@ -1,6 +1,7 @@
 //! Small runs written to temporary files through the library, as `evolve` does.
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use nonaped_evolve::run::RunSummary;
 use nonaped_evolve::session::record_sim_run;
@@ -81,20 +82,40 @@ pub fn chunk_spans(bytes: &[u8]) -> Vec<ChunkSpan> {
         .collect()
 }
 
-/// A binary of the workspace, built beside this test (`cargo test
-/// --workspace` builds every package's binaries).
+/// A binary of the workspace, built beside this test: the first call
+/// builds the workspace's binaries (`cargo build --bins`, a no-op when
+/// `cargo test --workspace` or scripts/test has just built them), so that
+/// `cargo test -p nonaped-tests` alone never runs binaries older than the
+/// code.
 pub fn binary(name: &str) -> PathBuf {
+    static BUILT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     let exe = std::env::current_exe().expect("the test's path");
+    // target/<profile>/deps/it-…
     let dir = exe
         .parent()
         .and_then(Path::parent)
         .expect("target/<profile>/deps");
+    let built = BUILT.get_or_init(|| {
+        let target = dir.parent().ok_or("no target directory")?;
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
+        let status = Command::new(cargo)
+            .args(["build", "--quiet", "--bins", "--workspace"])
+            .arg("--target-dir")
+            .arg(target)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .status()
+            .map_err(|err| format!("cannot run cargo: {err}"))?;
+        if status.success() {
+            Ok(())
+        } else {
+            Err(format!("cargo build --bins failed ({status})"))
+        }
+    });
+    if let Err(why) = built {
+        panic!("the workspace's binaries: {why}");
+    }
     let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run the tests with `cargo test --workspace`",
-        path.display()
-    );
+    assert!(path.exists(), "{} is not built", path.display());
     path
 }
 
