@@ -83,8 +83,10 @@ pub fn chunk_spans(bytes: &[u8]) -> Vec<ChunkSpan> {
 }
 
 /// A binary of the workspace, built beside this test: the first call
-/// builds the workspace's binaries (`cargo build --bins`, a no-op when
-/// `cargo test --workspace` or scripts/test has just built them), so that
+/// builds the workspace's tests and binaries as scripts/test does (`cargo
+/// test --workspace --all-targets --no-run`: the same features, so a no-op
+/// after that build, where a plain `cargo build --bins` would resolve
+/// features without the dev-dependencies and build them again), so that
 /// `cargo test -p nonaped-tests` alone never runs binaries older than the
 /// code.
 pub fn binary(name: &str) -> PathBuf {
@@ -99,7 +101,13 @@ pub fn binary(name: &str) -> PathBuf {
         let target = dir.parent().ok_or("no target directory")?;
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
         let status = Command::new(cargo)
-            .args(["build", "--quiet", "--bins", "--workspace"])
+            .args([
+                "test",
+                "--quiet",
+                "--workspace",
+                "--all-targets",
+                "--no-run",
+            ])
             .arg("--target-dir")
             .arg(target)
             .current_dir(env!("CARGO_MANIFEST_DIR"))
@@ -108,7 +116,7 @@ pub fn binary(name: &str) -> PathBuf {
         if status.success() {
             Ok(())
         } else {
-            Err(format!("cargo build --bins failed ({status})"))
+            Err(format!("cargo test --no-run failed ({status})"))
         }
     });
     if let Err(why) = built {
