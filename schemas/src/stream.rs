@@ -313,29 +313,17 @@ impl RecordStream {
     }
 
     fn finish(&mut self, completion: Completion) {
-        // A record cut where a writer is still at work: what is open stays
-        // open for `resume`; the count of what would be dropped is given.
-        if matches!(completion, Completion::Truncated { .. }) {
-            let dropped = self
-                .open
-                .values()
-                .map(|open| (open.commands.len() + open.samples.len()) as u64)
-                .sum();
-            self.end = Some(StreamEnd {
-                completion,
-                message_counts: self.reader.message_counts(),
-                bytes_read: self.reader.bytes_read(),
-                dropped_step_messages: dropped,
-                metadata: self.reader.metadata().clone(),
-            });
-            return;
-        }
         let dropped = self
             .open
-            .drain()
-            .map(|(_, open)| (open.commands.len() + open.samples.len()) as u64)
+            .values()
+            .map(|open| (open.commands.len() + open.samples.len()) as u64)
             .sum();
-        self.genomes.clear();
+        // A record cut where a writer is still at work: what is open stays
+        // open for `resume`; the count of what would be dropped is given.
+        if !matches!(completion, Completion::Truncated { .. }) {
+            self.open.clear();
+            self.genomes.clear();
+        }
         self.end = Some(StreamEnd {
             completion,
             message_counts: self.reader.message_counts(),
