@@ -161,7 +161,7 @@ pub struct StudyArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Fit gaits: fitness at least this share of the study's best.
-    #[arg(long, value_name = "SHARE", default_value_t = nonaped_analyze::study::DEFAULT_FIT_SHARE, conflicts_with = "fit_threshold")]
+    #[arg(long, value_name = "SHARE", default_value_t = nonaped_analyze::findings::DEFAULT_FIT_SHARE, conflicts_with = "fit_threshold")]
     pub fit_share: f64,
     /// Fit gaits: fitness at least this (metres in simulation), instead of
     /// a share of the best.

@@ -295,6 +295,57 @@ fn fitness_unit(evaluations: &[&EvaluationMetrics]) -> &'static str {
     }
 }
 
+/// An x axis of generations 0 ..= `last`, half a generation either side,
+/// ticked at whole generations only ([`generation_ticks`]).
+struct GenerationAxis {
+    inner: plotters::coord::types::RangedCoordf64,
+    ticks: Vec<f64>,
+}
+
+impl GenerationAxis {
+    fn new(last: u32) -> GenerationAxis {
+        GenerationAxis {
+            inner: (-0.5..f64::from(last) + 0.5).into(),
+            ticks: generation_ticks(last),
+        }
+    }
+}
+
+impl plotters::coord::ranged1d::Ranged for GenerationAxis {
+    type ValueType = f64;
+    type FormatOption = plotters::coord::ranged1d::DefaultFormatting;
+
+    fn range(&self) -> std::ops::Range<f64> {
+        self.inner.range()
+    }
+
+    fn map(&self, value: &f64, limit: (i32, i32)) -> i32 {
+        self.inner.map(value, limit)
+    }
+
+    fn key_points<Hint: plotters::coord::ranged1d::KeyPointHint>(&self, hint: Hint) -> Vec<f64> {
+        // The bold ticks only: no light mesh lines between generations.
+        if hint.weight().allow_light_points() {
+            Vec::new()
+        } else {
+            self.ticks.clone()
+        }
+    }
+}
+
+/// The x axis's ticks of generations 0 ..= `last`: whole generations only,
+/// ten at most, a step of 1, 2 or 5 times a power of ten.
+pub fn generation_ticks(last: u32) -> Vec<f64> {
+    let last = u64::from(last);
+    let step = [1u64, 2, 5]
+        .iter()
+        .flat_map(|&m| (0..11).map(move |e| m * 10u64.pow(e)))
+        .filter(|&step| last / step < 10)
+        .min()
+        .unwrap_or(1);
+    (0..=last / step).map(|i| (i * step) as f64).collect()
+}
+
 /// Fig. 4: (a) fitness of every evaluated genome with the best per
 /// generation joined by a line, (b) cycle period, (c) dynamic fraction.
 fn progress<DB: DrawingBackend>(
@@ -332,7 +383,7 @@ fn progress<DB: DrawingBackend>(
             .x_label_area_size(30)
             .y_label_area_size(60)
             .caption(format!("{letter}: {label}"), ("sans-serif", 15))
-            .build_cartesian_2d(-0.5f64..f64::from(last_generation) + 0.5, lo..hi)
+            .build_cartesian_2d(GenerationAxis::new(last_generation), lo..hi)
             .map_err(draw_err)?;
         chart
             .configure_mesh()
@@ -409,4 +460,21 @@ fn gaits<DB: DrawingBackend>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::generation_ticks;
+
+    #[test]
+    fn generation_ticks_are_whole_generations_ten_at_most() {
+        assert_eq!(generation_ticks(0), [0.0]);
+        assert_eq!(generation_ticks(1), [0.0, 1.0]);
+        assert_eq!(generation_ticks(2), [0.0, 1.0, 2.0]);
+        assert_eq!(generation_ticks(9).len(), 10);
+        assert_eq!(generation_ticks(10), [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
+        assert_eq!(generation_ticks(29), [0.0, 5.0, 10.0, 15.0, 20.0, 25.0]);
+        assert_eq!(generation_ticks(100).last(), Some(&100.0));
+        assert!(generation_ticks(u32::MAX).len() <= 10);
+    }
 }

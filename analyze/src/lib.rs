@@ -8,9 +8,9 @@
 
 pub mod export;
 pub mod figures;
+pub mod findings;
 pub mod metrics;
 pub mod stability;
-pub mod study;
 pub mod table;
 pub mod view;
 

@@ -83,10 +83,7 @@ impl EvaluationMetrics {
             generation: evaluation.generation,
             genome_id: evaluation.genome_id,
             fitness: evaluation.fitness,
-            fitness_unit: match evaluation.fitness_kind() {
-                proto::FitnessKind::MarkerDisplacementPx => "px",
-                _ => "m",
-            },
+            fitness_unit: nonaped_schemas::contract::fitness_unit(evaluation.fitness_kind()),
             ok: evaluation.status() == proto::EvaluationStatus::Ok,
             cycle_period: record.genome.as_ref().map(|g| g.cycle_period),
             dynamic_fraction: share(unstable, gait_steps),
@@ -233,6 +230,45 @@ pub fn by_fitness(a: &EvaluationMetrics, b: &EvaluationMetrics) -> std::cmp::Ord
         .then(a.evaluation_id.cmp(&b.evaluation_id))
 }
 
+/// The K fittest completed evaluations offered so far, each with what goes
+/// with it (`--best K` of every command that takes it).
+#[derive(Debug, Clone)]
+pub struct Fittest<T> {
+    k: usize,
+    /// Fittest first.
+    kept: Vec<(EvaluationMetrics, T)>,
+}
+
+impl<T> Fittest<T> {
+    pub fn new(k: usize) -> Fittest<T> {
+        Fittest {
+            k,
+            kept: Vec::new(),
+        }
+    }
+
+    /// Keeps `metrics` and `item` if the evaluation completed and is among
+    /// the K fittest so far (equal fitness: the earlier evaluation first).
+    pub fn offer(&mut self, metrics: EvaluationMetrics, item: T) {
+        if !metrics.ok {
+            return;
+        }
+        let at = self
+            .kept
+            .partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
+        if at < self.k {
+            self.kept.insert(at, (metrics, item));
+            self.kept.truncate(self.k);
+        }
+    }
+
+    /// The ones kept, in record order.
+    pub fn into_record_order(mut self) -> Vec<(EvaluationMetrics, T)> {
+        self.kept.sort_by_key(|(m, _)| m.evaluation_id);
+        self.kept
+    }
+}
+
 impl Selection {
     /// Whether the generation and evaluation filters admit `metrics` (the
     /// K fittest are known only once all are).
@@ -266,10 +302,15 @@ impl Selection {
         }
         let mut kept: Vec<&EvaluationMetrics> = rows.iter().filter(|e| self.admits(e)).collect();
         if let Some(k) = self.best {
-            let mut fittest: Vec<&EvaluationMetrics> =
-                kept.iter().copied().filter(|e| e.ok).collect();
-            fittest.sort_by(|a, b| by_fitness(a, b));
-            let keep: BTreeSet<u64> = fittest.iter().take(k).map(|e| e.evaluation_id).collect();
+            let mut fittest = Fittest::new(k);
+            for e in &kept {
+                fittest.offer((*e).clone(), ());
+            }
+            let keep: BTreeSet<u64> = fittest
+                .into_record_order()
+                .iter()
+                .map(|(e, ())| e.evaluation_id)
+                .collect();
             kept.retain(|e| keep.contains(&e.evaluation_id));
         }
         Ok(kept)

@@ -10,13 +10,17 @@ use std::io::Cursor;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nonaped_capture::sim::SimRobot;
-use nonaped_evolve::run::evolve;
+use nonaped_evolve::run_loop::evolve;
 use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
 use nonaped_evolve::settings::{Mode, RecordSettings, RunSettings};
 use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{Recorder, proto};
 use rand::SeedableRng;
+
+/// As the `evolve` binary runs: see docs/design.md, "Speed".
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn evaluation(c: &mut Criterion) {
     let robot = SimRobot::new(RobotParams::default()).expect("defaults valid");

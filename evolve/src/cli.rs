@@ -92,6 +92,10 @@ pub struct StudyRunArgs {
     /// Threads evaluating its trials.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// How progress is told (as for a run; `evolve study` runs its runs
+    /// with `json`, into logs/run-<seed>.jsonl).
+    #[arg(long, value_enum, default_value_t = ProgressFormat::Human)]
+    pub progress: ProgressFormat,
 }
 
 #[derive(Debug, Args)]
@@ -212,10 +216,23 @@ pub struct RunArgs {
     pub camera_config: Option<PathBuf>,
     /// Failed attempts at a hardware trial (link lost, marker not found)
     /// tried again before the run stops, resumable.
-    #[arg(long, default_value_t = nonaped_evolve::run::DEFAULT_RETRIES)]
+    #[arg(long, default_value_t = nonaped_evolve::run_loop::DEFAULT_RETRIES)]
     pub retries: u32,
+    /// How progress is told: `human` (a bar on a terminal, a line a
+    /// generation otherwise, on stderr; the summary on stdout) or `json`
+    /// (one JSON object a line and event on stdout, for scripts and
+    /// dashboards: see the README's "Progress as JSON").
+    #[arg(long, value_enum, default_value_t = ProgressFormat::Human)]
+    pub progress: ProgressFormat,
     #[command(flatten)]
     pub settings: SettingsArgs,
+}
+
+/// `--progress`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProgressFormat {
+    Human,
+    Json,
 }
 
 /// What decides a run: a settings file, or the flags (the paper's values

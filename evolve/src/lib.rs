@@ -2,23 +2,25 @@
 //!
 //! Data flow: settings ([`settings`]) → population ([`ga`], [`state`]) →
 //! genome → schedule (the record contract's `Genome::expand`) → robot
-//! (`nonaped-capture`) → trials run in parallel and recorded in slot order
-//! ([`trials`], [`run`]) → record (`nonaped-schemas`); [`session`] starts,
-//! resumes (with [`resume`]) and finishes a run's record. Never links Arrow,
-//! Parquet or the Rerun SDK.
-
-/// rapier allocates and frees small vectors throughout each physics step;
-/// with several trials running in one process, glibc's allocator made the
-/// threads contend (see docs/design.md, "Speed").
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+//! ([`robots`], from `nonaped-capture`) → trials run in parallel and
+//! recorded in slot order ([`run_loop`]) → record (`nonaped-schemas`);
+//! [`session`] starts, resumes (with [`resume`]) and finishes a run's
+//! record, reporting [`progress`] as it goes. A study is many runs of one
+//! [`manifest`], run by a local [`pool`] of processes or a [`slurm`] job
+//! array; [`signals`] is the one watcher of SIGINT and SIGTERM for both.
+//! Never links Arrow, Parquet or the Rerun SDK, and sets no global
+//! allocator (the `evolve` binary does: see docs/design.md, "Speed").
 
 pub mod ga;
+pub mod manifest;
+pub mod pool;
+pub mod progress;
 pub mod resume;
-pub mod run;
+pub mod robots;
+pub mod run_loop;
 pub mod session;
 pub mod settings;
+pub mod signals;
 pub mod slurm;
 pub mod state;
-pub mod study;
 mod trials;

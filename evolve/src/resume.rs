@@ -23,7 +23,7 @@ use nonaped_schemas::{
 };
 
 use crate::ga::SlotEvaluation;
-use crate::run::RunError;
+use crate::run_loop::RunError;
 use crate::settings::RunSettings;
 use crate::state::RunState;
 
@@ -64,7 +64,7 @@ pub struct Resumption {
 }
 
 /// An evaluation recorded after the last checkpoint.
-struct Recorded {
+struct AfterCheckpoint {
     evaluation: proto::Evaluation,
     genome: Option<proto::Genome>,
     log_time_ns: u64,
@@ -89,38 +89,14 @@ pub(crate) fn read(
     if let Some(generations) = options.generations {
         settings.generations = generations;
     }
-    let mut robot = None;
-    let mut checkpoint = None;
-    let mut after: Vec<Recorded> = Vec::new();
-    // The failed attempts at the next trial: its evaluation id, how many.
-    let mut attempts: Option<(u64, u32)> = None;
-    let (mut units, mut recorded) = (0u64, 0u64);
-    for event in stream.by_ref() {
-        match event {
-            RecordEvent::Robot(found) => robot = Some(found),
-            RecordEvent::Checkpoint(found) => {
-                checkpoint = Some(found);
-                after.clear();
-                attempts = None;
-                units += 1;
-            }
-            RecordEvent::Evaluation(found) => {
-                after.push(Recorded {
-                    evaluation: found.evaluation,
-                    genome: found.genome,
-                    log_time_ns: found.log_time_ns,
-                });
-                attempts = None;
-                recorded += 1;
-                units += 1;
-            }
-            RecordEvent::Attempt(found) => {
-                attempts = Some((found.evaluation_id, found.attempt));
-                units += 1;
-            }
-            RecordEvent::Generation(_) => {}
-        }
-    }
+    let Scanned {
+        robot,
+        checkpoint,
+        after,
+        attempts,
+        units,
+        recorded,
+    } = scan(&mut stream);
     let end = stream.into_end();
     settings.validate()?;
     // A run extended before: its checkpoints know how far it was asked to go.
@@ -129,24 +105,7 @@ pub(crate) fn read(
     {
         settings.generations = settings.generations.max(checkpoint.generations);
     }
-    let mut state = match &checkpoint {
-        Some(checkpoint) => RunState::from_checkpoint(checkpoint)?,
-        None => RunState::new(&settings),
-    };
-    if state.slots.len() != settings.ga.population_size {
-        return Err(RunError::Population {
-            found: state.slots.len(),
-            expected: settings.ga.population_size,
-        });
-    }
-    // The last generation of a run breeds nothing; extended, it breeds as
-    // the longer run would have.
-    if let Some(checkpoint) = &checkpoint
-        && checkpoint.next_generation == checkpoint.generations
-        && settings.generations > checkpoint.next_generation
-    {
-        crate::ga::breed(&mut state.slots, &settings.ga, &mut state.rng);
-    }
+    let mut state = state_at(checkpoint.as_ref(), &settings)?;
     let generation = state.next_generation;
     if generation >= settings.generations && !after.is_empty() {
         return Err(RunError::Resume(format!(
@@ -172,6 +131,109 @@ pub(crate) fn read(
             done: generation,
         });
     }
+    let resumption = Resumption {
+        source: record.to_owned(),
+        timing: end.timing(),
+        completion: end.completion,
+        reused,
+        recorded,
+        differences: differences(&run),
+        allow_different: options.allow_different,
+        units,
+        run,
+        metadata,
+        robot,
+    };
+    Ok((settings, state, resumption))
+}
+
+/// What a pass over a record found for resuming it.
+struct Scanned {
+    robot: Option<proto::RobotDescription>,
+    checkpoint: Option<proto::Checkpoint>,
+    after: Vec<AfterCheckpoint>,
+    /// The failed attempts at the next trial: its evaluation id, how many.
+    attempts: Option<(u64, u32)>,
+    /// `/evaluation`, `/attempt` and `/checkpoint` messages, and the
+    /// evaluations among them.
+    units: u64,
+    recorded: u64,
+}
+
+/// Reads the record's units: the last checkpoint, the evaluations after it
+/// and the failed attempts at the trial after those.
+fn scan(stream: &mut RecordStream) -> Scanned {
+    let mut robot = None;
+    let mut checkpoint = None;
+    let mut after: Vec<AfterCheckpoint> = Vec::new();
+    let mut attempts: Option<(u64, u32)> = None;
+    let (mut units, mut recorded) = (0u64, 0u64);
+    for event in stream.by_ref() {
+        match event {
+            RecordEvent::Robot(found) => robot = Some(found),
+            RecordEvent::Checkpoint(found) => {
+                checkpoint = Some(found);
+                after.clear();
+                attempts = None;
+                units += 1;
+            }
+            RecordEvent::Evaluation(found) => {
+                after.push(AfterCheckpoint {
+                    evaluation: found.evaluation,
+                    genome: found.genome,
+                    log_time_ns: found.log_time_ns,
+                });
+                attempts = None;
+                recorded += 1;
+                units += 1;
+            }
+            RecordEvent::Attempt(found) => {
+                attempts = Some((found.evaluation_id, found.attempt));
+                units += 1;
+            }
+            RecordEvent::Generation(_) => {}
+        }
+    }
+    Scanned {
+        robot,
+        checkpoint,
+        after,
+        attempts,
+        units,
+        recorded,
+    }
+}
+
+/// The state a run goes on from: its last checkpoint's (bred once more if
+/// the run is extended past it), or a new run's.
+fn state_at(
+    checkpoint: Option<&proto::Checkpoint>,
+    settings: &RunSettings,
+) -> Result<RunState, RunError> {
+    let mut state = match checkpoint {
+        Some(checkpoint) => RunState::from_checkpoint(checkpoint)?,
+        None => RunState::new(settings),
+    };
+    if state.slots.len() != settings.ga.population_size {
+        return Err(RunError::Population {
+            found: state.slots.len(),
+            expected: settings.ga.population_size,
+        });
+    }
+    // The last generation of a run breeds nothing; extended, it breeds as
+    // the longer run would have.
+    if let Some(checkpoint) = checkpoint
+        && checkpoint.next_generation == checkpoint.generations
+        && settings.generations > checkpoint.next_generation
+    {
+        crate::ga::breed(&mut state.slots, &settings.ga, &mut state.rng);
+    }
+    Ok(state)
+}
+
+/// How the record's trials differ from this build's (software version,
+/// control step, step counts, valves, actuators).
+fn differences(run: &proto::Run) -> Vec<String> {
     let mut differences = Vec::new();
     let ours = env!("CARGO_PKG_VERSION");
     if run.software_version != ours {
@@ -205,20 +267,7 @@ pub(crate) fn read(
             ));
         }
     }
-    let resumption = Resumption {
-        source: record.to_owned(),
-        timing: end.timing(),
-        completion: end.completion,
-        reused,
-        recorded,
-        differences,
-        allow_different: options.allow_different,
-        units,
-        run,
-        metadata,
-        robot,
-    };
-    Ok((settings, state, resumption))
+    differences
 }
 
 /// Puts the evaluations recorded after the checkpoint into the population
@@ -226,7 +275,7 @@ pub(crate) fn read(
 fn take_evaluations(
     record: &Path,
     state: &mut RunState,
-    after: Vec<Recorded>,
+    after: Vec<AfterCheckpoint>,
 ) -> Result<(), RunError> {
     let mismatch = |id: u64, why: String| {
         RunError::Resume(format!(

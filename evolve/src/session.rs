@@ -16,7 +16,7 @@ use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{EvaluationEntry, RecordError, Recorder, RecorderStats, proto};
 
 use crate::resume::{ResumeOptions, Resumption};
-use crate::run::{Progress, RunControl, RunError, RunSummary, evolve_from};
+use crate::run_loop::{Progress, RunControl, RunError, RunSummary, evolve_from};
 use crate::settings::{Mode, RecordSettings, RunSettings, run_metadata};
 use crate::state::RunState;
 

@@ -11,7 +11,9 @@
 
 use std::path::Path;
 
-use crate::study::{Manifest, RunStatus, array_ranges};
+use nonaped_schemas::study_dir::{MANIFEST, RunStatus, StudyDir};
+
+use crate::manifest::{Manifest, array_ranges};
 
 /// The batch script's file name in a study's directory.
 pub const SBATCH: &str = "study.sbatch";
@@ -172,7 +174,7 @@ pub fn sbatch_script(
     let runs = manifest.seeds.len();
     let tasks: Vec<usize> = (0..options.tasks(runs)).collect();
     let dir_word = shell_word(&dir.display().to_string());
-    let logs = dir.join("logs");
+    let study = StudyDir::new(dir);
     let mut s = String::new();
     s.push_str("#!/bin/bash\n");
     s.push_str(&format!(
@@ -184,7 +186,7 @@ pub fn sbatch_script(
         "# Written by evolve {} for the study in {} (its manifest: {}).\n",
         manifest.software_version,
         dir.display(),
-        crate::study::MANIFEST
+        MANIFEST
     ));
     s.push_str(
         "#\n\
@@ -211,7 +213,7 @@ pub fn sbatch_script(
     s.push_str(&format!("#SBATCH --time={}\n", options.time));
     s.push_str(&format!(
         "#SBATCH --output={}\n",
-        logs.join("slurm-%A_%a.log").display()
+        study.slurm_task_log().display()
     ));
     s.push_str("#SBATCH --open-mode=append\n");
     s.push_str("set -euo pipefail\n\n");
@@ -242,7 +244,7 @@ pub fn analysis_script(dir: &Path, analyze: &Path, options: &SlurmOptions) -> St
     s.push_str("#SBATCH --time=01:00:00\n");
     s.push_str(&format!(
         "#SBATCH --output={}\n",
-        dir.join("logs").join("analysis-%j.log").display()
+        StudyDir::new(dir).slurm_analysis_log().display()
     ));
     s.push_str("set -euo pipefail\n\n");
     s.push_str(&format!(

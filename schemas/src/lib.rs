@@ -11,7 +11,9 @@
 //! - [`RecordStream`]: reads a record in one pass, an evaluation at a time,
 //!   also a record whose writer was killed or whose bytes were damaged;
 //!   [`Recording`] collects what it yields; [`RecordReader`] is the raw
-//!   message stream under both.
+//!   message stream under both;
+//! - [`study_dir`]: a study's directory (manifest, records, logs) and what
+//!   "finished" means, for every tool that writes or reads one.
 //!
 //! Depends on prost, mcap, glam, serde (JSON and TOML) and the foxglove
 //! message types only: never on
@@ -25,6 +27,7 @@ mod reader;
 mod recorder;
 mod recording;
 mod stream;
+pub mod study_dir;
 
 pub use reader::{Completion, RawMessage, ReadError, RecordReader};
 pub use recorder::{AttemptEntry, EvaluationEntry, RecordError, Recorder, RecorderStats};

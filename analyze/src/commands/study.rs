@@ -8,12 +8,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::Context;
 use arrow::array::RecordBatch;
 use nonaped_analyze::figures::Gaits;
+use nonaped_analyze::findings::{FitRule, RunRow, StudyError, findings, runs_table, study_runs};
 use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
-use nonaped_analyze::study::{
-    FitRule, RunRow, StudyError, findings, is_partial, runs_table, study_runs,
-};
 use nonaped_analyze::table::{self, Format};
 use nonaped_schemas::Completion;
+use nonaped_schemas::study_dir::is_partial;
 use rayon::prelude::*;
 
 use super::{Outcome, output, write_figure};
@@ -116,7 +115,7 @@ fn write_all(
     dir: &Path,
     runs: &RecordBatch,
     analyses: &[(u64, RecordAnalysis)],
-    found: &nonaped_analyze::study::Findings,
+    found: &nonaped_analyze::findings::Findings,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     for (name, format) in [

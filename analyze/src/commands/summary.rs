@@ -3,8 +3,9 @@
 
 use std::collections::BTreeMap;
 use std::io::Write;
+use std::path::Path;
 
-use nonaped_analyze::metrics::{EvaluationMetrics, by_fitness};
+use nonaped_analyze::metrics::{EvaluationMetrics, RecordAnalysis, by_fitness};
 use nonaped_schemas::contract::{Genome, PoseGrid};
 use nonaped_schemas::{Completion, proto};
 
@@ -13,12 +14,42 @@ use crate::cli::SummaryArgs;
 
 pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
     let (analysis, outcome) = load_one(&args.file)?;
-    let run = &analysis.run;
     let mut out = std::io::stdout().lock();
+    write_configuration(&mut out, &args.file, &analysis)?;
+    write_loop_and_failures(&mut out, &analysis)?;
+    writeln!(out, "channels:")?;
+    for (topic, count) in &analysis.message_counts {
+        writeln!(out, "  {topic:<20} {count:>10}")?;
+    }
+    let best = analysis
+        .evaluations
+        .iter()
+        .filter(|e| e.ok)
+        .min_by(|a, b| by_fitness(a, b));
+    if let Some(best) = best {
+        write_best(&mut out, best)?;
+        let genome = analysis
+            .genomes
+            .get(&best.genome_id)
+            .and_then(|g| Genome::from_proto(g).ok());
+        if let Some(genome) = genome {
+            writeln!(out, "best genome:  {}", genome.to_json_string())?;
+        }
+    }
+    Ok(outcome)
+}
+
+/// The record's state, run, GA, trial, poses and counts.
+fn write_configuration(
+    out: &mut dyn Write,
+    file: &Path,
+    analysis: &RecordAnalysis,
+) -> std::io::Result<()> {
+    let run = &analysis.run;
     writeln!(
         out,
         "record:       {} ({} bytes)",
-        args.file.display(),
+        file.display(),
         analysis.bytes_read
     )?;
     writeln!(
@@ -64,7 +95,11 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
     )?;
     writeln!(out, "poses:        {}", pose_grid(run.pose_grid_bits))?;
     writeln!(out, "generations:  {} recorded", analysis.generations.len())?;
-    writeln!(out, "evaluations:  {}", analysis.evaluations.len())?;
+    writeln!(out, "evaluations:  {}", analysis.evaluations.len())
+}
+
+/// A hardware record's loop lateness and failed attempts.
+fn write_loop_and_failures(out: &mut dyn Write, analysis: &RecordAnalysis) -> std::io::Result<()> {
     if let Some(late) = &analysis.lateness {
         let ms = |ns: i64| ns as f64 / 1e6;
         writeln!(
@@ -76,7 +111,7 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
             ms(late.max_ns)
         )?;
     }
-    if run.robot_kind() != proto::RobotKind::Sim {
+    if analysis.run.robot_kind() != proto::RobotKind::Sim {
         let failed = analysis.evaluations.iter().filter(|e| !e.ok).count();
         writeln!(
             out,
@@ -91,31 +126,7 @@ pub fn run(args: SummaryArgs) -> anyhow::Result<Outcome> {
             writeln!(out, "  {n:>4} × {reason}")?;
         }
     }
-    writeln!(out, "channels:")?;
-    for (topic, count) in &analysis.message_counts {
-        writeln!(out, "  {topic:<20} {count:>10}")?;
-    }
-    let best = analysis
-        .evaluations
-        .iter()
-        .filter(|e| e.ok)
-        .min_by(|a, b| by_fitness(a, b));
-    let unit = if run.robot_kind() == proto::RobotKind::Sim {
-        "m"
-    } else {
-        "px"
-    };
-    if let Some(best) = best {
-        write_best(&mut out, best, unit)?;
-        let genome = analysis
-            .genomes
-            .get(&best.genome_id)
-            .and_then(|g| Genome::from_proto(g).ok());
-        if let Some(genome) = genome {
-            writeln!(out, "best genome:  {}", genome.to_json_string())?;
-        }
-    }
-    Ok(outcome)
+    Ok(())
 }
 
 /// A failure's reason without its numbers, to count alike ones together.
@@ -127,14 +138,15 @@ fn reason_kind(reason: &str) -> String {
     words.split(':').next().unwrap_or(&words).trim().to_owned()
 }
 
-fn write_best(out: &mut dyn Write, best: &EvaluationMetrics, unit: &str) -> std::io::Result<()> {
+fn write_best(out: &mut dyn Write, best: &EvaluationMetrics) -> std::io::Result<()> {
     writeln!(
         out,
-        "best:         evaluation {} (generation {}, genome {}): fitness {:.4} {unit}, cycle period {}, dynamic fraction {}",
+        "best:         evaluation {} (generation {}, genome {}): fitness {:.4} {}, cycle period {}, dynamic fraction {}",
         best.evaluation_id,
         best.generation,
         best.genome_id,
         best.fitness,
+        best.fitness_unit,
         best.cycle_period.map_or("-".to_owned(), |c| c.to_string()),
         best.dynamic_fraction
             .map_or("-".to_owned(), |d| format!("{d:.3}"))

@@ -46,7 +46,7 @@ use nonaped_schemas::{
 };
 use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
 
-use crate::metrics::{EvaluationMetrics, MissingEvaluations, Selection, by_fitness};
+use crate::metrics::{EvaluationMetrics, Fittest, MissingEvaluations, Selection};
 
 /// The application id of every recording `analyze view` makes, the one
 /// `rerun mcap convert --application-id nonaped` gives the raw record too.
@@ -134,77 +134,21 @@ pub fn view(
         steps: 0,
         progress,
     };
-    let run = path.display().to_string();
-    let mut seen = BTreeSet::new();
-    // For --best K: the K fittest so far, fittest first.
-    let mut fittest: Vec<(EvaluationMetrics, Box<EvaluationRecord>)> = Vec::new();
-    let mut read_bytes = file_len(path);
-    let completion = loop {
-        for event in stream.by_ref() {
-            match event {
-                RecordEvent::Robot(description) => {
-                    if playback.robot.is_none() {
-                        let geometry = RobotGeometry::new(&description);
-                        playback.robot = Some((description, geometry));
-                    }
-                }
-                RecordEvent::Evaluation(record) if seen.contains(&record.evaluation.id) => {}
-                RecordEvent::Evaluation(record) => {
-                    let geometry = playback.robot.as_ref().map(|(_, g)| g);
-                    let metrics = EvaluationMetrics::of(&record, geometry, &run);
-                    seen.insert(metrics.evaluation_id);
-                    if !selection.admits(&metrics) {
-                        continue;
-                    }
-                    match selection.best {
-                        None => playback.paint(&metrics, &record)?,
-                        Some(k) if metrics.ok => {
-                            let at =
-                                fittest.partition_point(|(m, _)| by_fitness(m, &metrics).is_lt());
-                            if at < k {
-                                fittest.insert(at, (metrics, record));
-                                fittest.truncate(k);
-                            }
-                        }
-                        Some(_) => {}
-                    }
-                }
-                RecordEvent::Generation(_)
-                | RecordEvent::Checkpoint(_)
-                | RecordEvent::Attempt(_) => {}
-            }
-        }
-        let completion = stream
-            .end()
-            .map_or(Completion::Finished, |end| end.completion.clone());
-        let Some(poll) = follow else {
-            break completion;
-        };
-        if !matches!(completion, Completion::Truncated { .. }) {
-            break completion;
-        }
-        // Wait for the writer to add to the file, then read on from where
-        // the reading stopped (not from the start: an hours-long run costs
-        // the same per trial at its end as at its beginning).
-        loop {
-            std::thread::sleep(poll);
-            let len = file_len(path);
-            if len != read_bytes {
-                read_bytes = len;
-                break;
-            }
-        }
-        if !stream.resume()? {
-            break completion;
-        }
+    let mut chosen = Chosen {
+        run: path.display().to_string(),
+        seen: BTreeSet::new(),
+        fittest: selection.best.map(Fittest::new),
     };
+    let completion = read_following(&mut stream, path, follow, &mut |event| {
+        chosen.take(event, selection, &mut playback)
+    })?;
     let bytes_read = stream.total_bytes_read();
-    // The fittest, in record order.
-    fittest.sort_by_key(|(m, _)| m.evaluation_id);
-    for (metrics, record) in &fittest {
-        playback.paint(metrics, record)?;
+    if let Some(fittest) = chosen.fittest.take() {
+        for (metrics, record) in fittest.into_record_order() {
+            playback.paint(&metrics, &record)?;
+        }
     }
-    let missing = selection.missing(&seen);
+    let missing = selection.missing(&chosen.seen);
     let missing_error = |missing: Vec<u64>| MissingEvaluations {
         path: path.to_owned(),
         missing,
@@ -226,6 +170,89 @@ pub fn view(
         completion,
         bytes_read,
     })
+}
+
+/// What of the record goes to the viewer, as it is read.
+struct Chosen {
+    /// The record's name on each evaluation's metrics.
+    run: String,
+    /// Every evaluation read (each is sent once, however often the file
+    /// is read again).
+    seen: BTreeSet<u64>,
+    /// For `--best K`: the K fittest so far, painted at the end.
+    fittest: Option<Fittest<Box<EvaluationRecord>>>,
+}
+
+impl Chosen {
+    fn take<F: FnMut(usize)>(
+        &mut self,
+        event: RecordEvent,
+        selection: &Selection,
+        playback: &mut Playback<'_, F>,
+    ) -> Result<()> {
+        match event {
+            RecordEvent::Robot(description) => {
+                if playback.robot.is_none() {
+                    let geometry = RobotGeometry::new(&description);
+                    playback.robot = Some((description, geometry));
+                }
+            }
+            RecordEvent::Evaluation(record) if self.seen.contains(&record.evaluation.id) => {}
+            RecordEvent::Evaluation(record) => {
+                let geometry = playback.robot.as_ref().map(|(_, g)| g);
+                let metrics = EvaluationMetrics::of(&record, geometry, &self.run);
+                self.seen.insert(metrics.evaluation_id);
+                if selection.admits(&metrics) {
+                    match &mut self.fittest {
+                        None => playback.paint(&metrics, &record)?,
+                        Some(fittest) => fittest.offer(metrics, record),
+                    }
+                }
+            }
+            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) | RecordEvent::Attempt(_) => {}
+        }
+        Ok(())
+    }
+}
+
+/// Reads `stream` to its end, handing each event to `take`; with `follow`
+/// (a poll interval), a record still being written is read on as it grows
+/// until its writer finishes it. How the record ended.
+fn read_following(
+    stream: &mut RecordStream,
+    path: &Path,
+    follow: Option<Duration>,
+    take: &mut dyn FnMut(RecordEvent) -> Result<()>,
+) -> Result<Completion> {
+    let mut read_bytes = file_len(path);
+    loop {
+        for event in stream.by_ref() {
+            take(event)?;
+        }
+        let completion = stream
+            .end()
+            .map_or(Completion::Finished, |end| end.completion.clone());
+        let Some(poll) = follow else {
+            return Ok(completion);
+        };
+        if !matches!(completion, Completion::Truncated { .. }) {
+            return Ok(completion);
+        }
+        // Wait for the writer to add to the file, then read on from where
+        // the reading stopped (not from the start: an hours-long run costs
+        // the same per trial at its end as at its beginning).
+        loop {
+            std::thread::sleep(poll);
+            let len = file_len(path);
+            if len != read_bytes {
+                read_bytes = len;
+                break;
+            }
+        }
+        if !stream.resume()? {
+            return Ok(completion);
+        }
+    }
 }
 
 /// The file's length now (0 when it cannot be read).

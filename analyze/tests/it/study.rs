@@ -8,9 +8,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
+use nonaped_evolve::manifest::Manifest;
 use nonaped_evolve::session::record_sim_run;
 use nonaped_evolve::settings::RunSettings;
-use nonaped_evolve::study::{Manifest, run_path};
+use nonaped_schemas::study_dir::StudyDir;
 use nonaped_schemas::{RecordReader, proto};
 use prost::Message;
 
@@ -124,12 +125,14 @@ fn analyze_study_numbers_match_a_second_computation_from_the_records() {
     let study = dir.path().join("study");
     // The manifest gives each run its seed, from 20.
     let manifest = Manifest::new(&small_settings(1), 4, 20).expect("manifest");
-    manifest.write_or_check(&study).expect("written");
+    manifest
+        .write_or_check(&StudyDir::new(&study))
+        .expect("written");
     // Runs 0, 1 and 3 finished; run 2 (seed 22) not.
     let started = std::time::Instant::now();
     for index in [0, 1, 3] {
         let run = manifest.run_settings(index).expect("settings");
-        record_sim_run(&run_path(&study, run.seed), &run, 2, false).expect("recorded");
+        record_sim_run(&StudyDir::new(&study).run(run.seed), &run, 2, false).expect("recorded");
     }
     let elapsed_s = started.elapsed().as_secs_f64();
 
@@ -143,7 +146,7 @@ fn analyze_study_numbers_match_a_second_computation_from_the_records() {
 
     let mut all: Vec<(u64, Gait)> = Vec::new();
     for (row, seed) in rows.iter().zip([20u64, 21, 23]) {
-        let (gaits, generations, wall_time_s) = read_run(&run_path(&study, seed));
+        let (gaits, generations, wall_time_s) = read_run(&StudyDir::new(&study).run(seed));
         // The fittest completed gait; on a tie the first evaluated.
         let mut best: Option<&Gait> = None;
         for gait in gaits.iter().filter(|g| g.ok) {
@@ -251,6 +254,53 @@ fn analyze_study_numbers_match_a_second_computation_from_the_records() {
     }
     assert_eq!(spread["distinct"].as_f64(), Some(expected[5]));
     assert_eq!(spread["gaits"], fit.len());
+    // Fig. 5b's finding over every gait, by scipy on the numbers decoded
+    // here: the rank correlation of fitness and dynamic fraction, and the
+    // fit gaits' dynamic fractions against the rest's (Mann–Whitney U,
+    // two-sided, normal approximation with the continuity correction).
+    let fitness: Vec<f64> = all.iter().map(|(_, g)| g.fitness).collect();
+    let fractions: Vec<f64> = all.iter().map(|(_, g)| g.dynamic_fraction).collect();
+    let fit_fractions: Vec<f64> = fit.iter().map(|g| g.dynamic_fraction).collect();
+    let rest_fractions: Vec<f64> = rest.iter().map(|g| g.dynamic_fraction).collect();
+    let script = format!(
+        "import json, scipy.stats as st; \
+         r = st.spearmanr({fitness:?}, {fractions:?}).statistic; \
+         t = st.mannwhitneyu({fit_fractions:?}, {rest_fractions:?}, alternative='two-sided', method='asymptotic', use_continuity=True); \
+         print(json.dumps([float(r), float(t.statistic), float(t.pvalue)]))"
+    );
+    let scipy = Command::new(python())
+        .args(["-c", &script])
+        .output()
+        .expect("python");
+    assert_success(&scipy);
+    let expected: Vec<f64> = serde_json::from_slice(&scipy.stdout).expect("json");
+    assert_eq!(findings["correlation_all"]["gaits"], all.len());
+    close(
+        number(&findings["correlation_all"]["rho"]),
+        Some(expected[0]),
+        "overall rho",
+    );
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert_eq!(findings["dynamic_fraction_fit"]["gaits"], fit.len());
+    close(
+        number(&findings["dynamic_fraction_fit"]["mean"]),
+        Some(mean(&fit_fractions)),
+        "fit mean",
+    );
+    assert_eq!(findings["dynamic_fraction_rest"]["gaits"], rest.len());
+    close(
+        number(&findings["dynamic_fraction_rest"]["mean"]),
+        Some(mean(&rest_fractions)),
+        "rest mean",
+    );
+    let test = &findings["dynamic_fraction_rank_sum"];
+    close(number(&test["u"]), Some(expected[1]), "U");
+    let p = number(&test["p"]).expect("p");
+    assert!(
+        (p - expected[2]).abs() <= 1e-6 * expected[2].max(1e-300) + 1e-12,
+        "p {p} against scipy's {}",
+        expected[2]
+    );
     // The best speed, and beside the paper's 28 cm/s.
     let (seed, fastest) = all
         .iter()
@@ -348,7 +398,9 @@ fn analyze_study_refuses_what_is_not_a_study_and_one_with_nothing_finished() {
     assert_eq!(none.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&none.stderr).contains("study.toml"));
     let manifest = Manifest::new(&RunSettings::default(), 2, 1).expect("manifest");
-    manifest.write_or_check(dir.path()).expect("written");
+    manifest
+        .write_or_check(&StudyDir::new(dir.path()))
+        .expect("written");
     let empty = analyze(&["study", s(dir.path())]);
     assert_eq!(empty.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&empty.stderr);

@@ -2,6 +2,7 @@
 
 pub mod best;
 pub mod replay;
+mod report;
 pub mod run;
 pub mod settings;
 pub mod study;

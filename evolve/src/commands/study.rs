@@ -4,32 +4,33 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicI32, Ordering};
-use std::time::{Duration, Instant};
+use std::process::{Command, ExitCode, Stdio};
+use std::time::Instant;
 
 use anyhow::Context;
 use nonaped_capture::sim::SimRobot;
+use nonaped_evolve::manifest::{Manifest, array_ranges};
+use nonaped_evolve::pool::{PoolJob, PoolTiming, StudyProgress, run_pool};
 use nonaped_evolve::resume::ResumeOptions;
-use nonaped_evolve::session::RunPlan;
-use nonaped_evolve::study::{Manifest, RunStatus, array_ranges, partial_path, run_path};
-use signal_hook::consts::{SIGINT, SIGTERM};
-use signal_hook::iterator::Signals;
+use nonaped_evolve::run_loop::{RunControl, Stop};
+use nonaped_evolve::session::{RecordOptions, RunPlan};
+use nonaped_evolve::signals;
+use nonaped_schemas::study_dir::{RunStatus, StudyDir};
 
 use nonaped_evolve::slurm::{
     ANALYSIS_SBATCH, SBATCH, SlurmOptions, analysis_script, parsable_job_id, read_script,
     rerun_line, sbatch_script, task_count, task_runs, tasks_to_go,
 };
 
-use super::run::{Ended, Session, quote, record, signal_exit, signal_seen};
-use crate::cli::{SlurmArgs, StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
+use super::run::{Ended, quote, record};
+use crate::cli::{ProgressFormat, SlurmArgs, StudyAction, StudyArgs, StudyRunArgs, StudyStartArgs};
 
 pub fn run(args: StudyArgs) -> anyhow::Result<ExitCode> {
     match args.action {
-        Some(StudyAction::Status { dir }) => status(&dir),
+        Some(StudyAction::Status { dir }) => status(&StudyDir::new(dir)),
         Some(StudyAction::Run(run)) => run_one(&run),
         Some(StudyAction::Resume { dir, jobs }) => {
+            let dir = StudyDir::new(dir);
             let manifest = Manifest::read(&dir)?;
             execute(&dir, &manifest, jobs)
         }
@@ -48,15 +49,16 @@ fn start(args: StudyStartArgs) -> anyhow::Result<ExitCode> {
     }
     let settings = super::settings(&args.settings)?;
     let manifest = Manifest::new(&settings, runs, args.base_seed)?;
+    let dir = StudyDir::new(out);
     if args.slurm.slurm {
         let options = slurm_options(&args.slurm)?;
         // Checked before anything is written.
         let submitting = args.slurm.submit.then(sbatch).transpose()?;
-        manifest.write_or_check(&out)?;
-        return write_job_array(&out, &manifest, &options, &args.slurm, submitting);
+        manifest.write_or_check(&dir)?;
+        return write_job_array(dir.root(), &manifest, &options, &args.slurm, submitting);
     }
-    manifest.write_or_check(&out)?;
-    execute(&out, &manifest, args.jobs)
+    manifest.write_or_check(&dir)?;
+    execute(&dir, &manifest, args.jobs)
 }
 
 fn slurm_options(args: &SlurmArgs) -> anyhow::Result<SlurmOptions> {
@@ -102,8 +104,8 @@ fn write_job_array(
     // Absolute: the tasks start wherever the cluster starts them.
     let dir =
         std::fs::canonicalize(dir).with_context(|| format!("cannot find {}", dir.display()))?;
-    std::fs::create_dir_all(dir.join("logs"))
-        .with_context(|| format!("cannot create {}", dir.join("logs").display()))?;
+    let logs = StudyDir::new(&dir).logs();
+    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let evolve = std::env::current_exe().context("cannot find the evolve executable")?;
     let script_path = dir.join(SBATCH);
     let script = sbatch_script(&dir, &evolve, manifest, options);
@@ -214,113 +216,81 @@ fn submit(sbatch: &Path, args: &[String], script: &Path) -> anyhow::Result<u64> 
 }
 
 /// Runs every run of the study that is not finished, `jobs` at a time.
-fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Result<ExitCode> {
+fn execute(dir: &StudyDir, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Result<ExitCode> {
     let jobs = jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let status = manifest.status(dir);
     let count = |s: RunStatus| status.iter().filter(|&&x| x == s).count();
-    let mut queue: Vec<usize> = (0..status.len())
+    let to_run: Vec<usize> = (0..status.len())
         .filter(|&i| status[i] != RunStatus::Finished)
         .collect();
-    queue.reverse();
     eprintln!(
         "study {}: {} runs, {} finished, {} interrupted, {} missing; {} processes",
-        dir.display(),
+        dir.root().display(),
         status.len(),
         count(RunStatus::Finished),
         count(RunStatus::Interrupted),
         count(RunStatus::Missing),
-        jobs.min(queue.len().max(1))
+        jobs.min(to_run.len().max(1))
     );
-    let logs = dir.join("logs");
+    let logs = dir.logs();
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let exe = std::env::current_exe().context("cannot find the evolve executable")?;
-    let signal = forward_signals()?;
+    let pool_jobs = to_run
+        .iter()
+        .map(|&index| {
+            let seed = manifest.seeds[index];
+            let mut command = Command::new(&exe);
+            command
+                .args(["study", "run"])
+                .arg(dir.root())
+                .args(["--index", &index.to_string(), "--threads", "1"])
+                .args(["--progress", "json"]);
+            PoolJob {
+                index,
+                command,
+                log: dir.log(seed),
+                events: dir.progress(seed),
+            }
+        })
+        .collect();
+    let watch = signals::watch()?;
     let started = Instant::now();
     // What was done before this started does not count towards its rate.
-    let (done_before, _, _) = progress(manifest, dir);
-    let mut running: Vec<(usize, Child)> = Vec::new();
-    let mut failed: Vec<(usize, String)> = Vec::new();
-    let mut finished = count(RunStatus::Finished);
-    let mut last_report = Instant::now();
-    loop {
-        let stopping = signal.load(Ordering::SeqCst) != 0;
-        while !stopping && running.len() < jobs {
-            let Some(index) = queue.pop() else { break };
-            let seed = manifest.seeds[index];
-            let log_path = logs.join(format!("run-{seed}.log"));
-            let log = File::create(&log_path)
-                .with_context(|| format!("cannot create {}", log_path.display()))?;
-            let child = Command::new(&exe)
-                .args(["study", "run"])
-                .arg(dir)
-                .args(["--index", &index.to_string(), "--threads", "1"])
-                .stdin(Stdio::null())
-                .stdout(log.try_clone()?)
-                .stderr(log)
-                .spawn()
-                .context("cannot start a run")?;
-            CHILDREN.lock().map(|mut c| c.push(child.id())).ok();
-            running.push((index, child));
-        }
-        if running.is_empty() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-        let mut still = Vec::new();
-        for (index, mut child) in running.drain(..) {
-            match child.try_wait()? {
-                None => still.push((index, child)),
-                Some(exit) => {
-                    CHILDREN
-                        .lock()
-                        .map(|mut c| c.retain(|&p| p != child.id()))
-                        .ok();
-                    if exit.success() {
-                        finished += 1;
-                    } else if signal.load(Ordering::SeqCst) == 0 {
-                        let seed = manifest.seeds[index];
-                        failed.push((
-                            index,
-                            format!(
-                                "run {index} (seed {seed}) failed ({exit}); see {}",
-                                logs.join(format!("run-{seed}.log")).display()
-                            ),
-                        ));
-                    }
-                }
-            }
-        }
-        running = still;
-        if last_report.elapsed() >= Duration::from_secs(5) {
-            last_report = Instant::now();
-            report(manifest, dir, finished, running.len(), started, done_before);
-        }
-    }
-    report(manifest, dir, finished, 0, started, done_before);
-    let stopped = signal.load(Ordering::SeqCst);
-    if stopped != 0 {
+    let before = StudyProgress::read(dir, &manifest.seeds, manifest.settings.generations);
+    let end = run_pool(
+        pool_jobs,
+        jobs,
+        watch,
+        PoolTiming::default(),
+        &mut |running, _| report(dir, manifest, running, started, before.share),
+    );
+    if end.signal != 0 {
         eprintln!(
             "stopped; every run's record is finished or resumable.\nresume with: evolve study resume {}",
-            quote(dir)
+            quote(dir.root())
         );
-        return Ok(signal_exit(stopped));
+        return Ok(signals::exit_code(end.signal));
     }
-    if !failed.is_empty() {
-        for (_, message) in &failed {
-            eprintln!("{message}");
+    if !end.failed.is_empty() {
+        for (index, how) in &end.failed {
+            let seed = manifest.seeds[*index];
+            eprintln!(
+                "run {index} (seed {seed}) failed ({how}); see {}",
+                dir.log(seed).display()
+            );
         }
         anyhow::bail!(
             "{} of {} runs failed; evolve study resume {} tries them again",
-            failed.len(),
+            end.failed.len(),
             manifest.seeds.len(),
-            quote(dir)
+            quote(dir.root())
         );
     }
     println!(
         "study {}: all {} runs finished in {:.1} s",
-        dir.display(),
+        dir.root().display(),
         manifest.seeds.len(),
         started.elapsed().as_secs_f64()
     );
@@ -330,118 +300,42 @@ fn execute(dir: &Path, manifest: &Manifest, jobs: Option<usize>) -> anyhow::Resu
 /// One progress line: runs done, evaluations, best so far, time left. The
 /// time left is this invocation's time so far scaled by the share of the
 /// study's generations it has done (a run's evaluations per generation
-/// vary; its generations do not); `done_before` is the share done when it
+/// vary; its generations do not); `share_before` is the share done when it
 /// started.
 fn report(
+    dir: &StudyDir,
     manifest: &Manifest,
-    dir: &Path,
-    finished: usize,
     running: usize,
     started: Instant,
-    done_before: f64,
+    share_before: f64,
 ) {
     let runs = manifest.seeds.len();
-    let (share, evaluations, best) = progress(manifest, dir);
+    let now = StudyProgress::read(dir, &manifest.seeds, manifest.settings.generations);
     let elapsed = started.elapsed().as_secs_f64();
-    let left = if share > done_before && finished < runs {
+    let left = if now.share > share_before && now.finished < runs {
         format!(
             ", about {:.0} s left",
-            elapsed * (1.0 - share) / (share - done_before)
+            elapsed * (1.0 - now.share) / (now.share - share_before)
         )
     } else {
         String::new()
     };
-    let best = best.map_or(String::new(), |(f, seed)| {
+    let best = now.best.map_or(String::new(), |(f, seed)| {
         format!(", best so far {f:.4} (run-{seed})")
     });
     eprintln!(
-        "runs done {finished}/{runs} ({running} running, {:.0} % of the study's generations), evaluations {evaluations}{best}{left}",
-        share * 100.0
+        "runs done {}/{runs} ({running} running, {:.0} % of the study's generations), evaluations {}{best}{left}",
+        now.finished,
+        now.share * 100.0,
+        now.evaluations
     );
-}
-
-/// From the directory and the runs' logs (each prints a line a
-/// generation): the share of the study's generations done, the evaluations
-/// so far and the best fitness with its run's seed.
-fn progress(manifest: &Manifest, dir: &Path) -> (f64, u64, Option<(f64, u64)>) {
-    let generations = f64::from(manifest.settings.generations.max(1));
-    let (mut evaluations, mut best): (u64, Option<(f64, u64)>) = (0, None);
-    let mut done = 0.0;
-    for &seed in &manifest.seeds {
-        let finished = run_path(dir, seed).exists();
-        if finished {
-            done += 1.0;
-        }
-        let Ok(log) = std::fs::read_to_string(dir.join("logs").join(format!("run-{seed}.log")))
-        else {
-            continue;
-        };
-        if let Some(line) = log.lines().rev().find_map(progress_line) {
-            evaluations += line.evaluations;
-            if best.is_none_or(|(b, _)| line.best > b) {
-                best = Some((line.best, seed));
-            }
-            if !finished {
-                done += f64::from(line.generation) / generations;
-            }
-        }
-    }
-    (done / manifest.seeds.len().max(1) as f64, evaluations, best)
-}
-
-/// What a run's log line `generation g/G: N evaluations, best F m …` says.
-struct ProgressLine {
-    generation: u32,
-    evaluations: u64,
-    best: f64,
-}
-
-fn progress_line(line: &str) -> Option<ProgressLine> {
-    let rest = line.strip_prefix("generation ")?;
-    let (generation, rest) = rest.split_once(": ")?;
-    let (generation, _) = generation.split_once('/')?;
-    let (n, rest) = rest.split_once(" evaluations, best ")?;
-    let fitness = rest.split_whitespace().next()?;
-    Some(ProgressLine {
-        generation: generation.parse().ok()?,
-        evaluations: n.parse().ok()?,
-        best: fitness.parse().ok()?,
-    })
-}
-
-/// The runs now running, to pass a signal on to.
-static CHILDREN: std::sync::Mutex<Vec<u32>> = std::sync::Mutex::new(Vec::new());
-
-/// SIGINT or SIGTERM: passed on to the runs as SIGTERM (each finishes its
-/// trial in flight and its record), and no run starts after it.
-fn forward_signals() -> anyhow::Result<Arc<AtomicI32>> {
-    let mut signals = Signals::new([SIGINT, SIGTERM])?;
-    let first = Arc::new(AtomicI32::new(0));
-    let seen = first.clone();
-    std::thread::Builder::new()
-        .name("study-signals".into())
-        .spawn(move || {
-            for signal in signals.forever() {
-                let _ = seen.compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst);
-                let children = CHILDREN.lock().map(|c| c.clone()).unwrap_or_default();
-                eprintln!(
-                    "\nstopping: the {} running runs finish their trials in flight",
-                    children.len()
-                );
-                for pid in children {
-                    if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
-                        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-                    }
-                }
-            }
-        })?;
-    Ok(first)
 }
 
 /// `evolve study run DIR --index I [--runs-per-task R]`: runs I·R …
 /// I·R+R−1 of the study, one after another, stopping at a signal.
 fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
-    let manifest = Manifest::read(&args.dir)?;
+    let dir = StudyDir::new(&args.dir);
+    let manifest = Manifest::read(&dir)?;
     if args.runs_per_task == 0 {
         anyhow::bail!("--runs-per-task must be at least 1");
     }
@@ -456,11 +350,11 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
         );
     }
     for index in runs {
-        let signal = signal_seen();
+        let signal = signals::seen();
         if signal != 0 {
-            return Ok(signal_exit(signal));
+            return Ok(signals::exit_code(signal));
         }
-        let exit = run_index(&args.dir, &manifest, index, args.threads)?;
+        let exit = run_index(&dir, &manifest, index, args.threads, args.progress)?;
         if exit != ExitCode::SUCCESS {
             return Ok(exit);
         }
@@ -471,24 +365,25 @@ fn run_one(args: &StudyRunArgs) -> anyhow::Result<ExitCode> {
 /// Run `index` of the study in `dir`, to `run-<seed>.mcap.partial`
 /// (resumed if it is there), renamed to `run-<seed>.mcap` when finished.
 fn run_index(
-    dir: &Path,
+    dir: &StudyDir,
     manifest: &Manifest,
     index: usize,
     threads: usize,
+    progress: ProgressFormat,
 ) -> anyhow::Result<ExitCode> {
     let settings = manifest.run_settings(index)?;
     let seed = settings.seed;
-    let done = run_path(dir, seed);
-    let partial = partial_path(dir, seed);
-    if done.exists() {
-        println!("run {index} (seed {seed}) is finished: {}", done.display());
+    let done = dir.run(seed);
+    let partial = dir.partial(seed);
+    if dir.status(seed) == RunStatus::Finished {
+        eprintln!("run {index} (seed {seed}) is finished: {}", done.display());
         return Ok(ExitCode::SUCCESS);
     }
     let plan = if partial.exists() {
         match RunPlan::resume(&partial, &ResumeOptions::default()) {
             Ok(plan) => plan,
             // Finished but not renamed (killed in between).
-            Err(nonaped_evolve::run::RunError::AlreadyRan { .. }) => {
+            Err(nonaped_evolve::run_loop::RunError::AlreadyRan { .. }) => {
                 return finish(&partial, &done);
             }
             // Nothing of it readable: start again.
@@ -498,17 +393,21 @@ fn run_index(
         RunPlan::new(settings)
     };
     let mut robot = SimRobot::new(plan.settings.robot.clone())?;
-    let session = Session {
+    let options = RecordOptions {
         path: partial.clone(),
         overwrite: true,
-        threads: threads.max(1),
-        retries: nonaped_evolve::run::DEFAULT_RETRIES,
+        command: super::command_line(),
+        control: RunControl {
+            threads: threads.max(1),
+            retries: nonaped_evolve::run_loop::DEFAULT_RETRIES,
+            stop: Stop::default(),
+        },
         sync: true,
-        resume_command: resume_command(dir, index),
     };
-    match record(plan, &mut robot, &session)? {
+    let resume = resume_command(dir.root(), index);
+    match record(plan, &mut robot, &options, &resume, progress)? {
         Ended::Done { .. } => finish(&partial, &done),
-        Ended::Stopped(signal) => Ok(signal_exit(signal)),
+        Ended::Stopped(signal) => Ok(signals::exit_code(signal)),
     }
 }
 
@@ -535,7 +434,7 @@ fn resume_command(dir: &Path, index: usize) -> String {
 fn finish(partial: &Path, done: &Path) -> anyhow::Result<ExitCode> {
     std::fs::rename(partial, done)
         .with_context(|| format!("cannot rename {} to {}", partial.display(), done.display()))?;
-    println!("finished: {}", done.display());
+    eprintln!("finished: {}", done.display());
     if let Some(dir) = done.parent().filter(|d| !d.as_os_str().is_empty()) {
         File::open(dir).and_then(|d| d.sync_all()).ok();
     }
@@ -543,17 +442,12 @@ fn finish(partial: &Path, done: &Path) -> anyhow::Result<ExitCode> {
 }
 
 /// `evolve study status DIR`.
-fn status(dir: &Path) -> anyhow::Result<ExitCode> {
+fn status(dir: &StudyDir) -> anyhow::Result<ExitCode> {
     let manifest = Manifest::read(dir)?;
     let status = manifest.status(dir);
     let mut missing = Vec::new();
     for (index, (&seed, state)) in manifest.seeds.iter().zip(&status).enumerate() {
-        let what = match state {
-            RunStatus::Finished => "finished",
-            RunStatus::Interrupted => "interrupted",
-            RunStatus::Missing => "missing",
-        };
-        println!("{index:>5}  seed {seed:<10}  {what}");
+        println!("{index:>5}  seed {seed:<10}  {}", state.word());
         if *state != RunStatus::Finished {
             missing.push(index);
         }
@@ -572,9 +466,9 @@ fn status(dir: &Path) -> anyhow::Result<ExitCode> {
         println!(
             "runs to go: {} (indices); evolve study resume {} runs them here",
             array_ranges(&missing),
-            quote(dir)
+            quote(dir.root())
         );
-        let script = dir.join(SBATCH);
+        let script = dir.root().join(SBATCH);
         if let Ok(text) = std::fs::read_to_string(&script) {
             let array = read_script(&text);
             println!(

@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod progress;
+
 fn evolve(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_evolve"))
         .args(args)

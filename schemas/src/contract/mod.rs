@@ -16,7 +16,7 @@
 //! Nothing here does I/O; the writer ([`crate::Recorder`]) and the reader
 //! ([`crate::RecordStream`]) are built on it.
 
-mod ga;
+mod ga_config;
 mod genome;
 mod geometry;
 mod grid;
@@ -25,7 +25,7 @@ mod topics;
 pub mod urdf;
 mod valves;
 
-pub use ga::{GaConfig, GaConfigError};
+pub use ga_config::{GaConfig, GaConfigError};
 pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
 pub use geometry::RobotGeometry;
 pub use grid::{DEFAULT_POSE_GRID_BITS, POSE_GRID_BITS, PoseGrid};
@@ -37,6 +37,16 @@ pub use sample::{
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};
+
+/// The unit of a fitness of `kind`, as every tool prints it: `m` (the
+/// centre of mass's forward displacement, simulation; also records from
+/// before the kind was recorded) or `px` (the camera's marker).
+pub fn fitness_unit(kind: crate::proto::FitnessKind) -> &'static str {
+    match kind {
+        crate::proto::FitnessKind::MarkerDisplacementPx => "px",
+        crate::proto::FitnessKind::ComDisplacementM | crate::proto::FitnessKind::Unspecified => "m",
+    }
+}
 
 /// Version of the record format this build writes and the newest it reads.
 pub const SCHEMA_VERSION: u32 = 1;

@@ -14,7 +14,7 @@ use std::path::Path;
 
 use nonaped_capture::sim::SimRobot;
 use nonaped_evolve::resume::ResumeOptions;
-use nonaped_evolve::run::{Progress, RunError};
+use nonaped_evolve::run_loop::{Progress, RunError};
 use nonaped_evolve::session::{
     RecordOptions, RunPlan, record_run as record_plan, resume_temp_path,
 };

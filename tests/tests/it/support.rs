@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use nonaped_evolve::run::RunSummary;
+use nonaped_evolve::run_loop::RunSummary;
 use nonaped_evolve::session::record_sim_run;
 use nonaped_evolve::settings::RunSettings;
 use nonaped_schemas::contract::GaConfig;

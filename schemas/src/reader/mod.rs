@@ -3,8 +3,15 @@
 //! It reads linearly from the start, so a file whose writer was killed (no
 //! summary, no footer, perhaps half a chunk at the end) is read up to the
 //! last complete chunk; [`Completion`] says which kind of file it was.
+//!
+//! In two parts, as the `mcap` crate splits its own: [`core`], which knows
+//! what the bytes mean (records, chunks, decompression, channels) and does
+//! no I/O, and here the threads that read the file and decompress its
+//! chunks ahead of the caller.
 
-use std::collections::{BTreeMap, HashMap};
+mod core;
+
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -15,8 +22,9 @@ use std::thread::JoinHandle;
 
 use bytes::Bytes;
 
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-
+use self::core::{
+    Catalog, Channel, CompressedChunk, Scanned, Scanner, Step, decompress, next_record,
+};
 use crate::contract::Topic;
 
 /// Errors of reading a record.
@@ -135,15 +143,6 @@ impl RawMessage {
     }
 }
 
-/// A channel of the record, as its messages refer to it.
-#[derive(Debug)]
-struct Channel {
-    topic: String,
-    schema_name: String,
-    /// The record contract's topic of that name, looked up once.
-    contract: Option<Topic>,
-}
-
 /// What the reading thread hands over, in file order.
 enum Block {
     /// A record of the data section outside any chunk (schema, channel,
@@ -169,10 +168,6 @@ enum Block {
     Failed(ReadError),
 }
 
-/// The longest record a writer makes, as far as telling a cut from damage
-/// goes: chunks are megabytes (ours 4 MiB); a camera image a few.
-const PLAUSIBLE_RECORD_BYTES: u64 = 1 << 30;
-
 /// Chunks read ahead of the consumer: enough to keep every thread busy, few
 /// enough that memory stays a handful of chunks.
 const BLOCKS_AHEAD: usize = 4;
@@ -194,12 +189,7 @@ pub struct RecordReader {
     threads: Vec<JoinHandle<()>>,
     chunk: Bytes,
     position: usize,
-    schemas: HashMap<u16, String>,
-    /// By channel id.
-    channels: Vec<Option<Arc<Channel>>>,
-    metadata: BTreeMap<String, BTreeMap<String, String>>,
-    /// Messages handed out so far, by channel id.
-    counts: Vec<u64>,
+    catalog: Catalog,
     bytes_read: Arc<AtomicU64>,
     /// Bytes the readers before the last `resume` read, and where the
     /// current one started.
@@ -226,12 +216,8 @@ impl std::fmt::Debug for RecordReader {
 struct Producer {
     path: PathBuf,
     file: Box<dyn Read + Send>,
-    reader: LinearReader,
+    scanner: Scanner,
     bytes_read: Arc<AtomicU64>,
-    saw_record: bool,
-    saw_footer: bool,
-    /// Where the next record starts: the end of the last complete one.
-    consumed: u64,
     decompressors: SyncSender<Job>,
     /// The file's length when it was opened: what is read of a file still
     /// being written, and the most any record in it can be.
@@ -240,13 +226,10 @@ struct Producer {
 
 /// A chunk for a decompressing thread, and where its records go.
 struct Job {
-    compression: String,
-    uncompressed_size: u64,
+    chunk: CompressedChunk,
     /// The file's length: a chunk claiming to be larger is decompressed as
     /// it goes, never into a buffer of the size it claims.
     file_len: u64,
-    uncompressed_crc: u32,
-    data: Vec<u8>,
     done: SyncSender<Result<Vec<u8>, mcap::McapError>>,
 }
 
@@ -270,7 +253,9 @@ fn start_decompressors(path: &Path) -> Result<(SyncSender<Job>, Vec<JoinHandle<(
                     };
                     let Ok(job) = job else { return };
                     // A reader that went away no longer wants the records.
-                    let _ = job.done.send(decompress(&job, zstd.as_mut()));
+                    let _ = job
+                        .done
+                        .send(decompress(&job.chunk, job.file_len, zstd.as_mut()));
                 }
             })
             .map_err(|source| ReadError::Io {
@@ -283,70 +268,13 @@ fn start_decompressors(path: &Path) -> Result<(SyncSender<Job>, Vec<JoinHandle<(
 }
 
 impl Producer {
-    fn offset(&self) -> u64 {
-        self.bytes_read.load(Ordering::Relaxed)
-    }
-
-    fn corrupt(&self, source: mcap::McapError) -> ReadError {
-        if self.saw_record {
-            ReadError::Corrupt {
-                path: self.path.clone(),
-                offset: self.consumed,
-                source,
-            }
-        } else {
-            ReadError::NotMcap {
-                path: self.path.clone(),
-                source,
-            }
-        }
-    }
-
-    /// The next block, `None` once the end or a failure has been sent.
+    /// The next block: the scanner fed from the file until it finds one.
     fn next_block(&mut self) -> Block {
         loop {
-            let event = match self.reader.next_event() {
-                None => {
-                    return Block::End {
-                        saw_footer: self.saw_footer,
-                        offset: self.consumed,
-                    };
-                }
-                // The writer streams a chunk out behind a header of length
-                // !0 and writes the length when the chunk is done: a chunk
-                // with that length is the one a killed writer was in.
-                Some(Err(mcap::McapError::RecordTooLarge {
-                    opcode: mcap::records::op::CHUNK,
-                    len: u64::MAX,
-                })) if self.saw_record => {
-                    return Block::End {
-                        saw_footer: self.saw_footer,
-                        offset: self.consumed,
-                    };
-                }
-                // A record running past the end of the file, of a length a
-                // writer makes: the file was cut inside it. (A length no
-                // writer makes is damage.)
-                Some(Err(mcap::McapError::RecordTooLarge { len, .. }))
-                    if self.saw_record && len <= PLAUSIBLE_RECORD_BYTES =>
-                {
-                    return Block::End {
-                        saw_footer: self.saw_footer,
-                        offset: self.consumed,
-                    };
-                }
-                Some(Err(source)) => return Block::Failed(self.corrupt(source)),
-                Some(Ok(event)) => event,
-            };
-            match event {
-                LinearReadEvent::ReadRequest(hint) => {
-                    // Never more than the file holds: a length field that
-                    // claims gigabytes does not make a buffer that large.
-                    let left = self.file_len.saturating_sub(self.offset());
-                    let want = usize::try_from(left)
-                        .unwrap_or(usize::MAX)
-                        .min(hint.max(256 * 1024));
-                    let buf = self.reader.insert(want);
+            let scanned = match self.scanner.step() {
+                Step::Found(scanned) => scanned,
+                Step::Need(want) => {
+                    let buf = self.scanner.buffer(want);
                     let n = match read_some(&mut self.file, buf) {
                         Ok(n) => n,
                         Err(source) => {
@@ -356,70 +284,55 @@ impl Producer {
                             });
                         }
                     };
-                    self.reader.notify_read(n);
                     self.bytes_read.fetch_add(n as u64, Ordering::Relaxed);
-                    if n == 0 {
-                        // End of file before the reader was done: the
-                        // writer never finished this file.
-                        if !self.saw_record {
-                            return Block::Failed(self.corrupt(mcap::McapError::UnexpectedEof));
-                        }
-                        return Block::End {
-                            saw_footer: self.saw_footer,
-                            offset: self.consumed,
-                        };
+                    match self.scanner.filled(n) {
+                        Some(end) => end,
+                        None => continue,
                     }
                 }
-                LinearReadEvent::Record { data, opcode } => {
-                    self.saw_record = true;
-                    let start = self.consumed;
-                    self.consumed += 9 + data.len() as u64;
-                    match opcode {
-                        mcap::records::op::CHUNK => {
-                            let chunk = match ChunkFields::parse(data) {
-                                Ok(chunk) => chunk,
-                                Err(source) => {
-                                    self.consumed = start;
-                                    return Block::Failed(self.corrupt(source));
-                                }
-                            };
-                            let (done, records) = std::sync::mpsc::sync_channel(1);
-                            let job = Job {
-                                compression: chunk.compression,
-                                uncompressed_size: chunk.uncompressed_size,
-                                file_len: self.file_len,
-                                uncompressed_crc: chunk.uncompressed_crc,
-                                data: chunk.records.to_vec(),
-                                done,
-                            };
-                            if self.decompressors.send(job).is_err() {
-                                return Block::Failed(ReadError::Io {
-                                    path: self.path.clone(),
-                                    source: std::io::Error::other(
-                                        "the decompressing threads stopped",
-                                    ),
-                                });
-                            }
-                            return Block::Chunk {
-                                offset: start,
-                                records,
-                            };
-                        }
-                        mcap::records::op::FOOTER => self.saw_footer = true,
-                        mcap::records::op::SCHEMA
-                        | mcap::records::op::CHANNEL
-                        | mcap::records::op::METADATA
-                        | mcap::records::op::MESSAGE => {
-                            return Block::Record {
-                                opcode,
-                                offset: start,
-                                body: data.to_vec(),
-                            };
-                        }
-                        _ => {}
-                    }
+            };
+            return self.block(scanned);
+        }
+    }
+
+    /// The block of what the scanner found: a chunk is sent to be
+    /// decompressed.
+    fn block(&mut self, scanned: Scanned) -> Block {
+        match scanned {
+            Scanned::Record {
+                opcode,
+                offset,
+                body,
+            } => Block::Record {
+                opcode,
+                offset,
+                body,
+            },
+            Scanned::Chunk { offset, chunk } => {
+                let (done, records) = std::sync::mpsc::sync_channel(1);
+                let job = Job {
+                    chunk,
+                    file_len: self.file_len,
+                    done,
+                };
+                if self.decompressors.send(job).is_err() {
+                    return Block::Failed(ReadError::Io {
+                        path: self.path.clone(),
+                        source: std::io::Error::other("the decompressing threads stopped"),
+                    });
                 }
+                Block::Chunk { offset, records }
             }
+            Scanned::End { saw_footer, offset } => Block::End { saw_footer, offset },
+            Scanned::Corrupt { offset, source } => Block::Failed(ReadError::Corrupt {
+                path: self.path.clone(),
+                offset,
+                source,
+            }),
+            Scanned::NotMcap(source) => Block::Failed(ReadError::NotMcap {
+                path: self.path.clone(),
+                source,
+            }),
         }
     }
 
@@ -434,167 +347,6 @@ impl Producer {
         }
     }
 }
-
-/// A chunk's records: decompressed and, when the writer stored one, checked
-/// against the CRC of the uncompressed bytes. A chunk's claimed size is
-/// trusted for a buffer only up to the file's length; beyond it the chunk
-/// is decompressed into a buffer that grows with what actually comes out,
-/// and refused as soon as that passes the claim.
-fn decompress(
-    job: &Job,
-    zstd: Option<&mut zstd::bulk::Decompressor<'static>>,
-) -> Result<Vec<u8>, mcap::McapError> {
-    let size = job.uncompressed_size;
-    let bad = |e: std::io::Error| mcap::McapError::DecompressionError(e.to_string());
-    let believable = size <= job.file_len;
-    let records = match (job.compression.as_str(), zstd) {
-        ("", _) => job.data.clone(),
-        ("zstd", Some(zstd)) if believable => {
-            zstd.decompress(&job.data, size as usize).map_err(bad)?
-        }
-        ("zstd", _) => {
-            let decoder = zstd::stream::read::Decoder::with_buffer(&job.data[..]).map_err(bad)?;
-            read_at_most(decoder, size, job.data.len())?
-        }
-        ("lz4", _) => read_at_most(
-            lz4_flex::frame::FrameDecoder::new(&job.data[..]),
-            size,
-            job.data.len(),
-        )?,
-        (other, _) => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
-    };
-    if records.len() as u64 != size {
-        return Err(mcap::McapError::UnexpectedEoc);
-    }
-    if job.uncompressed_crc != 0 {
-        let crc = crc32fast::hash(&records);
-        if crc != job.uncompressed_crc {
-            return Err(mcap::McapError::BadChunkCrc {
-                saved: job.uncompressed_crc,
-                calculated: crc,
-            });
-        }
-    }
-    Ok(records)
-}
-
-/// Everything `source` gives, up to one byte more than `limit` (so that too
-/// much shows), in a buffer that starts at `hint` bytes and grows with the
-/// data.
-fn read_at_most(source: impl Read, limit: u64, hint: usize) -> Result<Vec<u8>, mcap::McapError> {
-    let mut out = Vec::with_capacity(hint.min(usize::try_from(limit).unwrap_or(usize::MAX)));
-    source
-        .take(limit.saturating_add(1))
-        .read_to_end(&mut out)
-        .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?;
-    Ok(out)
-}
-
-/// The fields of a record's body, read in order, each length checked
-/// against what is left (the `mcap` crate's parser reserves whatever a
-/// string's length claims).
-struct Fields<'a> {
-    body: &'a [u8],
-    at: usize,
-}
-
-/// A field that runs past the end of its record.
-fn overrun(at: usize, message: String) -> mcap::McapError {
-    mcap::McapError::Parse(binrw::Error::AssertFail {
-        pos: at as u64,
-        message,
-    })
-}
-
-impl<'a> Fields<'a> {
-    fn new(body: &'a [u8]) -> Fields<'a> {
-        Fields { body, at: 0 }
-    }
-
-    fn take(&mut self, n: u64) -> Result<&'a [u8], mcap::McapError> {
-        let left = self.body.len() - self.at;
-        match usize::try_from(n) {
-            Ok(n) if n <= left => {
-                let field = &self.body[self.at..self.at + n];
-                self.at += n;
-                Ok(field)
-            }
-            _ => Err(overrun(
-                self.at,
-                format!("a field of {n} bytes runs past the end of its record ({left} bytes left)"),
-            )),
-        }
-    }
-
-    fn array<const N: usize>(&mut self) -> Result<[u8; N], mcap::McapError> {
-        let mut out = [0u8; N];
-        out.copy_from_slice(self.take(N as u64)?);
-        Ok(out)
-    }
-
-    fn u16(&mut self) -> Result<u16, mcap::McapError> {
-        Ok(u16::from_le_bytes(self.array()?))
-    }
-
-    fn u32(&mut self) -> Result<u32, mcap::McapError> {
-        Ok(u32::from_le_bytes(self.array()?))
-    }
-
-    fn u64(&mut self) -> Result<u64, mcap::McapError> {
-        Ok(u64::from_le_bytes(self.array()?))
-    }
-
-    fn string(&mut self) -> Result<String, mcap::McapError> {
-        let at = self.at;
-        let n = self.u32()?;
-        let bytes = self.take(u64::from(n))?;
-        String::from_utf8(bytes.to_vec())
-            .map_err(|_| overrun(at, "a string that is not UTF-8".into()))
-    }
-
-    fn map(&mut self) -> Result<BTreeMap<String, String>, mcap::McapError> {
-        let n = self.u32()?;
-        let mut entries = Fields::new(self.take(u64::from(n))?);
-        let mut map = BTreeMap::new();
-        while entries.at < entries.body.len() {
-            let key = entries.string()?;
-            let value = entries.string()?;
-            map.insert(key, value);
-        }
-        Ok(map)
-    }
-}
-
-/// A Chunk record's header and its (compressed) records.
-struct ChunkFields<'a> {
-    uncompressed_size: u64,
-    uncompressed_crc: u32,
-    compression: String,
-    records: &'a [u8],
-}
-
-impl<'a> ChunkFields<'a> {
-    fn parse(body: &'a [u8]) -> Result<ChunkFields<'a>, mcap::McapError> {
-        let mut fields = Fields::new(body);
-        let _message_start_time = fields.u64()?;
-        let _message_end_time = fields.u64()?;
-        let uncompressed_size = fields.u64()?;
-        let uncompressed_crc = fields.u32()?;
-        let compression = fields.string()?;
-        let n = fields.u64()?;
-        let records = fields.take(n)?;
-        Ok(ChunkFields {
-            uncompressed_size,
-            uncompressed_crc,
-            compression,
-            records,
-        })
-    }
-}
-
-/// Bytes of a Message record before its data: channel id, sequence, log
-/// time, publish time.
-const MESSAGE_HEADER_LEN: usize = 2 + 4 + 8 + 8;
 
 impl RecordReader {
     /// Opens a record for streaming.
@@ -628,10 +380,7 @@ impl RecordReader {
             blocks,
             chunk: Bytes::new(),
             position: 0,
-            schemas: HashMap::new(),
-            channels: Vec::new(),
-            metadata: BTreeMap::new(),
-            counts: Vec::new(),
+            catalog: Catalog::default(),
             bytes_read,
             earlier_bytes: 0,
             start_offset: 0,
@@ -651,23 +400,13 @@ impl RecordReader {
         from: u64,
         bytes_read: &Arc<AtomicU64>,
     ) -> Result<(Vec<JoinHandle<()>>, Receiver<Block>), ReadError> {
-        // Chunks come whole, to be decompressed by threads of our own; no
-        // record is longer than the file.
-        let options = LinearReaderOptions::default()
-            .with_emit_chunks(true)
-            .with_skip_start_magic(from > 0)
-            .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
         bytes_read.store(from, Ordering::Relaxed);
         let (decompressors, mut threads) = start_decompressors(path)?;
         let producer = Producer {
             path: path.to_owned(),
             file,
-            reader: LinearReader::new_with_options(options),
+            scanner: Scanner::new(file_len, from),
             bytes_read: bytes_read.clone(),
-            saw_record: from > 0,
-            saw_footer: false,
-            // After the magic, or where asked.
-            consumed: from.max(8),
             decompressors,
             file_len,
         };
@@ -736,18 +475,12 @@ impl RecordReader {
 
     /// Metadata records seen so far, by name.
     pub fn metadata(&self) -> &BTreeMap<String, BTreeMap<String, String>> {
-        &self.metadata
+        &self.catalog.metadata
     }
 
     /// Messages handed out so far, per topic.
     pub fn message_counts(&self) -> BTreeMap<String, u64> {
-        let mut counts = BTreeMap::new();
-        for (channel, &n) in self.channels.iter().zip(&self.counts) {
-            if let Some(channel) = channel.as_ref().filter(|_| n > 0) {
-                *counts.entry(channel.topic.clone()).or_insert(0) += n;
-            }
-        }
-        counts
+        self.catalog.message_counts()
     }
 
     /// Bytes read from the file so far (the reading thread runs a few
@@ -770,102 +503,23 @@ impl RecordReader {
         self.block_offset
     }
 
-    /// The message of a Message record's `body`: its data a slice of
-    /// `whole` when the body is one (a chunk's), else a copy. `None` for a
-    /// channel the record never defined.
-    fn message(
-        &mut self,
-        body: &[u8],
-        whole: Option<(&Bytes, usize)>,
-    ) -> Result<Option<RawMessage>, ReadError> {
-        if body.len() < MESSAGE_HEADER_LEN {
-            return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-        }
-        let id = usize::from(u16::from_le_bytes([body[0], body[1]]));
-        let mut log_time = [0u8; 8];
-        log_time.copy_from_slice(&body[6..14]);
-        let Some(Some(channel)) = self.channels.get(id) else {
-            return Ok(None);
-        };
-        self.counts[id] += 1;
-        let data = match whole {
-            Some((bytes, start)) => bytes.slice(start + MESSAGE_HEADER_LEN..start + body.len()),
-            None => Bytes::copy_from_slice(&body[MESSAGE_HEADER_LEN..]),
-        };
-        Ok(Some(RawMessage {
-            channel: channel.clone(),
-            log_time_ns: u64::from_le_bytes(log_time),
-            data,
-        }))
-    }
-
-    /// Takes in one record other than a message: schemas, channels and
-    /// metadata are kept, the rest passed over.
-    fn other(&mut self, opcode: u8, body: &[u8]) -> Result<(), ReadError> {
-        let corrupt = |source| self.corrupt(source);
-        let mut fields = Fields::new(body);
-        match opcode {
-            mcap::records::op::SCHEMA => {
-                let id = fields.u16().map_err(corrupt)?;
-                let name = fields.string().map_err(corrupt)?;
-                self.schemas.insert(id, name);
-            }
-            mcap::records::op::CHANNEL => {
-                let id = fields.u16().map_err(corrupt)?;
-                let schema_id = fields.u16().map_err(corrupt)?;
-                let topic = fields.string().map_err(corrupt)?;
-                let id = usize::from(id);
-                if self.channels.len() <= id {
-                    self.channels.resize(id + 1, None);
-                    self.counts.resize(id + 1, 0);
-                }
-                self.channels[id] = Some(Arc::new(Channel {
-                    contract: Topic::from_name(&topic),
-                    schema_name: self.schemas.get(&schema_id).cloned().unwrap_or_default(),
-                    topic,
-                }));
-            }
-            mcap::records::op::METADATA => {
-                let name = fields.string().map_err(corrupt)?;
-                let metadata = fields.map().map_err(corrupt)?;
-                self.metadata.insert(name, metadata);
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-
     /// The next message of the current chunk, `None` when it is used up.
     fn next_in_chunk(&mut self) -> Result<Option<RawMessage>, ReadError> {
-        while self.position < self.chunk.len() {
-            let rest = &self.chunk[self.position..];
-            if rest.len() < 9 {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let opcode = rest[0];
-            let mut len = [0u8; 8];
-            len.copy_from_slice(&rest[1..9]);
-            let len = usize::try_from(u64::from_le_bytes(len)).unwrap_or(usize::MAX);
-            if len > rest.len() - 9 {
-                return Err(self.corrupt(mcap::McapError::UnexpectedEoc));
-            }
-            let start = self.position + 9;
-            self.position = start + len;
-            // The chunk is taken out while its records are read, so that
-            // its messages are slices of it without another reference.
-            let chunk = std::mem::take(&mut self.chunk);
-            let body = &chunk[start..start + len];
-            let result = if opcode == mcap::records::op::MESSAGE {
-                self.message(body, Some((&chunk, start)))
-            } else {
-                self.other(opcode, body).map(|()| None)
-            };
-            self.chunk = chunk;
-            if let Some(message) = result? {
-                return Ok(Some(message));
+        // The chunk is taken out while its records are read, so that its
+        // messages are slices of it without another reference.
+        let chunk = std::mem::take(&mut self.chunk);
+        let mut result = Ok(None);
+        while let Some(record) = next_record(&chunk, &mut self.position).transpose() {
+            result = record.and_then(|(opcode, range)| {
+                let body = &chunk[range.clone()];
+                self.catalog.record(opcode, body, Some((&chunk, range)))
+            });
+            if !matches!(result, Ok(None)) {
+                break;
             }
         }
-        Ok(None)
+        self.chunk = chunk;
+        result.map_err(|source| self.corrupt(source))
     }
 
     /// The next message, or `None` at the end of the file (finished or cut).
@@ -921,11 +575,10 @@ impl RecordReader {
                     body,
                 } => {
                     self.block_offset = offset;
-                    let result = if opcode == mcap::records::op::MESSAGE {
-                        self.message(&body, None)
-                    } else {
-                        self.other(opcode, &body).map(|()| None)
-                    };
+                    let result = self
+                        .catalog
+                        .record(opcode, &body, None)
+                        .map_err(|source| self.corrupt(source));
                     match result {
                         Ok(Some(message)) => return Ok(Some(message)),
                         Ok(None) => {}

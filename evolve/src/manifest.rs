@@ -1,33 +1,24 @@
-//! A study: many independent runs of one set of settings, seed `base + i`
-//! for run i, one record per run in one directory, described by the
-//! directory's manifest (`study.toml`): the settings, their hash, the seeds
-//! and the software version. Whatever runs the study (local processes, a
-//! Slurm job array) runs run i of the manifest as `evolve study run DIR
-//! --index i`; the directory alone says which runs are finished,
-//! interrupted or missing.
+//! A study's manifest: many independent runs of one set of settings, seed
+//! `base + i` for run i, one record per run in one directory. The manifest
+//! (`study.toml`) holds the settings, their hash, the seeds and the software
+//! version; the directory's layout and what "finished" means are the
+//! record contract's ([`nonaped_schemas::study_dir`]). Whatever runs the
+//! study (local processes, a Slurm job array) runs run i of the manifest as
+//! `evolve study run DIR --index i`; the directory alone says which runs are
+//! finished, interrupted or missing.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
+use nonaped_schemas::study_dir::{RunStatus, StudyDir, StudyDirError};
 use serde::{Deserialize, Serialize};
 
 use crate::settings::RunSettings;
 
-/// The manifest's file name in a study's directory.
-pub const MANIFEST: &str = "study.toml";
-
 /// Errors of a study's manifest.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    #[error("cannot read {path}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("cannot write {path}")]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Dir(#[from] StudyDirError),
     #[error("{path} is not a study manifest: {message}")]
     Parse { path: PathBuf, message: String },
     #[error(
@@ -62,18 +53,6 @@ pub struct Manifest {
     pub settings: RunSettings,
 }
 
-/// Where a run of a study stands, as its directory says.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RunStatus {
-    /// `run-<seed>.mcap`: finished and renamed.
-    Finished,
-    /// `run-<seed>.mcap.partial`: started, not finished (killed, stopped, or
-    /// running now).
-    Interrupted,
-    /// Neither.
-    Missing,
-}
-
 impl Manifest {
     /// The manifest of `runs` runs of `settings`, seeds from `base_seed`.
     pub fn new(
@@ -101,20 +80,12 @@ impl Manifest {
     }
 
     /// Reads the manifest of the study in `dir`.
-    pub fn read(dir: &Path) -> Result<Manifest, StudyError> {
-        let path = dir.join(MANIFEST);
-        let text = std::fs::read_to_string(&path).map_err(|source| StudyError::Read {
-            path: path.clone(),
-            source,
-        })?;
-        let manifest: Manifest = toml::from_str(&text).map_err(|err| StudyError::Parse {
-            path: path.clone(),
-            message: err.message().to_owned(),
-        })?;
+    pub fn read(dir: &StudyDir) -> Result<Manifest, StudyError> {
+        let manifest: Manifest = dir.read_manifest()?;
         manifest.settings.validate()?;
         if settings_hash(&manifest.settings)? != manifest.settings_hash {
             return Err(StudyError::Parse {
-                path,
+                path: dir.manifest(),
                 message: "its settings_hash does not match its settings (edited by hand?)"
                     .to_owned(),
             });
@@ -124,8 +95,8 @@ impl Manifest {
 
     /// Writes the manifest into `dir` (created if need be), or checks it
     /// against the one there: a directory holds one study.
-    pub fn write_or_check(&self, dir: &Path) -> Result<(), StudyError> {
-        let path = dir.join(MANIFEST);
+    pub fn write_or_check(&self, dir: &StudyDir) -> Result<(), StudyError> {
+        let path = dir.manifest();
         if path.exists() {
             let found = Manifest::read(dir)?;
             let differences = self.differences(&found);
@@ -133,15 +104,10 @@ impl Manifest {
                 return Ok(());
             }
             return Err(StudyError::Differs {
-                dir: dir.to_owned(),
+                dir: dir.root().to_owned(),
                 differences,
             });
         }
-        let write = |source| StudyError::Write {
-            path: path.clone(),
-            source,
-        };
-        std::fs::create_dir_all(dir).map_err(write)?;
         let text = format!(
             "# A study written by evolve study: run i has seed base_seed + i and its\n# record is run-<seed>.mcap beside this file.\n{}",
             toml::to_string(self).map_err(|err| StudyError::Parse {
@@ -149,10 +115,7 @@ impl Manifest {
                 message: err.to_string(),
             })?
         );
-        // Whole or not at all.
-        let temp = dir.join(format!(".{MANIFEST}.tmp"));
-        std::fs::write(&temp, text).map_err(write)?;
-        std::fs::rename(&temp, &path).map_err(write)
+        Ok(dir.write_manifest(&text)?)
     }
 
     /// What differs between this manifest and `other` (found on disk).
@@ -208,30 +171,9 @@ impl Manifest {
     }
 
     /// Where each run stands, by index.
-    pub fn status(&self, dir: &Path) -> Vec<RunStatus> {
-        self.seeds
-            .iter()
-            .map(|&seed| {
-                if run_path(dir, seed).exists() {
-                    RunStatus::Finished
-                } else if partial_path(dir, seed).exists() {
-                    RunStatus::Interrupted
-                } else {
-                    RunStatus::Missing
-                }
-            })
-            .collect()
+    pub fn status(&self, dir: &StudyDir) -> Vec<RunStatus> {
+        self.seeds.iter().map(|&seed| dir.status(seed)).collect()
     }
-}
-
-/// The finished record of the run of `seed`.
-pub fn run_path(dir: &Path, seed: u64) -> PathBuf {
-    dir.join(format!("run-{seed}.mcap"))
-}
-
-/// The record of the run of `seed` while it is written.
-pub fn partial_path(dir: &Path, seed: u64) -> PathBuf {
-    dir.join(format!("run-{seed}.mcap.partial"))
 }
 
 /// The hash of settings, their seed left out.
@@ -276,18 +218,19 @@ mod tests {
 
     #[test]
     fn a_manifest_round_trips_and_a_different_one_is_named() {
-        let dir = tempfile::tempdir().expect("dir");
+        let temp = tempfile::tempdir().expect("dir");
+        let dir = &StudyDir::new(temp.path());
         let settings = RunSettings::default();
         let manifest = Manifest::new(&settings, 4, 10).expect("valid");
         assert_eq!(manifest.seeds, [10, 11, 12, 13]);
-        manifest.write_or_check(dir.path()).expect("written");
-        assert_eq!(Manifest::read(dir.path()).expect("reads"), manifest);
+        manifest.write_or_check(dir).expect("written");
+        assert_eq!(Manifest::read(dir).expect("reads"), manifest);
         // The same study again is fine; another is refused.
-        manifest.write_or_check(dir.path()).expect("same study");
+        manifest.write_or_check(dir).expect("same study");
         let mut other_settings = settings.clone();
         other_settings.ga.population_size = 20;
         let other = Manifest::new(&other_settings, 5, 10).expect("valid");
-        let err = other.write_or_check(dir.path()).expect_err("differs");
+        let err = other.write_or_check(dir).expect_err("differs");
         let text = err.to_string();
         assert!(text.contains("population_size = 30"), "{text}");
         assert!(

@@ -6,15 +6,15 @@
 //! spread of cycle periods among fit gaits, and the best speed beside the
 //! paper's 28 cm/s hardware gait.
 //!
-//! The directory is what `evolve study` writes: `study.toml`, whose `seeds`
-//! name the runs, and `run-<seed>.mcap` for each finished one. Only the
-//! manifest's seeds are read from it (not the settings), so this crate
-//! needs nothing of `evolve`.
+//! The directory is what `evolve study` writes, laid out as
+//! [`nonaped_schemas::study_dir`] says: only the manifest's seeds are read
+//! from it (not the settings), so this crate needs nothing of `evolve`.
 
 use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
 use arrow::error::ArrowError;
+use nonaped_schemas::study_dir::{ManifestRuns, RunStatus, StudyDir, StudyDirError, is_partial};
 use serde::Serialize;
 
 use crate::metrics::{EvaluationMetrics, RecordAnalysis, by_fitness};
@@ -30,14 +30,8 @@ pub const DEFAULT_FIT_SHARE: f64 = 0.5;
 /// Errors of a study's directory.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    #[error("cannot read {path} (is {dir} a study's directory, as evolve study --out writes?)")]
-    Manifest {
-        path: PathBuf,
-        dir: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{path} is not a study manifest: {message}")]
-    Parse { path: PathBuf, message: String },
+    #[error(transparent)]
+    Dir(#[from] StudyDirError),
     #[error(
         "no run of the study in {dir} is finished yet ({runs} runs; evolve study status says which)"
     )]
@@ -72,43 +66,22 @@ impl StudyRun {
     }
 }
 
-/// Whether `path` is a run's partial record (`run-<seed>.mcap.partial`,
-/// the run not finished) rather than its finished one.
-pub fn is_partial(path: &Path) -> bool {
-    path.extension()
-        .is_some_and(|extension| extension == "partial")
-}
-
 /// The runs the manifest in `dir` names, finished or not.
 pub fn study_runs(dir: &Path) -> Result<Vec<StudyRun>, StudyError> {
-    #[derive(serde::Deserialize)]
-    struct Seeds {
-        seeds: Vec<u64>,
-    }
-    let path = dir.join("study.toml");
-    let text = std::fs::read_to_string(&path).map_err(|source| StudyError::Manifest {
-        path: path.clone(),
-        dir: dir.to_owned(),
-        source,
-    })?;
-    let seeds: Seeds = toml::from_str(&text).map_err(|err| StudyError::Parse {
-        path: path.clone(),
-        message: err.message().to_owned(),
-    })?;
-    Ok(seeds
+    let study = StudyDir::new(dir);
+    let runs: ManifestRuns = study.read_manifest()?;
+    Ok(runs
         .seeds
         .iter()
         .enumerate()
         .map(|(index, &seed)| {
-            let path = dir.join(format!("run-{seed}.mcap"));
-            let partial = dir.join(format!("run-{seed}.mcap.partial"));
-            let finished = path.is_file();
+            let status = study.status(seed);
             StudyRun {
                 index,
                 seed,
-                finished,
-                partial: (!finished && partial.is_file()).then_some(partial),
-                path,
+                finished: status == RunStatus::Finished,
+                partial: (status == RunStatus::Interrupted).then(|| study.partial(seed)),
+                path: study.run(seed),
             }
         })
         .collect())
@@ -271,6 +244,96 @@ impl Correlation {
     }
 }
 
+/// A mean over a group of gaits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Mean {
+    /// Gaits with the value.
+    pub gaits: usize,
+    pub mean: Option<f64>,
+}
+
+impl Mean {
+    fn of(values: &[f64]) -> Mean {
+        Mean {
+            gaits: values.len(),
+            mean: (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64),
+        }
+    }
+}
+
+/// The Wilcoxon–Mann–Whitney rank-sum test of two groups: whether one's
+/// values tend to be larger than the other's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RankSum {
+    /// U of the first group: the pairs (one value of each group) in which
+    /// the first group's is larger, ties counting a half.
+    pub u: f64,
+    /// The normal approximation's z, with the tie and continuity
+    /// corrections (positive: the first group's values larger).
+    pub z: f64,
+    /// Two-sided p-value of that z.
+    pub p: f64,
+}
+
+/// The rank-sum test of `a` against `b` (as `scipy.stats.mannwhitneyu`
+/// with its asymptotic method computes it), or none when a group is empty
+/// or every value is the same.
+pub fn rank_sum(a: &[f64], b: &[f64]) -> Option<RankSum> {
+    let (n1, n2) = (a.len() as f64, b.len() as f64);
+    if a.is_empty() || b.is_empty() {
+        return None;
+    }
+    let mut all: Vec<(f64, bool)> = a
+        .iter()
+        .map(|&v| (v, true))
+        .chain(b.iter().map(|&v| (v, false)))
+        .collect();
+    all.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let n = n1 + n2;
+    let (mut rank_sum_a, mut ties) = (0.0, 0.0);
+    let mut i = 0;
+    while i < all.len() {
+        let mut j = i;
+        while j + 1 < all.len() && all[j + 1].0 == all[i].0 {
+            j += 1;
+        }
+        // Ranks i+1 ..= j+1 shared.
+        let rank = (i + j) as f64 / 2.0 + 1.0;
+        let t = (j - i + 1) as f64;
+        ties += t * t * t - t;
+        rank_sum_a += rank * all[i..=j].iter().filter(|x| x.1).count() as f64;
+        i = j + 1;
+    }
+    let u = rank_sum_a - n1 * (n1 + 1.0) / 2.0;
+    let mean = n1 * n2 / 2.0;
+    let variance = n1 * n2 / 12.0 * ((n + 1.0) - ties / (n * (n - 1.0)));
+    if variance <= 0.0 {
+        return None;
+    }
+    let sigma = variance.sqrt();
+    let off = u - mean;
+    let z = off.signum() * (off.abs() - 0.5).max(0.0) / sigma;
+    let p = (erfc(z.abs() / std::f64::consts::SQRT_2)).min(1.0);
+    Some(RankSum { u, z, p })
+}
+
+/// The complementary error function (Chebyshev fit of Numerical Recipes'
+/// `erfcc`: relative error under 1.2e-7 everywhere).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let r = t * poly.exp();
+    if x >= 0.0 { r } else { 2.0 - r }
+}
+
 /// The spread of the fit gaits' cycle periods (time steps).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Spread {
@@ -314,7 +377,15 @@ pub struct Findings {
     /// How the threshold was chosen.
     pub fit_rule: String,
     pub fit_gaits: usize,
-    /// Fitness against dynamic fraction (section 3's rule).
+    /// Fitness against dynamic fraction over every gait (Fig. 5b's
+    /// finding: fitter gaits are more dynamic).
+    pub correlation_all: Correlation,
+    /// The mean dynamic fraction of the fit gaits and of the rest, and the
+    /// rank-sum test of the one against the other.
+    pub dynamic_fraction_fit: Mean,
+    pub dynamic_fraction_rest: Mean,
+    pub dynamic_fraction_rank_sum: Option<RankSum>,
+    /// Fitness against dynamic fraction within each group.
     pub correlation_fit: Correlation,
     pub correlation_rest: Correlation,
     /// Fitness against the support-polygon dynamic fraction.
@@ -367,6 +438,10 @@ pub fn findings(
     let is_fit = |g: &EvaluationMetrics| threshold.is_some_and(|t| g.fitness >= t);
     let fit = || gaits.iter().map(|g| g.2).filter(|g| is_fit(g));
     let rest = || gaits.iter().map(|g| g.2).filter(|g| !is_fit(g));
+    let fractions = |group: &mut dyn Iterator<Item = &EvaluationMetrics>| -> Vec<f64> {
+        group.filter_map(|g| g.dynamic_fraction).collect()
+    };
+    let (fit_fractions, rest_fractions) = (fractions(&mut fit()), fractions(&mut rest()));
     let mut periods: Vec<f64> = fit()
         .filter_map(|g| g.cycle_period.map(f64::from))
         .collect();
@@ -394,6 +469,10 @@ pub fn findings(
         fit_threshold: threshold,
         fit_rule,
         fit_gaits: fit().count(),
+        correlation_all: Correlation::of(gaits.iter().map(|g| g.2), |g| g.dynamic_fraction),
+        dynamic_fraction_fit: Mean::of(&fit_fractions),
+        dynamic_fraction_rest: Mean::of(&rest_fractions),
+        dynamic_fraction_rank_sum: rank_sum(&fit_fractions, &rest_fractions),
         correlation_fit: Correlation::of(fit(), |g| g.dynamic_fraction),
         correlation_rest: Correlation::of(rest(), |g| g.dynamic_fraction),
         correlation_support_fit: Correlation::of(fit(), |g| g.dynamic_fraction_support),
@@ -451,9 +530,26 @@ impl std::fmt::Display for Findings {
             self.fit_rule,
             num(self.best_fitness, 4)
         )?;
+        let mean = |m: &Mean| format!("{} over {} gaits", num(m.mean, 3), m.gaits);
         writeln!(
             f,
-            "rank correlation of fitness and dynamic fraction (Spearman): fit gaits {}; the rest {}",
+            "Fig. 5b, fitter gaits are more dynamic: rank correlation of fitness and dynamic fraction (Spearman) {}",
+            rho(&self.correlation_all)
+        )?;
+        writeln!(
+            f,
+            "  mean dynamic fraction of fit gaits {}, of the rest {}; rank-sum test {}",
+            mean(&self.dynamic_fraction_fit),
+            mean(&self.dynamic_fraction_rest),
+            self.dynamic_fraction_rank_sum
+                .map_or("-".to_owned(), |t| format!(
+                    "z = {:.2}, two-sided p = {:.2e} (U = {})",
+                    t.z, t.p, t.u
+                ))
+        )?;
+        writeln!(
+            f,
+            "  within each group: fit gaits {}; the rest {}",
             rho(&self.correlation_fit),
             rho(&self.correlation_rest)
         )?;
@@ -509,6 +605,31 @@ mod tests {
         // Constant side, or too few: undefined.
         assert_eq!(spearman(&[(1.0, 5.0), (2.0, 5.0), (3.0, 5.0)]), None);
         assert_eq!(spearman(&[(1.0, 5.0), (2.0, 6.0)]), None);
+    }
+
+    #[test]
+    fn rank_sum_of_hand_computed_cases() {
+        // a = (1, 2), b = (3, 4, 5): no pair where a's is larger, U = 0;
+        // mean 3, variance 2·3/12·6 = 3, z = -(3 - 0.5)/√3.
+        let t = rank_sum(&[1.0, 2.0], &[3.0, 4.0, 5.0]).expect("defined");
+        assert_eq!(t.u, 0.0);
+        assert!((t.z + 2.5 / 3f64.sqrt()).abs() < 1e-12, "{t:?}");
+        // p = erfc(|z|/√2) = 0.14891467… (the normal's two tails at 1.443).
+        assert!((t.p - 0.148_914_67).abs() < 1e-6, "{t:?}");
+        // Ties: a = (1, 2, 2), b = (2, 3). Ranks 1, 3, 3 | 3, 5: rank sum
+        // of a 7, U = 7 - 6 = 1; n = 5, ties 3³ - 3 = 24, variance
+        // 6/12 · (6 - 24/20) = 2.4; z = -(3 - 1 - 0.5)/√2.4.
+        let t = rank_sum(&[1.0, 2.0, 2.0], &[2.0, 3.0]).expect("defined");
+        assert_eq!(t.u, 1.0);
+        assert!((t.z + 1.5 / 2.4f64.sqrt()).abs() < 1e-12, "{t:?}");
+        // Nothing to rank, or nothing that differs.
+        assert_eq!(rank_sum(&[], &[1.0]), None);
+        assert_eq!(rank_sum(&[1.0, 1.0], &[1.0]), None);
+        // erfc against tabled values.
+        assert!((erfc(0.0) - 1.0).abs() < 1e-7);
+        assert!((erfc(1.0) - 0.157_299_207).abs() < 1e-7);
+        assert!((erfc(-1.0) - 1.842_700_793).abs() < 1e-7);
+        assert!((erfc(5.0) / 1.537_459_794e-12 - 1.0).abs() < 1e-6);
     }
 
     #[test]

@@ -1,0 +1,288 @@
+//! What a run tells as it goes and at its end: for people (a bar on a
+//! terminal, a line a generation otherwise, on stderr; the summary on
+//! stdout) or, with `--progress json`, the library's progress events, one
+//! JSON object a line on stdout.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use nonaped_evolve::progress::{Event, RunReport, rate};
+use nonaped_evolve::run_loop::{GenerationProgress, Progress};
+use nonaped_evolve::session::{Recorded, RunPlan};
+use nonaped_evolve::signals;
+
+use crate::cli::ProgressFormat;
+
+/// A run's reporter, in the format asked for.
+pub(super) struct Reporter {
+    format: Format,
+    record: PathBuf,
+    started: Instant,
+    evaluations_before: u64,
+    /// The fitness's unit: m (simulation) or px (camera).
+    unit: &'static str,
+}
+
+enum Format {
+    Human(Box<HumanProgress>),
+    Json,
+}
+
+impl Reporter {
+    pub fn new(
+        format: ProgressFormat,
+        plan: &RunPlan,
+        record: &Path,
+        unit: &'static str,
+    ) -> Reporter {
+        let format = match format {
+            ProgressFormat::Human => Format::Human(Box::new(HumanProgress::new(plan, unit))),
+            ProgressFormat::Json => {
+                emit(&Event::started(plan, record, unit));
+                Format::Json
+            }
+        };
+        Reporter {
+            format,
+            record: record.to_owned(),
+            started: Instant::now(),
+            evaluations_before: plan.state.evaluations(),
+            unit,
+        }
+    }
+
+    /// This invocation's evaluations per second, `evaluations` being the
+    /// run's so far.
+    fn rate(&self, evaluations: u64) -> f64 {
+        rate(
+            evaluations.saturating_sub(self.evaluations_before),
+            self.started.elapsed().as_secs_f64(),
+        )
+    }
+
+    pub fn progress(&mut self, progress: &Progress) {
+        let evaluations = match progress {
+            Progress::Evaluation { evaluations, .. } => *evaluations,
+            Progress::Generation(g) => g.evaluations,
+            Progress::Attempt { .. } => self.evaluations_before,
+        };
+        let rate = self.rate(evaluations);
+        match &mut self.format {
+            Format::Human(human) => human.show(progress, rate, self.started),
+            Format::Json => emit(&Event::of(progress, rate)),
+        }
+    }
+
+    /// Clears the bar, if there is one.
+    pub fn clear(&self) {
+        if let Format::Human(human) = &self.format {
+            human.bar.finish_and_clear();
+        }
+    }
+
+    pub fn finished(&self, recorded: &Recorded, threads: usize) {
+        let report = RunReport::new(
+            recorded,
+            &self.record,
+            self.evaluations_before,
+            self.started.elapsed().as_secs_f64(),
+            threads,
+            self.unit,
+        );
+        match &self.format {
+            Format::Human(_) => print_summary(&report),
+            Format::Json => emit(&Event::Finished(report)),
+        }
+    }
+
+    pub fn stopped(&self, signal: i32, resume_command: &str) {
+        if let Format::Json = self.format {
+            emit(&Event::Stopped {
+                signal: signals::signal_name(signal).to_owned(),
+                record: self.record.clone(),
+                resume_command: resume_command.to_owned(),
+            });
+        }
+    }
+}
+
+/// One event on stdout, flushed: a reader sees it at once.
+fn emit(event: &Event) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{}", event.to_json_line());
+    let _ = out.flush();
+}
+
+/// Progress on stderr: a bar on a terminal, a line a generation otherwise.
+struct HumanProgress {
+    bar: ProgressBar,
+    interactive: bool,
+    /// Evaluations the run has when it ends (about: a generation evaluates
+    /// the slots its breeding replaced), for a hardware run's time left.
+    evaluations_at_end: u64,
+    evaluations_before: u64,
+    failures: u64,
+    unit: &'static str,
+    /// The best so far, for the bar's message between generations.
+    best: String,
+}
+
+impl HumanProgress {
+    fn new(plan: &RunPlan, unit: &'static str) -> HumanProgress {
+        let bar = ProgressBar::new(u64::from(plan.settings.generations));
+        bar.set_position(u64::from(plan.state.next_generation()));
+        let interactive = std::io::stderr().is_terminal();
+        if interactive {
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} generation {pos}/{len} [{bar:30}] {msg} ({elapsed})",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+        } else {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        let generations_left = plan
+            .settings
+            .generations
+            .saturating_sub(plan.state.next_generation());
+        let per_generation = (2 * plan.settings.ga.pairs_per_generation as u64)
+            .min(plan.settings.ga.population_size as u64);
+        HumanProgress {
+            bar,
+            interactive,
+            evaluations_at_end: plan.state.evaluations()
+                + u64::from(generations_left) * per_generation,
+            evaluations_before: plan.state.evaluations(),
+            failures: 0,
+            unit,
+            best: String::new(),
+        }
+    }
+
+    fn show(&mut self, progress: &Progress, rate: f64, started: Instant) {
+        match progress {
+            Progress::Evaluation {
+                generation,
+                done,
+                of,
+                evaluations,
+                fitness,
+                max_lateness_ns,
+            } => {
+                let message = format!(
+                    "trial {done}/{of} of generation {}, {}{rate:.1} evaluations/s",
+                    generation + 1,
+                    self.best,
+                );
+                // A hardware trial takes seconds: a line each, with its
+                // lateness and the time left.
+                if let Some(late) = max_lateness_ns {
+                    let done_now = (*evaluations - self.evaluations_before) as f64;
+                    let left = self.evaluations_at_end.saturating_sub(*evaluations) as f64;
+                    let eta = started.elapsed().as_secs_f64() / done_now.max(1.0) * left;
+                    self.bar.suspend(|| {
+                        eprintln!(
+                            "generation {} trial {done}/{of}: fitness {fitness:.1}, latest step {:.2} ms late, {} failed attempts so far, about {} left",
+                            generation + 1,
+                            *late as f64 / 1e6,
+                            self.failures,
+                            format_duration(eta)
+                        )
+                    });
+                }
+                self.bar.set_message(message);
+            }
+            Progress::Attempt {
+                generation,
+                slot,
+                attempt,
+                reason,
+                retried,
+            } => {
+                self.failures += 1;
+                let next = if *retried {
+                    "trying again"
+                } else {
+                    "giving up"
+                };
+                self.bar.suspend(|| {
+                    eprintln!(
+                        "generation {} trial {}: attempt {attempt} failed ({reason}); {next}",
+                        generation + 1,
+                        slot + 1
+                    )
+                });
+            }
+            Progress::Generation(progress) => self.generation(progress, rate),
+        }
+    }
+
+    fn generation(&mut self, progress: &GenerationProgress, rate: f64) {
+        self.best = format!(
+            "best {:.4} {} (genome {}), ",
+            progress.best_fitness, self.unit, progress.best_genome_id
+        );
+        self.bar.set_position(u64::from(progress.generation + 1));
+        let message = format!(
+            "{} evaluations, best {:.4} {} (genome {}), {rate:.1} evaluations/s",
+            progress.evaluations, progress.best_fitness, self.unit, progress.best_genome_id,
+        );
+        if self.interactive {
+            self.bar.set_message(message);
+        } else {
+            eprintln!(
+                "generation {}/{}: {message}",
+                progress.generation + 1,
+                progress.generations
+            );
+        }
+    }
+}
+
+/// `1 h 05 min`, `4 min 10 s`, `12 s`.
+fn format_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min {:02} s", s / 60, s % 60),
+        _ => format!("{} h {:02} min", s / 3600, s % 3600 / 60),
+    }
+}
+
+/// The run's summary, on stdout.
+fn print_summary(report: &RunReport) {
+    println!("generations:   {}", report.generations);
+    println!(
+        "evaluations:   {} in {:.1} s ({:.1} evaluations/s, {} thread{})",
+        report.evaluations,
+        report.elapsed_s,
+        report.evaluations_per_s,
+        report.threads,
+        if report.threads == 1 { "" } else { "s" }
+    );
+    println!(
+        "best fitness:  {:.4} {} (genome {}, cycle period {})",
+        report.best_fitness, report.fitness_unit, report.best_genome_id, report.cycle_period
+    );
+    println!(
+        "best genome:   {}",
+        serde_json::to_string(&report.best_genome).unwrap_or_default()
+    );
+    let syncs = if report.syncs > 0 {
+        format!(
+            "; synced to disk {} times, {:.2} s in all",
+            report.syncs, report.sync_s
+        )
+    } else {
+        String::new()
+    };
+    println!(
+        "record:        {} ({}{syncs})",
+        report.record.display(),
+        HumanBytes(report.bytes)
+    );
+}
