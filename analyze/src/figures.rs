@@ -153,97 +153,136 @@ fn footprint<DB: DrawingBackend>(
 ) -> Result<(), FigureError> {
     let (width, height) = root.dim_in_pixel();
     let (left, right, top) = (70i32, 90i32, 40i32);
-    let band = ((height as i32 - top - 40) / gaits.len().max(1) as i32).max(40);
+    let band_height = ((height as i32 - top - 40) / gaits.len().max(1) as i32).max(40);
     let plot_width = width as i32 - left - right;
-    let title = ("sans-serif", 18).into_font();
     root.draw(&Text::new(
         "Footprints: a line while a foot touches; boxes where the robot is statically unstable",
         (left, 10),
-        title,
+        ("sans-serif", 18).into_font(),
     ))
     .map_err(draw_err)?;
-    let label = ("sans-serif", 12).into_font();
-    let black = RGBColor(20, 20, 20);
     for (g, (name, gait)) in gaits.iter().enumerate() {
-        let y0 = top + g as i32 * band;
-        let steps = gait.contacts.len().max(1) as i32;
-        let x = |step: i32| left + step * plot_width / steps;
-        let line_gap = (band - 16) / 7;
-        let line_y = |foot: i32| y0 + 8 + (foot + 1) * line_gap;
-        // Boxes over unstable runs: short for <= 2 feet, tall for triplets.
-        let stabilities: Vec<Stability> = gait.stabilities().collect();
-        let mut step = 0usize;
-        while step < stabilities.len() {
-            let kind = stabilities[step];
-            let mut end = step + 1;
-            while end < stabilities.len() && stabilities[end] == kind {
-                end += 1;
-            }
-            let (top_y, bottom_y) = match kind {
-                Stability::Stable => (0, 0),
-                Stability::FewFeet => (line_y(2) - line_gap / 2, line_y(3) + line_gap / 2),
-                Stability::UnstableTriplet => (line_y(0) - line_gap / 2, line_y(5) + line_gap / 2),
-            };
-            if kind != Stability::Stable {
-                root.draw(&Rectangle::new(
-                    [(x(step as i32), top_y), (x(end as i32), bottom_y)],
-                    ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(1),
-                ))
-                .map_err(draw_err)?;
-            }
-            step = end;
-        }
-        for (foot, foot_name) in FEET.iter().enumerate() {
-            let y = line_y(foot as i32);
-            root.draw(&Text::new(*foot_name, (left - 28, y - 6), label.clone()))
-                .map_err(draw_err)?;
-            let mut step = 0usize;
-            while step < gait.contacts.len() {
-                if gait.contacts[step] >> foot & 1 == 0 {
-                    step += 1;
-                    continue;
-                }
-                let mut end = step + 1;
-                while end < gait.contacts.len() && gait.contacts[end] >> foot & 1 == 1 {
-                    end += 1;
-                }
-                root.draw(&PathElement::new(
-                    vec![(x(step as i32), y), (x(end as i32), y)],
-                    ShapeStyle::from(&black).stroke_width(2),
-                ))
-                .map_err(draw_err)?;
-                step = end;
-            }
-        }
-        root.draw(&Text::new(
-            name.clone(),
-            (4, y0 + 4),
-            ("sans-serif", 13).into_font(),
-        ))
-        .map_err(draw_err)?;
-        let percent = gait
-            .dynamic_fraction
-            .map_or("-".to_owned(), |d| format!("{:.1}%", d * 100.0));
-        root.draw(&Text::new(
-            percent,
-            (left + plot_width + 12, y0 + band / 2 - 8),
-            ("sans-serif", 15).into_font(),
-        ))
-        .map_err(draw_err)?;
-        root.draw(&PathElement::new(
-            vec![(left, y0 + band - 4), (left + plot_width, y0 + band - 4)],
-            ShapeStyle::from(&RGBColor(210, 210, 210)).stroke_width(1),
-        ))
-        .map_err(draw_err)?;
+        let band = Band {
+            y0: top + g as i32 * band_height,
+            height: band_height,
+            left,
+            plot_width,
+            steps: gait.contacts.len().max(1) as i32,
+        };
+        draw_footprint(root, &band, name, gait)?;
     }
-    let axis_y = top + gaits.len() as i32 * band + 4;
     root.draw(&Text::new(
         "gait steps (25 ms each) after the 10 initialisation steps",
-        (left, axis_y),
-        label,
+        (left, top + gaits.len() as i32 * band_height + 4),
+        ("sans-serif", 12).into_font(),
     ))
     .map_err(draw_err)?;
     Ok(())
+}
+
+/// Where one gait's band of Fig. 8 is drawn.
+struct Band {
+    y0: i32,
+    height: i32,
+    left: i32,
+    plot_width: i32,
+    steps: i32,
+}
+
+impl Band {
+    /// The x of the start of gait step `step`.
+    fn x(&self, step: usize) -> i32 {
+        self.left + step as i32 * self.plot_width / self.steps
+    }
+
+    /// Between two feet's lines.
+    fn line_gap(&self) -> i32 {
+        (self.height - 16) / 7
+    }
+
+    /// The y of foot `foot`'s line.
+    fn line_y(&self, foot: i32) -> i32 {
+        self.y0 + 8 + (foot + 1) * self.line_gap()
+    }
+}
+
+/// The runs of equal values: start, end (exclusive), value.
+fn runs<T: PartialEq + Copy>(values: &[T]) -> Vec<(usize, usize, T)> {
+    let mut out: Vec<(usize, usize, T)> = Vec::new();
+    for (step, &value) in values.iter().enumerate() {
+        match out.last_mut() {
+            Some(last) if last.2 == value => last.1 = step + 1,
+            _ => out.push((step, step + 1, value)),
+        }
+    }
+    out
+}
+
+/// One gait's band: its unstable boxes, its feet's contact lines, its name
+/// and its dynamic fraction.
+fn draw_footprint<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    band: &Band,
+    name: &str,
+    gait: &EvaluationMetrics,
+) -> Result<(), FigureError> {
+    let gap = band.line_gap();
+    // Boxes over unstable runs: short for <= 2 feet, tall for triplets.
+    let stabilities: Vec<Stability> = gait.stabilities().collect();
+    for (start, end, kind) in runs(&stabilities) {
+        let (top_y, bottom_y) = match kind {
+            Stability::Stable => continue,
+            Stability::FewFeet => (band.line_y(2) - gap / 2, band.line_y(3) + gap / 2),
+            Stability::UnstableTriplet => (band.line_y(0) - gap / 2, band.line_y(5) + gap / 2),
+        };
+        root.draw(&Rectangle::new(
+            [(band.x(start), top_y), (band.x(end), bottom_y)],
+            ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(1),
+        ))
+        .map_err(draw_err)?;
+    }
+    let label = ("sans-serif", 12).into_font();
+    for (foot, foot_name) in FEET.iter().enumerate() {
+        let y = band.line_y(foot as i32);
+        root.draw(&Text::new(
+            *foot_name,
+            (band.left - 28, y - 6),
+            label.clone(),
+        ))
+        .map_err(draw_err)?;
+        let touching: Vec<bool> = gait.contacts.iter().map(|c| c >> foot & 1 == 1).collect();
+        for (start, end, _) in runs(&touching).into_iter().filter(|run| run.2) {
+            root.draw(&PathElement::new(
+                vec![(band.x(start), y), (band.x(end), y)],
+                ShapeStyle::from(&RGBColor(20, 20, 20)).stroke_width(2),
+            ))
+            .map_err(draw_err)?;
+        }
+    }
+    root.draw(&Text::new(
+        name.to_owned(),
+        (4, band.y0 + 4),
+        ("sans-serif", 13).into_font(),
+    ))
+    .map_err(draw_err)?;
+    let percent = gait
+        .dynamic_fraction
+        .map_or("-".to_owned(), |d| format!("{:.1}%", d * 100.0));
+    root.draw(&Text::new(
+        percent,
+        (
+            band.left + band.plot_width + 12,
+            band.y0 + band.height / 2 - 8,
+        ),
+        ("sans-serif", 15).into_font(),
+    ))
+    .map_err(draw_err)?;
+    let bottom = band.y0 + band.height - 4;
+    root.draw(&PathElement::new(
+        vec![(band.left, bottom), (band.left + band.plot_width, bottom)],
+        ShapeStyle::from(&RGBColor(210, 210, 210)).stroke_width(1),
+    ))
+    .map_err(draw_err)
 }
 
 /// One generation's best: fitness, cycle period and dynamic fraction of the
@@ -464,7 +503,14 @@ fn gaits<DB: DrawingBackend>(
 
 #[cfg(test)]
 mod tests {
-    use super::generation_ticks;
+    use super::{generation_ticks, runs};
+
+    #[test]
+    fn runs_of_equal_values_cover_every_step_once() {
+        assert_eq!(runs(&[1, 1, 2, 2, 2, 1]), [(0, 2, 1), (2, 5, 2), (5, 6, 1)]);
+        assert_eq!(runs(&[true]), [(0, 1, true)]);
+        assert_eq!(runs::<u8>(&[]), []);
+    }
 
     #[test]
     fn generation_ticks_are_whole_generations_ten_at_most() {

@@ -346,6 +346,23 @@ pub struct Spread {
     pub max: Option<f64>,
 }
 
+impl Spread {
+    fn of(mut values: Vec<f64>) -> Spread {
+        values.sort_by(f64::total_cmp);
+        let mut distinct = values.clone();
+        distinct.dedup();
+        Spread {
+            gaits: values.len(),
+            distinct: distinct.len(),
+            min: values.first().copied(),
+            q1: quantile(&values, 0.25),
+            median: quantile(&values, 0.5),
+            q3: quantile(&values, 0.75),
+            max: values.last().copied(),
+        }
+    }
+}
+
 /// The best speed of the study.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BestSpeed {
@@ -442,12 +459,9 @@ pub fn findings(
         group.filter_map(|g| g.dynamic_fraction).collect()
     };
     let (fit_fractions, rest_fractions) = (fractions(&mut fit()), fractions(&mut rest()));
-    let mut periods: Vec<f64> = fit()
+    let periods: Vec<f64> = fit()
         .filter_map(|g| g.cycle_period.map(f64::from))
         .collect();
-    periods.sort_by(f64::total_cmp);
-    let mut distinct = periods.clone();
-    distinct.dedup();
     let best_speed = best.and_then(|(seed, analysis, metrics)| {
         let speed = speed_cm_s(metrics, gait_seconds(analysis))?;
         Some(BestSpeed {
@@ -477,25 +491,23 @@ pub fn findings(
         correlation_rest: Correlation::of(rest(), |g| g.dynamic_fraction),
         correlation_support_fit: Correlation::of(fit(), |g| g.dynamic_fraction_support),
         correlation_support_rest: Correlation::of(rest(), |g| g.dynamic_fraction_support),
-        cycle_period_fit: Spread {
-            gaits: periods.len(),
-            distinct: distinct.len(),
-            min: periods.first().copied(),
-            q1: quantile(&periods, 0.25),
-            median: quantile(&periods, 0.5),
-            q3: quantile(&periods, 0.75),
-            max: periods.last().copied(),
-        },
+        cycle_period_fit: Spread::of(periods),
         best_speed,
     }
 }
 
-impl std::fmt::Display for Findings {
-    /// The findings in sentences, for a terminal.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let num =
-            |v: Option<f64>, digits: usize| v.map_or("-".to_owned(), |v| format!("{v:.digits$}"));
-        let rho = |c: &Correlation| format!("ρ = {} over {} gaits", num(c.rho, 3), c.gaits);
+/// A number to `digits` places, or `-`.
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_owned(), |v| format!("{v:.digits$}"))
+}
+
+fn rho(c: &Correlation) -> String {
+    format!("ρ = {} over {} gaits", num(c.rho, 3), c.gaits)
+}
+
+impl Findings {
+    /// The runs and gaits read, and what makes a gait fit.
+    fn fmt_runs(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
             "runs: {} of {} analysed{}",
@@ -529,7 +541,11 @@ impl std::fmt::Display for Findings {
             num(self.fit_threshold, 4),
             self.fit_rule,
             num(self.best_fitness, 4)
-        )?;
+        )
+    }
+
+    /// Fig. 5b: fitness against dynamic fraction.
+    fn fmt_dynamic(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let mean = |m: &Mean| format!("{} over {} gaits", num(m.mean, 3), m.gaits);
         writeln!(
             f,
@@ -558,7 +574,15 @@ impl std::fmt::Display for Findings {
             "  with the support-polygon dynamic fraction: fit gaits {}; the rest {}",
             rho(&self.correlation_support_fit),
             rho(&self.correlation_support_rest)
-        )?;
+        )
+    }
+}
+
+impl std::fmt::Display for Findings {
+    /// The findings in sentences, for a terminal.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.fmt_runs(f)?;
+        self.fmt_dynamic(f)?;
         let spread = &self.cycle_period_fit;
         writeln!(
             f,

@@ -273,13 +273,27 @@ mod emulate {
     use nonaped_capture::camera::CameraConfig;
     use nonaped_capture::daemon::clock::{MonotonicClock, VirtualClock};
     use nonaped_capture::daemon::control::{Controller, LoopConfig};
+    use nonaped_capture::daemon::service::LinkFault;
     use nonaped_capture::emulator::{EmulatedCamera, EmulatedRobot, EmulatorControl, Fault, SimIo};
-    use nonaped_capture::faults::Faults;
+    use nonaped_capture::faults::{Faults, LoopFault};
     use nonaped_capture::link::services::emulator_server::EmulatorServer;
     use nonaped_capture::link::services::overhead_camera_server::OverheadCameraServer;
     use nonaped_capture::sim::SimRobot;
 
     use super::*;
+
+    /// The faults the loop's I/O and clock inject, and the link's.
+    fn split_faults(faults: &[Fault]) -> (Vec<LoopFault>, Vec<LinkFault>) {
+        let mut out = (Vec::new(), Vec::new());
+        for fault in faults {
+            match fault {
+                Fault::Loop(f) => out.0.push(*f),
+                Fault::Link(f) => out.1.push(*f),
+                _ => {}
+            }
+        }
+        out
+    }
 
     pub fn run(args: EmulateArgs) -> anyhow::Result<()> {
         let tls = link_tls(&args.link)?;
@@ -300,16 +314,9 @@ mod emulate {
             camera_config.cage_m,
         )));
         let loop_config: LoopConfig = config.loop_config(false);
+        let (loop_faults, link_faults) = split_faults(&args.faults);
         // The loop's faults act through its I/O and its clock, never in it.
-        let faults = Faults::new(
-            args.faults
-                .iter()
-                .filter_map(|f| match f {
-                    Fault::Loop(f) => Some(*f),
-                    _ => None,
-                })
-                .collect(),
-        );
+        let faults = Faults::new(loop_faults);
         let io = faults.io(SimIo::new(Arc::clone(&world)));
         let controller = if args.speed == "max" {
             // The stall of a virtual clock is virtual too: misses are
@@ -330,14 +337,7 @@ mod emulate {
                 robot: robot.model().description(),
                 robot_kind: proto::RobotKind::Emulator,
                 parameters_toml: params.to_toml_string(),
-                faults: args
-                    .faults
-                    .iter()
-                    .filter_map(|f| match f {
-                        Fault::Link(f) => Some(*f),
-                        _ => None,
-                    })
-                    .collect(),
+                faults: link_faults,
             },
         );
         let trials = {

@@ -89,14 +89,8 @@ pub(crate) fn read(
     if let Some(generations) = options.generations {
         settings.generations = generations;
     }
-    let Scanned {
-        robot,
-        checkpoint,
-        after,
-        attempts,
-        units,
-        recorded,
-    } = scan(&mut stream);
+    let scanned = scan(&mut stream);
+    let (checkpoint, after, attempts) = (scanned.checkpoint, scanned.after, scanned.attempts);
     let end = stream.into_end();
     settings.validate()?;
     // A run extended before: its checkpoints know how far it was asked to go.
@@ -136,13 +130,13 @@ pub(crate) fn read(
         timing: end.timing(),
         completion: end.completion,
         reused,
-        recorded,
+        recorded: scanned.recorded,
         differences: differences(&run),
         allow_different: options.allow_different,
-        units,
+        units: scanned.units,
         run,
         metadata,
-        robot,
+        robot: scanned.robot,
     };
     Ok((settings, state, resumption))
 }

@@ -1,8 +1,13 @@
-//! A run and its record, start to finish: what to run ([`RunPlan`]: a new
-//! run, or the rest of a recorded one), creating the record with its
-//! metadata and `/run`, evolving, and finishing the file (also when the run
-//! fails, so that what was evaluated reads back). `evolve`, the tests and
-//! the benchmarks all record runs through here.
+//! A session: one invocation's stint on a run's record, start to finish —
+//! what to run ([`RunPlan`]: a new run, or the rest of a recorded one),
+//! creating the record with its metadata and `/run` (or copying the one
+//! resumed), evolving, and finishing the file (also when the run fails, so
+//! that what was evaluated reads back). A run killed and resumed twice took
+//! three sessions; the record's timing (`RunTiming`) adds up the wall-clock
+//! time of those that finished it and counts them (`sessions`). `evolve`,
+//! the tests and the benchmarks all record runs through here. (The robot
+//! daemon's "session", on the wire and in its configuration, is its lease
+//! to one client: `capture::daemon::service`.)
 
 use std::collections::BTreeMap;
 use std::fs::File;

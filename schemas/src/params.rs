@@ -252,137 +252,147 @@ impl RobotParams {
         toml::to_string(self).unwrap_or_default()
     }
 
-    /// Checks every value against its physical range.
+    /// Checks every value against its physical range ([`RULES`], in
+    /// order: the first broken is the error).
     pub fn validate(&self) -> Result<(), ParamsError> {
-        let g = &self.geometry;
-        let m = &self.mass;
-        let a = &self.actuator;
-        let c = &self.contact;
-        let s = &self.solver;
-        positive("geometry.section_width_m", g.section_width_m)?;
-        positive("geometry.section_height_m", g.section_height_m)?;
-        positive("geometry.section_spacing_m", g.section_spacing_m)?;
-        positive("geometry.foot_radius_m", g.foot_radius_m)?;
-        non_negative("geometry.leg_length_m", g.leg_length_m)?;
-        positive("geometry.frame_tube_radius_m", g.frame_tube_radius_m)?;
-        positive("geometry.corner_anchor_radius_m", g.corner_anchor_radius_m)?;
-        positive("geometry.edge_anchor_radius_m", g.edge_anchor_radius_m)?;
-        within(
-            "geometry.anchor_pair_half_angle_rad",
-            g.anchor_pair_half_angle_rad,
-            0.0,
-            0.5,
-            "must be in [0, 0.5] rad",
-        )?;
-        positive("geometry.rod_radius_m", g.rod_radius_m)?;
-        positive("geometry.marker_radius_m", g.marker_radius_m)?;
-        positive("geometry.payload_radius_m", g.payload_radius_m)?;
-        if 2.0 * g.foot_radius_m >= g.section_width_m.min(g.section_height_m) {
-            return Err(ParamsError::OutOfRange {
-                name: "geometry.foot_radius_m",
-                value: g.foot_radius_m,
-                rule: "feet must be smaller than the section",
-            });
+        for rule in RULES {
+            let value = (rule.value)(self);
+            let (ok, what) = match rule.range {
+                Range::Positive => (value > 0.0, "must be a finite number > 0"),
+                Range::NonNegative => (value >= 0.0, "must be a finite number >= 0"),
+                Range::Within(min, max, what) => (value >= min && value <= max, what),
+                Range::Holds(holds, what) => (holds(self), what),
+            };
+            if !(value.is_finite() && ok) {
+                return Err(ParamsError::OutOfRange {
+                    name: rule.key,
+                    value,
+                    rule: what,
+                });
+            }
         }
-        positive("mass.center_section_kg", m.center_section_kg)?;
-        non_negative("mass.payload_kg", m.payload_kg)?;
-        if m.payload_kg >= m.center_section_kg {
-            return Err(ParamsError::OutOfRange {
-                name: "mass.payload_kg",
-                value: m.payload_kg,
-                rule: "must be less than mass.center_section_kg, which includes it",
-            });
-        }
-        positive("mass.edge_section_kg", m.edge_section_kg)?;
-        positive("mass.actuator_kg", m.actuator_kg)?;
-        non_negative("actuator.push_force_n", a.push_force_n)?;
-        non_negative("actuator.pull_force_n", a.pull_force_n)?;
-        within(
-            "actuator.stroke_m",
-            a.stroke_m,
-            1e-3,
-            1.0,
-            "must be in [0.001, 1] m",
-        )?;
-        positive("actuator.max_speed_m_per_s", a.max_speed_m_per_s)?;
-        non_negative("actuator.lock_max_force_n", a.lock_max_force_n)?;
-        non_negative("actuator.lock_stiffness_n_per_m", a.lock_stiffness_n_per_m)?;
-        non_negative("actuator.lock_damping_n_s_per_m", a.lock_damping_n_s_per_m)?;
-        non_negative("actuator.passive_friction_n", a.passive_friction_n)?;
-        within(
-            "contact.ground_friction",
-            c.ground_friction,
-            0.0,
-            10.0,
-            "must be in [0, 10]",
-        )?;
-        within(
-            "contact.restitution",
-            c.restitution,
-            0.0,
-            1.0,
-            "must be in [0, 1]",
-        )?;
-        within(
-            "contact.contact_threshold_m",
-            c.contact_threshold_m,
-            0.0,
-            0.05,
-            "must be in [0, 0.05] m",
-        )?;
-        within(
-            "solver.substeps",
-            f64::from(s.substeps),
-            1.0,
-            100.0,
-            "must be an integer in [1, 100]",
-        )?;
-        within(
-            "solver.solver_iterations",
-            f64::from(s.solver_iterations),
-            1.0,
-            100.0,
-            "must be an integer in [1, 100]",
-        )?;
-        within(
-            "solver.pgs_iterations",
-            f64::from(s.pgs_iterations),
-            1.0,
-            100.0,
-            "must be an integer in [1, 100]",
-        )?;
-        within(
-            "solver.stabilization_iterations",
-            f64::from(s.stabilization_iterations),
-            0.0,
-            100.0,
-            "must be an integer in [0, 100]",
-        )?;
-        within(
-            "solver.gravity_m_per_s2",
-            s.gravity_m_per_s2,
-            0.0,
-            100.0,
-            "must be in [0, 100]",
-        )?;
-        non_negative("solver.rod_angular_damping", s.rod_angular_damping)?;
-        within(
-            "solver.contact_natural_frequency_hz",
-            s.contact_natural_frequency_hz,
-            1.0,
-            1000.0,
-            "must be in [1, 1000] Hz",
-        )?;
-        within(
-            "solver.allowed_penetration_m",
-            s.allowed_penetration_m,
-            0.0,
-            0.05,
-            "must be in [0, 0.05] m",
-        )?;
         Ok(())
     }
 }
+
+/// What a parameter's value must be.
+#[derive(Debug, Clone, Copy)]
+enum Range {
+    Positive,
+    NonNegative,
+    /// In `[min, max]`, as the message says.
+    Within(f64, f64, &'static str),
+    /// What the function checks of the whole set (a bound set by another
+    /// parameter), as the message says.
+    Holds(fn(&RobotParams) -> bool, &'static str),
+}
+
+/// One parameter's check: its key in the TOML file, its value, its range.
+struct Rule {
+    key: &'static str,
+    value: fn(&RobotParams) -> f64,
+    range: Range,
+}
+
+macro_rules! rule {
+    ($section:ident . $field:ident, $range:expr) => {
+        Rule {
+            key: concat!(stringify!($section), ".", stringify!($field)),
+            value: |p| f64::from(p.$section.$field),
+            range: $range,
+        }
+    };
+}
+
+/// Every parameter's range, checked in this order.
+const RULES: &[Rule] = &[
+    rule!(geometry.section_width_m, Range::Positive),
+    rule!(geometry.section_height_m, Range::Positive),
+    rule!(geometry.section_spacing_m, Range::Positive),
+    rule!(geometry.foot_radius_m, Range::Positive),
+    rule!(geometry.leg_length_m, Range::NonNegative),
+    rule!(geometry.frame_tube_radius_m, Range::Positive),
+    rule!(geometry.corner_anchor_radius_m, Range::Positive),
+    rule!(geometry.edge_anchor_radius_m, Range::Positive),
+    rule!(
+        geometry.anchor_pair_half_angle_rad,
+        Range::Within(0.0, 0.5, "must be in [0, 0.5] rad")
+    ),
+    rule!(geometry.rod_radius_m, Range::Positive),
+    rule!(geometry.marker_radius_m, Range::Positive),
+    rule!(geometry.payload_radius_m, Range::Positive),
+    rule!(
+        geometry.foot_radius_m,
+        Range::Holds(
+            |p| 2.0 * p.geometry.foot_radius_m
+                < p.geometry.section_width_m.min(p.geometry.section_height_m),
+            "feet must be smaller than the section"
+        )
+    ),
+    rule!(mass.center_section_kg, Range::Positive),
+    rule!(mass.payload_kg, Range::NonNegative),
+    rule!(
+        mass.payload_kg,
+        Range::Holds(
+            |p| p.mass.payload_kg < p.mass.center_section_kg,
+            "must be less than mass.center_section_kg, which includes it"
+        )
+    ),
+    rule!(mass.edge_section_kg, Range::Positive),
+    rule!(mass.actuator_kg, Range::Positive),
+    rule!(actuator.push_force_n, Range::NonNegative),
+    rule!(actuator.pull_force_n, Range::NonNegative),
+    rule!(
+        actuator.stroke_m,
+        Range::Within(1e-3, 1.0, "must be in [0.001, 1] m")
+    ),
+    rule!(actuator.max_speed_m_per_s, Range::Positive),
+    rule!(actuator.lock_max_force_n, Range::NonNegative),
+    rule!(actuator.lock_stiffness_n_per_m, Range::NonNegative),
+    rule!(actuator.lock_damping_n_s_per_m, Range::NonNegative),
+    rule!(actuator.passive_friction_n, Range::NonNegative),
+    rule!(
+        contact.ground_friction,
+        Range::Within(0.0, 10.0, "must be in [0, 10]")
+    ),
+    rule!(
+        contact.restitution,
+        Range::Within(0.0, 1.0, "must be in [0, 1]")
+    ),
+    rule!(
+        contact.contact_threshold_m,
+        Range::Within(0.0, 0.05, "must be in [0, 0.05] m")
+    ),
+    rule!(
+        solver.substeps,
+        Range::Within(1.0, 100.0, "must be an integer in [1, 100]")
+    ),
+    rule!(
+        solver.solver_iterations,
+        Range::Within(1.0, 100.0, "must be an integer in [1, 100]")
+    ),
+    rule!(
+        solver.pgs_iterations,
+        Range::Within(1.0, 100.0, "must be an integer in [1, 100]")
+    ),
+    rule!(
+        solver.stabilization_iterations,
+        Range::Within(0.0, 100.0, "must be an integer in [0, 100]")
+    ),
+    rule!(
+        solver.gravity_m_per_s2,
+        Range::Within(0.0, 100.0, "must be in [0, 100]")
+    ),
+    rule!(solver.rod_angular_damping, Range::NonNegative),
+    rule!(
+        solver.contact_natural_frequency_hz,
+        Range::Within(1.0, 1000.0, "must be in [1, 1000] Hz")
+    ),
+    rule!(
+        solver.allowed_penetration_m,
+        Range::Within(0.0, 0.05, "must be in [0, 0.05] m")
+    ),
+];
 
 fn span_hint(text: &str, span: Option<std::ops::Range<usize>>) -> String {
     match span {
@@ -391,44 +401,6 @@ fn span_hint(text: &str, span: Option<std::ops::Range<usize>>) -> String {
             format!(" (line {line})")
         }
         None => String::new(),
-    }
-}
-
-fn within(
-    name: &'static str,
-    value: f64,
-    min: f64,
-    max: f64,
-    rule: &'static str,
-) -> Result<(), ParamsError> {
-    if value.is_finite() && value >= min && value <= max {
-        Ok(())
-    } else {
-        Err(ParamsError::OutOfRange { name, value, rule })
-    }
-}
-
-fn positive(name: &'static str, value: f64) -> Result<(), ParamsError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(ParamsError::OutOfRange {
-            name,
-            value,
-            rule: "must be a finite number > 0",
-        })
-    }
-}
-
-fn non_negative(name: &'static str, value: f64) -> Result<(), ParamsError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(ParamsError::OutOfRange {
-            name,
-            value,
-            rule: "must be a finite number >= 0",
-        })
     }
 }
 
@@ -465,5 +437,42 @@ mod tests {
         assert!(err.to_string().contains("actuator.stroke_m"), "{err}");
         let err = RobotParams::from_toml_str("[solver]\nsubsteps = 0\n").unwrap_err();
         assert!(err.to_string().contains("solver.substeps"), "{err}");
+    }
+
+    #[test]
+    fn every_numeric_parameter_has_a_rule_and_each_rule_refuses_nan() {
+        // Every key of the full TOML that is a number is checked.
+        let full: toml::Table =
+            toml::from_str(&RobotParams::default().to_toml_string()).expect("toml");
+        let mut numeric = Vec::new();
+        for (section, table) in &full {
+            for (key, value) in table.as_table().expect("sections") {
+                if value.is_float() || value.is_integer() {
+                    numeric.push(format!("{section}.{key}"));
+                }
+            }
+        }
+        for key in &numeric {
+            assert!(RULES.iter().any(|r| r.key == key), "{key} has no rule");
+        }
+        // A rule's key names a parameter (no typo in the table).
+        for rule in RULES {
+            assert!(numeric.iter().any(|k| k == rule.key), "{}", rule.key);
+        }
+        // NaN breaks every float rule with the key's own name.
+        for (section, key) in [("contact", "ground_friction"), ("geometry", "rod_radius_m")] {
+            let text = format!("[{section}]\n{key} = nan\n");
+            let err = RobotParams::from_toml_str(&text).unwrap_err().to_string();
+            assert!(err.contains(&format!("{section}.{key} = NaN")), "{err}");
+        }
+        // The bounds between parameters.
+        let err = RobotParams::from_toml_str("[mass]\npayload_kg = 100.0\n").unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("must be less than mass.center_section_kg"),
+            "{err}"
+        );
+        let err = RobotParams::from_toml_str("[geometry]\nfoot_radius_m = 1.0\n").unwrap_err();
+        assert!(err.to_string().contains("feet must be smaller"), "{err}");
     }
 }

@@ -400,7 +400,7 @@ impl<W: Write + Seek> Recorder<W> {
         Ok(evaluation)
     }
 
-    /// A hardware trial that gave no fitness (docs/record.md, "Hardware"):
+    /// A hardware trial that gave no fitness (docs/record.md, "`/attempt`"):
     /// its camera images and markers, then its `/attempt`. Flushes.
     pub fn write_attempt(&mut self, attempt: &AttemptEntry<'_>) -> Result<(), RecordError> {
         let failure = attempt.failure;

@@ -359,63 +359,17 @@ impl RecordStream {
         };
         let steps = self.options.steps;
         match topic {
-            Topic::Robot => {
-                let robot: proto::RobotDescription = self.decode(&message)?;
-                let geometry = RobotGeometry::new(&robot);
-                self.wanted_poses = match self.options.poses {
-                    PoseSet::None => Vec::new(),
-                    PoseSet::Parts => geometry.parts().to_vec(),
-                    PoseSet::Every => (0..robot.bodies.len()).collect(),
-                };
-                self.geometry = Some(geometry);
-                return Ok(Some(RecordEvent::Robot(robot)));
-            }
+            Topic::Robot => return self.take_robot(&message).map(Some),
             Topic::Genome => {
                 let genome: proto::Genome = self.decode(&message)?;
                 self.genomes.insert(genome.id, genome);
             }
-            Topic::Valves if steps => {
-                let command: proto::ValveCommand = self.decode(&message)?;
-                self.open
-                    .entry(command.evaluation_id)
-                    .or_default()
-                    .commands
-                    .push(StampedCommand {
-                        log_time_ns: message.log_time_ns,
-                        command,
-                    });
-            }
-            Topic::Sensors if steps => {
-                let sensors: proto::SensorSample = self.decode(&message)?;
-                let sample = StepSample::from_message(&sensors)
-                    .map_err(|err| self.damaged(err.to_string()))?;
-                self.open
-                    .entry(sensors.evaluation_id)
-                    .or_default()
-                    .samples
-                    .push(StampedSample {
-                        log_time_ns: message.log_time_ns,
-                        sample,
-                    });
-                self.awaiting_poses = Some((sensors.evaluation_id, message.log_time_ns));
-            }
+            Topic::Valves if steps => self.take_command(&message)?,
+            Topic::Sensors if steps => self.take_sample(&message)?,
             Topic::Tf if steps && self.options.poses != PoseSet::None => {
                 self.take_poses(&message)?
             }
-            Topic::Evaluation => {
-                let evaluation: proto::Evaluation = self.decode(&message)?;
-                let open = self.open.remove(&evaluation.id).unwrap_or_default();
-                let genome = self.genomes.remove(&evaluation.genome_id);
-                return Ok(Some(RecordEvent::Evaluation(Box::new(EvaluationRecord {
-                    evaluation,
-                    log_time_ns: message.log_time_ns,
-                    genome,
-                    commands: open.commands,
-                    samples: open.samples,
-                    markers: open.markers,
-                    images: open.images,
-                }))));
-            }
+            Topic::Evaluation => return self.take_evaluation(&message).map(Some),
             Topic::CameraImage if self.options.images => {
                 let image = self.decode(&message)?;
                 self.awaiting_marker = Some((message.log_time_ns, image));
@@ -440,6 +394,66 @@ impl RecordStream {
             | Topic::CameraImage => {}
         }
         Ok(None)
+    }
+
+    /// `/robot`: the robot's description, and from it the poses wanted.
+    fn take_robot(&mut self, message: &RawMessage) -> Result<RecordEvent, Completion> {
+        let robot: proto::RobotDescription = self.decode(message)?;
+        let geometry = RobotGeometry::new(&robot);
+        self.wanted_poses = match self.options.poses {
+            PoseSet::None => Vec::new(),
+            PoseSet::Parts => geometry.parts().to_vec(),
+            PoseSet::Every => (0..robot.bodies.len()).collect(),
+        };
+        self.geometry = Some(geometry);
+        Ok(RecordEvent::Robot(robot))
+    }
+
+    /// `/valves`: a command of its evaluation's.
+    fn take_command(&mut self, message: &RawMessage) -> Result<(), Completion> {
+        let command: proto::ValveCommand = self.decode(message)?;
+        self.open
+            .entry(command.evaluation_id)
+            .or_default()
+            .commands
+            .push(StampedCommand {
+                log_time_ns: message.log_time_ns,
+                command,
+            });
+        Ok(())
+    }
+
+    /// `/sensors`: a sample of its evaluation's, its poses to come on `/tf`.
+    fn take_sample(&mut self, message: &RawMessage) -> Result<(), Completion> {
+        let sensors: proto::SensorSample = self.decode(message)?;
+        let sample =
+            StepSample::from_message(&sensors).map_err(|err| self.damaged(err.to_string()))?;
+        self.open
+            .entry(sensors.evaluation_id)
+            .or_default()
+            .samples
+            .push(StampedSample {
+                log_time_ns: message.log_time_ns,
+                sample,
+            });
+        self.awaiting_poses = Some((sensors.evaluation_id, message.log_time_ns));
+        Ok(())
+    }
+
+    /// `/evaluation`: the evaluation with everything of it read before.
+    fn take_evaluation(&mut self, message: &RawMessage) -> Result<RecordEvent, Completion> {
+        let evaluation: proto::Evaluation = self.decode(message)?;
+        let open = self.open.remove(&evaluation.id).unwrap_or_default();
+        let genome = self.genomes.remove(&evaluation.genome_id);
+        Ok(RecordEvent::Evaluation(Box::new(EvaluationRecord {
+            evaluation,
+            log_time_ns: message.log_time_ns,
+            genome,
+            commands: open.commands,
+            samples: open.samples,
+            markers: open.markers,
+            images: open.images,
+        })))
     }
 
     /// A `/tf` gives its poses to the sample of the same log time.

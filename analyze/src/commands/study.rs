@@ -11,8 +11,8 @@ use nonaped_analyze::figures::Gaits;
 use nonaped_analyze::findings::{FitRule, RunRow, StudyError, findings, runs_table, study_runs};
 use nonaped_analyze::metrics::{RecordAnalysis, analyze_record};
 use nonaped_analyze::table::{self, Format};
-use nonaped_schemas::Completion;
 use nonaped_schemas::study_dir::is_partial;
+use nonaped_schemas::{Completion, ReadError};
 use rayon::prelude::*;
 
 use super::{Outcome, output, write_figure};
@@ -49,35 +49,8 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
             args.dir.display()
         );
     }
-    // In parallel, a record a worker at a time; each record streams.
-    let read = AtomicUsize::new(0);
-    let analyses: Vec<(u64, RecordAnalysis)> = finished
-        .par_iter()
-        .map(|&(seed, path)| {
-            let analysis = analyze_record(path)?;
-            let n = read.fetch_add(1, Ordering::SeqCst) + 1;
-            eprintln!(
-                "read {n}/{}: {} ({} evaluations)",
-                finished.len(),
-                path.display(),
-                analysis.evaluations.len()
-            );
-            Ok((seed, analysis))
-        })
-        .collect::<Result<_, nonaped_schemas::ReadError>>()?;
-    // A partial record is cut where its writer has got to: expected, not a
-    // loss. Damage is a loss wherever it is.
-    let outcome = analyses.iter().fold(Outcome::Complete, |outcome, (_, a)| {
-        if is_partial(&a.path) && matches!(a.completion, Completion::Truncated { .. }) {
-            return outcome;
-        }
-        outcome.and(Outcome::of(
-            &a.path,
-            &a.completion,
-            "analysed",
-            a.evaluations.len(),
-        ))
-    });
+    let analyses = read_all(&finished)?;
+    let outcome = outcome(&analyses);
     let rows: Vec<RunRow> = analyses
         .iter()
         .map(|(seed, a)| RunRow::of(*seed, a))
@@ -108,6 +81,42 @@ pub fn run(args: StudyArgs) -> anyhow::Result<Outcome> {
         write_all(dir, &runs_table, &analyses, &found)?;
     }
     Ok(outcome)
+}
+
+/// The records, in parallel (a record a worker at a time; each streams),
+/// with a line as each is read.
+fn read_all(records: &[(u64, &Path)]) -> Result<Vec<(u64, RecordAnalysis)>, ReadError> {
+    let read = AtomicUsize::new(0);
+    records
+        .par_iter()
+        .map(|&(seed, path)| {
+            let analysis = analyze_record(path)?;
+            let n = read.fetch_add(1, Ordering::SeqCst) + 1;
+            eprintln!(
+                "read {n}/{}: {} ({} evaluations)",
+                records.len(),
+                path.display(),
+                analysis.evaluations.len()
+            );
+            Ok((seed, analysis))
+        })
+        .collect()
+}
+
+/// Whether anything was lost: a partial record is cut where its writer has
+/// got to (expected, not a loss); damage is a loss wherever it is.
+fn outcome(analyses: &[(u64, RecordAnalysis)]) -> Outcome {
+    analyses.iter().fold(Outcome::Complete, |outcome, (_, a)| {
+        if is_partial(&a.path) && matches!(a.completion, Completion::Truncated { .. }) {
+            return outcome;
+        }
+        outcome.and(Outcome::of(
+            &a.path,
+            &a.completion,
+            "analysed",
+            a.evaluations.len(),
+        ))
+    })
 }
 
 /// Every output in `dir`; `runs` is the table of runs.

@@ -76,8 +76,53 @@ fn redness(image: &RgbImage, x: u32, y: u32) -> f64 {
 
 /// Finds the marker in `image`.
 pub fn find_marker(image: &RgbImage, config: &CameraConfig) -> Detection {
-    let (width, height) = image.dimensions();
     let threshold = config.red_threshold;
+    let blobs = red_blobs(image, threshold);
+    let radius = config.marker_radius_px();
+    let ball_area = std::f64::consts::PI * radius * radius;
+    let [low, high] = config.area_range;
+    let round: Vec<&Blob> = blobs
+        .iter()
+        .filter(|blob| {
+            let area = f64::from(blob.area);
+            let (w, h) = (f64::from(blob.width()), f64::from(blob.height()));
+            let aspect = w.max(h) / w.min(h);
+            let fill = area / (w * h);
+            area >= low * ball_area && area <= high * ball_area && aspect <= 1.5 && fill >= 0.55
+        })
+        .collect();
+    let mut detection = Detection {
+        position_px: None,
+        area_px: 0,
+        blobs: blobs.len() as u32,
+        candidates: round.len() as u32,
+        error: None,
+    };
+    match round.as_slice() {
+        [] => {
+            detection.error = Some(format!(
+                "no marker: none of the {} red blobs is a ball of about {:.0} px²",
+                blobs.len(),
+                ball_area
+            ))
+        }
+        [blob] => {
+            detection.area_px = blob.area;
+            detection.position_px = Some(centroid(image, blob, threshold));
+        }
+        many => {
+            detection.error = Some(format!(
+                "{} marker-like blobs: the marker is ambiguous",
+                many.len()
+            ))
+        }
+    }
+    detection
+}
+
+/// The image's red blobs (8-connected pixels redder than `threshold`).
+fn red_blobs(image: &RgbImage, threshold: f64) -> Vec<Blob> {
+    let (width, height) = image.dimensions();
     let mut labels = vec![0u32; (width * height) as usize];
     let mut blobs: Vec<Blob> = Vec::new();
     let mut stack = Vec::new();
@@ -124,46 +169,7 @@ pub fn find_marker(image: &RgbImage, config: &CameraConfig) -> Detection {
             blobs.push(blob);
         }
     }
-    let radius = config.marker_radius_px();
-    let ball_area = std::f64::consts::PI * radius * radius;
-    let [low, high] = config.area_range;
-    let round: Vec<&Blob> = blobs
-        .iter()
-        .filter(|blob| {
-            let area = f64::from(blob.area);
-            let (w, h) = (f64::from(blob.width()), f64::from(blob.height()));
-            let aspect = w.max(h) / w.min(h);
-            let fill = area / (w * h);
-            area >= low * ball_area && area <= high * ball_area && aspect <= 1.5 && fill >= 0.55
-        })
-        .collect();
-    let mut detection = Detection {
-        position_px: None,
-        area_px: 0,
-        blobs: blobs.len() as u32,
-        candidates: round.len() as u32,
-        error: None,
-    };
-    match round.as_slice() {
-        [] => {
-            detection.error = Some(format!(
-                "no marker: none of the {} red blobs is a ball of about {:.0} px²",
-                blobs.len(),
-                ball_area
-            ))
-        }
-        [blob] => {
-            detection.area_px = blob.area;
-            detection.position_px = Some(centroid(image, blob, threshold));
-        }
-        many => {
-            detection.error = Some(format!(
-                "{} marker-like blobs: the marker is ambiguous",
-                many.len()
-            ))
-        }
-    }
-    detection
+    blobs
 }
 
 /// The redness-weighted centroid around a blob: every pixel of its box,

@@ -24,9 +24,9 @@ use crate::link::services::overhead_camera_client::OverheadCameraClient;
 use crate::link::services::robot_control_client::RobotControlClient;
 use crate::robot::{Robot, RobotError};
 
-mod run;
+mod trial;
 
-use run::RobotRun;
+use trial::RobotRun;
 
 /// How to reach the robot and its camera.
 #[derive(Debug, Clone)]

@@ -771,45 +771,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             watch,
             route,
         };
-        if let Some(fault) = self.faults.first() {
-            let reason = AbortReason::try_from(fault.reason).unwrap_or_default();
-            self.send(
-                &job,
-                refused(
-                    proto::RefusalReason::FaultLatched,
-                    format!(
-                        "a fault is latched ({}: {}); Reset first",
-                        reason.as_str_name(),
-                        fault.detail
-                    ),
-                ),
-            );
-            return;
-        }
-        if job.valves.is_empty() || job.valves.len() > self.config.max_trial_steps as usize {
-            self.send(
-                &job,
-                refused(
-                    proto::RefusalReason::BadSchedule,
-                    format!(
-                        "a schedule of {} steps (1 to {} allowed)",
-                        job.valves.len(),
-                        self.config.max_trial_steps
-                    ),
-                ),
-            );
-            return;
-        }
-        // Retracted before the trial, held for one step.
-        self.retract();
-        if !self.faults.is_empty() {
-            self.send(
-                &job,
-                refused(
-                    proto::RefusalReason::FaultLatched,
-                    "cannot retract before the trial (the fault is latched)",
-                ),
-            );
+        if self.refused(&job) {
             return;
         }
         self.trials += 1;
@@ -840,6 +802,66 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
             // At rest before the after-image.
             abort = self.settle();
         }
+        self.conclude(&job, &mut run, abort, end_unix_ns);
+    }
+
+    /// Refuses the trial, if a latched fault or its schedule says so;
+    /// otherwise retracts, held for one step, before it.
+    fn refused(&mut self, job: &Job) -> bool {
+        if let Some(fault) = self.faults.first() {
+            let reason = AbortReason::try_from(fault.reason).unwrap_or_default();
+            self.send(
+                job,
+                refused(
+                    proto::RefusalReason::FaultLatched,
+                    format!(
+                        "a fault is latched ({}: {}); Reset first",
+                        reason.as_str_name(),
+                        fault.detail
+                    ),
+                ),
+            );
+            return true;
+        }
+        if job.valves.is_empty() || job.valves.len() > self.config.max_trial_steps as usize {
+            self.send(
+                job,
+                refused(
+                    proto::RefusalReason::BadSchedule,
+                    format!(
+                        "a schedule of {} steps (1 to {} allowed)",
+                        job.valves.len(),
+                        self.config.max_trial_steps
+                    ),
+                ),
+            );
+            return true;
+        }
+        // Retracted before the trial, held for one step.
+        self.retract();
+        if !self.faults.is_empty() {
+            self.send(
+                job,
+                refused(
+                    proto::RefusalReason::FaultLatched,
+                    "cannot retract before the trial (the fault is latched)",
+                ),
+            );
+            return true;
+        }
+        false
+    }
+
+    /// The trial's outcome, after its last step and the retract: a late
+    /// trial aborted, a lost link remembered for the next client, a fault
+    /// latched; the status published before the outcome is sent.
+    fn conclude(
+        &mut self,
+        job: &Job,
+        run: &mut TrialRun,
+        mut abort: Option<Abort>,
+        end_unix_ns: u64,
+    ) {
         if abort.is_none()
             && let Some(late) = run.late.take()
         {
@@ -887,7 +909,7 @@ impl<C: Clock, I: RobotIo> LoopState<C, I> {
         }
         // The status tells the trial's end by the time its outcome does.
         self.publish(self.idle_state());
-        self.send(&job, LoopEvent::Outcome(outcome));
+        self.send(job, LoopEvent::Outcome(outcome));
     }
 
     /// Runs the schedule's steps on their deadlines until its end or an

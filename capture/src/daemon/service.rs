@@ -44,8 +44,11 @@ pub enum LinkFault {
     RefuseStart { trial: u64 },
 }
 
+/// The one client that owns the robot now, for as long as its requests
+/// keep coming (the wire's and the configuration's "session": its id is
+/// the `session` field of every request).
 #[derive(Debug)]
-struct Session {
+struct Lease {
     id: String,
     client: String,
     peer: Option<SocketAddr>,
@@ -57,7 +60,7 @@ struct Session {
 struct Shared {
     controller: Controller,
     config: ServiceConfig,
-    session: Mutex<Option<Session>>,
+    lease: Mutex<Option<Lease>>,
     /// Every report of the last trial, for a host that lost them.
     last_trial: Mutex<Vec<proto::TrialDownlink>>,
     requests: AtomicU64,
@@ -87,7 +90,7 @@ impl RobotService {
             shared: Arc::new(Shared {
                 controller,
                 config,
-                session: Mutex::new(None),
+                lease: Mutex::new(None),
                 last_trial: Mutex::new(Vec::new()),
                 requests: AtomicU64::new(0),
                 sessions: AtomicU64::new(0),
@@ -100,9 +103,52 @@ impl RobotService {
         &self.shared.controller
     }
 
+    /// Refuses a schedule the robot cannot run: no steps, more than it
+    /// runs, or valves beyond its 24.
+    fn check_schedule(&self, valves: &[u32]) -> Result<(), Status> {
+        let max = self.shared.controller.config().max_trial_steps as usize;
+        if valves.is_empty() || valves.len() > max {
+            return Err(Status::invalid_argument(format!(
+                "a schedule of {} steps: this robot runs 1 to {max}",
+                valves.len()
+            )));
+        }
+        if let Some((step, word)) = valves.iter().enumerate().find(|(_, w)| **w >> 24 != 0) {
+            return Err(Status::invalid_argument(format!(
+                "step {step}: valve word {word:#x} names valves beyond the 24 the robot has"
+            )));
+        }
+        Ok(())
+    }
+
+    /// A trial's heartbeats in, each renewing the lease; a broken or closed
+    /// stream is a lost link.
+    async fn heartbeats(
+        self,
+        mut inbound: Streaming<proto::TrialUplink>,
+        watch: Arc<LinkWatch>,
+        session: String,
+    ) {
+        loop {
+            match inbound.message().await {
+                Ok(Some(proto::TrialUplink {
+                    kind: Some(trial_uplink::Kind::Heartbeat(_)),
+                })) => {
+                    watch.beat();
+                    let _ = self.owner(&session);
+                }
+                Ok(Some(_)) => {}
+                Ok(None) | Err(_) => {
+                    watch.lose();
+                    break;
+                }
+            }
+        }
+    }
+
     /// Checks that `session` owns the robot, and renews its lease.
     fn owner(&self, session: &str) -> Result<(), Status> {
-        let mut current = lock(&self.shared.session);
+        let mut current = lock(&self.shared.lease);
         match current.as_mut() {
             Some(s)
                 if same_secret(&s.id, session)
@@ -154,7 +200,7 @@ impl RobotService {
 
     fn status(&self) -> proto::ControllerStatus {
         let mut status = self.shared.controller.status();
-        if let Some(s) = lock(&self.shared.session).as_ref()
+        if let Some(s) = lock(&self.shared.lease).as_ref()
             && s.last_seen.elapsed() <= self.shared.config.lease
         {
             status.owner = match s.peer {
@@ -269,7 +315,7 @@ impl RobotControl for RobotService {
             ));
         }
         let id = {
-            let mut current = lock(&self.shared.session);
+            let mut current = lock(&self.shared.lease);
             if let Some(s) = current.as_ref()
                 && s.last_seen.elapsed() <= self.shared.config.lease
             {
@@ -282,7 +328,7 @@ impl RobotControl for RobotService {
             }
             let n = self.shared.sessions.fetch_add(1, Ordering::SeqCst);
             let id = session_id(n);
-            *current = Some(Session {
+            *current = Some(Lease {
                 id: id.clone(),
                 client: if hello.client.is_empty() {
                     "a client".to_owned()
@@ -336,23 +382,7 @@ impl RobotControl for RobotService {
             ));
         };
         self.mover(&metadata_only, &start.session)?;
-        let max = self.shared.controller.config().max_trial_steps as usize;
-        if start.valves.is_empty() || start.valves.len() > max {
-            return Err(Status::invalid_argument(format!(
-                "a schedule of {} steps: this robot runs 1 to {max}",
-                start.valves.len()
-            )));
-        }
-        if let Some((step, word)) = start
-            .valves
-            .iter()
-            .enumerate()
-            .find(|(_, w)| **w >> 24 != 0)
-        {
-            return Err(Status::invalid_argument(format!(
-                "step {step}: valve word {word:#x} names valves beyond the 24 the robot has"
-            )));
-        }
+        self.check_schedule(&start.valves)?;
         let trial = self.shared.requests.fetch_add(1, Ordering::SeqCst) + 1;
         if self
             .fault(trial, |f| matches!(f, LinkFault::RefuseStart { .. }))
@@ -386,28 +416,7 @@ impl RobotControl for RobotService {
             })
             .map_err(|why| self.refusal(why))?;
 
-        // Heartbeats in; a broken or closed stream is a lost link.
-        let reader_watch = Arc::clone(&watch);
-        let service = self.clone();
-        let session = start.session;
-        tokio::spawn(async move {
-            loop {
-                match inbound.message().await {
-                    Ok(Some(proto::TrialUplink {
-                        kind: Some(trial_uplink::Kind::Heartbeat(_)),
-                    })) => {
-                        reader_watch.beat();
-                        let _ = service.owner(&session);
-                    }
-                    Ok(Some(_)) => {}
-                    Ok(None) | Err(_) => {
-                        reader_watch.lose();
-                        break;
-                    }
-                }
-            }
-        });
-
+        tokio::spawn(self.clone().heartbeats(inbound, watch, start.session));
         Ok(Response::new(Box::pin(ReceiverStream::new(receiver))))
     }
 
@@ -486,7 +495,7 @@ impl RobotControl for RobotService {
         request: Request<proto::SessionRequest>,
     ) -> Result<Response<proto::ControllerStatus>, Status> {
         self.owner(&request.get_ref().session)?;
-        *lock(&self.shared.session) = None;
+        *lock(&self.shared.lease) = None;
         Ok(Response::new(self.status()))
     }
 }

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-mod progress;
+mod progress_json;
 
 fn evolve(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_evolve"))

@@ -527,65 +527,49 @@ impl RecordReader {
         if self.failed || self.completion.is_some() {
             return Ok(None);
         }
+        let result = self.next_or_fail();
+        if result.is_err() {
+            self.failed = true;
+        }
+        result
+    }
+
+    fn next_or_fail(&mut self) -> Result<Option<RawMessage>, ReadError> {
         loop {
-            match self.next_in_chunk() {
-                Ok(Some(message)) => return Ok(Some(message)),
-                Ok(None) => {}
-                Err(err) => {
-                    self.failed = true;
-                    return Err(err);
-                }
+            if let Some(message) = self.next_in_chunk()? {
+                return Ok(Some(message));
             }
-            let block = match self.blocks.recv() {
-                Ok(block) => block,
-                Err(_) => {
-                    self.failed = true;
-                    return Err(ReadError::Io {
-                        path: self.path.clone(),
-                        source: std::io::Error::other("the reading thread stopped"),
-                    });
-                }
-            };
+            let block = self.blocks.recv().map_err(|_| ReadError::Io {
+                path: self.path.clone(),
+                source: std::io::Error::other("the reading thread stopped"),
+            })?;
             match block {
-                Block::Chunk { offset, records } => match records.recv() {
-                    Ok(Ok(records)) => {
-                        self.block_offset = offset;
-                        self.chunk = Bytes::from(records);
-                        self.position = 0;
-                    }
-                    Ok(Err(source)) => {
-                        self.failed = true;
-                        return Err(ReadError::Corrupt {
-                            path: self.path.clone(),
-                            offset,
-                            source,
-                        });
-                    }
-                    Err(_) => {
-                        self.failed = true;
-                        return Err(ReadError::Io {
-                            path: self.path.clone(),
-                            source: std::io::Error::other("a decompressing thread stopped"),
-                        });
-                    }
-                },
+                Block::Chunk { offset, records } => {
+                    let records = records.recv().map_err(|_| ReadError::Io {
+                        path: self.path.clone(),
+                        source: std::io::Error::other("a decompressing thread stopped"),
+                    })?;
+                    let records = records.map_err(|source| ReadError::Corrupt {
+                        path: self.path.clone(),
+                        offset,
+                        source,
+                    })?;
+                    self.block_offset = offset;
+                    self.chunk = Bytes::from(records);
+                    self.position = 0;
+                }
                 Block::Record {
                     opcode,
                     offset,
                     body,
                 } => {
                     self.block_offset = offset;
-                    let result = self
+                    let message = self
                         .catalog
                         .record(opcode, &body, None)
-                        .map_err(|source| self.corrupt(source));
-                    match result {
-                        Ok(Some(message)) => return Ok(Some(message)),
-                        Ok(None) => {}
-                        Err(err) => {
-                            self.failed = true;
-                            return Err(err);
-                        }
+                        .map_err(|source| self.corrupt(source))?;
+                    if message.is_some() {
+                        return Ok(message);
                     }
                 }
                 Block::End { saw_footer, offset } => {
@@ -596,10 +580,7 @@ impl RecordReader {
                     });
                     return Ok(None);
                 }
-                Block::Failed(err) => {
-                    self.failed = true;
-                    return Err(err);
-                }
+                Block::Failed(err) => return Err(err),
             }
         }
     }

@@ -4,6 +4,7 @@
 
 mod damage;
 mod determinism;
+mod docs;
 mod fixture;
 mod grid;
 mod hardware;
