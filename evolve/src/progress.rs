@@ -273,6 +273,40 @@ impl RunProgress {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run_loop::RunSummary;
+
+    #[test]
+    fn a_report_counts_this_invocation_s_evaluations_only() {
+        let genome = nonaped_schemas::contract::Genome::from_rows(&[1; 24], &[20; 24], &[30; 24])
+            .expect("genome");
+        let recorded = Recorded {
+            summary: RunSummary {
+                best_genome: genome,
+                best_genome_id: 17,
+                best_fitness: 0.25,
+                evaluations: 300,
+                generations: 10,
+            },
+            stats: nonaped_schemas::RecorderStats {
+                messages: Default::default(),
+                bytes: 4096,
+                syncs: 4,
+                sync_ns: 1_500_000_000,
+            },
+        };
+        // 300 on the record, 100 of them before this invocation, in 40 s.
+        let report = RunReport::new(&recorded, Path::new("r.mcap"), 100, 40.0, 2, "m");
+        assert_eq!(report.evaluations_per_s, 5.0);
+        assert_eq!(report.cycle_period, 50);
+        assert_eq!(report.sync_s, 1.5);
+        assert_eq!(report.best_genome.switch_b, vec![30; 24]);
+        let value: serde_json::Value =
+            serde_json::from_str(&Event::Finished(report).to_json_line()).expect("json");
+        assert_eq!(value["event"], "finished");
+        assert_eq!(value["best_genome_id"], 17);
+        assert_eq!(value["record"], "r.mcap");
+        assert_eq!(rate(5, 0.0), 0.0);
+    }
 
     #[test]
     fn events_are_tagged_objects_and_a_cut_line_is_skipped() {

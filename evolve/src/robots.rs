@@ -109,3 +109,87 @@ pub fn connect(
     robot.on_edge = on_edge;
     Ok((Box::new(robot), Some(hello)))
 }
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+    use crate::settings::RunSettings;
+
+    fn plan() -> RunPlan {
+        let mut settings = RunSettings::default();
+        settings.robot.contact.ground_friction = 0.7;
+        RunPlan::new(settings)
+    }
+
+    fn daemon(url: &str, token_file: Option<PathBuf>, camera: &str) -> RobotOptions {
+        RobotOptions {
+            robot: url.to_owned(),
+            token_file,
+            camera: camera.to_owned(),
+            ..RobotOptions::sim()
+        }
+    }
+
+    #[test]
+    fn sim_is_the_model_of_the_plan_s_parameters() {
+        let mut plan = plan();
+        let (robot, hello) = connect(&RobotOptions::sim(), &mut plan, "test", None).expect("sim");
+        assert!(hello.is_none());
+        assert_eq!(
+            robot.fitness_kind(),
+            nonaped_schemas::proto::FitnessKind::ComDisplacementM
+        );
+        // The plan's parameters are the robot's and stay the plan's.
+        assert_eq!(plan.settings.robot.contact.ground_friction, 0.7);
+        let mut bad = plan.clone();
+        bad.settings.robot.contact.ground_friction = -1.0;
+        let err = connect(&RobotOptions::sim(), &mut bad, "test", None)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("contact.ground_friction"), "{err}");
+    }
+
+    #[test]
+    fn a_daemon_is_named_with_its_scheme_its_token_and_a_camera() {
+        let mut plan = plan();
+        let refused = |options: &RobotOptions, plan: &mut RunPlan| {
+            connect(options, plan, "test", None)
+                .err()
+                .expect("refused")
+                .to_string()
+        };
+        let err = refused(&daemon("http://robot:50051", None, "emulator"), &mut plan);
+        assert!(
+            err.contains("use sim, grpc://HOST:PORT or grpcs://HOST:PORT"),
+            "{err}"
+        );
+        let err = refused(&daemon("grpc://robot:50051", None, "emulator"), &mut plan);
+        assert!(err.contains("needs --token-file FILE"), "{err}");
+        let dir = tempfile::tempdir().expect("dir");
+        let missing = dir.path().join("missing");
+        let err = refused(
+            &daemon("grpc://robot:50051", Some(missing), "emulator"),
+            &mut plan,
+        );
+        assert!(err.contains("missing"), "{err}");
+        // A token others can read is refused; then a camera that is none.
+        let token = dir.path().join("token");
+        std::fs::write(&token, "secret\n").expect("token");
+        std::fs::set_permissions(&token, std::fs::Permissions::from_mode(0o644)).expect("mode");
+        let err = refused(
+            &daemon("grpc://robot:50051", Some(token.clone()), "emulator"),
+            &mut plan,
+        );
+        assert!(err.contains("is open to others (mode 0644)"), "{err}");
+        std::fs::set_permissions(&token, std::fs::Permissions::from_mode(0o600)).expect("mode");
+        let err = refused(
+            &daemon("grpc://robot:50051", Some(token), "a-camera"),
+            &mut plan,
+        );
+        assert!(err.starts_with("--camera: "), "{err}");
+        // Nothing of the plan changed on the way.
+        assert_eq!(plan.settings.robot.contact.ground_friction, 0.7);
+    }
+}

@@ -82,4 +82,9 @@ fn a_killed_run_fails_and_sigterm_is_passed_on_to_the_runs_going() {
         assert_eq!(note.trim(), "term");
     }
     assert_eq!(signals::seen(), 15);
+    // A run armed after the signal (the next of a task's runs) is asked to
+    // stop at once.
+    let stop = nonaped_evolve::run_loop::Stop::default();
+    watch.arm(&stop, "evolve --resume r.mcap");
+    assert!(stop.requested());
 }
