@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use indicatif::{HumanBytes, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nonaped_evolve::progress::{Event, RunReport, rate};
-use nonaped_evolve::run_loop::{GenerationProgress, Progress};
+use nonaped_evolve::run_loop::Progress;
 use nonaped_evolve::session::{Recorded, RunPlan};
 use nonaped_evolve::signals;
 
@@ -68,10 +68,11 @@ impl Reporter {
             Progress::Generation(g) => g.evaluations,
             Progress::Attempt { .. } => self.evaluations_before,
         };
-        let rate = self.rate(evaluations);
+        // One event, told either way.
+        let event = Event::of(progress, self.rate(evaluations));
         match &mut self.format {
-            Format::Human(human) => human.show(progress, rate, self.started),
-            Format::Json => emit(&Event::of(progress, rate)),
+            Format::Human(human) => human.show(&event, self.started),
+            Format::Json => emit(&event),
         }
     }
 
@@ -163,40 +164,42 @@ impl HumanProgress {
         }
     }
 
-    fn show(&mut self, progress: &Progress, rate: f64, started: Instant) {
-        match progress {
-            Progress::Evaluation {
+    fn show(&mut self, event: &Event, started: Instant) {
+        match event {
+            Event::Trial {
                 generation,
                 done,
                 of,
-                evaluations,
                 fitness,
-                max_lateness_ns,
+                evaluations,
+                max_lateness_ms,
             } => {
-                let message = format!(
-                    "trial {done}/{of} of generation {}, {}{rate:.1} evaluations/s",
-                    generation + 1,
-                    self.best,
-                );
                 // A hardware trial takes seconds: a line each, with its
                 // lateness and the time left.
-                if let Some(late) = max_lateness_ns {
+                if let Some(late) = max_lateness_ms {
                     let done_now = (*evaluations - self.evaluations_before) as f64;
                     let left = self.evaluations_at_end.saturating_sub(*evaluations) as f64;
                     let eta = started.elapsed().as_secs_f64() / done_now.max(1.0) * left;
                     self.bar.suspend(|| {
                         eprintln!(
-                            "generation {} trial {done}/{of}: fitness {fitness:.1}, latest step {:.2} ms late, {} failed attempts so far, about {} left",
+                            "generation {} trial {done}/{of}: fitness {fitness:.1}, latest step {late:.2} ms late, {} failed attempts so far, about {} left",
                             generation + 1,
-                            *late as f64 / 1e6,
                             self.failures,
                             format_duration(eta)
                         )
                     });
                 }
-                self.bar.set_message(message);
+                let rate = rate(
+                    evaluations.saturating_sub(self.evaluations_before),
+                    started.elapsed().as_secs_f64(),
+                );
+                self.bar.set_message(format!(
+                    "trial {done}/{of} of generation {}, {}{rate:.1} evaluations/s",
+                    generation + 1,
+                    self.best,
+                ));
             }
-            Progress::Attempt {
+            Event::AttemptFailed {
                 generation,
                 slot,
                 attempt,
@@ -217,28 +220,30 @@ impl HumanProgress {
                     )
                 });
             }
-            Progress::Generation(progress) => self.generation(progress, rate),
-        }
-    }
-
-    fn generation(&mut self, progress: &GenerationProgress, rate: f64) {
-        self.best = format!(
-            "best {:.4} {} (genome {}), ",
-            progress.best_fitness, self.unit, progress.best_genome_id
-        );
-        self.bar.set_position(u64::from(progress.generation + 1));
-        let message = format!(
-            "{} evaluations, best {:.4} {} (genome {}), {rate:.1} evaluations/s",
-            progress.evaluations, progress.best_fitness, self.unit, progress.best_genome_id,
-        );
-        if self.interactive {
-            self.bar.set_message(message);
-        } else {
-            eprintln!(
-                "generation {}/{}: {message}",
-                progress.generation + 1,
-                progress.generations
-            );
+            Event::Generation {
+                generation,
+                generations,
+                evaluations,
+                best_fitness,
+                best_genome_id,
+                evaluations_per_s,
+            } => {
+                self.best = format!(
+                    "best {best_fitness:.4} {} (genome {best_genome_id}), ",
+                    self.unit
+                );
+                self.bar.set_position(u64::from(generation + 1));
+                let message = format!(
+                    "{evaluations} evaluations, best {best_fitness:.4} {} (genome {best_genome_id}), {evaluations_per_s:.1} evaluations/s",
+                    self.unit,
+                );
+                if self.interactive {
+                    self.bar.set_message(message);
+                } else {
+                    eprintln!("generation {}/{generations}: {message}", generation + 1);
+                }
+            }
+            Event::Started { .. } | Event::Stopped { .. } | Event::Finished(_) => {}
         }
     }
 }
