@@ -120,6 +120,12 @@ struct EmulateArgs {
     /// A fault to inject, KIND@trial=N[,step=S][,ms=M] (listed below).
     #[arg(long = "fault", value_name = "FAULT")]
     faults: Vec<nonaped_capture::emulator::Fault>,
+    /// Simulate with these robot parameters (TOML, as `evolve --config`)
+    /// while the daemon still describes the nominal robot (`--robot`, or
+    /// the defaults) to its clients: a robot that is not its model, whose
+    /// truth is known, for measuring the reality gap and calibrating.
+    #[arg(long, value_name = "HIDDEN.toml")]
+    true_params: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -307,9 +313,15 @@ mod emulate {
         if !(args.contact_threshold_mm.is_finite() && args.contact_threshold_mm >= 0.0) {
             anyhow::bail!("--contact-threshold-mm must be a height, 0 or more");
         }
+        // What clients are told (the nominal robot), and what the physics
+        // runs (the hidden truth, when given).
         let robot = SimRobot::new(params.clone())?;
+        let truth = match &args.true_params {
+            Some(path) => SimRobot::new(robot_params(Some(path))?)?,
+            None => robot.clone(),
+        };
         let world = Arc::new(Mutex::new(EmulatedRobot::new(
-            &robot,
+            &truth,
             args.contact_threshold_mm / 1000.0,
             camera_config.cage_m,
         )));

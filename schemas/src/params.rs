@@ -109,8 +109,18 @@ pub struct ActuatorParams {
     pub pull_force_n: f64,
     /// Stroke, enforced by end stops at 0 and this extension.
     pub stroke_m: f64,
-    /// Highest piston speed the air flow allows while pushing or pulling.
+    /// Highest piston speed the air flow allows while pushing (and while
+    /// pulling, unless `pull_speed_m_per_s` says otherwise).
     pub max_speed_m_per_s: f64,
+    /// Highest piston speed while pulling, where a real cylinder's return
+    /// flow differs from its advance; unset: `max_speed_m_per_s`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pull_speed_m_per_s: Option<f64>,
+    /// Time from a valve word to the air moving the pistons (a real
+    /// valve's opening delay), applied to the simulation's substeps; 0: at
+    /// once, as the model has always had it.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub valve_delay_s: f64,
     /// Largest force a locked actuator, valve pair (1, 1), holds its extension against.
     pub lock_max_force_n: f64,
     /// Stiffness of the lock's hold (trapped air).
@@ -128,12 +138,27 @@ impl Default for ActuatorParams {
             pull_force_n: 39.6,
             stroke_m: 0.100,
             max_speed_m_per_s: 1.0,
+            pull_speed_m_per_s: None,
+            valve_delay_s: 0.0,
             lock_max_force_n: 400.0,
             lock_stiffness_n_per_m: 20_000.0,
             lock_damping_n_s_per_m: 400.0,
             passive_friction_n: 5.0,
         }
     }
+}
+
+impl ActuatorParams {
+    /// The piston's top speed while pulling.
+    pub fn pull_speed(&self) -> f64 {
+        self.pull_speed_m_per_s.unwrap_or(self.max_speed_m_per_s)
+    }
+}
+
+/// Whether a value is 0, which the parameters' TOML leaves out (a key
+/// added later keeps the TOML of a set that does not use it as it was).
+fn is_zero(value: &f64) -> bool {
+    *value == 0.0
 }
 
 /// Ground contact.
@@ -347,6 +372,15 @@ const RULES: &[Rule] = &[
         Range::Within(1e-3, 1.0, "must be in [0.001, 1] m")
     ),
     rule!(actuator.max_speed_m_per_s, Range::Positive),
+    Rule {
+        key: "actuator.pull_speed_m_per_s",
+        value: |p| p.actuator.pull_speed(),
+        range: Range::Positive,
+    },
+    rule!(
+        actuator.valve_delay_s,
+        Range::Within(0.0, 0.5, "must be in [0, 0.5] s")
+    ),
     rule!(actuator.lock_max_force_n, Range::NonNegative),
     rule!(actuator.lock_stiffness_n_per_m, Range::NonNegative),
     rule!(actuator.lock_damping_n_s_per_m, Range::NonNegative),
@@ -417,6 +451,30 @@ mod tests {
     }
 
     #[test]
+    fn keys_added_later_leave_the_default_toml_as_it_was() {
+        let text = RobotParams::default().to_toml_string();
+        assert!(
+            !text.contains("pull_speed") && !text.contains("valve_delay"),
+            "{text}"
+        );
+        let set = RobotParams::from_toml_str(
+            "[actuator]\npull_speed_m_per_s = 0.4\nvalve_delay_s = 0.03\n",
+        )
+        .expect("valid");
+        assert_eq!(set.actuator.pull_speed(), 0.4);
+        assert_eq!(RobotParams::default().actuator.pull_speed(), 1.0);
+        let again = RobotParams::from_toml_str(&set.to_toml_string()).expect("round trip");
+        assert_eq!(again, set);
+        let err = RobotParams::from_toml_str("[actuator]\nvalve_delay_s = 1.0\n").unwrap_err();
+        assert!(err.to_string().contains("actuator.valve_delay_s"), "{err}");
+        let err = RobotParams::from_toml_str("[actuator]\npull_speed_m_per_s = 0.0\n").unwrap_err();
+        assert!(
+            err.to_string().contains("actuator.pull_speed_m_per_s"),
+            "{err}"
+        );
+    }
+
+    #[test]
     fn a_partial_file_overrides_only_what_it_names() {
         let params = RobotParams::from_toml_str("[contact]\nground_friction = 0.5\n").expect("ok");
         assert_eq!(params.contact.ground_friction, 0.5);
@@ -442,8 +500,11 @@ mod tests {
     #[test]
     fn every_numeric_parameter_has_a_rule_and_each_rule_refuses_nan() {
         // Every key of the full TOML that is a number is checked.
-        let full: toml::Table =
-            toml::from_str(&RobotParams::default().to_toml_string()).expect("toml");
+        // Every key there is: those left out by default set too.
+        let mut every = RobotParams::default();
+        every.actuator.pull_speed_m_per_s = Some(0.5);
+        every.actuator.valve_delay_s = 0.01;
+        let full: toml::Table = toml::from_str(&every.to_toml_string()).expect("toml");
         let mut numeric = Vec::new();
         for (section, table) in &full {
             for (key, value) in table.as_table().expect("sections") {

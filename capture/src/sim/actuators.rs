@@ -174,7 +174,8 @@ fn insert_end_stop(
 }
 
 /// Sets an actuator's motor for its valve pair: push and pull are velocity
-/// motors towards the air flow's top speed capped at their force; lock a
+/// motors towards the air flow's top speed (each its own) capped at their
+/// force; lock a
 /// capped position motor at the extension it has now; passive a
 /// zero-velocity motor capped at the seal friction.
 pub(super) fn set_motor(
@@ -184,10 +185,9 @@ pub(super) fn set_motor(
     contracted_length_m: f64,
     extension_m: f64,
 ) {
-    let speed = params.max_speed_m_per_s as f32;
     let (target_velocity, max_force) = match pair {
-        ValvePair::Push => (speed, params.push_force_n),
-        ValvePair::Pull => (-speed, params.pull_force_n),
+        ValvePair::Push => (params.max_speed_m_per_s as f32, params.push_force_n),
+        ValvePair::Pull => (-(params.pull_speed() as f32), params.pull_force_n),
         ValvePair::Passive => (0.0, params.passive_friction_n),
         ValvePair::Lock => {
             // Section 2: "the joint stays locked at the current extension".

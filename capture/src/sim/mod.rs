@@ -343,6 +343,94 @@ mod tests {
         );
     }
 
+    /// Actuator 1's extension at the end of each step of a trial that
+    /// pushes it from step 10 on, on a robot of `params`.
+    fn pushed_from_step_10(params: RobotParams) -> Vec<f64> {
+        let robot = SimRobot::new(params).expect("valid");
+        let mut steps = vec![0u32; INIT_STEPS as usize];
+        steps.extend(vec![0b01; GAIT_STEPS as usize]);
+        let trial = robot
+            .simulate(&ValveSchedule::new(steps).expect("valid"))
+            .expect("trial");
+        trial
+            .samples
+            .iter()
+            .map(|s| s.actuator_extension_m[0])
+            .collect()
+    }
+
+    #[test]
+    fn a_valve_delay_holds_the_air_back_as_long() {
+        let nominal = pushed_from_step_10(RobotParams::default());
+        let mut delayed = RobotParams::default();
+        // Two control steps.
+        delayed.actuator.valve_delay_s = 0.050;
+        let delayed = pushed_from_step_10(delayed);
+        // (The first steps differ by a fraction of a millimetre: the
+        // passive word of step 0 reaches the pistons late too.)
+        let (before, before_delayed) = (nominal[9], delayed[9]);
+        assert!((before - before_delayed).abs() < 1e-3);
+        // At once, the piston moves in the first step of the push; with the
+        // delay, not in the two steps the valve takes to open.
+        assert!(nominal[10] > before + 5e-3, "{} → {}", before, nominal[10]);
+        for step in [10, 11] {
+            assert!(
+                (delayed[step] - before_delayed).abs() < 1e-3,
+                "step {step}: {} → {}",
+                before_delayed,
+                delayed[step]
+            );
+        }
+        assert!(
+            delayed[12] > before_delayed + 5e-3,
+            "{} → {}",
+            before_delayed,
+            delayed[12]
+        );
+        // The same stroke in the end.
+        assert!((delayed[60] - nominal[60]).abs() < 3e-3);
+    }
+
+    #[test]
+    fn pulling_goes_no_faster_than_the_pull_speed() {
+        let stroke = RobotParams::default().actuator.stroke_m;
+        let mut steps = vec![all(ValvePair::Push); 100];
+        steps.extend(vec![all(ValvePair::Pull); 110]);
+        let schedule = ValveSchedule::new(steps).expect("valid");
+        // The largest drop of any actuator's extension in one step.
+        let fastest_pull = |params: RobotParams| {
+            let trial = SimRobot::new(params)
+                .expect("valid")
+                .simulate(&schedule)
+                .expect("trial");
+            let drops = trial.samples.windows(2).skip(99).flat_map(|w| {
+                (0..ACTUATOR_COUNT)
+                    .map(move |k| w[0].actuator_extension_m[k] - w[1].actuator_extension_m[k])
+            });
+            let last = trial.samples.last().expect("samples").actuator_extension_m;
+            (drops.fold(0.0, f64::max), last)
+        };
+        let (nominal, _) = fastest_pull(RobotParams::default());
+        let mut slow = RobotParams::default();
+        slow.actuator.pull_speed_m_per_s = Some(0.2);
+        let (limited, end) = fastest_pull(slow);
+        // 0.2 m/s is 5 mm a step; the default 1 m/s lets it go faster.
+        println!(
+            "fastest pull: {:.1} mm a step at 1 m/s, {:.1} at 0.2 m/s",
+            nominal * 1e3,
+            limited * 1e3
+        );
+        assert!(nominal > 6e-3, "{nominal}");
+        assert!(limited <= 5.5e-3, "{limited}");
+        // Slower, but all the way: 0.1 m in 20 steps of the 110.
+        for (k, e) in end.iter().enumerate() {
+            assert!(
+                e.abs() < 5e-3,
+                "actuator {k} at {e} of {stroke} m after pulling"
+            );
+        }
+    }
+
     #[test]
     fn locked_actuators_hold_their_extension() {
         let robot = robot();

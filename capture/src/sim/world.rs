@@ -17,6 +17,13 @@ use crate::model::{self, BODY_COUNT, RobotModel};
 pub(super) const ROBOT_GROUP: Group = Group::GROUP_1;
 pub(super) const GROUND_GROUP: Group = Group::GROUP_2;
 
+/// A valve delay of `delay_s` in physics substeps of a 25 ms step cut into
+/// `substeps`, to the nearest.
+fn delay_substeps(delay_s: f64, substeps: f64) -> usize {
+    let substep_s = CONTROL_STEP_NS as f64 * 1e-9 / substeps;
+    (delay_s / substep_s).round() as usize
+}
+
 /// Collision groups of the robot's colliders: ground only.
 pub(super) fn robot_groups() -> InteractionGroups {
     InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And)
@@ -33,6 +40,13 @@ pub(super) struct SimWorld {
     ground: ColliderHandle,
     /// Per actuator, the valve pair its motor was last set for.
     pairs: [Option<ValvePair>; ACTUATOR_COUNT],
+    /// With a valve delay: the words commanded in the last substeps, oldest
+    /// first, the oldest one `delay_substeps` old being the one the air
+    /// follows; the word commanded now.
+    delayed: std::collections::VecDeque<u32>,
+    commanded: Option<u32>,
+    /// The valve delay in physics substeps (0: valves act at once).
+    delay_substeps: usize,
 }
 
 impl SimWorld {
@@ -74,11 +88,27 @@ impl SimWorld {
             feet,
             ground,
             pairs: [None; ACTUATOR_COUNT],
+            delayed: std::collections::VecDeque::new(),
+            commanded: None,
+            delay_substeps: delay_substeps(
+                model.params.actuator.valve_delay_s,
+                f64::from(solver.substeps),
+            ),
+        }
+    }
+
+    /// Commands the valves for the steps that follow: at once, or, with a
+    /// valve delay, as the air follows them `delay_substeps` later.
+    pub(super) fn set_valves(&mut self, valves: u32) {
+        if self.delay_substeps == 0 {
+            self.apply_valves(valves);
+        } else {
+            self.commanded = Some(valves);
         }
     }
 
     /// Sets every actuator's motor from its valve pair.
-    pub(super) fn set_valves(&mut self, valves: u32) {
+    fn apply_valves(&mut self, valves: u32) {
         for k in 0..ACTUATOR_COUNT {
             let pair = ValvePair::of(valves, k);
             if self.pairs[k] == Some(pair) {
@@ -101,6 +131,14 @@ impl SimWorld {
     /// One control step: the physics substeps of 25 ms.
     pub(super) fn step(&mut self) {
         for _ in 0..self.model.params.solver.substeps {
+            if let Some(commanded) = self.commanded {
+                self.delayed.push_back(commanded);
+                if self.delayed.len() > self.delay_substeps
+                    && let Some(word) = self.delayed.pop_front()
+                {
+                    self.apply_valves(word);
+                }
+            }
             self.physics.step();
         }
     }

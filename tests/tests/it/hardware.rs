@@ -1181,3 +1181,43 @@ fn a_hardware_run_killed_mid_run_resumes_in_place_with_its_robot_named_again() {
         "{completed} trials for {evaluations} evaluations\n{journal}"
     );
 }
+
+#[test]
+fn an_emulator_with_hidden_parameters_tells_the_host_the_nominal_robot_and_moves_as_the_hidden_one()
+{
+    // The hidden robot's pistons have a stroke of 1 mm: whatever the
+    // valves say, it keeps its shape and stays where it is.
+    let dir = tempfile::tempdir().expect("dir");
+    let hidden = dir.path().join("hidden.toml");
+    std::fs::write(&hidden, "[actuator]\nstroke_m = 0.001\n").expect("toml");
+    let nominal = Emulator::start(&["--speed", "max"], RELAXED_LINK);
+    let weak = Emulator::start(
+        &[
+            "--speed",
+            "max",
+            "--true-params",
+            hidden.to_str().expect("utf-8"),
+        ],
+        RELAXED_LINK,
+    );
+    let (_a, moved) = nominal.evolved("1", "3");
+    let (_b, stayed) = weak.evolved("1", "3");
+    assert_complete(&moved, 3);
+    assert_complete(&stayed, 3);
+    // Both daemons describe the nominal robot: the host is not told.
+    let nominal_toml = nonaped_schemas::params::RobotParams::default().to_toml_string();
+    assert_eq!(moved.run.robot_parameters_toml, nominal_toml);
+    assert_eq!(stayed.run.robot_parameters_toml, nominal_toml);
+    // The same three genomes: the nominal robot walks, the hidden one does
+    // not (its marker moves by the camera's noise only).
+    let fitness = |r: &Recording| -> Vec<f64> {
+        r.evaluations
+            .iter()
+            .map(|e| e.evaluation.fitness.abs())
+            .collect()
+    };
+    let (walked, still) = (fitness(&moved), fitness(&stayed));
+    println!("nominal {walked:?}, hidden {still:?}");
+    assert!(walked.iter().any(|&f| f > 10.0), "{walked:?}");
+    assert!(still.iter().all(|&f| f < 3.0), "{still:?}");
+}
