@@ -1,16 +1,14 @@
 //! A local study's pool of processes: each run of the study is a child
 //! process (`evolve study run DIR --index I --progress json`), `jobs` at a
 //! time, its messages to `logs/run-<seed>.log` and its progress events to
-//! `logs/run-<seed>.jsonl` (see [`nonaped_schemas::study_dir`]). Each child
-//! is a process group of its own, so that a signal reaches it only as the
-//! process's one watcher ([`crate::signals`]) passes it on, once; after it no
-//! run starts. The study's
+//! `logs/run-<seed>.jsonl` (see [`nonaped_schemas::study_dir`]). A signal
+//! the process is sent is passed on to the children by the process's one
+//! watcher ([`crate::signals`]); after it no run starts. The study's
 //! progress is read from the runs' events ([`StudyProgress`]), never from
 //! what they print for people.
 
 use std::collections::VecDeque;
 use std::fs::{File, OpenOptions};
-use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -131,11 +129,7 @@ fn spawn(mut job: PoolJob) -> Result<Child, String> {
         .append(true)
         .open(&job.events)
         .map_err(|err| format!("cannot open {}: {err}", job.events.display()))?;
-    // A process group of its own: a Ctrl-C at the terminal reaches the
-    // pool, which passes it on once, not every run besides (a run's second
-    // signal stops it at once, without finishing its trials in flight).
     job.command
-        .process_group(0)
         .stdin(Stdio::null())
         .stdout(events)
         .stderr(log)

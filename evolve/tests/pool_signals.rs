@@ -27,7 +27,7 @@ fn job(dir: &StudyDir, index: usize, script: &str) -> PoolJob {
 fn waiting(root: &Path, n: usize) -> String {
     let root = root.display();
     format!(
-        "trap 'echo term > {root}/term-{n}; exit 143' TERM; cut -d' ' -f5 /proc/$$/stat > {root}/group-{n}; echo up > {root}/up-{n}; i=0; while [ $i -lt 1000 ]; do sleep 0.02; i=$((i+1)); done"
+        "trap 'echo term > {root}/term-{n}; exit 143' TERM; echo up > {root}/up-{n}; i=0; while [ $i -lt 1000 ]; do sleep 0.02; i=$((i+1)); done"
     )
 }
 
@@ -80,18 +80,6 @@ fn a_killed_run_fails_and_sigterm_is_passed_on_to_the_runs_going() {
     for n in [1, 2] {
         let note = std::fs::read_to_string(root.join(format!("term-{n}"))).expect("told");
         assert_eq!(note.trim(), "term");
-        // Each in a process group of its own (its pid's): a Ctrl-C at a
-        // terminal reaches the pool only, which passes it on once.
-        let group: i32 = std::fs::read_to_string(root.join(format!("group-{n}")))
-            .expect("group")
-            .trim()
-            .parse()
-            .expect("a number");
-        assert_ne!(
-            group,
-            rustix::process::getpgrp().as_raw_nonzero().get(),
-            "run {n} shares the pool's process group"
-        );
     }
     assert_eq!(signals::seen(), 15);
     // A run armed after the signal (the next of a task's runs) is asked to
