@@ -32,8 +32,17 @@ pub struct Watch {
 
 static WATCH: OnceLock<Watch> = OnceLock::new();
 
+/// Held while the watcher starts: two threads asking at once start one
+/// watching thread, not two (each of which would take the other's first
+/// signal for a second one).
+static STARTING: Mutex<()> = Mutex::new(());
+
 /// The process's watcher, started on first use.
 pub fn watch() -> std::io::Result<&'static Watch> {
+    if let Some(watch) = WATCH.get() {
+        return Ok(watch);
+    }
+    let _starting = STARTING.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(watch) = WATCH.get() {
         return Ok(watch);
     }

@@ -69,9 +69,10 @@ impl Reporter {
             Progress::Attempt { .. } => self.evaluations_before,
         };
         // One event, told either way.
-        let event = Event::of(progress, self.rate(evaluations));
+        let rate = self.rate(evaluations);
+        let event = Event::of(progress, rate);
         match &mut self.format {
-            Format::Human(human) => human.show(&event, self.started),
+            Format::Human(human) => human.show(&event, rate, self.started),
             Format::Json => emit(&event),
         }
     }
@@ -164,7 +165,8 @@ impl HumanProgress {
         }
     }
 
-    fn show(&mut self, event: &Event, started: Instant) {
+    /// Shows `event`; `rate` is the invocation's evaluations per second.
+    fn show(&mut self, event: &Event, rate: f64, started: Instant) {
         match event {
             Event::Trial {
                 generation,
@@ -189,10 +191,6 @@ impl HumanProgress {
                         )
                     });
                 }
-                let rate = rate(
-                    evaluations.saturating_sub(self.evaluations_before),
-                    started.elapsed().as_secs_f64(),
-                );
                 self.bar.set_message(format!(
                     "trial {done}/{of} of generation {}, {}{rate:.1} evaluations/s",
                     generation + 1,

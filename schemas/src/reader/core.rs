@@ -129,6 +129,12 @@ impl Scanner {
         }
     }
 
+    /// The file's length when it was opened: what is read of a file still
+    /// being written, and the most any record in it can be.
+    pub fn file_len(&self) -> u64 {
+        self.file_len
+    }
+
     /// Room for up to `want` bytes to be fed.
     pub fn buffer(&mut self, want: usize) -> &mut [u8] {
         self.reader.insert(want)

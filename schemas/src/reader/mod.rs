@@ -219,9 +219,6 @@ struct Producer {
     scanner: Scanner,
     bytes_read: Arc<AtomicU64>,
     decompressors: SyncSender<Job>,
-    /// The file's length when it was opened: what is read of a file still
-    /// being written, and the most any record in it can be.
-    file_len: u64,
 }
 
 /// A chunk for a decompressing thread, and where its records go.
@@ -312,7 +309,7 @@ impl Producer {
                 let (done, records) = std::sync::mpsc::sync_channel(1);
                 let job = Job {
                     chunk,
-                    file_len: self.file_len,
+                    file_len: self.scanner.file_len(),
                     done,
                 };
                 if self.decompressors.send(job).is_err() {
@@ -408,7 +405,6 @@ impl RecordReader {
             scanner: Scanner::new(file_len, from),
             bytes_read: bytes_read.clone(),
             decompressors,
-            file_len,
         };
         let (sender, blocks) = std::sync::mpsc::sync_channel(BLOCKS_AHEAD);
         let reading = std::thread::Builder::new()
