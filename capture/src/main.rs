@@ -223,6 +223,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
             robot: model.description(),
             robot_kind: proto::RobotKind::Hardware,
             parameters_toml: params.to_toml_string(),
+            contact_threshold_m: gpio_config.contact_range_mm.map_or(0.0, |mm| mm / 1000.0),
             faults: Vec::new(),
         },
     );
@@ -349,6 +350,7 @@ mod emulate {
                 robot: robot.model().description(),
                 robot_kind: proto::RobotKind::Emulator,
                 parameters_toml: params.to_toml_string(),
+                contact_threshold_m: args.contact_threshold_mm / 1000.0,
                 faults: link_faults,
             },
         );

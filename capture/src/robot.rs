@@ -2,7 +2,7 @@
 //! trial (a 210-step valve schedule in; a sample per control step and the
 //! fitness out, in the record contract's types).
 
-use nonaped_schemas::contract::{Trial, TrialEvidence, TrialFailure, ValveSchedule};
+use nonaped_schemas::contract::{Observation, Trial, TrialEvidence, TrialFailure, ValveSchedule};
 use nonaped_schemas::proto;
 
 /// A trial that could not be completed.
@@ -60,6 +60,13 @@ pub trait Robot: Send {
 
     /// The robot as built, for `/robot`.
     fn description(&self) -> proto::RobotDescription;
+
+    /// How it observes a trial, where it is not the simulation (which
+    /// observes everything): the record keeps it, so that a simulation of
+    /// its trials observes them the same way.
+    fn observation(&self) -> Option<Observation> {
+        None
+    }
 
     /// Runs one trial of the schedule's control steps and reports its
     /// samples and fitness.

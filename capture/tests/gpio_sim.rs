@@ -80,6 +80,7 @@ fn the_gpio_backend_drives_and_reads_simulated_kernel_lines() {
         estop: Some(30),
         estop_active_low: false,
         watchdog: Some(31),
+        contact_range_mm: None,
     };
     let mut io = GpioIo::open(&config).expect("the lines are granted");
     io.apply(RETRACT_ALL).expect("applied");

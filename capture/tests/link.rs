@@ -76,6 +76,7 @@ fn daemon_on(
             },
             robot_kind: proto::RobotKind::Hardware,
             parameters_toml: String::new(),
+            contact_threshold_m: 0.0,
             faults: Vec::new(),
         },
     );

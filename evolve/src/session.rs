@@ -155,7 +155,10 @@ pub fn record_run(
     }
     let mut recorder = match &plan.resumed {
         None => {
-            let run = plan.settings.run_message(robot.kind(), plan.mode);
+            let mut run = plan.settings.run_message(robot.kind(), plan.mode);
+            if let Some(observation) = robot.observation() {
+                observation.write_to(&mut run);
+            }
             let mut metadata = run_metadata(&run, &options.command);
             metadata.extend(plan.metadata);
             create_record(&options.path, options.overwrite, &run, metadata)?

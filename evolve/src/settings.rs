@@ -229,6 +229,9 @@ impl RunSettings {
             valve_count: VALVE_COUNT as u32,
             actuator_count: ACTUATOR_COUNT as u32,
             pose_grid_bits: self.record.pose_grid_bits,
+            // A robot's observation, which the session adds.
+            settle_ns: 0,
+            contact_threshold_m: 0.0,
         }
     }
 }

@@ -160,6 +160,7 @@ mod tests {
                     kind: proto::FitnessKind::ComDisplacementM,
                     displacement_m: None,
                     marker_displacement_m: None,
+                    settled_marker_displacement_m: None,
                 },
                 evidence: None,
             })

@@ -8,7 +8,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use nonaped_schemas::contract::{
-    CameraShot, Fitness, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule, timestamp,
+    CameraShot, Fitness, Observation, StepSample, StepTiming, Trial, TrialEvidence, ValveSchedule,
+    timestamp,
 };
 use nonaped_schemas::foxglove_messages as fox;
 use nonaped_schemas::proto;
@@ -458,12 +459,14 @@ impl HardwareRobot {
     fn fitness(&self, before: (f64, f64), after: (f64, f64)) -> Fitness {
         let (du, dv) = (after.0 - before.0, after.1 - before.1);
         let (sx, sy) = self.camera_config.scale();
+        // Image y runs down, the cage's y left.
+        let moved = glam::DVec3::new(du / sx, -dv / sy, 0.0);
         Fitness {
             value: du.hypot(dv),
             kind: proto::FitnessKind::MarkerDisplacementPx,
             displacement_m: None,
-            // Image y runs down, the cage's y left.
-            marker_displacement_m: Some(glam::DVec3::new(du / sx, -dv / sy, 0.0)),
+            marker_displacement_m: Some(moved),
+            settled_marker_displacement_m: Some(moved),
         }
     }
 
@@ -578,6 +581,15 @@ impl Robot for HardwareRobot {
 
     fn description(&self) -> proto::RobotDescription {
         self.hello.robot.clone().unwrap_or_default()
+    }
+
+    fn observation(&self) -> Option<Observation> {
+        Some(
+            self.hello
+                .limits
+                .as_ref()
+                .map_or(Observation::DEFAULT, Observation::of_limits),
+        )
     }
 
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {

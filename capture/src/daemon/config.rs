@@ -48,6 +48,12 @@ pub struct GpioConfig {
     /// charge pump or relay keeps the supply on only while it flips.
     #[serde(default)]
     pub watchdog: Option<u32>,
+    /// The contact sensors' range, mm: a foot reads contact when its
+    /// lowest point is within it of the ground. Only reported to the host,
+    /// whose record keeps it so that a simulation of the robot's trials
+    /// senses as the robot did (`evolve replay`, `evolve calibrate`).
+    #[serde(default)]
+    pub contact_range_mm: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -144,6 +150,12 @@ impl DaemonConfig {
             all.sort_unstable();
             if let Some(w) = all.windows(2).find(|w| w[0] == w[1]) {
                 return invalid(format!("line {} is given twice", w[0]));
+            }
+            if gpio
+                .contact_range_mm
+                .is_some_and(|mm| !positive(mm) || mm > 100.0)
+            {
+                return invalid("gpio.contact_range_mm must be above 0 and at most 100".to_owned());
             }
         }
         let t = &self.timing;

@@ -28,6 +28,9 @@ pub struct ServiceConfig {
     pub robot: proto::RobotDescription,
     pub robot_kind: proto::RobotKind,
     pub parameters_toml: String,
+    /// The contact sensors' range, metres (0: not known), for the host's
+    /// record: what a simulation of its trials senses.
+    pub contact_threshold_m: f64,
     /// Link faults to inject (the emulator's).
     pub faults: Vec<LinkFault>,
 }
@@ -358,6 +361,7 @@ impl RobotControl for RobotService {
                 sensed_feet: u32::from(self.shared.controller.sensed_feet()),
                 max_late_ns: loop_config.max_late_ns,
                 settle_ns: loop_config.settle_ns,
+                contact_threshold_m: self.shared.config.contact_threshold_m,
             }),
             daemon_version: env!("CARGO_PKG_VERSION").to_owned(),
             robot_parameters_toml: self.shared.config.parameters_toml.clone(),

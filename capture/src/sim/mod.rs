@@ -48,7 +48,8 @@ mod world;
 use std::sync::Arc;
 
 use nonaped_schemas::contract::{
-    FOOT_COUNT, Fitness, RobotGeometry, StepSample, TRIAL_STEPS, Trial, ValveSchedule,
+    FOOT_COUNT, Fitness, Observation, RobotGeometry, StepSample, TRIAL_STEPS, Trial, ValvePair,
+    ValveSchedule,
 };
 use nonaped_schemas::proto;
 
@@ -61,6 +62,9 @@ use world::SimWorld;
 #[derive(Debug, Clone)]
 pub struct SimRobot {
     model: Arc<RobotModel>,
+    /// Its trials observed as this robot observes them (a replay of a
+    /// robot's record); `None`: the simulation's own view.
+    observation: Option<Observation>,
 }
 
 impl SimRobot {
@@ -69,7 +73,17 @@ impl SimRobot {
         params.validate()?;
         Ok(SimRobot {
             model: Arc::new(RobotModel::new(&params)),
+            observation: None,
         })
+    }
+
+    /// The same robot, its trials ([`Robot::run_trial`]) observed
+    /// `observation`'s way ([`SimRobot::simulate_observed`]).
+    pub fn observed_as(self, observation: Observation) -> SimRobot {
+        SimRobot {
+            observation: Some(observation),
+            ..self
+        }
     }
 
     /// The geometry it simulates.
@@ -104,6 +118,90 @@ impl SimRobot {
             evidence: None,
         })
     }
+
+    /// Runs one trial in a fresh world as a robot observing it `observation`'s
+    /// way would: its contacts read by that robot's sensors (a foot's lowest
+    /// point within their range, on the feet it senses), and, after the
+    /// gait, the actuators retracted for the robot's settle, so that the
+    /// fitness's `settled_marker_displacement_m` is the marker's from at
+    /// rest before the trial to at rest after it in the ground plane, what
+    /// that robot's camera measures. Poses, centre of mass and fitness are
+    /// the simulation's own.
+    pub fn simulate_observed(
+        &self,
+        schedule: &ValveSchedule,
+        observation: &Observation,
+    ) -> Result<Trial, RobotError> {
+        let sensors = FootSensors::new(&self.model);
+        let mut world = SimWorld::build(&self.model, None);
+        let rest = world.sample(0).marker_m;
+        let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
+        for (step, &valves) in schedule.steps().iter().enumerate() {
+            let step = step as u32;
+            world.set_valves(valves);
+            world.step();
+            let mut sample = world.sample(step);
+            if !world::is_finite(&sample) {
+                return Err(RobotError::Diverged { step });
+            }
+            let read =
+                sensors.within(&sample, observation.contact_threshold_m) & observation.sensed_feet;
+            sample.foot_contact = std::array::from_fn(|foot| read >> foot & 1 == 1);
+            sample.sensed_feet = observation.sensed_feet;
+            samples.push(sample);
+        }
+        world.set_valves(ValvePair::Pull.everywhere());
+        for _ in 0..observation.settle_steps() {
+            world.step();
+        }
+        let settled = world.sample(TRIAL_STEPS).marker_m;
+        if !settled.is_finite() {
+            return Err(RobotError::Diverged { step: TRIAL_STEPS });
+        }
+        let mut fitness = Fitness::center_of_mass_displacement(&samples).ok_or_else(|| {
+            RobotError::Failure(format!(
+                "a trial of {} steps has no gait to measure",
+                samples.len()
+            ))
+        })?;
+        let moved = settled - rest;
+        fitness.settled_marker_displacement_m = Some(glam::DVec3::new(moved.x, moved.y, 0.0));
+        Ok(Trial {
+            samples,
+            fitness,
+            evidence: None,
+        })
+    }
+}
+
+/// The robot's contact sensors as the physical robot's read (section 3):
+/// a foot touches when its lowest point is within the sensors' range of
+/// the ground, whatever the physics' contacts.
+struct FootSensors {
+    geometry: RobotGeometry,
+    radii_m: Vec<f64>,
+}
+
+impl FootSensors {
+    fn new(model: &RobotModel) -> FootSensors {
+        let description = model.description();
+        FootSensors {
+            geometry: RobotGeometry::new(&description),
+            radii_m: description.feet.iter().map(|f| f.radius_m).collect(),
+        }
+    }
+
+    /// Bit i set when foot i's lowest point is within `threshold_m` of the
+    /// ground.
+    fn within(&self, sample: &StepSample, threshold_m: f64) -> u16 {
+        (0..FOOT_COUNT).fold(0, |bits, i| {
+            let low = self
+                .geometry
+                .foot(&sample.body_poses, i)
+                .map_or(f64::INFINITY, |c| c.z - self.radii_m[i]);
+            bits | (u16::from(low <= threshold_m) << i)
+        })
+    }
 }
 
 /// A world that lasts from trial to trial, as the physical robot does: the
@@ -111,9 +209,8 @@ impl SimRobot {
 pub struct LiveWorld {
     model: Arc<RobotModel>,
     world: SimWorld,
-    geometry: RobotGeometry,
-    foot_radii_m: Vec<f64>,
-    cage_m: [f64; 2],
+    sensors: FootSensors,
+    cage_m: Option<[f64; 2]>,
     steps: u64,
 }
 
@@ -129,13 +226,15 @@ impl LiveWorld {
     /// The robot at rest in the middle of a cage of `cage_m` (length along
     /// x, width along y, metres), whose walls it cannot leave.
     pub fn new(robot: &SimRobot, cage_m: [f64; 2]) -> LiveWorld {
+        LiveWorld::build(robot, Some(cage_m))
+    }
+
+    fn build(robot: &SimRobot, cage_m: Option<[f64; 2]>) -> LiveWorld {
         let model = Arc::clone(&robot.model);
-        let description = model.description();
         LiveWorld {
-            world: SimWorld::build(&model, Some(cage_m)),
+            world: SimWorld::build(&model, cage_m),
             cage_m,
-            geometry: RobotGeometry::new(&description),
-            foot_radii_m: description.feet.iter().map(|f| f.radius_m).collect(),
+            sensors: FootSensors::new(&model),
             model,
             steps: 0,
         }
@@ -143,7 +242,7 @@ impl LiveWorld {
 
     /// Back at rest in the middle of the cage.
     pub fn return_to_start(&mut self) {
-        self.world = SimWorld::build(&self.model, Some(self.cage_m));
+        self.world = SimWorld::build(&self.model, self.cage_m);
     }
 
     /// Sets the valves for the steps that follow.
@@ -165,13 +264,7 @@ impl LiveWorld {
     /// Bit i set when foot i's lowest point is within `threshold_m` of the
     /// ground, as the robot's optical proximity sensors read (section 3).
     pub fn feet_within(&self, sample: &StepSample, threshold_m: f64) -> u16 {
-        (0..FOOT_COUNT).fold(0, |bits, i| {
-            let low = self
-                .geometry
-                .foot(&sample.body_poses, i)
-                .map_or(f64::INFINITY, |c| c.z - self.foot_radii_m[i]);
-            bits | (u16::from(low <= threshold_m) << i)
-        })
+        self.sensors.within(sample, threshold_m)
     }
 }
 
@@ -188,8 +281,15 @@ impl Robot for SimRobot {
         self.model.description()
     }
 
+    fn observation(&self) -> Option<Observation> {
+        self.observation
+    }
+
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
-        self.simulate(schedule)
+        match &self.observation {
+            None => self.simulate(schedule),
+            Some(observation) => self.simulate_observed(schedule, observation),
+        }
     }
 
     fn try_clone(&self) -> Option<Box<dyn Robot>> {
@@ -200,7 +300,9 @@ impl Robot for SimRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nonaped_schemas::contract::{ACTUATOR_COUNT, GAIT_STEPS, INIT_STEPS, ValvePair};
+    use nonaped_schemas::contract::{
+        ACTUATOR_COUNT, GAIT_STEPS, INIT_STEPS, LOWER_FEET, ValvePair, contact_bits,
+    };
     use rand::{Rng, SeedableRng};
 
     fn robot() -> SimRobot {
@@ -230,6 +332,118 @@ mod tests {
             world.step();
         }
         (world.sample().marker_m - before).length()
+    }
+
+    /// A genome-like schedule: actuators pushed and pulled in turn on
+    /// periods of their own, from `seed`.
+    fn gait(seed: u64) -> ValveSchedule {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let periods: Vec<usize> = (0..ACTUATOR_COUNT)
+            .map(|_| rng.random_range(8..40))
+            .collect();
+        let words: Vec<u32> = (0..TRIAL_STEPS as usize)
+            .map(|step| {
+                (0..ACTUATOR_COUNT).fold(0, |word, k| {
+                    let pair = if (step / periods[k]) % 2 == 0 {
+                        ValvePair::Push
+                    } else {
+                        ValvePair::Pull
+                    };
+                    word | (pair.everywhere() & (0b11 << (2 * k)))
+                })
+            })
+            .collect();
+        ValveSchedule::new(words).expect("210 words")
+    }
+
+    #[test]
+    fn an_observed_trial_is_what_the_emulated_robot_and_its_camera_see() {
+        // The emulator's world (the daemon's loop applying each word and
+        // reading the sensors, then retracting and settling) is a second
+        // way to the same numbers.
+        let observation = Observation::DEFAULT;
+        let robot = robot();
+        for seed in 0..3 {
+            let schedule = gait(seed);
+            let observed = robot
+                .simulate_observed(&schedule, &observation)
+                .expect("a trial");
+            let plain = robot.simulate(&schedule).expect("a trial");
+            assert_eq!(
+                observed.fitness.value, plain.fitness.value,
+                "the same physics"
+            );
+            // Without walls: with them, however far, the floats differ in
+            // their last bits and the gaits part after a hundred steps.
+            let mut world = LiveWorld::build(&robot, None);
+            let before = world.sample().marker_m;
+            let mut differ = 0;
+            for (step, &valves) in schedule.steps().iter().enumerate() {
+                world.set_valves(valves);
+                world.step();
+                let sample = world.sample();
+                let read = world.feet_within(&sample, observation.contact_threshold_m) & LOWER_FEET;
+                let got = contact_bits(&observed.samples[step].foot_contact);
+                differ += (got ^ read).count_ones();
+                assert_eq!(got & !LOWER_FEET, 0, "upper feet are not read");
+                assert_eq!(observed.samples[step].sensed_feet, LOWER_FEET);
+            }
+            assert_eq!(differ, 0, "gait {seed}: {differ} of 1260 readings differ");
+            world.set_valves(ValvePair::Pull.everywhere());
+            for _ in 0..20 {
+                world.step();
+            }
+            let moved = world.sample().marker_m - before;
+            let settled = observed
+                .fitness
+                .settled_marker_displacement_m
+                .expect("measured");
+            assert!(
+                (settled.x - moved.x).abs() < 1e-9 && (settled.y - moved.y).abs() < 1e-9,
+                "gait {seed}: {settled} against {moved}"
+            );
+            assert_eq!(settled.z, 0.0, "in the ground plane, as a camera sees it");
+            // The settle matters: the marker at the end of the gait is not
+            // where it comes to rest.
+            let end = observed.samples.last().expect("samples").marker_m - before;
+            assert!(
+                (end.truncate() - moved.truncate()).length() > 1e-3,
+                "gait {seed}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_robot_held_retracted_rests_on_its_six_lower_feet_and_goes_nowhere() {
+        let observed = robot()
+            .simulate_observed(&constant(all(ValvePair::Pull)), &Observation::DEFAULT)
+            .expect("a trial");
+        let moved = observed
+            .fitness
+            .settled_marker_displacement_m
+            .expect("measured");
+        assert!(moved.length() < 1e-3, "{moved}");
+        for sample in &observed.samples[INIT_STEPS as usize..] {
+            assert_eq!(
+                contact_bits(&sample.foot_contact),
+                LOWER_FEET,
+                "step {}",
+                sample.step
+            );
+        }
+        // An upper foot is not read, however close: a sensor range of a
+        // metre reads every lower foot and still no upper one.
+        let far = Observation {
+            contact_threshold_m: 1.0,
+            ..Observation::DEFAULT
+        };
+        let observed = robot()
+            .simulate_observed(&constant(all(ValvePair::Pull)), &far)
+            .expect("a trial");
+        assert_eq!(
+            contact_bits(&observed.samples[100].foot_contact),
+            LOWER_FEET
+        );
     }
 
     #[test]

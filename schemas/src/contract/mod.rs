@@ -10,6 +10,8 @@
 //! - samples, poses and trials ([`StepSample`], [`Pose`], [`Trial`]) and
 //!   their `/sensors`, `/tf` and `/robot/points` forms, and the grid
 //!   those poses are kept on ([`PoseGrid`]);
+//! - how a robot other than the simulation observes a trial
+//!   ([`Observation`]);
 //! - the robot as built placed by its poses, with the frame names of its
 //!   description ([`RobotGeometry`]), and its URDF ([`urdf`]).
 //!
@@ -20,6 +22,7 @@ mod ga_config;
 mod genome;
 mod geometry;
 mod grid;
+mod observation;
 mod sample;
 mod topics;
 pub mod urdf;
@@ -29,6 +32,7 @@ pub use ga_config::{GaConfig, GaConfigError};
 pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
 pub use geometry::RobotGeometry;
 pub use grid::{DEFAULT_POSE_GRID_BITS, POSE_GRID_BITS, PoseGrid};
+pub use observation::Observation;
 pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,

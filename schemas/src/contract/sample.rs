@@ -328,6 +328,9 @@ pub struct Fitness {
     pub displacement_m: Option<DVec3>,
     /// The marker's displacement over the gait, where the robot knows it.
     pub marker_displacement_m: Option<DVec3>,
+    /// The marker's displacement from at rest before the trial to at rest
+    /// after it, retracted (the overhead camera's measure), where known.
+    pub settled_marker_displacement_m: Option<DVec3>,
 }
 
 impl Fitness {
@@ -343,6 +346,7 @@ impl Fitness {
             kind: proto::FitnessKind::ComDisplacementM,
             displacement_m: Some(displacement),
             marker_displacement_m: Some(end.marker_m - start.marker_m),
+            settled_marker_displacement_m: None,
         })
     }
 }
@@ -435,6 +439,10 @@ pub fn evaluation_message(
             marker_displacement_m: trial
                 .fitness
                 .marker_displacement_m
+                .map(proto::Vector3::from),
+            settled_marker_displacement_m: trial
+                .fitness
+                .settled_marker_displacement_m
                 .map(proto::Vector3::from),
             ..base
         },
