@@ -45,6 +45,15 @@ pub enum Command {
     /// gait's metrics, never a record's samples (78 MB for a 50-run study
     /// of 6.4 GB).
     Study(StudyArgs),
+    /// The gap between two records of the same genomes (a robot's record
+    /// and its replay, `evolve replay RUN.mcap --record REPLAY.mcap`, or two
+    /// simulations), matched by evaluation id: per genome and overall, the
+    /// marker's displacement error (metres; the distances' signed
+    /// difference, second less first; the angle between them), per-foot
+    /// contact agreement over the 200 gait steps on the feet both sense,
+    /// the dynamic fractions' difference, and the rank correlation of the
+    /// two fitnesses.
+    Compare(CompareArgs),
     /// Run configuration, channels and counts, finished or recovered, best evaluation.
     Summary(SummaryArgs),
     /// Genomes, evaluations, valve commands and sensor samples as Parquet tables.
@@ -100,6 +109,26 @@ pub struct DynamicFractionArgs {
     pub output: Option<PathBuf>,
     #[command(flatten)]
     pub selection: SelectionArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// The first record (a robot's, say).
+    #[arg(value_name = "A.mcap")]
+    pub first: PathBuf,
+    /// The second (its replay, say): differences are second less first.
+    #[arg(value_name = "B.mcap")]
+    pub second: PathBuf,
+    /// Output format: table (a row per genome, then the overall gap), csv
+    /// or parquet (the rows), json (the overall gap and the rows).
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+    /// Write to this file instead of standard output (needed for parquet).
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
+    /// Also draw one fitness against the other (PNG or SVG).
+    #[arg(long, value_name = "PATH")]
+    pub figure: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

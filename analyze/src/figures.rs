@@ -1,5 +1,6 @@
 //! The paper's figures, as PNG or SVG (by the output's extension):
-//! Fig. 8 footprints, Fig. 4 progress of a run, Fig. 5 gaits of many runs.
+//! Fig. 8 footprints, Fig. 4 progress of a run, Fig. 5 gaits of many runs;
+//! and one record's fitness against another's (the reality gap).
 
 use std::path::Path;
 use std::sync::Once;
@@ -499,6 +500,60 @@ fn gaits<DB: DrawingBackend>(
         }
     }
     Ok(())
+}
+
+/// One fitness against the other for the genomes of two records (`analyze
+/// compare`): the first record's along x, the second's along y, with the
+/// rank correlation in the caption.
+#[derive(Debug)]
+pub struct FitnessPairs<'a> {
+    pub pairs: &'a [(f64, f64)],
+    pub label_a: String,
+    pub label_b: String,
+    pub rank_correlation: Option<f64>,
+}
+
+impl Figure for FitnessPairs<'_> {
+    fn size(&self) -> (u32, u32) {
+        (640, 600)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError> {
+        if self.pairs.is_empty() {
+            return Err(FigureError::Empty("no genome in both records".to_owned()));
+        }
+        let (x_lo, x_hi) = range(self.pairs.iter().map(|p| p.0));
+        let (y_lo, y_hi) = range(self.pairs.iter().map(|p| p.1));
+        let caption = match self.rank_correlation {
+            Some(rho) => format!(
+                "fitness against fitness, {} genomes, Spearman ρ = {rho:.3}",
+                self.pairs.len()
+            ),
+            None => format!("fitness against fitness, {} genomes", self.pairs.len()),
+        };
+        let mut chart = ChartBuilder::on(root)
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(64)
+            .caption(caption, ("sans-serif", 16))
+            .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.label_a)
+            .y_desc(&self.label_b)
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(draw_err)?;
+        chart
+            .draw_series(
+                self.pairs
+                    .iter()
+                    .map(|&p| Circle::new(p, 3, Palette99::pick(0).mix(0.8).filled())),
+            )
+            .map_err(draw_err)?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@
 //! Reads records through `nonaped-schemas`' one-pass stream; never links
 //! the simulator (`nonaped-capture`), so a hardware record needs no physics.
 
+pub mod compare;
 pub mod export;
 pub mod figures;
 pub mod findings;

@@ -32,7 +32,12 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Evaluate one genome and record it as a run does.
+    /// Simulate again: one genome (GENOME.json), or every trial of a record
+    /// (RUN.mcap, a robot's or a simulation's), recorded as a run records
+    /// its trials. A robot's trials are simulated as that robot observes
+    /// them (its contact sensors, its rest before the after-image), so
+    /// that `analyze compare RUN.mcap REPLAY.mcap` measures the gap
+    /// between the robot and the model.
     Replay(ReplayArgs),
     /// Print the best genome of a record as JSON.
     Best(BestArgs),
@@ -295,9 +300,12 @@ pub struct RobotArgs {
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
-    /// The genome, as {"init": [24], "switch_a": [24], "switch_b": [24]}.
-    #[arg(value_name = "GENOME.json")]
-    pub genome: PathBuf,
+    /// The genome, as {"init": [24], "switch_a": [24], "switch_b": [24]},
+    /// or a record whose every completed trial is simulated again (same
+    /// evaluation ids, genomes, generations and slots) with the record's
+    /// robot parameters, or those of --config.
+    #[arg(value_name = "GENOME.json|RUN.mcap")]
+    pub input: PathBuf,
     /// The MCAP record to write.
     #[arg(long, value_name = "PATH")]
     pub record: PathBuf,
@@ -308,6 +316,10 @@ pub struct ReplayArgs {
     /// the simulation's own values.
     #[arg(long, value_name = "BITS", default_value_t = DEFAULT_POSE_GRID_BITS)]
     pub pose_grid_bits: u32,
+    /// Threads simulating a record's trials (default: all cores); the
+    /// replay does not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
     #[command(flatten)]
     pub robot: RobotArgs,
 }

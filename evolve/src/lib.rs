@@ -15,6 +15,7 @@ pub mod ga;
 pub mod manifest;
 pub mod pool;
 pub mod progress;
+pub mod replay;
 pub mod resume;
 pub mod robots;
 pub mod run_loop;

@@ -18,7 +18,7 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
         None => commands::run::run(cli.run),
-        Some(cli::Command::Replay(args)) => commands::replay::run(args).map(|()| ExitCode::SUCCESS),
+        Some(cli::Command::Replay(args)) => commands::replay::run(args),
         Some(cli::Command::Settings(args)) => {
             commands::settings::run(args).map(|()| ExitCode::SUCCESS)
         }

@@ -1,6 +1,7 @@
 //! The subcommands of `analyze`, one module each. Each returns whether its
 //! input was cut off or damaged (exit code 3: finished with data loss).
 
+pub mod compare;
 pub mod dynamic_fraction;
 pub mod export;
 pub mod footprint;

@@ -289,3 +289,63 @@ fn print_summary(report: &RunReport) {
         HumanBytes(report.bytes)
     );
 }
+
+/// Progress of counted work (a replay's trials, a calibration's
+/// simulations) on stderr: a bar with the time left on a terminal, else a
+/// line at most every ten seconds and at the end.
+pub struct WorkProgress {
+    bar: ProgressBar,
+    interactive: bool,
+    what: &'static str,
+    started: Instant,
+    last_line: Instant,
+}
+
+impl WorkProgress {
+    pub fn new(what: &'static str, total: u64) -> WorkProgress {
+        let bar = ProgressBar::new(total);
+        let interactive = std::io::stderr().is_terminal();
+        if interactive {
+            bar.set_style(
+                ProgressStyle::with_template(&format!(
+                    "{{spinner}} {what} {{pos}}/{{len}} [{{bar:30}}] {{msg}} ({{elapsed}}, {{eta}} left)"
+                ))
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+        } else {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        WorkProgress {
+            bar,
+            interactive,
+            what,
+            started: Instant::now(),
+            last_line: Instant::now(),
+        }
+    }
+
+    /// `done` of the total are done; `message` says how it goes.
+    pub fn set(&mut self, done: u64, message: &str) {
+        self.bar.set_position(done);
+        self.bar.set_message(message.to_owned());
+        let total = self.bar.length().unwrap_or(done);
+        if !self.interactive && (self.last_line.elapsed().as_secs() >= 10 || done == total) {
+            self.last_line = Instant::now();
+            let elapsed = self.started.elapsed().as_secs_f64();
+            let left = if done > 0 {
+                elapsed / done as f64 * (total - done.min(total)) as f64
+            } else {
+                f64::NAN
+            };
+            eprintln!(
+                "{} {done}/{total} {message} ({elapsed:.0} s, {left:.0} s left)",
+                self.what
+            );
+        }
+    }
+
+    pub fn clear(&self) {
+        self.bar.finish_and_clear();
+    }
+}
