@@ -39,6 +39,15 @@ pub enum Command {
     /// that `analyze compare RUN.mcap REPLAY.mcap` measures the gap
     /// between the robot and the model.
     Replay(ReplayArgs),
+    /// Fit robot parameters to a record (system identification): the set
+    /// under which the simulation, observing each recorded trial as the
+    /// record's robot did, best reproduces the distance the marker moved
+    /// and the feet's contacts. CMA-ES over a box around each parameter,
+    /// restarted; reports each estimate and its spread over the restarts
+    /// (which parameters the data pins down), the disagreement before and
+    /// after, and the error on trials held out of the fit. Writes a
+    /// parameter file that --config takes.
+    Calibrate(CalibrateArgs),
     /// Print the best genome of a record as JSON.
     Best(BestArgs),
     /// Print the settings of a run (seed, generations, GA, robot
@@ -320,6 +329,57 @@ pub struct ReplayArgs {
     /// replay does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The record whose trials are fitted (a robot's, or a simulation's).
+    #[arg(value_name = "RUN.mcap")]
+    pub record: PathBuf,
+    /// The calibrated parameter set to write (TOML, for --config).
+    #[arg(short, long, value_name = "CALIBRATED.toml")]
+    pub output: PathBuf,
+    /// Overwrite the output if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// A parameter to fit, as KEY or KEY=LOW:HIGH (its box; default half to
+    /// one and a half times its value, the valve delay 0 to 0.05 s); again
+    /// for more. Default: contact.ground_friction, actuator.push_force_n,
+    /// actuator.pull_force_n, actuator.max_speed_m_per_s,
+    /// actuator.pull_speed_m_per_s, actuator.valve_delay_s,
+    /// actuator.passive_friction_n, mass.center_section_kg,
+    /// mass.edge_section_kg.
+    #[arg(long = "param", value_name = "KEY[=LOW:HIGH]")]
+    pub params: Vec<String>,
+    /// CMA-ES runs: the first from the record's parameters, the others
+    /// from random points of the boxes.
+    #[arg(long, default_value_t = 3)]
+    pub restarts: usize,
+    /// Parameter sets tried in all (each simulates every fitted trial).
+    #[arg(long, default_value_t = 600)]
+    pub evaluations: usize,
+    /// Hold every Nth trial out of the fit, to measure the calibrated
+    /// model on trials it was not fitted to; 0 holds none out.
+    #[arg(long, value_name = "N", default_value_t = 4)]
+    pub holdout_every: usize,
+    /// A robot's trial is simulated from this many starts turned evenly
+    /// about the vertical (where it faced is not recorded, and the gaits
+    /// are chaotic), and the mean compared.
+    #[arg(long, default_value_t = 3)]
+    pub replicas: usize,
+    /// Seed of the search.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Threads simulating trials (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write the report as JSON here.
+    #[arg(long, value_name = "PATH")]
+    pub report: Option<PathBuf>,
+    /// Start from these parameters instead of the record's (TOML over the
+    /// defaults, as for a run).
     #[command(flatten)]
     pub robot: RobotArgs,
 }

@@ -11,6 +11,7 @@
 //! Never links Arrow, Parquet or the Rerun SDK, and sets no global
 //! allocator (the `evolve` binary does: see docs/design.md, "Speed").
 
+pub mod calibrate;
 pub mod ga;
 pub mod manifest;
 pub mod pool;

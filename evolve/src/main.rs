@@ -19,6 +19,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         None => commands::run::run(cli.run),
         Some(cli::Command::Replay(args)) => commands::replay::run(args),
+        Some(cli::Command::Calibrate(args)) => commands::calibrate::run(args),
         Some(cli::Command::Settings(args)) => {
             commands::settings::run(args).map(|()| ExitCode::SUCCESS)
         }

@@ -30,8 +30,8 @@ pub struct RecordedTrial {
     pub schedule: ValveSchedule,
     pub evaluation: proto::Evaluation,
     /// Per step, the contacts the robot read (bit i: foot i), of its
-    /// sensed feet.
-    pub contacts: Vec<u16>,
+    /// sensed feet; `None` where it read none.
+    pub contacts: Vec<Option<u16>>,
 }
 
 /// The trials of a record, in record order, with what it says of its
@@ -87,7 +87,7 @@ impl RecordedTrials {
                 contacts: record
                     .samples
                     .iter()
-                    .map(|s| s.sample.contact_bits())
+                    .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
                     .collect(),
             });
         }

@@ -277,6 +277,50 @@ impl RobotParams {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// The value of the numeric parameter `key` (as in the TOML file,
+    /// `table.key`); `None` for a key that is not one. An unset
+    /// `actuator.pull_speed_m_per_s` reads as the speed it stands for.
+    pub fn value_of(&self, key: &str) -> Option<f64> {
+        RULES
+            .iter()
+            .find(|rule| rule.key == key)
+            .map(|rule| (rule.value)(self))
+    }
+
+    /// The same set with the numeric parameter `key` set to `value`,
+    /// checked as a file would be.
+    pub fn with_value(&self, key: &str, value: f64) -> Result<RobotParams, ParamsError> {
+        let unknown = || ParamsError::Parse {
+            path: "<parameter>".into(),
+            message: format!("{key} is not a numeric robot parameter"),
+        };
+        if self.value_of(key).is_none() {
+            return Err(unknown());
+        }
+        let (table, field) = key.split_once('.').ok_or_else(unknown)?;
+        let mut whole: toml::Table = toml::Table::try_from(self).map_err(|_| unknown())?;
+        let section = whole
+            .get_mut(table)
+            .and_then(toml::Value::as_table_mut)
+            .ok_or_else(unknown)?;
+        let integer = matches!(section.get(field), Some(toml::Value::Integer(_)));
+        let entry = if integer {
+            toml::Value::Integer(value.round() as i64)
+        } else {
+            toml::Value::Float(value)
+        };
+        section.insert(field.to_owned(), entry);
+        let params: RobotParams =
+            whole
+                .try_into()
+                .map_err(|err: toml::de::Error| ParamsError::Parse {
+                    path: "<parameter>".into(),
+                    message: err.message().to_owned(),
+                })?;
+        params.validate()?;
+        Ok(params)
+    }
+
     /// Checks every value against its physical range ([`RULES`], in
     /// order: the first broken is the error).
     pub fn validate(&self) -> Result<(), ParamsError> {
@@ -465,6 +509,34 @@ mod tests {
         assert_eq!(RobotParams::default().actuator.pull_speed(), 1.0);
         let again = RobotParams::from_toml_str(&set.to_toml_string()).expect("round trip");
         assert_eq!(again, set);
+        // One value at a time, by its key.
+        let slower = RobotParams::default()
+            .with_value("actuator.pull_speed_m_per_s", 0.4)
+            .expect("valid");
+        assert_eq!(slower.actuator.pull_speed_m_per_s, Some(0.4));
+        assert_eq!(slower.value_of("actuator.pull_speed_m_per_s"), Some(0.4));
+        let grippier = RobotParams::default()
+            .with_value("contact.ground_friction", 0.65)
+            .expect("valid");
+        assert_eq!(grippier.contact.ground_friction, 0.65);
+        assert_eq!(
+            RobotParams {
+                contact: RobotParams::default().contact,
+                ..grippier.clone()
+            },
+            RobotParams::default(),
+            "nothing else changed"
+        );
+        assert!(
+            RobotParams::default()
+                .with_value("contact.nothing", 1.0)
+                .is_err()
+        );
+        assert!(
+            RobotParams::default()
+                .with_value("actuator.valve_delay_s", 1.0)
+                .is_err()
+        );
         let err = RobotParams::from_toml_str("[actuator]\nvalve_delay_s = 1.0\n").unwrap_err();
         assert!(err.to_string().contains("actuator.valve_delay_s"), "{err}");
         let err = RobotParams::from_toml_str("[actuator]\npull_speed_m_per_s = 0.0\n").unwrap_err();

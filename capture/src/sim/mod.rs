@@ -127,13 +127,19 @@ impl SimRobot {
     /// rest before the trial to at rest after it in the ground plane, what
     /// that robot's camera measures. Poses, centre of mass and fitness are
     /// the simulation's own.
+    ///
+    /// The robot starts at rest as built, placed as `start` says.
     pub fn simulate_observed(
         &self,
         schedule: &ValveSchedule,
         observation: &Observation,
+        start: Start,
     ) -> Result<Trial, RobotError> {
         let sensors = FootSensors::new(&self.model);
         let mut world = SimWorld::build(&self.model, None);
+        if start != Start::REST {
+            world.place(start.yaw_rad, start.shift_m);
+        }
         let rest = world.sample(0).marker_m;
         let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
         for (step, &valves) in schedule.steps().iter().enumerate() {
@@ -171,6 +177,30 @@ impl SimRobot {
             fitness,
             evidence: None,
         })
+    }
+}
+
+/// Where a trial starts: the rest pose turned by `yaw_rad` about the
+/// vertical through the world's origin, then moved by `shift_m`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    pub yaw_rad: f64,
+    pub shift_m: [f64; 2],
+}
+
+impl Start {
+    /// The rest pose as built, in the middle.
+    pub const REST: Start = Start {
+        yaw_rad: 0.0,
+        shift_m: [0.0, 0.0],
+    };
+
+    /// Turned by `yaw_rad`, in the middle.
+    pub fn turned(yaw_rad: f64) -> Start {
+        Start {
+            yaw_rad,
+            shift_m: [0.0, 0.0],
+        }
     }
 }
 
@@ -288,7 +318,7 @@ impl Robot for SimRobot {
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
         match &self.observation {
             None => self.simulate(schedule),
-            Some(observation) => self.simulate_observed(schedule, observation),
+            Some(observation) => self.simulate_observed(schedule, observation, Start::REST),
         }
     }
 
@@ -344,7 +374,7 @@ mod tests {
         let words: Vec<u32> = (0..TRIAL_STEPS as usize)
             .map(|step| {
                 (0..ACTUATOR_COUNT).fold(0, |word, k| {
-                    let pair = if (step / periods[k]) % 2 == 0 {
+                    let pair = if (step / periods[k]).is_multiple_of(2) {
                         ValvePair::Push
                     } else {
                         ValvePair::Pull
@@ -366,7 +396,7 @@ mod tests {
         for seed in 0..3 {
             let schedule = gait(seed);
             let observed = robot
-                .simulate_observed(&schedule, &observation)
+                .simulate_observed(&schedule, &observation, Start::REST)
                 .expect("a trial");
             let plain = robot.simulate(&schedule).expect("a trial");
             assert_eq!(
@@ -416,7 +446,11 @@ mod tests {
     #[test]
     fn a_robot_held_retracted_rests_on_its_six_lower_feet_and_goes_nowhere() {
         let observed = robot()
-            .simulate_observed(&constant(all(ValvePair::Pull)), &Observation::DEFAULT)
+            .simulate_observed(
+                &constant(all(ValvePair::Pull)),
+                &Observation::DEFAULT,
+                Start::REST,
+            )
             .expect("a trial");
         let moved = observed
             .fitness
@@ -438,7 +472,7 @@ mod tests {
             ..Observation::DEFAULT
         };
         let observed = robot()
-            .simulate_observed(&constant(all(ValvePair::Pull)), &far)
+            .simulate_observed(&constant(all(ValvePair::Pull)), &far, Start::REST)
             .expect("a trial");
         assert_eq!(
             contact_bits(&observed.samples[100].foot_contact),

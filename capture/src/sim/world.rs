@@ -97,6 +97,22 @@ impl SimWorld {
         }
     }
 
+    /// The robot, at rest as built, turned by `yaw_rad` about the vertical
+    /// through the world's origin and then moved by `shift_m` along the
+    /// ground: where a trial that does not start from the rest pose starts.
+    pub(super) fn place(&mut self, yaw_rad: f64, shift_m: [f64; 2]) {
+        let turn = rapier3d::math::Pose::from_parts(
+            Vector::new(shift_m[0] as f32, shift_m[1] as f32, 0.0),
+            rapier3d::math::Rotation::from_rotation_z(yaw_rad as f32),
+        );
+        for &handle in &self.bodies {
+            if let Some(body) = self.physics.bodies.get_mut(handle) {
+                let pose = turn * *body.position();
+                body.set_position(pose, true);
+            }
+        }
+    }
+
     /// Commands the valves for the steps that follow: at once, or, with a
     /// valve delay, as the air follows them `delay_substeps` later.
     pub(super) fn set_valves(&mut self, valves: u32) {

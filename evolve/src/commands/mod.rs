@@ -1,6 +1,7 @@
 //! One file per subcommand.
 
 pub mod best;
+pub mod calibrate;
 pub mod replay;
 mod report;
 pub mod run;

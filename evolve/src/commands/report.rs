@@ -325,6 +325,11 @@ impl WorkProgress {
         }
     }
 
+    /// The total, once known better.
+    pub fn set_total(&mut self, total: u64) {
+        self.bar.set_length(total);
+    }
+
     /// `done` of the total are done; `message` says how it goes.
     pub fn set(&mut self, done: u64, message: &str) {
         self.bar.set_position(done);

@@ -1,0 +1,557 @@
+//! System identification from a record (`evolve calibrate`): the robot
+//! parameters under which the simulation, observing each recorded trial
+//! as the record's robot did ([`crate::replay`]), best reproduces what the
+//! robot measured.
+//!
+//! The disagreement of a parameter set with the record is, averaged over
+//! the trials it is fitted to,
+//!
+//! ```text
+//! ((|d_sim| − |d_robot|) / 5 cm)² + 10 · (1 − contact agreement)
+//! ```
+//!
+//! where d is the marker's displacement as the record measures it (from
+//! at rest before the trial to at rest after it for a robot's record:
+//! the camera's) and the agreement is the share of gait steps, over the
+//! feet the robot senses, whose contact reads the same. The distance, not
+//! the displacement vector: a robot's trial starts where the last one left
+//! it, turned by an angle nobody measured. Each parameter is searched in a
+//! box (half to one and a half times its nominal value by default; the
+//! valve delay 0 to 50 ms), scaled to [−1, 1] and clamped there, by CMA-ES
+//! restarted from the nominal set and from random points in the box; the
+//! estimate is the best restart's, and the spread of the restarts' bests
+//! says which parameters the data pins down. Every fourth trial (by
+//! default) is held out of the fit and only measured, before and after.
+
+use std::time::Instant;
+
+use cmaes::{CMAESOptions, DVector};
+use nonaped_capture::robot::Robot;
+use nonaped_capture::sim::{SimRobot, Start};
+use nonaped_schemas::contract::{FOOT_COUNT, INIT_STEPS, Observation, contact_bits};
+use nonaped_schemas::params::{ParamsError, RobotParams};
+use nonaped_schemas::proto;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::replay::{RecordedTrial, RecordedTrials};
+use crate::run_loop::{RunError, Stop};
+
+/// The parameters calibrated when none are named: those a pneumatic robot
+/// and its floor are least known by.
+pub const DEFAULT_KEYS: [&str; 9] = [
+    "contact.ground_friction",
+    "actuator.push_force_n",
+    "actuator.pull_force_n",
+    "actuator.max_speed_m_per_s",
+    "actuator.pull_speed_m_per_s",
+    "actuator.valve_delay_s",
+    "actuator.passive_friction_n",
+    "mass.center_section_kg",
+    "mass.edge_section_kg",
+];
+
+/// The displacement error that weighs as much as a 10 % contact
+/// disagreement, metres.
+const DISTANCE_SCALE_M: f64 = 0.05;
+const CONTACT_WEIGHT: f64 = 10.0;
+/// A trial the simulation cannot complete with a parameter set (it
+/// diverged) counts as this much disagreement.
+const FAILED_TRIAL_LOSS: f64 = 100.0;
+/// A parameter is pinned down when the restarts' estimates lie within
+/// this share of its box.
+pub const PINNED_SPREAD: f64 = 0.05;
+
+/// One parameter searched, in its box.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Knob {
+    pub key: String,
+    pub low: f64,
+    pub high: f64,
+}
+
+impl Knob {
+    /// `key` in the default box around `nominal`: half to one and a half
+    /// times it; the valve delay, whose nominal is 0, 0 to 50 ms.
+    pub fn around(key: &str, nominal: f64) -> Knob {
+        let (low, high) = if key == "actuator.valve_delay_s" {
+            (0.0, 0.05)
+        } else {
+            (0.5 * nominal, 1.5 * nominal)
+        };
+        Knob {
+            key: key.to_owned(),
+            low,
+            high,
+        }
+    }
+
+    /// The value at `x` of [−1, 1] (clamped).
+    pub fn value(&self, x: f64) -> f64 {
+        self.low + (x.clamp(-1.0, 1.0) + 1.0) / 2.0 * (self.high - self.low)
+    }
+
+    /// Where `value` lies in [−1, 1].
+    pub fn scaled(&self, value: f64) -> f64 {
+        if self.high > self.low {
+            ((value - self.low) / (self.high - self.low) * 2.0 - 1.0).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// What a calibration searches and how long.
+#[derive(Debug, Clone)]
+pub struct CalibrationPlan {
+    pub knobs: Vec<Knob>,
+    /// CMA-ES runs: the first from the nominal set, the others from random
+    /// points of the box.
+    pub restarts: usize,
+    /// Parameter sets tried in all, shared among the restarts.
+    pub evaluations: usize,
+    /// Every `holdout_every`-th trial (the 4th, 8th, …) is held out; 0:
+    /// none.
+    pub holdout_every: usize,
+    /// A robot's trial is simulated from this many starts, turned evenly
+    /// about the vertical, and the mean taken.
+    pub replicas: usize,
+    pub seed: u64,
+    pub threads: usize,
+}
+
+/// The record's measure of one trial, and which parameters it fits.
+#[derive(Debug, Clone)]
+struct Target {
+    schedule: nonaped_schemas::contract::ValveSchedule,
+    distance_m: f64,
+    /// Per gait step, the contacts read, on `sensed` feet.
+    contacts: Vec<Option<u16>>,
+    sensed: u16,
+    held_out: bool,
+}
+
+/// How far a parameter set is from the record's trials.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disagreement {
+    /// The loss (module docs), over the trials fitted.
+    pub loss: f64,
+    /// The mean |distance error|, metres, over the trials fitted.
+    pub fit_error_m: f64,
+    /// The same over the held-out trials, where there are any.
+    pub held_out_error_m: Option<f64>,
+    /// The mean contact agreement over the trials fitted.
+    pub contact_agreement: f64,
+}
+
+/// One parameter's estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    pub knob: Knob,
+    pub nominal: f64,
+    /// The best restart's value.
+    pub value: f64,
+    /// Each restart's best value.
+    pub restarts: Vec<f64>,
+}
+
+impl Estimate {
+    /// The restarts' spread as a share of the box.
+    pub fn spread(&self) -> f64 {
+        let (lo, hi) = self
+            .restarts
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        let width = self.knob.high - self.knob.low;
+        if width > 0.0 { (hi - lo) / width } else { 0.0 }
+    }
+
+    /// The data pins it down: every restart found it in the same place.
+    pub fn pinned(&self) -> bool {
+        self.spread() <= PINNED_SPREAD
+    }
+}
+
+/// What a calibration found.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    pub params: RobotParams,
+    pub estimates: Vec<Estimate>,
+    pub before: Disagreement,
+    pub after: Disagreement,
+    /// Each restart's best loss.
+    pub restart_losses: Vec<f64>,
+    pub fitted_trials: usize,
+    pub held_out_trials: usize,
+    pub evaluations: usize,
+    pub seconds: f64,
+}
+
+/// How a calibration is going.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationProgress {
+    pub restart: usize,
+    pub restarts: usize,
+    pub evaluations: usize,
+    pub budget: usize,
+    pub best_loss: f64,
+}
+
+/// Why a calibration cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("{0} is not a numeric robot parameter (docs/design.md lists them)")]
+    Unknown(String),
+    #[error("{key}: its box [{low}, {high}] is empty")]
+    EmptyBox { key: String, low: f64, high: f64 },
+    #[error(
+        "the record holds {0} completed trials; a calibration needs at least 2 to fit (and more to hold some out)"
+    )]
+    TooFew(usize),
+    #[error("trial {0} has no marker displacement to fit")]
+    NoDisplacement(u64),
+    #[error("the search could not start: {0}")]
+    Search(String),
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+}
+
+/// The default knobs around `params`.
+pub fn default_knobs(params: &RobotParams) -> Vec<Knob> {
+    DEFAULT_KEYS
+        .iter()
+        .map(|key| Knob::around(key, params.value_of(key).unwrap_or(0.0)))
+        .collect()
+}
+
+/// The record's trials as targets: distance, contacts, held out or not.
+fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>, CalibrationError> {
+    let settled = source.observation.is_some();
+    source
+        .trials
+        .iter()
+        .enumerate()
+        .map(|(i, trial)| {
+            let e = &trial.evaluation;
+            let measured = if settled {
+                e.settled_marker_displacement_m
+                    .as_ref()
+                    .or(e.marker_displacement_m.as_ref())
+            } else {
+                e.marker_displacement_m.as_ref()
+            };
+            let d = measured.ok_or(CalibrationError::NoDisplacement(e.id))?;
+            Ok(Target {
+                schedule: trial.schedule.clone(),
+                distance_m: d.x.hypot(d.y),
+                contacts: gait_contacts(trial),
+                sensed: source
+                    .observation
+                    .map_or((1 << FOOT_COUNT) - 1, |o| o.sensed_feet),
+                held_out: holdout_every > 0 && (i + 1) % holdout_every == 0,
+            })
+        })
+        .collect()
+}
+
+fn gait_contacts(trial: &RecordedTrial) -> Vec<Option<u16>> {
+    trial
+        .contacts
+        .iter()
+        .skip(INIT_STEPS as usize)
+        .copied()
+        .collect()
+}
+
+/// One simulation of a trial: the distance the marker moved and the
+/// contact agreement with the target; `None` where it failed.
+fn simulated(
+    robot: &SimRobot,
+    target: &Target,
+    observation: Option<&Observation>,
+    start: Start,
+) -> Option<(f64, f64)> {
+    let trial = match observation {
+        Some(observation) => robot.simulate_observed(&target.schedule, observation, start),
+        None => robot.clone().run_trial(&target.schedule),
+    }
+    .ok()?;
+    let d = if observation.is_some() {
+        trial.fitness.settled_marker_displacement_m
+    } else {
+        trial.fitness.marker_displacement_m
+    }?;
+    let (mut same, mut read) = (0u32, 0u32);
+    for (sample, bits) in trial
+        .samples
+        .iter()
+        .skip(INIT_STEPS as usize)
+        .zip(&target.contacts)
+    {
+        let Some(bits) = bits else { continue };
+        let sim = contact_bits(&sample.foot_contact);
+        same += (!(sim ^ bits) & target.sensed).count_ones();
+        read += target.sensed.count_ones();
+    }
+    let agreement = if read > 0 {
+        f64::from(same) / f64::from(read)
+    } else {
+        1.0
+    };
+    Some((d.x.hypot(d.y), agreement))
+}
+
+/// One trial's loss, distance error and contact agreement under `robot`:
+/// a robot's trial simulated from `replicas` starts turned evenly about
+/// the vertical (where it started facing is not known, and the gaits are
+/// chaotic: the mean over starts is the model's prediction), a
+/// simulation's from its rest pose.
+fn trial_loss(
+    robot: &SimRobot,
+    target: &Target,
+    observation: Option<&Observation>,
+    replicas: usize,
+) -> (f64, f64, f64) {
+    let starts = if observation.is_some() {
+        replicas.max(1)
+    } else {
+        1
+    };
+    let mut runs = Vec::with_capacity(starts);
+    for k in 0..starts {
+        let yaw = std::f64::consts::TAU * k as f64 / starts as f64;
+        match simulated(robot, target, observation, Start::turned(yaw)) {
+            Some(run) => runs.push(run),
+            None => return (FAILED_TRIAL_LOSS, target.distance_m, 0.0),
+        }
+    }
+    let n = runs.len() as f64;
+    let distance = runs.iter().map(|r| r.0).sum::<f64>() / n;
+    let agreement = runs.iter().map(|r| r.1).sum::<f64>() / n;
+    let error = distance - target.distance_m;
+    let loss = (error / DISTANCE_SCALE_M).powi(2) + CONTACT_WEIGHT * (1.0 - agreement);
+    (loss, error.abs(), agreement)
+}
+
+/// The parameter set at `x` (scaled knobs) over `base`.
+fn params_at(base: &RobotParams, knobs: &[Knob], x: &[f64]) -> Result<RobotParams, ParamsError> {
+    knobs
+        .iter()
+        .zip(x)
+        .try_fold(base.clone(), |p, (knob, &xi)| {
+            p.with_value(&knob.key, knob.value(xi))
+        })
+}
+
+/// A parameter set's disagreement with the targets, its trials simulated
+/// in parallel on `pool`.
+fn disagreement(
+    source: &RecordedTrials,
+    params: RobotParams,
+    targets: &[Target],
+    replicas: usize,
+    pool: &rayon::ThreadPool,
+) -> Result<Disagreement, CalibrationError> {
+    let robot = SimRobot::new(params)?;
+    let observation = source.observation.as_ref();
+    let results: Vec<(bool, (f64, f64, f64))> = pool.install(|| {
+        targets
+            .par_iter()
+            .map(|t| (t.held_out, trial_loss(&robot, t, observation, replicas)))
+            .collect()
+    });
+    let mean = |held_out: bool, pick: fn(&(f64, f64, f64)) -> f64| {
+        let values: Vec<f64> = results
+            .iter()
+            .filter(|(h, _)| *h == held_out)
+            .map(|(_, r)| pick(r))
+            .collect();
+        (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+    };
+    Ok(Disagreement {
+        loss: mean(false, |r| r.0).unwrap_or(0.0),
+        fit_error_m: mean(false, |r| r.1).unwrap_or(0.0),
+        held_out_error_m: mean(true, |r| r.1),
+        contact_agreement: mean(false, |r| r.2).unwrap_or(1.0),
+    })
+}
+
+/// Calibrates `plan.knobs` of `base` (the record's parameters, or others)
+/// on `source`'s trials; `on_progress` hears after each CMA-ES generation.
+/// A stop request ends it between generations with
+/// [`RunError::Interrupted`].
+pub fn calibrate(
+    source: &RecordedTrials,
+    base: &RobotParams,
+    plan: &CalibrationPlan,
+    stop: &Stop,
+    on_progress: &mut dyn FnMut(&CalibrationProgress),
+) -> Result<Calibration, CalibrationError> {
+    let started = Instant::now();
+    for knob in &plan.knobs {
+        if base.value_of(&knob.key).is_none() {
+            return Err(CalibrationError::Unknown(knob.key.clone()));
+        }
+        if knob.high <= knob.low || !knob.low.is_finite() || !knob.high.is_finite() {
+            return Err(CalibrationError::EmptyBox {
+                key: knob.key.clone(),
+                low: knob.low,
+                high: knob.high,
+            });
+        }
+    }
+    let targets = targets(source, plan.holdout_every)?;
+    let fitted = targets.iter().filter(|t| !t.held_out).count();
+    if fitted < 2 {
+        return Err(CalibrationError::TooFew(source.trials.len()));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(plan.threads.max(1))
+        .build()
+        .map_err(|err| CalibrationError::Search(err.to_string()))?;
+    let before = disagreement(source, base.clone(), &targets, plan.replicas, &pool)?;
+    let nominal_x: Vec<f64> = plan
+        .knobs
+        .iter()
+        .map(|k| k.scaled(base.value_of(&k.key).unwrap_or(k.low)))
+        .collect();
+    let restarts = plan.restarts.max(1);
+    let per_restart = (plan.evaluations / restarts).max(8);
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
+    let mut evaluations = 0usize;
+    let mut best_overall = f64::INFINITY;
+    let mut bests: Vec<(f64, Vec<f64>)> = Vec::with_capacity(restarts);
+    for restart in 0..restarts {
+        let start: Vec<f64> = if restart == 0 {
+            nominal_x.clone()
+        } else {
+            (0..plan.knobs.len())
+                .map(|_| rng.random_range(-0.8..0.8))
+                .collect()
+        };
+        let error = std::cell::RefCell::new(None);
+        let objective = |x: &DVector<f64>| -> f64 {
+            let params = match params_at(base, &plan.knobs, x.as_slice()) {
+                Ok(p) => p,
+                Err(_) => return FAILED_TRIAL_LOSS * 10.0,
+            };
+            match disagreement(source, params, &targets, plan.replicas, &pool) {
+                Ok(d) => d.loss,
+                Err(err) => {
+                    error.borrow_mut().get_or_insert(err);
+                    f64::NAN
+                }
+            }
+        };
+        let mut search = CMAESOptions::new(start, 0.3)
+            .max_function_evals(per_restart)
+            .tol_fun(1e-4)
+            .seed(plan.seed.wrapping_add(restart as u64))
+            .build(objective)
+            .map_err(|err| CalibrationError::Search(format!("{err:?}")))?;
+        let done_before = evaluations;
+        loop {
+            let ended = search.next();
+            evaluations = done_before + search.function_evals();
+            let best = search
+                .overall_best_individual()
+                .map_or(f64::INFINITY, |b| b.value);
+            best_overall = best_overall.min(best);
+            on_progress(&CalibrationProgress {
+                restart,
+                restarts,
+                evaluations,
+                budget: per_restart * restarts,
+                best_loss: best_overall,
+            });
+            if ended.is_some() {
+                break;
+            }
+            if stop.requested() {
+                return Err(RunError::Interrupted {
+                    evaluations: evaluations as u64,
+                }
+                .into());
+            }
+        }
+        let best = search.overall_best_individual().map(|b| {
+            (
+                b.value,
+                b.point.iter().map(|v| v.clamp(-1.0, 1.0)).collect(),
+            )
+        });
+        drop(search);
+        if let Some(err) = error.into_inner() {
+            return Err(err);
+        }
+        if let Some(best) = best {
+            bests.push(best);
+        }
+    }
+    let (_, best_x) = bests
+        .iter()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .cloned()
+        .ok_or_else(|| {
+            CalibrationError::Search("no restart evaluated a parameter set".to_owned())
+        })?;
+    let params = params_at(base, &plan.knobs, &best_x)?;
+    let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
+    let estimates = plan
+        .knobs
+        .iter()
+        .enumerate()
+        .map(|(i, knob)| Estimate {
+            knob: knob.clone(),
+            nominal: base.value_of(&knob.key).unwrap_or(f64::NAN),
+            value: knob.value(best_x[i]),
+            restarts: bests.iter().map(|(_, x)| knob.value(x[i])).collect(),
+        })
+        .collect();
+    Ok(Calibration {
+        params,
+        estimates,
+        before,
+        after,
+        restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
+        fitted_trials: fitted,
+        held_out_trials: targets.len() - fitted,
+        evaluations,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The calibrated parameter set as the file `evolve --config` reads, with
+/// what it came from in its opening comments.
+pub fn calibrated_toml(calibration: &Calibration, source: &str) -> String {
+    let mut text = format!(
+        "# evolve calibrate {source}: {} trials fitted, {} held out; loss {:.4} -> {:.4}\n",
+        calibration.fitted_trials,
+        calibration.held_out_trials,
+        calibration.before.loss,
+        calibration.after.loss
+    );
+    for e in &calibration.estimates {
+        text += &format!(
+            "# {} = {:.6} (nominal {:.6}; restarts' spread {:.1} % of its box{})\n",
+            e.knob.key,
+            e.value,
+            e.nominal,
+            100.0 * e.spread(),
+            if e.pinned() { ", pinned down" } else { "" }
+        );
+    }
+    text + "\n" + &calibration.params.to_toml_string()
+}
+
+/// The record's robot kind, in words, for reports.
+pub fn robot_words(run: &proto::Run) -> &'static str {
+    match run.robot_kind() {
+        proto::RobotKind::Hardware => "robot",
+        proto::RobotKind::Emulator => "emulated robot",
+        proto::RobotKind::Sim | proto::RobotKind::Unspecified => "simulation",
+    }
+}

@@ -1,0 +1,243 @@
+//! `evolve calibrate RUN.mcap -o calibrated.toml`: robot parameters fitted
+//! to a record's trials.
+
+use std::io::Write;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use nonaped_evolve::calibrate::{
+    Calibration, CalibrationError, CalibrationPlan, Disagreement, Knob, PINNED_SPREAD, calibrate,
+    calibrated_toml, default_knobs, robot_words,
+};
+use nonaped_evolve::replay::RecordedTrials;
+use nonaped_evolve::run_loop::{RunError, Stop};
+use nonaped_evolve::signals;
+use nonaped_schemas::Completion;
+use nonaped_schemas::params::RobotParams;
+use serde_json::json;
+
+use super::report::WorkProgress;
+use crate::cli::CalibrateArgs;
+
+/// `KEY` or `KEY=LOW:HIGH`, its default box around the base's value.
+fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
+    let (key, range) = match text.split_once('=') {
+        Some((key, range)) => (key.trim(), Some(range)),
+        None => (text.trim(), None),
+    };
+    let Some(value) = base.value_of(key) else {
+        anyhow::bail!("--param {key}: not a numeric robot parameter (docs/design.md lists them)");
+    };
+    let Some(range) = range else {
+        return Ok(Knob::around(key, value));
+    };
+    let parse = |s: &str| -> anyhow::Result<f64> {
+        s.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .with_context(|| format!("--param {text}: {s:?} is not a number"))
+    };
+    let (low, high) = range
+        .split_once(':')
+        .with_context(|| format!("--param {text}: the box is LOW:HIGH"))?;
+    let (low, high) = (parse(low)?, parse(high)?);
+    if high <= low {
+        anyhow::bail!("--param {text}: LOW must be below HIGH");
+    }
+    Ok(Knob {
+        key: key.to_owned(),
+        low,
+        high,
+    })
+}
+
+pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    if args.restarts == 0 || args.evaluations == 0 {
+        anyhow::bail!("--restarts and --evaluations must be at least 1");
+    }
+    if args.output.exists() && !args.force {
+        anyhow::bail!(
+            "{} already exists (pass --force to overwrite it)",
+            args.output.display()
+        );
+    }
+    let source = RecordedTrials::read(&args.record)?;
+    if !matches!(source.completion, Completion::Finished) {
+        eprintln!(
+            "warning: {} is not whole ({}); fitting the trials it holds",
+            args.record.display(),
+            source.completion
+        );
+    }
+    let base = match &args.robot.config {
+        Some(_) => super::robot_params(&args.robot)?,
+        None => source.params.clone(),
+    };
+    let knobs = if args.params.is_empty() {
+        default_knobs(&base)
+    } else {
+        args.params
+            .iter()
+            .map(|p| knob(p, &base))
+            .collect::<anyhow::Result<_>>()?
+    };
+    let plan = CalibrationPlan {
+        knobs,
+        restarts: args.restarts,
+        evaluations: args.evaluations,
+        holdout_every: args.holdout_every,
+        replicas: args.replicas,
+        seed: args.seed,
+        threads,
+    };
+    eprintln!(
+        "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",
+        plan.knobs.len(),
+        source.trials.len(),
+        args.record.display(),
+        robot_words(&source.run),
+        plan.restarts,
+        plan.evaluations
+    );
+    let stop = Stop::default();
+    let watch = signals::watch()?;
+    watch.arm(&stop, &super::command_line());
+    let mut progress = WorkProgress::new("parameter sets", plan.evaluations as u64);
+    let result = calibrate(&source, &base, &plan, &stop, &mut |p| {
+        progress.set_total(p.budget as u64);
+        progress.set(
+            p.evaluations as u64,
+            &format!(
+                "restart {}/{}, best loss {:.4}",
+                p.restart + 1,
+                p.restarts,
+                p.best_loss
+            ),
+        );
+    });
+    progress.clear();
+    let calibration = match result {
+        Ok(c) => c,
+        Err(CalibrationError::Run(RunError::Interrupted { evaluations })) => {
+            let signal = watch.first();
+            eprintln!(
+                "{}: stopped after {evaluations} parameter sets; nothing written",
+                signals::signal_name(signal)
+            );
+            return Ok(signals::exit_code(signal));
+        }
+        Err(err) => return Err(err.into()),
+    };
+    let source_name = args.record.display().to_string();
+    std::fs::write(&args.output, calibrated_toml(&calibration, &source_name))
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    let mut out = std::io::stdout().lock();
+    print_report(&calibration, &mut out)?;
+    writeln!(out, "wrote:      {}", args.output.display())?;
+    if let Some(path) = &args.report {
+        let text = serde_json::to_string_pretty(&report_json(&calibration, &source_name))?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        writeln!(out, "report:     {}", path.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "{:<30} {:>12} {:>12} {:>8} {:>10}  restarts",
+        "parameter", "nominal", "estimate", "change", "spread"
+    )?;
+    for e in &c.estimates {
+        let change = if e.nominal != 0.0 {
+            format!("{:+.1} %", 100.0 * (e.value / e.nominal - 1.0))
+        } else {
+            "-".to_owned()
+        };
+        let restarts: Vec<String> = e.restarts.iter().map(|v| format!("{v:.4}")).collect();
+        writeln!(
+            out,
+            "{:<30} {:>12.5} {:>12.5} {:>8} {:>8.1} %{}  {}",
+            e.knob.key,
+            e.nominal,
+            e.value,
+            change,
+            100.0 * e.spread(),
+            if e.pinned() { "*" } else { " " },
+            restarts.join(" ")
+        )?;
+    }
+    writeln!(
+        out,
+        "(* pinned down: the restarts agree within {:.0} % of its box)",
+        100.0 * PINNED_SPREAD
+    )?;
+    let line = |d: &Disagreement| {
+        format!(
+            "loss {:.4}, distance error {:.4} m, contact agreement {:.3}",
+            d.loss, d.fit_error_m, d.contact_agreement
+        )
+    };
+    writeln!(out, "before:     {}", line(&c.before))?;
+    writeln!(out, "after:      {}", line(&c.after))?;
+    if let (Some(before), Some(after)) = (c.before.held_out_error_m, c.after.held_out_error_m) {
+        writeln!(
+            out,
+            "held out:   {} trials, distance error {before:.4} m -> {after:.4} m ({:+.0} %)",
+            c.held_out_trials,
+            100.0 * (after / before - 1.0)
+        )?;
+    }
+    writeln!(
+        out,
+        "search:     {} parameter sets on {} trials in {:.0} s; restarts' losses {}",
+        c.evaluations,
+        c.fitted_trials,
+        c.seconds,
+        c.restart_losses
+            .iter()
+            .map(|l| format!("{l:.4}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    )
+}
+
+fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
+    let disagreement = |d: &Disagreement| {
+        json!({
+            "loss": d.loss,
+            "distance_error_m": d.fit_error_m,
+            "held_out_distance_error_m": d.held_out_error_m,
+            "contact_agreement": d.contact_agreement,
+        })
+    };
+    json!({
+        "record": source,
+        "fitted_trials": c.fitted_trials,
+        "held_out_trials": c.held_out_trials,
+        "evaluations": c.evaluations,
+        "seconds": c.seconds,
+        "before": disagreement(&c.before),
+        "after": disagreement(&c.after),
+        "restart_losses": c.restart_losses,
+        "pinned_spread": PINNED_SPREAD,
+        "parameters": c.estimates.iter().map(|e| json!({
+            "key": e.knob.key,
+            "low": e.knob.low,
+            "high": e.knob.high,
+            "nominal": e.nominal,
+            "estimate": e.value,
+            "restarts": e.restarts,
+            "spread": e.spread(),
+            "pinned": e.pinned(),
+        })).collect::<Vec<_>>(),
+    })
+}
