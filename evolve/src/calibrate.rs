@@ -19,8 +19,9 @@
 //! box (half to one and a half times its nominal value by default; the
 //! valve delay 0 to 50 ms), scaled to [−1, 1] and clamped there, by CMA-ES
 //! restarted from the nominal set and from random points in the box; the
-//! estimate is the best restart's, and the spread of the restarts' bests
-//! says which parameters the data pins down. Every fourth trial (by
+//! estimate is the best restart's. Which parameters the data pins down
+//! comes of their standard errors there (Gauss–Newton, the residuals'
+//! Jacobian by finite differences) and of the restarts' spread. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
 
 use std::time::Instant;
@@ -59,8 +60,8 @@ const CONTACT_WEIGHT: f64 = 10.0;
 /// A trial the simulation cannot complete with a parameter set (it
 /// diverged) counts as this much disagreement.
 const FAILED_TRIAL_LOSS: f64 = 100.0;
-/// A parameter is pinned down when the restarts' estimates lie within
-/// this share of its box.
+/// A parameter is pinned down when its tolerance (two standard errors,
+/// or half the restarts' range) is within this share of its box.
 pub const PINNED_SPREAD: f64 = 0.05;
 
 /// One parameter searched, in its box.
@@ -154,6 +155,9 @@ pub struct Estimate {
     pub value: f64,
     /// Each restart's best value.
     pub restarts: Vec<f64>,
+    /// Its standard error by the Gauss–Newton approximation at the
+    /// estimate; `None` where the data does not constrain it at all.
+    pub standard_error: Option<f64>,
 }
 
 impl Estimate {
@@ -167,9 +171,20 @@ impl Estimate {
         if width > 0.0 { (hi - lo) / width } else { 0.0 }
     }
 
-    /// The data pins it down: every restart found it in the same place.
+    /// How far from the estimate the parameter may be, as this
+    /// calibration can tell: two standard errors (the whole box where the
+    /// data does not constrain it), or half the restarts' range if that is
+    /// more.
+    pub fn tolerance(&self) -> f64 {
+        let width = self.knob.high - self.knob.low;
+        let errors = self.standard_error.map_or(width, |e| 2.0 * e);
+        errors.max(self.spread() * width / 2.0)
+    }
+
+    /// The data pins it down: its tolerance is within [`PINNED_SPREAD`] of
+    /// its box.
     pub fn pinned(&self) -> bool {
-        self.spread() <= PINNED_SPREAD
+        self.tolerance() <= PINNED_SPREAD * (self.knob.high - self.knob.low)
     }
 }
 
@@ -304,17 +319,46 @@ fn simulated(
     Some((d.x.hypot(d.y), agreement))
 }
 
-/// One trial's loss, distance error and contact agreement under `robot`:
-/// a robot's trial simulated from `replicas` starts turned evenly about
-/// the vertical (where it started facing is not known, and the gaits are
-/// chaotic: the mean over starts is the model's prediction), a
-/// simulation's from its rest pose.
-fn trial_loss(
+/// How one trial's simulation met the record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TrialFit {
+    /// The simulated distance less the recorded one, metres.
+    error_m: f64,
+    /// The share of contact readings that agree.
+    agreement: f64,
+}
+
+impl TrialFit {
+    /// A trial the simulation could not complete: as far off as a
+    /// half-metre error with no contact right.
+    const FAILED: TrialFit = TrialFit {
+        error_m: 10.0 * DISTANCE_SCALE_M,
+        agreement: 0.0,
+    };
+
+    /// The two residuals whose squares add up to its loss.
+    fn residuals(&self) -> [f64; 2] {
+        [
+            self.error_m / DISTANCE_SCALE_M,
+            (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
+        ]
+    }
+
+    fn loss(&self) -> f64 {
+        self.residuals().iter().map(|r| r * r).sum()
+    }
+}
+
+/// One trial under `robot`: a robot's trial simulated from `replicas`
+/// starts turned evenly about the vertical (where it started facing is not
+/// known, and the gaits are chaotic: the mean over starts is the model's
+/// prediction), a simulation's from its rest pose.
+fn trial_fit(
     robot: &SimRobot,
     target: &Target,
     observation: Option<&Observation>,
     replicas: usize,
-) -> (f64, f64, f64) {
+) -> TrialFit {
     let starts = if observation.is_some() {
         replicas.max(1)
     } else {
@@ -325,15 +369,14 @@ fn trial_loss(
         let yaw = std::f64::consts::TAU * k as f64 / starts as f64;
         match simulated(robot, target, observation, Start::turned(yaw)) {
             Some(run) => runs.push(run),
-            None => return (FAILED_TRIAL_LOSS, target.distance_m, 0.0),
+            None => return TrialFit::FAILED,
         }
     }
     let n = runs.len() as f64;
-    let distance = runs.iter().map(|r| r.0).sum::<f64>() / n;
-    let agreement = runs.iter().map(|r| r.1).sum::<f64>() / n;
-    let error = distance - target.distance_m;
-    let loss = (error / DISTANCE_SCALE_M).powi(2) + CONTACT_WEIGHT * (1.0 - agreement);
-    (loss, error.abs(), agreement)
+    TrialFit {
+        error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
+        agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
+    }
 }
 
 /// The parameter set at `x` (scaled knobs) over `base`.
@@ -346,8 +389,25 @@ fn params_at(base: &RobotParams, knobs: &[Knob], x: &[f64]) -> Result<RobotParam
         })
 }
 
-/// A parameter set's disagreement with the targets, its trials simulated
-/// in parallel on `pool`.
+/// Every target's fit under `params`, simulated in parallel on `pool`.
+fn fits(
+    source: &RecordedTrials,
+    params: RobotParams,
+    targets: &[Target],
+    replicas: usize,
+    pool: &rayon::ThreadPool,
+) -> Result<Vec<TrialFit>, CalibrationError> {
+    let robot = SimRobot::new(params)?;
+    let observation = source.observation.as_ref();
+    Ok(pool.install(|| {
+        targets
+            .par_iter()
+            .map(|t| trial_fit(&robot, t, observation, replicas))
+            .collect()
+    }))
+}
+
+/// A parameter set's disagreement with the targets.
 fn disagreement(
     source: &RecordedTrials,
     params: RobotParams,
@@ -355,28 +415,127 @@ fn disagreement(
     replicas: usize,
     pool: &rayon::ThreadPool,
 ) -> Result<Disagreement, CalibrationError> {
-    let robot = SimRobot::new(params)?;
-    let observation = source.observation.as_ref();
-    let results: Vec<(bool, (f64, f64, f64))> = pool.install(|| {
-        targets
-            .par_iter()
-            .map(|t| (t.held_out, trial_loss(&robot, t, observation, replicas)))
-            .collect()
-    });
-    let mean = |held_out: bool, pick: fn(&(f64, f64, f64)) -> f64| {
-        let values: Vec<f64> = results
+    let fits = fits(source, params, targets, replicas, pool)?;
+    let mean = |held_out: bool, pick: fn(&TrialFit) -> f64| {
+        let values: Vec<f64> = targets
             .iter()
-            .filter(|(h, _)| *h == held_out)
-            .map(|(_, r)| pick(r))
+            .zip(&fits)
+            .filter(|(t, _)| t.held_out == held_out)
+            .map(|(_, f)| pick(f))
             .collect();
         (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
     };
     Ok(Disagreement {
-        loss: mean(false, |r| r.0).unwrap_or(0.0),
-        fit_error_m: mean(false, |r| r.1).unwrap_or(0.0),
-        held_out_error_m: mean(true, |r| r.1),
-        contact_agreement: mean(false, |r| r.2).unwrap_or(1.0),
+        loss: mean(false, TrialFit::loss).unwrap_or(0.0),
+        fit_error_m: mean(false, |f| f.error_m.abs()).unwrap_or(0.0),
+        held_out_error_m: mean(true, |f| f.error_m.abs()),
+        contact_agreement: mean(false, |f| f.agreement).unwrap_or(1.0),
     })
+}
+
+/// The step of the finite differences, in scaled units (5 % of a box).
+const DIFFERENCE_STEP: f64 = 0.1;
+
+/// Standard errors of the knobs at `x` (scaled units), by the Gauss–Newton
+/// approximation: the residuals' Jacobian J by central differences of
+/// [`DIFFERENCE_STEP`] (one-sided at a box's edge), the residual variance
+/// s² = RSS / (m − p), and the covariance s² (JᵀJ)⁻¹. `None` for a knob
+/// the data does not constrain at all (a singular JᵀJ).
+fn standard_errors(
+    source: &RecordedTrials,
+    base: &RobotParams,
+    plan: &CalibrationPlan,
+    targets: &[Target],
+    x: &[f64],
+    pool: &rayon::ThreadPool,
+) -> Result<Vec<Option<f64>>, CalibrationError> {
+    let fitted: Vec<Target> = targets.iter().filter(|t| !t.held_out).cloned().collect();
+    let residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+        let params = params_at(base, &plan.knobs, x)?;
+        Ok(fits(source, params, &fitted, plan.replicas, pool)?
+            .iter()
+            .flat_map(TrialFit::residuals)
+            .collect())
+    };
+    let at = residuals(x)?;
+    let (m, p) = (at.len(), x.len());
+    let mut jacobian = vec![vec![0.0; p]; m];
+    for j in 0..p {
+        let (lo, hi) = (
+            (x[j] - DIFFERENCE_STEP).max(-1.0),
+            (x[j] + DIFFERENCE_STEP).min(1.0),
+        );
+        let moved = |v: f64| {
+            let mut y = x.to_vec();
+            y[j] = v;
+            y
+        };
+        let (r_lo, r_hi) = (residuals(&moved(lo))?, residuals(&moved(hi))?);
+        for i in 0..m {
+            jacobian[i][j] = (r_hi[i] - r_lo[i]) / (hi - lo);
+        }
+    }
+    let rss: f64 = at.iter().map(|r| r * r).sum();
+    let variance = rss / (m.saturating_sub(p).max(1)) as f64;
+    let normal: Vec<Vec<f64>> = (0..p)
+        .map(|a| {
+            (0..p)
+                .map(|b| (0..m).map(|i| jacobian[i][a] * jacobian[i][b]).sum())
+                .collect()
+        })
+        .collect();
+    let Some(inverse) = invert(normal) else {
+        return Ok(vec![None; p]);
+    };
+    Ok(plan
+        .knobs
+        .iter()
+        .enumerate()
+        .map(|(j, knob)| {
+            let scaled = (variance * inverse[j][j]).sqrt();
+            // From scaled units to the parameter's own.
+            scaled
+                .is_finite()
+                .then(|| scaled * (knob.high - knob.low) / 2.0)
+        })
+        .collect())
+}
+
+/// The inverse of a symmetric positive definite matrix by Gauss–Jordan
+/// elimination with partial pivoting; `None` when it is singular.
+fn invert(mut a: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
+    let n = a.len();
+    let mut inverse: Vec<Vec<f64>> = (0..n)
+        .map(|i| (0..n).map(|j| f64::from(u8::from(i == j))).collect())
+        .collect();
+    let scale = a
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()))
+        .max(f64::MIN_POSITIVE);
+    for col in 0..n {
+        let pivot = (col..n).max_by(|&r, &s| a[r][col].abs().total_cmp(&a[s][col].abs()))?;
+        if a[pivot][col].abs() <= 1e-12 * scale {
+            return None;
+        }
+        a.swap(col, pivot);
+        inverse.swap(col, pivot);
+        let d = a[col][col];
+        for k in 0..n {
+            a[col][k] /= d;
+            inverse[col][k] /= d;
+        }
+        for row in 0..n {
+            if row != col {
+                let f = a[row][col];
+                for k in 0..n {
+                    a[row][k] -= f * a[col][k];
+                    inverse[row][k] -= f * inverse[col][k];
+                }
+            }
+        }
+    }
+    Some(inverse)
 }
 
 /// Calibrates `plan.knobs` of `base` (the record's parameters, or others)
@@ -500,6 +659,7 @@ pub fn calibrate(
         })?;
     let params = params_at(base, &plan.knobs, &best_x)?;
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
+    let errors = standard_errors(source, base, plan, &targets, &best_x, &pool)?;
     let estimates = plan
         .knobs
         .iter()
@@ -509,6 +669,7 @@ pub fn calibrate(
             nominal: base.value_of(&knob.key).unwrap_or(f64::NAN),
             value: knob.value(best_x[i]),
             restarts: bests.iter().map(|(_, x)| knob.value(x[i])).collect(),
+            standard_error: errors[i],
         })
         .collect();
     Ok(Calibration {
@@ -536,9 +697,10 @@ pub fn calibrated_toml(calibration: &Calibration, source: &str) -> String {
     );
     for e in &calibration.estimates {
         text += &format!(
-            "# {} = {:.6} (nominal {:.6}; restarts' spread {:.1} % of its box{})\n",
+            "# {} = {:.6} ± {:.6} (nominal {:.6}; restarts' spread {:.1} % of its box{})\n",
             e.knob.key,
             e.value,
+            e.tolerance(),
             e.nominal,
             100.0 * e.spread(),
             if e.pinned() { ", pinned down" } else { "" }

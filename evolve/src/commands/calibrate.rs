@@ -153,8 +153,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
 fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
     writeln!(
         out,
-        "{:<30} {:>12} {:>12} {:>8} {:>10}  restarts",
-        "parameter", "nominal", "estimate", "change", "spread"
+        "{:<30} {:>12} {:>12} {:>10} {:>8} {:>10}  restarts",
+        "parameter", "nominal", "estimate", "±", "change", "spread"
     )?;
     for e in &c.estimates {
         let change = if e.nominal != 0.0 {
@@ -165,10 +165,11 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
         let restarts: Vec<String> = e.restarts.iter().map(|v| format!("{v:.4}")).collect();
         writeln!(
             out,
-            "{:<30} {:>12.5} {:>12.5} {:>8} {:>8.1} %{}  {}",
+            "{:<30} {:>12.5} {:>12.5} {:>10.5} {:>8} {:>8.1} %{}  {}",
             e.knob.key,
             e.nominal,
             e.value,
+            e.tolerance(),
             change,
             100.0 * e.spread(),
             if e.pinned() { "*" } else { " " },
@@ -177,7 +178,7 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
     }
     writeln!(
         out,
-        "(* pinned down: the restarts agree within {:.0} % of its box)",
+        "(±: two standard errors, or half the restarts' range if more; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
     let line = |d: &Disagreement| {
@@ -237,6 +238,7 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
             "estimate": e.value,
             "restarts": e.restarts,
             "spread": e.spread(),
+            "tolerance": e.tolerance(),
             "pinned": e.pinned(),
         })).collect::<Vec<_>>(),
     })

@@ -1221,3 +1221,98 @@ fn an_emulator_with_hidden_parameters_tells_the_host_the_nominal_robot_and_moves
     assert!(walked.iter().any(|&f| f > 10.0), "{walked:?}");
     assert!(still.iter().all(|&f| f < 3.0), "{still:?}");
 }
+
+/// `evolve calibrate` of `record` fitting `actuator.push_force_n` only:
+/// its report.
+fn calibrated_push_force(record: &Path) -> serde_json::Value {
+    let dir = record.parent().expect("a folder");
+    let (out, report) = (dir.join("calibrated.toml"), dir.join("report.json"));
+    let output = Command::new(binary("evolve"))
+        .arg("calibrate")
+        .arg(record)
+        .arg("-o")
+        .arg(&out)
+        .args(["--param", "actuator.push_force_n", "--evaluations", "100"])
+        .args(["--restarts", "2", "--replicas", "2", "--threads", "2"])
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .expect("evolve calibrate runs");
+    succeeded(&output);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).expect("the report")).expect("JSON");
+    // The parameter file is one `--config` takes, with the estimate in it.
+    let params = nonaped_schemas::params::RobotParams::from_toml_str(
+        &std::fs::read_to_string(&out).expect("the parameters"),
+    )
+    .expect("a parameter file");
+    assert_eq!(
+        params.actuator.push_force_n,
+        report["parameters"][0]["estimate"]
+            .as_f64()
+            .expect("estimate")
+    );
+    report
+}
+
+#[test]
+fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is() {
+    // The hidden robot pushes with 35 N, not the model's 47.1 N (−26 %).
+    // A 4 m arena: in the 1.22 m cage the robot meets the walls, which no
+    // simulation of a trial from an unknown heading knows of, and its
+    // trials come out short.
+    let dir = tempfile::tempdir().expect("dir");
+    let hidden = dir.path().join("hidden.toml");
+    std::fs::write(&hidden, "[actuator]\npush_force_n = 35.0\n").expect("toml");
+    let arena = dir.path().join("arena.toml");
+    std::fs::write(
+        &arena,
+        "cage_px = [20.0, 20.0, 820.0, 820.0]\ncage_m = [4.0, 4.0]\n",
+    )
+    .expect("toml");
+    let arena = arena.to_str().expect("utf-8");
+    let weak = Emulator::start(
+        &[
+            "--speed",
+            "max",
+            "--camera-config",
+            arena,
+            "--true-params",
+            hidden.to_str().expect("utf-8"),
+        ],
+        RELAXED_LINK,
+    );
+    let nominal = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
+    for (emulator, truth) in [(&weak, 35.0), (&nominal, 47.1)] {
+        let run_dir = tempfile::tempdir().expect("dir");
+        let record = run_dir.path().join("hw.mcap");
+        let output = emulator
+            .evolve(&record, "1", "16")
+            .args(["--camera-config", arena])
+            .output()
+            .expect("evolve runs");
+        succeeded(&output);
+        let recording = read(&record);
+        assert_complete(&recording, 16);
+        // The record keeps how the daemon observed its trials.
+        assert_eq!(recording.run.settle_ns, 500_000_000);
+        assert_eq!(recording.run.contact_threshold_m, 0.006);
+        let report = calibrated_push_force(&record);
+        let found = &report["parameters"][0];
+        let estimate = found["estimate"].as_f64().expect("estimate");
+        let tolerance = found["tolerance"].as_f64().expect("tolerance");
+        println!("push force {truth} N: estimate {estimate:.2} ± {tolerance:.2} N\n{report}");
+        assert!(
+            (estimate - truth).abs() <= tolerance,
+            "{truth} N is not within {estimate:.2} ± {tolerance:.2} N"
+        );
+        assert!(
+            tolerance <= 0.1 * truth,
+            "told within {tolerance:.2} N only"
+        );
+        assert_eq!(report["fitted_trials"], 12);
+        assert_eq!(report["held_out_trials"], 4);
+        let loss = |when: &str| report[when]["loss"].as_f64().expect("loss");
+        assert!(loss("after") <= loss("before"), "{report}");
+    }
+}
