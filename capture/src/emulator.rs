@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use nonaped_schemas::contract::{LOWER_FEET, StepSample};
 use nonaped_schemas::proto;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tonic::{Request, Response, Status};
 
@@ -32,6 +32,80 @@ pub struct EmulatedRobot {
     world: LiveWorld,
     last: StepSample,
     threshold_m: f64,
+    varying: Option<Varying>,
+}
+
+/// How the emulated robot varies from trial to trial (`capture emulate
+/// --variation`): as each trial starts, the robot is turned by up to
+/// `yaw_deg` either way about its centre of mass and moved by up to
+/// `shift_m` along each axis, and the ground's friction is drawn within
+/// `friction` (a share) of its nominal value, each uniformly, from the
+/// emulator's seed. A real robot never starts two trials alike, nor on
+/// quite the same floor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Variation {
+    pub yaw_deg: f64,
+    pub shift_m: f64,
+    pub friction: f64,
+}
+
+impl Default for Variation {
+    fn default() -> Self {
+        Variation {
+            yaw_deg: 5.0,
+            shift_m: 0.01,
+            friction: 0.15,
+        }
+    }
+}
+
+impl FromStr for Variation {
+    type Err = String;
+
+    /// `default`, or `yaw=DEG,shift=M,friction=SHARE` (any of them; the
+    /// others keep their defaults).
+    fn from_str(text: &str) -> Result<Variation, String> {
+        let mut variation = Variation::default();
+        if text == "default" {
+            return Ok(variation);
+        }
+        for part in text.split(',') {
+            let (key, value) = part
+                .split_once('=')
+                .ok_or_else(|| format!("{part:?}: expected KEY=VALUE (yaw, shift, friction)"))?;
+            let value: f64 = value
+                .parse()
+                .ok()
+                .filter(|v: &f64| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| format!("{part:?}: the value must be a number, 0 or more"))?;
+            match key {
+                "yaw" => variation.yaw_deg = value,
+                "shift" => variation.shift_m = value,
+                "friction" if value < 1.0 => variation.friction = value,
+                "friction" => return Err("friction is a share of the nominal, below 1".to_owned()),
+                other => return Err(format!("{other:?}: not yaw, shift or friction")),
+            }
+        }
+        Ok(variation)
+    }
+}
+
+/// A variation being drawn: its generator and the trial last varied for.
+struct Varying {
+    variation: Variation,
+    rng: ChaCha8Rng,
+    trials: Arc<dyn Fn() -> u64 + Send + Sync>,
+    varied_for: u64,
+    nominal_friction: f64,
+}
+
+impl std::fmt::Debug for Varying {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Varying")
+            .field("variation", &self.variation)
+            .field("varied_for", &self.varied_for)
+            .finish_non_exhaustive()
+    }
 }
 
 impl EmulatedRobot {
@@ -43,7 +117,59 @@ impl EmulatedRobot {
             last: world.sample(),
             world,
             threshold_m: contact_threshold_m,
+            varying: None,
         }
+    }
+
+    /// From now on, each trial (as `trials` counts them) starts varied as
+    /// `variation` says, drawn from `seed`; the journal (stderr) tells
+    /// each draw. `nominal_friction` is the hidden robot's.
+    pub fn vary(
+        &mut self,
+        variation: Variation,
+        seed: u64,
+        nominal_friction: f64,
+        trials: Arc<dyn Fn() -> u64 + Send + Sync>,
+    ) {
+        self.varying = Some(Varying {
+            variation,
+            // Its own stream: the camera's noise draws from the same seed.
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x7661_7279),
+            varied_for: trials(),
+            trials,
+            nominal_friction,
+        });
+    }
+
+    /// Varies the robot if a trial has started since it last did.
+    fn vary_for_new_trial(&mut self) {
+        let Some(varying) = self.varying.as_mut() else {
+            return;
+        };
+        let trial = (varying.trials)();
+        if trial == varying.varied_for {
+            return;
+        }
+        varying.varied_for = trial;
+        let v = varying.variation;
+        let mut within = |half: f64| {
+            if half > 0.0 {
+                varying.rng.random_range(-half..=half)
+            } else {
+                0.0
+            }
+        };
+        let yaw_deg = within(v.yaw_deg);
+        let shift = [within(v.shift_m), within(v.shift_m)];
+        let friction = varying.nominal_friction * (1.0 + within(v.friction));
+        self.world.nudge(yaw_deg.to_radians(), shift);
+        self.world.set_ground_friction(friction);
+        self.last = self.world.sample();
+        eprintln!(
+            "variation: trial {trial} starts turned {yaw_deg:+.2} deg, moved ({:+.1}, {:+.1}) mm, ground friction {friction:.4}",
+            shift[0] * 1e3,
+            shift[1] * 1e3
+        );
     }
 
     /// The marker's position now, world metres.
@@ -78,7 +204,9 @@ impl SimIo {
 
 impl RobotIo for SimIo {
     fn apply(&mut self, valves: u32) -> Result<(), IoError> {
-        self.robot()?.world.set_valves(valves);
+        let mut robot = self.robot()?;
+        robot.vary_for_new_trial();
+        robot.world.set_valves(valves);
         Ok(())
     }
 
@@ -460,6 +588,60 @@ mod tests {
         let (shot, rest) = marker_at_outcome_and_at_rest(0);
         let moved = (shot - rest).length();
         assert!(moved > 0.001, "only {:.2} mm without settling", moved * 1e3);
+    }
+
+    #[test]
+    fn variations_parse_as_the_help_says() {
+        assert_eq!("default".parse::<Variation>(), Ok(Variation::default()));
+        assert_eq!(
+            "yaw=2,friction=0.3".parse::<Variation>(),
+            Ok(Variation {
+                yaw_deg: 2.0,
+                friction: 0.3,
+                ..Variation::default()
+            })
+        );
+        for bad in ["yaw", "yaw=-1", "pitch=2", "friction=1.5", "shift=x"] {
+            assert!(bad.parse::<Variation>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn each_trial_starts_varied_and_the_draws_repeat_with_the_seed() {
+        use std::sync::atomic::AtomicU64;
+        let sim = SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("robot");
+        let started = |seed: u64| {
+            let trials = Arc::new(AtomicU64::new(0));
+            let robot = Arc::new(Mutex::new(EmulatedRobot::new(&sim, 0.006, [3.05, 1.22])));
+            let count = Arc::clone(&trials);
+            robot.lock().expect("world").vary(
+                Variation::default(),
+                seed,
+                0.8,
+                Arc::new(move || count.load(Ordering::SeqCst)),
+            );
+            let mut io = SimIo::new(Arc::clone(&robot));
+            let rest = robot.lock().expect("world").marker_m();
+            io.apply(0).expect("applied");
+            let same_trial = robot.lock().expect("world").marker_m();
+            trials.store(1, Ordering::SeqCst);
+            io.apply(0).expect("applied");
+            let first = robot.lock().expect("world").marker_m();
+            io.apply(0).expect("applied");
+            let again = robot.lock().expect("world").marker_m();
+            (rest, same_trial, first, again)
+        };
+        let (rest, same_trial, first, again) = started(3);
+        assert_eq!(rest, same_trial, "no trial started: not moved");
+        assert_ne!(rest, first, "a new trial: turned and moved");
+        assert_eq!(first, again, "once per trial");
+        // The marker is 0.34 m from the centre: 5 degrees and 1 cm move it
+        // by at most 3 cm + 1.5 cm, and it stays on the ground.
+        let moved = (first - rest).truncate().length();
+        assert!(moved <= 0.045, "{moved}");
+        assert!((first.z - rest.z).abs() < 1e-6);
+        assert_eq!(started(3).2, first, "the same seed draws the same");
+        assert_ne!(started(4).2, first, "another seed another");
     }
 
     #[test]

@@ -117,6 +117,13 @@ struct EmulateArgs {
     /// Seed of the camera's noise and its scene (lighting, distractor).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Vary the robot from trial to trial, as a real one does: as each
+    /// trial starts, turn it by up to YAW degrees either way and move it by
+    /// up to SHIFT metres along each axis, and draw the ground's friction
+    /// within FRICTION (a share) of its value; uniformly, from --seed, each
+    /// draw told on stderr. `default` is yaw=5,shift=0.01,friction=0.15.
+    #[arg(long, value_name = "default|yaw=DEG,shift=M,friction=SHARE")]
+    variation: Option<nonaped_capture::emulator::Variation>,
     /// A fault to inject, KIND@trial=N[,step=S][,ms=M] (listed below).
     #[arg(long = "fault", value_name = "FAULT")]
     faults: Vec<nonaped_capture::emulator::Fault>,
@@ -358,6 +365,17 @@ mod emulate {
             let service = service.clone();
             Arc::new(move || service.trials_requested())
         };
+        if let Some(variation) = args.variation {
+            world
+                .lock()
+                .map_err(|_| anyhow::anyhow!("the emulated robot's world is poisoned"))?
+                .vary(
+                    variation,
+                    args.seed,
+                    truth.model().params.contact.ground_friction,
+                    trials.clone(),
+                );
+        }
         let session_ok = {
             let service = service.clone();
             Arc::new(move |session: &str| service.session_ok(session))

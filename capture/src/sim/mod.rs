@@ -275,6 +275,19 @@ impl LiveWorld {
         self.world = SimWorld::build(&self.model, self.cage_m);
     }
 
+    /// The ground's friction from now on (a floor that is not the same
+    /// everywhere, or from day to day).
+    pub fn set_ground_friction(&mut self, friction: f64) {
+        self.world.set_ground_friction(friction);
+    }
+
+    /// The robot turned by `yaw_rad` about its centre of mass and moved by
+    /// `shift_m`, as it stands (a start that is never quite the last
+    /// trial's end).
+    pub fn nudge(&mut self, yaw_rad: f64, shift_m: [f64; 2]) {
+        self.world.nudge(yaw_rad, shift_m);
+    }
+
     /// Sets the valves for the steps that follow.
     pub fn set_valves(&mut self, valves: u32) {
         self.world.set_valves(valves);

@@ -47,6 +47,8 @@ pub(super) struct SimWorld {
     commanded: Option<u32>,
     /// The valve delay in physics substeps (0: valves act at once).
     delay_substeps: usize,
+    /// The friction of the ground's contacts now.
+    ground_friction: f32,
 }
 
 impl SimWorld {
@@ -94,6 +96,7 @@ impl SimWorld {
                 model.params.actuator.valve_delay_s,
                 f64::from(solver.substeps),
             ),
+            ground_friction: model.params.contact.ground_friction as f32,
         }
     }
 
@@ -109,6 +112,40 @@ impl SimWorld {
             if let Some(body) = self.physics.bodies.get_mut(handle) {
                 let pose = turn * *body.position();
                 body.set_position(pose, true);
+            }
+        }
+    }
+
+    /// The friction of the ground and of the robot's colliders that touch
+    /// it set to `friction` (the coefficient every contact with the ground
+    /// then has); the end stops keep theirs.
+    pub(super) fn set_ground_friction(&mut self, friction: f64) {
+        let now = self.ground_friction;
+        for (_, collider) in self.physics.colliders.iter_mut() {
+            if collider.friction() == now {
+                collider.set_friction(friction as f32);
+            }
+        }
+        self.ground_friction = friction as f32;
+    }
+
+    /// The robot turned by `yaw_rad` about the vertical through its centre
+    /// of mass and moved by `shift_m`, as it is (a nudge between trials).
+    pub(super) fn nudge(&mut self, yaw_rad: f64, shift_m: [f64; 2]) {
+        let centre = self.sample(0).center_of_mass_m;
+        let to = |x: f64, y: f64| Vector::new(x as f32, y as f32, 0.0);
+        let turn = rapier3d::math::Pose::from_translation(to(
+            centre.x + shift_m[0],
+            centre.y + shift_m[1],
+        )) * rapier3d::math::Pose::from_rotation(
+            rapier3d::math::Rotation::from_rotation_z(yaw_rad as f32),
+        ) * rapier3d::math::Pose::from_translation(to(-centre.x, -centre.y));
+        for &handle in &self.bodies {
+            if let Some(body) = self.physics.bodies.get_mut(handle) {
+                let pose = turn * *body.position();
+                body.set_position(pose, true);
+                body.set_linvel(Vector::ZERO, true);
+                body.set_angvel(Vector::ZERO, true);
             }
         }
     }
