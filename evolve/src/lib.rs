@@ -8,6 +8,8 @@
 //! record, reporting [`progress`] as it goes. A study is many runs of one
 //! [`manifest`], run by a local [`pool`] of processes or a [`slurm`] job
 //! array; [`signals`] is the one watcher of SIGINT and SIGTERM for both.
+//! [`replay`] simulates a record's trials again, a robot's as it observed
+//! them, and [`calibrate`] fits the robot's parameters to them.
 //! Never links Arrow, Parquet or the Rerun SDK, and sets no global
 //! allocator (the `evolve` binary does: see docs/design.md, "Speed").
 
