@@ -53,12 +53,7 @@ fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
 }
 
 pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
+    let threads = super::threads(args.threads)?;
     if args.restarts == 0 || args.evaluations == 0 {
         anyhow::bail!("--restarts and --evaluations must be at least 1");
     }

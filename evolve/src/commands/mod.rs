@@ -56,6 +56,16 @@ pub fn settings(args: &SettingsArgs) -> anyhow::Result<RunSettings> {
 }
 
 /// The command line as typed, for the record's metadata.
+/// `--threads`: as given (at least 1), or one per core.
+pub fn threads(given: Option<usize>) -> anyhow::Result<usize> {
+    let threads =
+        given.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    Ok(threads)
+}
+
 pub fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")
 }

@@ -73,12 +73,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn replay_record(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
+    let threads = super::threads(args.threads)?;
     let source = RecordedTrials::read(&args.input)?;
     match &source.completion {
         Completion::Finished => {}

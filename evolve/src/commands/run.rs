@@ -20,12 +20,7 @@ use super::report::Reporter;
 use crate::cli::{ProgressFormat, RunArgs};
 
 pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
+    let threads = super::threads(args.threads)?;
     if args.resume.is_some() && args.settings.pose_grid_bits.is_some() {
         anyhow::bail!(
             "--pose-grid-bits cannot change with --resume: a resumed run keeps its record's pose grid"
