@@ -64,8 +64,12 @@ fn the_loop_allocates_nothing_per_step_and_every_report_of_the_longest_trial_arr
     let longest = 10 * TRIAL_STEPS as usize;
     let (long, long_allocations) = run(&controller, &clock, longest);
     assert_eq!(short.len(), TRIAL_STEPS as usize + 2);
-    assert_eq!(
-        long_allocations, short_allocations,
+    // Not one more for ten times the steps. (Fewer may be: a receiver that
+    // blocks for the first time, when the events come slower than it
+    // reads them, allocates its thread's waiting context once, in
+    // whichever trial that happens.)
+    assert!(
+        long_allocations <= short_allocations,
         "2,100 steps allocated {long_allocations} times, 210 steps {short_allocations}"
     );
     // Every report of the longest trial, in order, between its start and

@@ -40,7 +40,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("cannot read {}", args.input.display()))?;
     let genome = Genome::from_json_str(&text).with_context(|| {
         format!(
-            "{} is neither a genome nor an MCAP record",
+            "{} is not a genome (nor an MCAP record)",
             args.input.display()
         )
     })?;
