@@ -460,3 +460,62 @@ fn agreement(a: &Side, b: &Side) -> [Option<f64>; FOOT_COUNT] {
         Some(same as f64 / steps.len() as f64)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(kind: proto::RobotKind) -> CompareRecord {
+        CompareRecord {
+            path: PathBuf::from(format!("{kind:?}.mcap")),
+            completion: Completion::Finished,
+            run: proto::Run {
+                robot_kind: kind as i32,
+                ..Default::default()
+            },
+            trials: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn a_robot_s_record_is_not_compared_with_a_simulation_that_measures_over_the_gait() {
+        let robot = record(proto::RobotKind::Emulator);
+        let sim = record(proto::RobotKind::Sim);
+        assert_eq!(robot.measure(), Measure::Settled);
+        assert_eq!(sim.measure(), Measure::Gait);
+        let err = Gap::of(&robot, &sim).expect_err("refused");
+        assert!(err.to_string().contains("evolve replay"), "{err}");
+    }
+
+    fn gap(a: Option<DVec2>, b: Option<DVec2>) -> GenomeGap {
+        GenomeGap {
+            evaluation_id: 1,
+            genome_id: 1,
+            generation: 0,
+            fitness_a: 0.0,
+            fitness_b: 0.0,
+            displacement_a: a,
+            displacement_b: b,
+            contact_agreement: [None; FOOT_COUNT],
+            dynamic_fraction_a: Some(0.25),
+            dynamic_fraction_b: Some(0.5),
+        }
+    }
+
+    #[test]
+    fn the_gap_s_numbers_by_hand() {
+        // A went 3 m along x, B 4 m along y: 5 m apart, B 1 m farther,
+        // turned a quarter turn counter-clockwise.
+        let g = gap(Some(DVec2::new(3.0, 0.0)), Some(DVec2::new(0.0, 4.0)));
+        assert_eq!(g.displacement_error_m(), Some(5.0));
+        assert_eq!(g.distance_difference_m(), Some(1.0));
+        assert!((g.direction_error_deg().expect("an angle") - 90.0).abs() < 1e-12);
+        let g = gap(Some(DVec2::new(3.0, 0.0)), Some(DVec2::new(0.0, -4.0)));
+        assert!((g.direction_error_deg().expect("an angle") + 90.0).abs() < 1e-12);
+        assert_eq!(g.dynamic_fraction_difference(), Some(0.25));
+        // No direction for a robot that stayed put.
+        let g = gap(Some(DVec2::new(0.0005, 0.0)), Some(DVec2::new(1.0, 0.0)));
+        assert_eq!(g.direction_error_deg(), None);
+        assert_eq!(gap(None, Some(DVec2::X)).displacement_error_m(), None);
+    }
+}
