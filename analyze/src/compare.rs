@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use arrow::array::RecordBatch;
 use arrow::error::ArrowError;
 use glam::DVec2;
-use nonaped_schemas::contract::{FOOT_COUNT, INIT_STEPS, fitness_unit};
+use nonaped_schemas::contract::{FOOT_COUNT, INIT_STEPS, fitness_unit, marker_displacement_xy};
 use nonaped_schemas::{Completion, ReadError, RecordEvent, RecordStream, StreamOptions, proto};
 
 use crate::findings::spearman;
@@ -126,18 +126,14 @@ impl CompareRecord {
         }
     }
 
-    /// The marker's displacement in the ground plane, metres, measured
-    /// `measure`'s way.
-    fn displacement(&self, side: &Side, measure: Measure) -> Option<DVec2> {
-        let e = &side.evaluation;
-        let v = match measure {
-            Measure::Settled => e
-                .settled_marker_displacement_m
-                .as_ref()
-                .or(e.marker_displacement_m.as_ref())?,
-            Measure::Gait => e.marker_displacement_m.as_ref()?,
-        };
-        Some(DVec2::new(v.x, v.y))
+    /// The kind of fitness its trials report.
+    fn run_fitness_kind(&self) -> proto::FitnessKind {
+        self.trials
+            .values()
+            .next()
+            .map_or(proto::FitnessKind::Unspecified, |t| {
+                t.evaluation.fitness_kind()
+            })
     }
 }
 
@@ -261,6 +257,7 @@ impl Gap {
                 b: measure_b,
             });
         }
+        let at_rest = measure_a == Measure::Settled;
         let mut genomes = Vec::new();
         for (id, side_a) in &a.trials {
             let Some(side_b) = b.trials.get(id) else {
@@ -289,8 +286,8 @@ impl Gap {
                 generation: side_a.evaluation.generation,
                 fitness_a: side_a.evaluation.fitness,
                 fitness_b: side_b.evaluation.fitness,
-                displacement_a: a.displacement(side_a, measure_a),
-                displacement_b: b.displacement(side_b, measure_b),
+                displacement_a: marker_displacement_xy(&side_a.evaluation, at_rest),
+                displacement_b: marker_displacement_xy(&side_b.evaluation, at_rest),
                 contact_agreement: agreement(side_a, side_b),
                 dynamic_fraction_a: side_a.metrics.dynamic_fraction,
                 dynamic_fraction_b: side_b.metrics.dynamic_fraction,
@@ -421,18 +418,6 @@ impl Gap {
                 opt(&GenomeGap::dynamic_fraction_difference),
             ),
         ])
-    }
-}
-
-impl CompareRecord {
-    /// The kind of fitness its trials report.
-    fn run_fitness_kind(&self) -> proto::FitnessKind {
-        self.trials
-            .values()
-            .next()
-            .map_or(proto::FitnessKind::Unspecified, |t| {
-                t.evaluation.fitness_kind()
-            })
     }
 }
 

@@ -29,7 +29,9 @@ use std::time::Instant;
 use cmaes::{CMAESOptions, DVector};
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
-use nonaped_schemas::contract::{FOOT_COUNT, INIT_STEPS, Observation, contact_bits};
+use nonaped_schemas::contract::{
+    FOOT_COUNT, INIT_STEPS, Observation, contact_bits, marker_displacement_xy,
+};
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
 use rand::{Rng, SeedableRng};
@@ -57,9 +59,9 @@ pub const DEFAULT_KEYS: [&str; 9] = [
 /// disagreement, metres.
 const DISTANCE_SCALE_M: f64 = 0.05;
 const CONTACT_WEIGHT: f64 = 10.0;
-/// A trial the simulation cannot complete with a parameter set (it
-/// diverged) counts as this much disagreement.
-const FAILED_TRIAL_LOSS: f64 = 100.0;
+/// The loss of a parameter set that is not one (outside a parameter's
+/// physical range): worse than any set whose trials all fail.
+const INVALID_PARAMS_LOSS: f64 = 1000.0;
 /// A parameter is pinned down when its tolerance (two standard errors,
 /// or half the restarts' range) is within this share of its box.
 pub const PINNED_SPREAD: f64 = 0.05;
@@ -251,17 +253,11 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
         .enumerate()
         .map(|(i, trial)| {
             let e = &trial.evaluation;
-            let measured = if settled {
-                e.settled_marker_displacement_m
-                    .as_ref()
-                    .or(e.marker_displacement_m.as_ref())
-            } else {
-                e.marker_displacement_m.as_ref()
-            };
-            let d = measured.ok_or(CalibrationError::NoDisplacement(e.id))?;
+            let d =
+                marker_displacement_xy(e, settled).ok_or(CalibrationError::NoDisplacement(e.id))?;
             Ok(Target {
                 schedule: trial.schedule.clone(),
-                distance_m: d.x.hypot(d.y),
+                distance_m: d.length(),
                 contacts: gait_contacts(trial),
                 sensed: source
                     .observation
@@ -436,7 +432,8 @@ fn disagreement(
 /// The step of the finite differences, in scaled units (5 % of a box).
 const DIFFERENCE_STEP: f64 = 0.1;
 
-/// Standard errors of the knobs at `x` (scaled units), by the Gauss–Newton
+/// Standard errors of the knobs at `x` (scaled units) from the `fitted`
+/// trials, by the Gauss–Newton
 /// approximation: the residuals' Jacobian J by central differences of
 /// [`DIFFERENCE_STEP`] (one-sided at a box's edge), the residual variance
 /// s² = RSS / (m − p), and the covariance s² (JᵀJ)⁻¹. `None` for a knob
@@ -445,14 +442,13 @@ fn standard_errors(
     source: &RecordedTrials,
     base: &RobotParams,
     plan: &CalibrationPlan,
-    targets: &[Target],
+    fitted: &[Target],
     x: &[f64],
     pool: &rayon::ThreadPool,
 ) -> Result<Vec<Option<f64>>, CalibrationError> {
-    let fitted: Vec<Target> = targets.iter().filter(|t| !t.held_out).cloned().collect();
     let residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
         let params = params_at(base, &plan.knobs, x)?;
-        Ok(fits(source, params, &fitted, plan.replicas, pool)?
+        Ok(fits(source, params, fitted, plan.replicas, pool)?
             .iter()
             .flat_map(TrialFit::residuals)
             .collect())
@@ -572,6 +568,9 @@ pub fn calibrate(
         .build()
         .map_err(|err| CalibrationError::Search(err.to_string()))?;
     let before = disagreement(source, base.clone(), &targets, plan.replicas, &pool)?;
+    // The search sees the fitted trials only: the held-out ones are
+    // simulated before and after, not for every parameter set tried.
+    let fitted_targets: Vec<Target> = targets.iter().filter(|t| !t.held_out).cloned().collect();
     let nominal_x: Vec<f64> = plan
         .knobs
         .iter()
@@ -595,9 +594,9 @@ pub fn calibrate(
         let objective = |x: &DVector<f64>| -> f64 {
             let params = match params_at(base, &plan.knobs, x.as_slice()) {
                 Ok(p) => p,
-                Err(_) => return FAILED_TRIAL_LOSS * 10.0,
+                Err(_) => return INVALID_PARAMS_LOSS,
             };
-            match disagreement(source, params, &targets, plan.replicas, &pool) {
+            match disagreement(source, params, &fitted_targets, plan.replicas, &pool) {
                 Ok(d) => d.loss,
                 Err(err) => {
                     error.borrow_mut().get_or_insert(err);
@@ -659,7 +658,7 @@ pub fn calibrate(
         })?;
     let params = params_at(base, &plan.knobs, &best_x)?;
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
-    let errors = standard_errors(source, base, plan, &targets, &best_x, &pool)?;
+    let errors = standard_errors(source, base, plan, &fitted_targets, &best_x, &pool)?;
     let estimates = plan
         .knobs
         .iter()

@@ -95,23 +95,8 @@ impl SimRobot {
     /// forward displacement over the gait (section 2).
     pub fn simulate(&self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
         let mut world = SimWorld::build(&self.model, None);
-        let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
-        for (step, &valves) in schedule.steps().iter().enumerate() {
-            let step = step as u32;
-            world.set_valves(valves);
-            world.step();
-            let sample = world.sample(step);
-            if !world::is_finite(&sample) {
-                return Err(RobotError::Diverged { step });
-            }
-            samples.push(sample);
-        }
-        let fitness = Fitness::center_of_mass_displacement(&samples).ok_or_else(|| {
-            RobotError::Failure(format!(
-                "a trial of {} steps has no gait to measure",
-                samples.len()
-            ))
-        })?;
+        let samples = run_schedule(&mut world, schedule, |_| {})?;
+        let fitness = gait_fitness(&samples)?;
         Ok(Trial {
             samples,
             fitness,
@@ -141,21 +126,12 @@ impl SimRobot {
             world.place(start.yaw_rad, start.shift_m);
         }
         let rest = world.sample(0).marker_m;
-        let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
-        for (step, &valves) in schedule.steps().iter().enumerate() {
-            let step = step as u32;
-            world.set_valves(valves);
-            world.step();
-            let mut sample = world.sample(step);
-            if !world::is_finite(&sample) {
-                return Err(RobotError::Diverged { step });
-            }
+        let samples = run_schedule(&mut world, schedule, |sample| {
             let read =
-                sensors.within(&sample, observation.contact_threshold_m) & observation.sensed_feet;
+                sensors.within(sample, observation.contact_threshold_m) & observation.sensed_feet;
             sample.foot_contact = std::array::from_fn(|foot| read >> foot & 1 == 1);
             sample.sensed_feet = observation.sensed_feet;
-            samples.push(sample);
-        }
+        })?;
         world.set_valves(ValvePair::Pull.everywhere());
         for _ in 0..observation.settle_steps() {
             world.step();
@@ -164,12 +140,7 @@ impl SimRobot {
         if !settled.is_finite() {
             return Err(RobotError::Diverged { step: TRIAL_STEPS });
         }
-        let mut fitness = Fitness::center_of_mass_displacement(&samples).ok_or_else(|| {
-            RobotError::Failure(format!(
-                "a trial of {} steps has no gait to measure",
-                samples.len()
-            ))
-        })?;
+        let mut fitness = gait_fitness(&samples)?;
         let moved = settled - rest;
         fitness.settled_marker_displacement_m = Some(glam::DVec3::new(moved.x, moved.y, 0.0));
         Ok(Trial {
@@ -178,6 +149,39 @@ impl SimRobot {
             evidence: None,
         })
     }
+}
+
+/// Drives `world` through `schedule`, a control step a word, and samples
+/// the end of each step (`sensed` sees each sample first); a step whose
+/// state is not finite is the divergence it is.
+fn run_schedule(
+    world: &mut SimWorld,
+    schedule: &ValveSchedule,
+    mut sensed: impl FnMut(&mut StepSample),
+) -> Result<Vec<StepSample>, RobotError> {
+    let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
+    for (step, &valves) in schedule.steps().iter().enumerate() {
+        let step = step as u32;
+        world.set_valves(valves);
+        world.step();
+        let mut sample = world.sample(step);
+        if !world::is_finite(&sample) {
+            return Err(RobotError::Diverged { step });
+        }
+        sensed(&mut sample);
+        samples.push(sample);
+    }
+    Ok(samples)
+}
+
+/// The simulation's fitness of a trial's samples (section 2).
+fn gait_fitness(samples: &[StepSample]) -> Result<Fitness, RobotError> {
+    Fitness::center_of_mass_displacement(samples).ok_or_else(|| {
+        RobotError::Failure(format!(
+            "a trial of {} steps has no gait to measure",
+            samples.len()
+        ))
+    })
 }
 
 /// Where a trial starts: the rest pose turned by `yaw_rad` about the

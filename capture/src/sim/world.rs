@@ -108,9 +108,15 @@ impl SimWorld {
             Vector::new(shift_m[0] as f32, shift_m[1] as f32, 0.0),
             rapier3d::math::Rotation::from_rotation_z(yaw_rad as f32),
         );
+        self.carry(turn);
+    }
+
+    /// Every body of the robot moved by `motion` (a rigid motion of the
+    /// world), as it is.
+    fn carry(&mut self, motion: rapier3d::math::Pose) {
         for &handle in &self.bodies {
             if let Some(body) = self.physics.bodies.get_mut(handle) {
-                let pose = turn * *body.position();
+                let pose = motion * *body.position();
                 body.set_position(pose, true);
             }
         }
@@ -140,10 +146,10 @@ impl SimWorld {
         )) * rapier3d::math::Pose::from_rotation(
             rapier3d::math::Rotation::from_rotation_z(yaw_rad as f32),
         ) * rapier3d::math::Pose::from_translation(to(-centre.x, -centre.y));
+        self.carry(turn);
+        // Put down at rest.
         for &handle in &self.bodies {
             if let Some(body) = self.physics.bodies.get_mut(handle) {
-                let pose = turn * *body.position();
-                body.set_position(pose, true);
                 body.set_linvel(Vector::ZERO, true);
                 body.set_angvel(Vector::ZERO, true);
             }

@@ -36,8 +36,8 @@ pub use observation::Observation;
 pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
-    TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message, timestamp,
-    transforms_message,
+    TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message,
+    marker_displacement_xy, timestamp, transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

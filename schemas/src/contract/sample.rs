@@ -2,7 +2,7 @@
 //! messages (`/sensors`, `/tf`, `/evaluation`).
 
 use bytes::Bytes;
-use glam::{DQuat, DVec3};
+use glam::{DQuat, DVec2, DVec3};
 
 use super::dvec3;
 use super::{ACTUATOR_COUNT, FOOT_COUNT, INIT_STEPS, PoseGrid, TRIAL_STEPS, WORLD_FRAME};
@@ -454,6 +454,22 @@ pub fn evaluation_message(
             ..base
         },
     }
+}
+
+/// An evaluation's marker displacement in the ground plane, metres: from
+/// at rest before the trial to at rest after it where `at_rest` (the
+/// camera's measure, `settled_marker_displacement_m`; a robot's record from
+/// before that field has it in `marker_displacement_m`), else over the gait.
+pub fn marker_displacement_xy(evaluation: &proto::Evaluation, at_rest: bool) -> Option<DVec2> {
+    let v = if at_rest {
+        evaluation
+            .settled_marker_displacement_m
+            .as_ref()
+            .or(evaluation.marker_displacement_m.as_ref())
+    } else {
+        evaluation.marker_displacement_m.as_ref()
+    }?;
+    Some(DVec2::new(v.x, v.y))
 }
 
 #[cfg(test)]
