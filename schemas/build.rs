@@ -9,6 +9,7 @@ use std::path::PathBuf;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let files = [
         "proto/nonaped/v1/common.proto",
+        "proto/nonaped/v1/model.proto",
         "proto/nonaped/v1/run.proto",
         "proto/nonaped/v1/genome.proto",
         "proto/nonaped/v1/trial.proto",

@@ -54,6 +54,13 @@ pub enum Command {
     /// the dynamic fractions' difference, and the rank correlation of the
     /// two fitnesses.
     Compare(CompareArgs),
+    /// A model-assisted run's model steps (evolve --model-assisted): per
+    /// hardware trial, why it was chosen (initial, explore, exploit), κ,
+    /// the candidate models' predicted distance (mean ± spread) against
+    /// the distance the robot's camera measured, the best fitness so far,
+    /// and each fitted parameter's mean and spread over the candidates:
+    /// how the models converged.
+    Model(ModelArgs),
     /// Run configuration, channels and counts, finished or recovered, best evaluation.
     Summary(SummaryArgs),
     /// Genomes, evaluations, valve commands and sensor samples as Parquet tables.
@@ -109,6 +116,19 @@ pub struct DynamicFractionArgs {
     pub output: Option<PathBuf>,
     #[command(flatten)]
     pub selection: SelectionArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct ModelArgs {
+    /// A model-assisted run's record.
+    #[arg(value_name = "RUN.mcap")]
+    pub file: PathBuf,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+    /// Write to this file instead of standard output (needed for parquet).
+    #[arg(short, long, value_name = "PATH")]
+    pub output: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

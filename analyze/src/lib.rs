@@ -11,6 +11,7 @@ pub mod export;
 pub mod figures;
 pub mod findings;
 pub mod metrics;
+pub mod model;
 pub mod stability;
 pub mod table;
 pub mod view;

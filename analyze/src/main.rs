@@ -17,6 +17,7 @@ fn main() -> ExitCode {
         cli::Command::Gaits(args) => commands::gaits::run(args),
         cli::Command::Study(args) => commands::study::run(args),
         cli::Command::Compare(args) => commands::compare::run(args),
+        cli::Command::Model(args) => commands::model::run(args),
         cli::Command::Summary(args) => commands::summary::run(args),
         cli::Command::Export(args) => commands::export::run(args),
         cli::Command::Urdf(args) => commands::urdf::run(args),

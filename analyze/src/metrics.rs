@@ -182,7 +182,7 @@ pub fn analyze_record(path: &Path) -> Result<RecordAnalysis, ReadError> {
                 }
             }
             RecordEvent::Generation(generation) => generations.push(generation),
-            RecordEvent::Checkpoint(_) => {}
+            RecordEvent::Checkpoint(_) | RecordEvent::Model(_) => {}
             RecordEvent::Attempt(attempt) => attempts.push(attempt),
         }
     }

@@ -67,7 +67,8 @@ const INVALID_PARAMS_LOSS: f64 = 1000.0;
 pub const PINNED_SPREAD: f64 = 0.05;
 
 /// One parameter searched, in its box.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Knob {
     pub key: String,
     pub low: f64,
@@ -122,6 +123,9 @@ pub struct CalibrationPlan {
     pub replicas: usize,
     pub seed: u64,
     pub threads: usize,
+    /// Compute the estimates' standard errors (2p + 1 more fits); without,
+    /// the tolerance is the restarts' spread alone.
+    pub uncertainty: bool,
 }
 
 /// The record's measure of one trial, and which parameters it fits.
@@ -658,7 +662,11 @@ pub fn calibrate(
         })?;
     let params = params_at(base, &plan.knobs, &best_x)?;
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
-    let errors = standard_errors(source, base, plan, &fitted_targets, &best_x, &pool)?;
+    let errors = if plan.uncertainty {
+        standard_errors(source, base, plan, &fitted_targets, &best_x, &pool)?
+    } else {
+        vec![None; plan.knobs.len()]
+    };
     let estimates = plan
         .knobs
         .iter()

@@ -240,6 +240,81 @@ pub struct RunArgs {
     pub progress: ProgressFormat,
     #[command(flatten)]
     pub settings: SettingsArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// Estimation–exploration on a robot.
+#[derive(Debug, Args)]
+#[command(next_help_heading = "Model-assisted (estimation–exploration)")]
+pub struct ModelArgs {
+    /// With a grpc:// robot: evolve with models of it instead of the
+    /// paper's GA. After --initial-trials random genomes, before each
+    /// trial: fit --ensemble candidate parameter sets to the trials so far
+    /// (CMA-ES, as `evolve calibrate`; the first to all of them, the
+    /// others to bootstrap resamples), run the GA (--population,
+    /// --pairs, …) in them for --model-generations generations, and send
+    /// the robot the untried genome with the highest mean + kappa·spread
+    /// of the candidates' predicted distances: early, one they rate highly
+    /// and dispute; kappa falls to −kappa at the last trial, the best they
+    /// agree on. Each step is recorded on /model; --resume goes on after a
+    /// kill as for any run.
+    #[arg(long, conflicts_with = "resume")]
+    pub model_assisted: bool,
+    /// Hardware trials in all, the initial ones included (the run's
+    /// generations: each is one trial).
+    #[arg(
+        long,
+        value_name = "N",
+        requires = "model_assisted",
+        default_value_t = 25
+    )]
+    pub hardware_budget: u32,
+    /// Random genomes tried before the first model.
+    #[arg(
+        long,
+        value_name = "K",
+        requires = "model_assisted",
+        default_value_t = 4
+    )]
+    pub initial_trials: u32,
+    /// Candidate models fitted at each step.
+    #[arg(
+        long,
+        value_name = "M",
+        requires = "model_assisted",
+        default_value_t = 4
+    )]
+    pub ensemble: u32,
+    /// A robot parameter the models fit, KEY or KEY=LOW:HIGH, as for
+    /// `evolve calibrate --param`; again for more [default: those of
+    /// `evolve calibrate`].
+    #[arg(
+        long = "model-param",
+        value_name = "KEY[=LOW:HIGH]",
+        requires = "model_assisted"
+    )]
+    pub model_params: Vec<String>,
+    /// Parameter sets each candidate's CMA-ES tries (each simulates every
+    /// trial so far).
+    #[arg(
+        long,
+        value_name = "E",
+        requires = "model_assisted",
+        default_value_t = 120
+    )]
+    pub model_evaluations: u32,
+    /// Generations of the GA in the models at each step.
+    #[arg(
+        long,
+        value_name = "G",
+        requires = "model_assisted",
+        default_value_t = 10
+    )]
+    pub model_generations: u32,
+    /// The weight of the models' disagreement at the first model step.
+    #[arg(long, requires = "model_assisted", default_value_t = 1.0)]
+    pub kappa: f64,
 }
 
 /// `--progress`.

@@ -9,10 +9,13 @@
 //! [`manifest`], run by a local [`pool`] of processes or a [`slurm`] job
 //! array; [`signals`] is the one watcher of SIGINT and SIGTERM for both.
 //! [`replay`] simulates a record's trials again, a robot's as it observed
-//! them, and [`calibrate`] fits the robot's parameters to them.
+//! them, and [`calibrate`] fits the robot's parameters to them;
+//! [`assisted`] chooses a model-assisted run's trials with models fitted
+//! so.
 //! Never links Arrow, Parquet or the Rerun SDK, and sets no global
 //! allocator (the `evolve` binary does: see docs/design.md, "Speed").
 
+pub mod assisted;
 pub mod calibrate;
 pub mod ga;
 pub mod manifest;

@@ -12,8 +12,10 @@
 use std::path::{Path, PathBuf};
 
 use nonaped_schemas::contract::GenomeJson;
+use nonaped_schemas::proto;
 use serde::{Deserialize, Serialize};
 
+use crate::assisted::ModelProgress;
 use crate::run_loop::{GenerationProgress, Progress};
 use crate::session::{Recorded, RunPlan};
 
@@ -62,6 +64,31 @@ pub enum Event {
         best_genome_id: u64,
         /// This invocation's evaluations per second of wall-clock time.
         evaluations_per_s: f64,
+    },
+    /// A model-assisted run's model step is at work: `stage` `fitting`
+    /// (candidate `part` of `parts`: `done` of `of` parameter sets tried)
+    /// or `evolving` (`done` of `of` generations of the GA in the models).
+    ModelWork {
+        step: u32,
+        stage: String,
+        part: usize,
+        parts: usize,
+        done: usize,
+        of: usize,
+    },
+    /// A model-assisted run chose the genome of trial `step` (from 0):
+    /// `choice` `initial`, `explore` or `exploit`; what the models predict
+    /// for it (metres) and why (the `/model` message's).
+    ModelStep {
+        step: u32,
+        choice: String,
+        fitted_trials: u32,
+        kappa: f64,
+        predicted_mean_m: f64,
+        predicted_spread_m: f64,
+        best_fitness: f64,
+        seconds: f64,
+        reason: String,
     },
     /// Stopped by a signal; the record is finished and resumable.
     Stopped {
@@ -118,6 +145,49 @@ impl Event {
                 attempt: *attempt,
                 reason: reason.clone(),
                 retried: *retried,
+            },
+            Progress::Model(ModelProgress::Fitting {
+                step,
+                candidate,
+                candidates,
+                evaluations,
+                budget,
+            }) => Event::ModelWork {
+                step: *step,
+                stage: "fitting".to_owned(),
+                part: *candidate,
+                parts: *candidates,
+                done: *evaluations,
+                of: *budget,
+            },
+            Progress::Model(ModelProgress::Evolving {
+                step,
+                generation,
+                generations,
+            }) => Event::ModelWork {
+                step: *step,
+                stage: "evolving".to_owned(),
+                part: 0,
+                parts: 1,
+                done: *generation as usize,
+                of: *generations as usize,
+            },
+            Progress::Model(ModelProgress::Chosen(message)) => Event::ModelStep {
+                step: message.step,
+                choice: match message.choice() {
+                    proto::ModelChoice::Initial => "initial",
+                    proto::ModelChoice::Explore => "explore",
+                    proto::ModelChoice::Exploit => "exploit",
+                    proto::ModelChoice::Unspecified => "unspecified",
+                }
+                .to_owned(),
+                fitted_trials: message.fitted_trials,
+                kappa: message.kappa,
+                predicted_mean_m: message.predicted_mean_m,
+                predicted_spread_m: message.predicted_spread_m,
+                best_fitness: message.best_fitness,
+                seconds: message.seconds,
+                reason: message.reason.clone(),
             },
             Progress::Generation(GenerationProgress {
                 generation,
@@ -245,7 +315,12 @@ impl RunProgress {
             } => {
                 self.generations_done = generation + 1;
                 self.evaluations = *evaluations;
-                self.best_fitness = Some(*best_fitness);
+                // A model-assisted run's generation is one trial: the best
+                // so far is the best of them.
+                self.best_fitness = Some(
+                    self.best_fitness
+                        .map_or(*best_fitness, |b| b.max(*best_fitness)),
+                );
             }
             Event::Finished(report) => {
                 self.generations_done = report.generations;
@@ -253,7 +328,10 @@ impl RunProgress {
                 self.best_fitness = Some(report.best_fitness);
                 self.finished = true;
             }
-            Event::AttemptFailed { .. } | Event::Stopped { .. } => {}
+            Event::AttemptFailed { .. }
+            | Event::Stopped { .. }
+            | Event::ModelWork { .. }
+            | Event::ModelStep { .. } => {}
         }
     }
 

@@ -87,6 +87,13 @@ pub(crate) fn read(
     let metadata = stream.metadata().clone();
     let mut settings = RunSettings::from_run(&run)?;
     if let Some(generations) = options.generations {
+        if settings.model.is_some() {
+            return Err(RunError::Resume(format!(
+                "{} is a model-assisted run of {} hardware trials: its budget stays what it was (leave out --generations)",
+                record.display(),
+                settings.generations
+            )));
+        }
         settings.generations = generations;
     }
     let scanned = scan(&mut stream);
@@ -185,7 +192,7 @@ fn scan(stream: &mut RecordStream) -> Scanned {
                 attempts = Some((found.evaluation_id, found.attempt));
                 units += 1;
             }
-            RecordEvent::Generation(_) => {}
+            RecordEvent::Generation(_) | RecordEvent::Model(_) => {}
         }
     }
     Scanned {
@@ -208,10 +215,10 @@ fn state_at(
         Some(checkpoint) => RunState::from_checkpoint(checkpoint)?,
         None => RunState::new(settings),
     };
-    if state.slots.len() != settings.ga.population_size {
+    if state.slots.len() != settings.slots() {
         return Err(RunError::Population {
             found: state.slots.len(),
-            expected: settings.ga.population_size,
+            expected: settings.slots(),
         });
     }
     // The last generation of a run breeds nothing; extended, it breeds as

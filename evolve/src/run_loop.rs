@@ -3,6 +3,7 @@
 //! done), rank and record the generation, breed, checkpoint.
 
 use std::io::{Seek, Write};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -10,6 +11,7 @@ use nonaped_capture::robot::{Robot, RobotError};
 use nonaped_schemas::contract::{Genome, TRIAL_NS, Topic, TrialResult, ValveSchedule};
 use nonaped_schemas::{AttemptEntry, EvaluationEntry, ReadError, RecordError, Recorder, proto};
 
+use crate::assisted::{self, ModelProgress, StepInput};
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::settings::{RunSettings, SettingsError};
 use crate::state::{CheckpointError, RunState, finite};
@@ -99,6 +101,8 @@ pub enum Progress {
         reason: String,
         retried: bool,
     },
+    /// A model-assisted run's model step.
+    Model(ModelProgress),
 }
 
 /// Failed attempts at one trial a hardware run makes before it stops.
@@ -133,6 +137,9 @@ pub struct RunControl {
     pub retries: u32,
     /// Stops the run between trials.
     pub stop: Stop,
+    /// The run's record, which a model-assisted run's model steps read its
+    /// trials from (the session sets it).
+    pub record: Option<PathBuf>,
 }
 
 impl RunControl {
@@ -141,6 +148,7 @@ impl RunControl {
             threads,
             retries: DEFAULT_RETRIES,
             stop: Stop::default(),
+            record: None,
         }
     }
 }
@@ -202,12 +210,13 @@ pub fn evolve_from<W: Write + Seek>(
         threads,
         retries,
         ref stop,
+        ref record,
     } = *control;
     settings.validate()?;
-    if state.slots.len() != settings.ga.population_size {
+    if state.slots.len() != settings.slots() {
         return Err(RunError::Population {
             found: state.slots.len(),
-            expected: settings.ga.population_size,
+            expected: settings.slots(),
         });
     }
     let pool = rayon::ThreadPoolBuilder::new()
@@ -226,7 +235,10 @@ pub fn evolve_from<W: Write + Seek>(
         on_progress,
         retries,
         stop,
+        record: record.as_deref(),
+        threads,
     };
+    run.first_model_step()?;
     let mut last = None;
     for generation in run.state.next_generation..settings.generations {
         run.stopped()?;
@@ -235,6 +247,9 @@ pub fn evolve_from<W: Write + Seek>(
         run.breed_and_checkpoint(generation)?;
         (run.on_progress)(&Progress::Generation(progress.clone()));
         last = Some((progress, best));
+    }
+    if settings.model.is_some() {
+        return run.assisted_summary();
     }
     let (best_genome_id, best_fitness, best_genome) = match last {
         Some((progress, best)) => (progress.best_genome_id, progress.best_fitness, best),
@@ -265,6 +280,9 @@ struct RunLoop<'a, W: Write + Seek> {
     on_progress: &'a mut dyn FnMut(&Progress),
     retries: u32,
     stop: &'a Stop,
+    /// The record's path, for a model-assisted run's model steps.
+    record: Option<&'a Path>,
+    threads: usize,
 }
 
 impl<W: Write + Seek> RunLoop<'_, W> {
@@ -499,7 +517,29 @@ impl<W: Write + Seek> RunLoop<'_, W> {
         let settings = self.settings;
         let state = &mut self.state;
         if generation + 1 < settings.generations {
-            ga::breed(&mut state.slots, &settings.ga, &mut state.rng);
+            match &settings.model {
+                None => ga::breed(&mut state.slots, &settings.ga, &mut state.rng),
+                Some(model) => {
+                    // The trial just recorded on disk for the step to read.
+                    self.recorder.flush()?;
+                    let input = StepInput {
+                        settings,
+                        model,
+                        record: model_record(self.record)?,
+                        step: generation + 1,
+                        evaluation_id: state.counters.next_evaluation_id,
+                        threads: self.threads,
+                        stop: self.stop,
+                    };
+                    let on_progress = &mut *self.on_progress;
+                    let choice = assisted::choose(&input, &mut state.rng, &mut |p| {
+                        on_progress(&Progress::Model(p.clone()))
+                    })?;
+                    self.recorder
+                        .write(Topic::Model, state.counters.clock_ns, &choice.message)?;
+                    state.slots[0] = Slot::new(choice.genome, choice.origin);
+                }
+            }
         }
         state.next_generation = generation + 1;
         self.recorder.write(
@@ -509,6 +549,71 @@ impl<W: Write + Seek> RunLoop<'_, W> {
         )?;
         self.recorder.flush()?;
         Ok(())
+    }
+}
+
+/// The record a model step reads.
+fn model_record(record: Option<&Path>) -> Result<&Path, RunError> {
+    record.ok_or_else(|| {
+        RunError::Resume(
+            "a model-assisted run's model steps read its record: run it through a session"
+                .to_owned(),
+        )
+    })
+}
+
+impl<W: Write + Seek> RunLoop<'_, W> {
+    /// A model-assisted run from its start: the `/model` of its first
+    /// trial, the random genome the run's generator drew.
+    fn first_model_step(&mut self) -> Result<(), RunError> {
+        let (Some(model), state) = (&self.settings.model, &self.state) else {
+            return Ok(());
+        };
+        if state.next_generation > 0 || state.counters.evaluations > 0 || state.failed_attempts > 0
+        {
+            return Ok(());
+        }
+        let input = StepInput {
+            settings: self.settings,
+            model,
+            record: model_record(self.record)?,
+            step: 0,
+            evaluation_id: state.counters.next_evaluation_id,
+            threads: self.threads,
+            stop: self.stop,
+        };
+        let message = assisted::initial_step(&input, 0.0);
+        (self.on_progress)(&Progress::Model(ModelProgress::Chosen(Box::new(
+            message.clone(),
+        ))));
+        self.recorder
+            .write(Topic::Model, state.counters.clock_ns, &message)?;
+        Ok(())
+    }
+
+    /// A model-assisted run's end: the best trial on its record.
+    fn assisted_summary(&mut self) -> Result<RunSummary, RunError> {
+        self.recorder.flush()?;
+        let trials = crate::replay::RecordedTrials::read(model_record(self.record)?)?;
+        let best = trials
+            .trials
+            .iter()
+            .max_by(|a, b| {
+                a.evaluation
+                    .fitness
+                    .total_cmp(&b.evaluation.fitness)
+                    .then(b.evaluation.id.cmp(&a.evaluation.id))
+            })
+            .ok_or_else(|| RunError::Robot("no trial of the run completed".to_owned()))?;
+        let genome = Genome::from_proto(&best.genome)
+            .map_err(|err| RunError::Resume(format!("evaluation {}: {err}", best.evaluation.id)))?;
+        Ok(RunSummary {
+            best_genome: genome,
+            best_genome_id: best.evaluation.genome_id,
+            best_fitness: best.evaluation.fitness,
+            evaluations: self.state.counters.evaluations,
+            generations: self.settings.generations,
+        })
     }
 }
 

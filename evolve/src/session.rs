@@ -168,12 +168,16 @@ pub fn record_run(
     recorder.set_sync(options.sync);
     let earlier = plan.resumed.as_ref().and_then(|r| r.timing);
     let started = std::time::Instant::now();
+    let control = RunControl {
+        record: Some(options.path.clone()),
+        ..options.control.clone()
+    };
     let result = evolve_from(
         plan.state,
         &plan.settings,
         robot,
         &mut recorder,
-        &options.control,
+        &control,
         on_progress,
     );
     // How long the run took: this session and those before it.

@@ -16,6 +16,8 @@ use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
 use serde::{Deserialize, Serialize};
 
+use crate::calibrate::Knob;
+
 /// Default number of generations (section 3: the simulated runs).
 pub const DEFAULT_GENERATIONS: u32 = 30;
 
@@ -36,6 +38,148 @@ pub struct RunSettings {
     /// What the record keeps, beyond what the run computes with.
     #[serde(default)]
     pub record: RecordSettings,
+    /// A model-assisted run (estimation–exploration): each generation is
+    /// one hardware trial, of the genome the models chose (`generations`
+    /// is the hardware budget); `None`: the paper's GA.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelSettings>,
+}
+
+/// How a model-assisted run chooses its trials (see [`crate::assisted`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSettings {
+    /// Random genomes tried before the first model is fitted.
+    #[serde(default = "default_initial_trials")]
+    pub initial_trials: u32,
+    /// Candidate models fitted at each step (the first to every trial so
+    /// far, the others to bootstrap resamples of them).
+    #[serde(default = "default_ensemble")]
+    pub ensemble: u32,
+    /// The robot parameters the candidates are fitted in, in their boxes.
+    pub parameters: Vec<Knob>,
+    /// Parameter sets each candidate's CMA-ES tries.
+    #[serde(default = "default_calibration_evaluations")]
+    pub calibration_evaluations: u32,
+    /// Generations of the GA (the run's `ga` settings) run in the models
+    /// at each step.
+    #[serde(default = "default_model_generations")]
+    pub model_generations: u32,
+    /// The weight of the models' disagreement at the first model step,
+    /// falling linearly to its negative at the last.
+    #[serde(default = "default_kappa")]
+    pub kappa: f64,
+}
+
+fn default_initial_trials() -> u32 {
+    4
+}
+fn default_ensemble() -> u32 {
+    4
+}
+fn default_calibration_evaluations() -> u32 {
+    120
+}
+fn default_model_generations() -> u32 {
+    10
+}
+fn default_kappa() -> f64 {
+    1.0
+}
+
+impl ModelSettings {
+    /// The defaults, fitting `parameters`.
+    pub fn new(parameters: Vec<Knob>) -> ModelSettings {
+        ModelSettings {
+            initial_trials: default_initial_trials(),
+            ensemble: default_ensemble(),
+            parameters,
+            calibration_evaluations: default_calibration_evaluations(),
+            model_generations: default_model_generations(),
+            kappa: default_kappa(),
+        }
+    }
+
+    /// Checks them against a budget of `budget` hardware trials and the
+    /// robot parameters `robot`.
+    pub fn validate(&self, budget: u32, robot: &RobotParams) -> Result<(), SettingsError> {
+        let fail = |why: String| Err(SettingsError::Model(why));
+        if self.initial_trials < 2 {
+            return fail(format!(
+                "initial_trials must be at least 2 (a model is fitted to two trials or more), not {}",
+                self.initial_trials
+            ));
+        }
+        if budget <= self.initial_trials {
+            return fail(format!(
+                "a hardware budget of {budget} trials leaves none for the models after the {} initial ones",
+                self.initial_trials
+            ));
+        }
+        if self.ensemble == 0 || self.model_generations == 0 || self.calibration_evaluations < 8 {
+            return fail(format!(
+                "ensemble and model_generations must be at least 1 and calibration_evaluations at least 8 (they are {}, {}, {})",
+                self.ensemble, self.model_generations, self.calibration_evaluations
+            ));
+        }
+        if !(self.kappa.is_finite() && self.kappa >= 0.0) {
+            return fail(format!("kappa must be 0 or more, not {}", self.kappa));
+        }
+        if self.parameters.is_empty() {
+            return fail("no robot parameter to fit".to_owned());
+        }
+        for knob in &self.parameters {
+            if robot.value_of(&knob.key).is_none() {
+                return fail(format!("{} is not a robot parameter", knob.key));
+            }
+            if !(knob.low.is_finite() && knob.high.is_finite() && knob.low < knob.high) {
+                return fail(format!(
+                    "the box of {} is empty ({} to {})",
+                    knob.key, knob.low, knob.high
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn to_proto(&self, budget: u32) -> proto::ModelAssisted {
+        proto::ModelAssisted {
+            hardware_budget: budget,
+            initial_trials: self.initial_trials,
+            ensemble: self.ensemble,
+            parameters: self
+                .parameters
+                .iter()
+                .map(|k| proto::ModelParameterBox {
+                    key: k.key.clone(),
+                    low: k.low,
+                    high: k.high,
+                })
+                .collect(),
+            calibration_evaluations: self.calibration_evaluations,
+            model_generations: self.model_generations,
+            kappa: self.kappa,
+        }
+    }
+
+    fn from_proto(message: &proto::ModelAssisted) -> ModelSettings {
+        ModelSettings {
+            initial_trials: message.initial_trials,
+            ensemble: message.ensemble,
+            parameters: message
+                .parameters
+                .iter()
+                .map(|p| Knob {
+                    key: p.key.clone(),
+                    low: p.low,
+                    high: p.high,
+                })
+                .collect(),
+            calibration_evaluations: message.calibration_evaluations,
+            model_generations: message.model_generations,
+            kappa: message.kappa,
+        }
+    }
 }
 
 fn default_generations() -> u32 {
@@ -50,6 +194,7 @@ impl Default for RunSettings {
             ga: GaConfig::default(),
             robot: RobotParams::default(),
             record: RecordSettings::default(),
+            model: None,
         }
     }
 }
@@ -114,6 +259,8 @@ pub enum SettingsError {
     TomlSeed(u64),
     #[error("cannot write the settings as TOML: {0}")]
     Toml(String),
+    #[error("invalid model-assisted settings: {0}")]
+    Model(String),
 }
 
 /// What a run does, as `/run` records it.
@@ -150,7 +297,20 @@ impl RunSettings {
         }
         self.ga.validate()?;
         self.robot.validate()?;
+        if let Some(model) = &self.model {
+            model.validate(self.generations, &self.robot)?;
+        }
         Ok(())
+    }
+
+    /// Genomes the run evaluates a generation: the population, or one (a
+    /// model-assisted run's trial).
+    pub fn slots(&self) -> usize {
+        if self.model.is_some() {
+            1
+        } else {
+            self.ga.population_size
+        }
     }
 
     /// The settings as TOML. TOML's integers are signed 64-bit: a seed
@@ -210,6 +370,7 @@ impl RunSettings {
             record: RecordSettings {
                 pose_grid_bits: run.pose_grid_bits,
             },
+            model: run.model_assisted.as_ref().map(ModelSettings::from_proto),
         })
     }
 
@@ -232,6 +393,7 @@ impl RunSettings {
             // A robot's observation, which the session adds.
             settle_ns: 0,
             contact_threshold_m: 0.0,
+            model_assisted: self.model.as_ref().map(|m| m.to_proto(self.generations)),
         }
     }
 }
@@ -316,6 +478,7 @@ mod tests {
                         },
                         robot,
                         record: RecordSettings { pose_grid_bits },
+                        model: None,
                     }
                 },
             )

@@ -46,7 +46,15 @@ impl RunState {
     /// The start of a run: a random population drawn from the seed.
     pub fn new(settings: &RunSettings) -> RunState {
         let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-        let slots = ga::initial_population(&settings.ga, &mut rng);
+        let slots = if settings.model.is_some() {
+            // A model-assisted run's first trial: one random genome.
+            vec![ga::Slot::new(
+                ga::random_genome(&mut rng),
+                proto::GenomeOrigin::Random,
+            )]
+        } else {
+            ga::initial_population(&settings.ga, &mut rng)
+        };
         RunState {
             next_generation: 0,
             slots,

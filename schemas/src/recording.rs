@@ -23,6 +23,8 @@ pub struct Recording {
     pub checkpoints: Vec<proto::Checkpoint>,
     /// Hardware: the trials that gave no fitness, in record order.
     pub attempts: Vec<proto::FailedAttempt>,
+    /// A model-assisted run: its `/model` steps, in record order.
+    pub model_steps: Vec<proto::ModelStep>,
     /// Messages read per topic name, including those not decoded.
     pub message_counts: BTreeMap<String, u64>,
     /// Per-step messages of an evaluation whose `/evaluation` never came
@@ -39,6 +41,7 @@ impl Recording {
         let mut generations = Vec::new();
         let mut checkpoints = Vec::new();
         let mut attempts = Vec::new();
+        let mut model_steps = Vec::new();
         for event in stream.by_ref() {
             match event {
                 RecordEvent::Robot(description) => robot = Some(description),
@@ -46,6 +49,7 @@ impl Recording {
                 RecordEvent::Generation(generation) => generations.push(generation),
                 RecordEvent::Checkpoint(checkpoint) => checkpoints.push(checkpoint),
                 RecordEvent::Attempt(attempt) => attempts.push(attempt),
+                RecordEvent::Model(step) => model_steps.push(*step),
             }
         }
         let run = stream.run().clone();
@@ -61,6 +65,7 @@ impl Recording {
             generations,
             checkpoints,
             attempts,
+            model_steps,
             message_counts: end.message_counts,
             dropped_step_messages: end.dropped_step_messages,
         })

@@ -134,6 +134,8 @@ pub enum RecordEvent {
     Checkpoint(proto::Checkpoint),
     /// `/attempt`: a hardware trial that gave no fitness.
     Attempt(proto::FailedAttempt),
+    /// `/model`: a model-assisted run's choice of its next trial.
+    Model(Box<proto::ModelStep>),
 }
 
 /// How the stream ended.
@@ -383,6 +385,7 @@ impl RecordStream {
                 open.markers.push(marker);
             }
             Topic::Attempt => return Ok(Some(RecordEvent::Attempt(self.decode(&message)?))),
+            Topic::Model => return Ok(Some(RecordEvent::Model(Box::new(self.decode(&message)?)))),
             Topic::Generation => return Ok(Some(RecordEvent::Generation(self.decode(&message)?))),
             Topic::Checkpoint => return Ok(Some(RecordEvent::Checkpoint(self.decode(&message)?))),
             Topic::Run

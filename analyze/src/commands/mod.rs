@@ -6,6 +6,7 @@ pub mod dynamic_fraction;
 pub mod export;
 pub mod footprint;
 pub mod gaits;
+pub mod model;
 pub mod progress;
 pub mod study;
 pub mod summary;

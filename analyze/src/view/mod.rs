@@ -209,7 +209,10 @@ impl Chosen {
                     }
                 }
             }
-            RecordEvent::Generation(_) | RecordEvent::Checkpoint(_) | RecordEvent::Attempt(_) => {}
+            RecordEvent::Generation(_)
+            | RecordEvent::Checkpoint(_)
+            | RecordEvent::Attempt(_)
+            | RecordEvent::Model(_) => {}
         }
         Ok(())
     }

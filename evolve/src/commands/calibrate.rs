@@ -20,7 +20,7 @@ use super::report::WorkProgress;
 use crate::cli::CalibrateArgs;
 
 /// `KEY` or `KEY=LOW:HIGH`, its default box around the base's value.
-fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
+pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
     let (key, range) = match text.split_once('=') {
         Some((key, range)) => (key.trim(), Some(range)),
         None => (text.trim(), None),
@@ -91,6 +91,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         replicas: args.replicas,
         seed: args.seed,
         threads,
+        uncertainty: true,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",

@@ -100,6 +100,7 @@ fn replay_record(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             threads,
             retries: 0,
             stop: Stop::default(),
+            record: None,
         },
         sync: false,
     };

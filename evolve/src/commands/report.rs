@@ -66,7 +66,7 @@ impl Reporter {
         let evaluations = match progress {
             Progress::Evaluation { evaluations, .. } => *evaluations,
             Progress::Generation(g) => g.evaluations,
-            Progress::Attempt { .. } => self.evaluations_before,
+            Progress::Attempt { .. } | Progress::Model(_) => self.evaluations_before,
         };
         // One event, told either way.
         let rate = self.rate(evaluations);
@@ -129,6 +129,8 @@ struct HumanProgress {
     unit: &'static str,
     /// The best so far, for the bar's message between generations.
     best: String,
+    /// A model step's trial and stage last told.
+    model_stage: Option<(u32, String)>,
 }
 
 impl HumanProgress {
@@ -151,8 +153,8 @@ impl HumanProgress {
             .settings
             .generations
             .saturating_sub(plan.state.next_generation());
-        let per_generation = (2 * plan.settings.ga.pairs_per_generation as u64)
-            .min(plan.settings.ga.population_size as u64);
+        let per_generation =
+            (2 * plan.settings.ga.pairs_per_generation as u64).min(plan.settings.slots() as u64);
         HumanProgress {
             bar,
             interactive,
@@ -162,6 +164,7 @@ impl HumanProgress {
             failures: 0,
             unit,
             best: String::new(),
+            model_stage: None,
         }
     }
 
@@ -240,6 +243,38 @@ impl HumanProgress {
                 } else {
                     eprintln!("generation {}/{generations}: {message}", generation + 1);
                 }
+            }
+            Event::ModelWork {
+                step,
+                stage,
+                part,
+                parts,
+                done,
+                of,
+            } => {
+                let what = if stage == "fitting" {
+                    format!("fitting candidate model {}/{parts}", part + 1)
+                } else {
+                    "evolving in the models".to_owned()
+                };
+                let key = (*step, what.clone());
+                if !self.interactive && self.model_stage.as_ref() != Some(&key) {
+                    eprintln!("trial {}: {what}", step + 1);
+                }
+                self.model_stage = Some(key);
+                self.bar
+                    .set_message(format!("trial {}: {what}, {done}/{of}", step + 1));
+            }
+            Event::ModelStep {
+                step,
+                reason,
+                seconds,
+                ..
+            } => {
+                let trials = self.bar.length().unwrap_or(0);
+                self.bar.suspend(|| {
+                    eprintln!("trial {}/{trials}: {reason} ({seconds:.1} s)", step + 1)
+                });
             }
             Event::Started { .. } | Event::Stopped { .. } | Event::Finished(_) => {}
         }

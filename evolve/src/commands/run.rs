@@ -12,6 +12,7 @@ use nonaped_evolve::resume::ResumeOptions;
 use nonaped_evolve::robots::{RobotOptions, connect};
 use nonaped_evolve::run_loop::{RunControl, RunError, Stop};
 use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
+use nonaped_evolve::settings::ModelSettings;
 use nonaped_evolve::signals;
 use nonaped_schemas::Completion;
 use nonaped_schemas::contract::fitness_unit;
@@ -51,6 +52,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         ),
     };
     let mut robot = robot(&args, &mut plan)?;
+    if args.model.model_assisted {
+        plan = model_assisted(&args, plan, robot.as_ref())?;
+    }
     let resume_command = resume_command(&args, &path, plan.settings.generations);
     let options = RecordOptions {
         path,
@@ -60,6 +64,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             threads,
             retries: args.retries,
             stop: Stop::default(),
+            record: None,
         },
         sync: !args.no_sync,
     };
@@ -131,6 +136,47 @@ pub(super) fn record(
         }
         Err(err) => Err(err.into()),
     }
+}
+
+/// A new run's plan made model-assisted: the budget its generations, the
+/// models' parameters in boxes around the robot's (known once it is
+/// connected), one trial a generation.
+fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::Result<RunPlan> {
+    if robot.observation().is_none() {
+        anyhow::bail!(
+            "--model-assisted evolves on a robot (--robot grpc://HOST:PORT): its models are fitted to what the robot measured; in simulation every trial is cheap and the paper's GA is the run"
+        );
+    }
+    if args.settings.generations.is_some() {
+        anyhow::bail!(
+            "--model-assisted runs --hardware-budget trials, one a generation: leave out --generations"
+        );
+    }
+    let mut settings = plan.settings;
+    let knobs = if args.model.model_params.is_empty() {
+        nonaped_evolve::calibrate::default_knobs(&settings.robot)
+    } else {
+        args.model
+            .model_params
+            .iter()
+            .map(|p| super::calibrate::knob(p, &settings.robot))
+            .collect::<anyhow::Result<_>>()?
+    };
+    let m = &args.model;
+    settings.generations = m.hardware_budget;
+    settings.model = Some(ModelSettings {
+        initial_trials: m.initial_trials,
+        ensemble: m.ensemble,
+        parameters: knobs,
+        calibration_evaluations: m.model_evaluations,
+        model_generations: m.model_generations,
+        kappa: m.kappa,
+    });
+    settings.validate()?;
+    Ok(RunPlan {
+        metadata: plan.metadata,
+        ..RunPlan::new(settings)
+    })
 }
 
 /// The command that resumes the run recorded at `path`, as this one was

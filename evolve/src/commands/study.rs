@@ -401,6 +401,7 @@ fn run_index(
             threads: threads.max(1),
             retries: nonaped_evolve::run_loop::DEFAULT_RETRIES,
             stop: Stop::default(),
+            record: None,
         },
         sync: true,
     };

@@ -38,11 +38,13 @@ pub enum Topic {
     CameraMarker,
     /// Hardware: `nonaped.v1.FailedAttempt`, a trial that gave no fitness.
     Attempt,
+    /// A model-assisted run: `nonaped.v1.ModelStep`, before each trial.
+    Model,
 }
 
 impl Topic {
     /// Every topic, in the order channels are registered.
-    pub const ALL: [Topic; 14] = [
+    pub const ALL: [Topic; 15] = [
         Topic::Run,
         Topic::Robot,
         Topic::Genome,
@@ -57,6 +59,7 @@ impl Topic {
         Topic::CameraImage,
         Topic::CameraMarker,
         Topic::Attempt,
+        Topic::Model,
     ];
 
     /// Only hardware records have it; its channel is registered when first
@@ -64,7 +67,7 @@ impl Topic {
     pub fn hardware_only(self) -> bool {
         matches!(
             self,
-            Topic::CameraImage | Topic::CameraMarker | Topic::Attempt
+            Topic::CameraImage | Topic::CameraMarker | Topic::Attempt | Topic::Model
         )
     }
 
@@ -85,6 +88,7 @@ impl Topic {
             Topic::CameraImage => "/camera/image",
             Topic::CameraMarker => "/camera/marker",
             Topic::Attempt => "/attempt",
+            Topic::Model => "/model",
         }
     }
 
@@ -105,6 +109,7 @@ impl Topic {
             Topic::CameraImage => "foxglove.CompressedImage",
             Topic::CameraMarker => "nonaped.v1.MarkerDetection",
             Topic::Attempt => "nonaped.v1.FailedAttempt",
+            Topic::Model => "nonaped.v1.ModelStep",
         }
     }
 

@@ -89,14 +89,22 @@ impl Emulator {
 
     /// `evolve` against this emulator at `url` (grpcs://, say).
     fn evolve_at(&self, url: &str, record: &Path, generations: &str, population: &str) -> Command {
+        let mut command = self.host(url, record);
+        command
+            .args(["--generations", generations, "--population", population])
+            .args(["--pairs", "1", "--shielded", "1"]);
+        command
+    }
+
+    /// `evolve` recording a run against this emulator at `url`, seed 5.
+    fn host(&self, url: &str, record: &Path) -> Command {
         let mut command = Command::new(binary("evolve"));
         command
             .args(["--robot", url, "--token-file"])
             .arg(&self.token)
             .args(["--camera", "emulator", "--record"])
             .arg(record)
-            .args(["--generations", generations, "--population", population])
-            .args(["--pairs", "1", "--shielded", "1", "--seed", "5"]);
+            .args(["--seed", "5"]);
         command
     }
 }
@@ -1315,4 +1323,215 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
         let loss = |when: &str| report[when]["loss"].as_f64().expect("loss");
         assert!(loss("after") <= loss("before"), "{report}");
     }
+}
+
+/// A model-assisted run of 8 hardware trials (4 initial) against
+/// `emulator`, recorded to `record`: small models (one parameter, two
+/// candidates of 8 parameter sets each, a GA of 6 for 1 generation) for a
+/// test's time.
+fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
+    let mut command = emulator.host(&emulator.url, record);
+    command
+        .args(["--camera-config", arena, "--population", "6"])
+        .args(["--pairs", "3", "--shielded", "2", "--threads", "2"])
+        .args(["--model-assisted", "--hardware-budget", "8"])
+        .args(["--model-param", "actuator.push_force_n", "--ensemble", "2"])
+        .args(["--model-evaluations", "8", "--model-generations", "1"]);
+    command
+}
+
+/// A model step with its wall-clock time left out: the rest is decided
+/// by the trials and the seed.
+fn decided(step: &proto::ModelStep) -> proto::ModelStep {
+    proto::ModelStep {
+        seconds: 0.0,
+        ..step.clone()
+    }
+}
+
+#[test]
+fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a_kill_to_the_same_result()
+ {
+    let dir = tempfile::tempdir().expect("dir");
+    let hidden = dir.path().join("hidden.toml");
+    std::fs::write(&hidden, "[actuator]\npush_force_n = 35.0\n").expect("toml");
+    let arena = dir.path().join("arena.toml");
+    std::fs::write(
+        &arena,
+        "cage_px = [20.0, 20.0, 820.0, 820.0]\ncage_m = [4.0, 4.0]\n",
+    )
+    .expect("toml");
+    let arena = arena.to_str().expect("utf-8");
+    let emulate = [
+        "--speed",
+        "max",
+        "--camera-config",
+        arena,
+        "--true-params",
+        hidden.to_str().expect("utf-8"),
+    ];
+    // The same hidden robot twice: one run straight through, one killed.
+    let straight = Emulator::start(&emulate, RELAXED_LINK);
+    let killed = Emulator::start(&emulate, RELAXED_LINK);
+
+    let reference = dir.path().join("straight.mcap");
+    succeeded(
+        &model_assisted(&straight, &reference, arena)
+            .output()
+            .expect("evolve runs"),
+    );
+
+    // Killed while the models choose trial 6 (a model step takes seconds;
+    // the 5th trial is on disk when it starts).
+    let record = dir.path().join("killed.mcap");
+    let mut child = model_assisted(&killed, &record, arena)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("evolve starts");
+    let deadline = std::time::Instant::now() + Duration::from_secs(300);
+    loop {
+        let held =
+            Recording::read(&record, StreamOptions::SUMMARY).map_or(0, |r| r.evaluations.len());
+        if held >= 5 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().expect("SIGKILL");
+    child.wait().expect("waits");
+    let cut = read(&record);
+    assert_eq!(
+        cut.evaluations.len(),
+        5,
+        "killed during a trial, not a model step"
+    );
+    let resumed = Command::new(binary("evolve"))
+        .arg("--resume")
+        .arg(&record)
+        .args(["--robot", &killed.url, "--token-file"])
+        .arg(&killed.token)
+        .args(["--camera", "emulator", "--camera-config", arena])
+        .output()
+        .expect("evolve runs");
+    succeeded(&resumed);
+
+    let (a, b) = (read(&reference), read(&record));
+    for recording in [&a, &b] {
+        assert_complete(recording, 8);
+        let model = recording
+            .run
+            .model_assisted
+            .as_ref()
+            .expect("/run says how");
+        assert_eq!(model.hardware_budget, 8);
+        assert_eq!(model.parameters[0].key, "actuator.push_force_n");
+        // A step before each trial, naming the evaluation it chose.
+        let steps = &recording.model_steps;
+        assert_eq!(steps.len(), 8, "{steps:#?}");
+        for (k, step) in steps.iter().enumerate() {
+            assert_eq!(step.step as usize, k);
+            assert_eq!(step.evaluation_id, k as u64 + 1);
+        }
+        for step in &steps[..4] {
+            assert_eq!(step.choice(), proto::ModelChoice::Initial);
+            assert!(step.candidates.is_empty());
+        }
+        // κ by hand: +1 at the first model step (4) to −1 at the last (7).
+        let kappas = [1.0, 1.0 / 3.0, -1.0 / 3.0, -1.0];
+        for (step, kappa) in steps[4..].iter().zip(kappas) {
+            assert!((step.kappa - kappa).abs() < 1e-12, "{step:#?}");
+            let expected = if kappa > 0.0 {
+                proto::ModelChoice::Explore
+            } else {
+                proto::ModelChoice::Exploit
+            };
+            assert_eq!(step.choice(), expected);
+            assert_eq!(step.fitted_trials, step.step, "every trial before it");
+            assert_eq!(step.candidates.len(), 2);
+            // Mean, spread and mean + κ·spread, again from the candidates.
+            let p: Vec<f64> = step
+                .candidates
+                .iter()
+                .map(|c| c.predicted_distance_m)
+                .collect();
+            let mean = (p[0] + p[1]) / 2.0;
+            let spread = (p[0] - p[1]).abs() / 2.0;
+            assert!((step.predicted_mean_m - mean).abs() < 1e-12);
+            assert!((step.predicted_spread_m - spread).abs() < 1e-12);
+            assert!((step.acquisition - (mean + kappa * spread)).abs() < 1e-9);
+            for c in &step.candidates {
+                let push = c.parameters[0].value;
+                assert!((23.55..=70.65).contains(&push), "outside its box: {push}");
+            }
+        }
+        // The genomes the models chose are new: none was tried before.
+        let genomes: Vec<_> = recording
+            .evaluations
+            .iter()
+            .map(|e| e.genome.clone().expect("genome"))
+            .collect();
+        for (k, g) in genomes.iter().enumerate().skip(4) {
+            assert_eq!(g.origin(), proto::GenomeOrigin::Model);
+            let genes =
+                |g: &proto::Genome| (g.init.clone(), g.switch_a.clone(), g.switch_b.clone());
+            assert!(
+                genomes[..k].iter().all(|h| genes(h) != genes(g)),
+                "trial {k} repeats an earlier genome"
+            );
+        }
+    }
+    // Killed and resumed, the same run: the same trials, fitnesses and
+    // model steps as straight through (on another emulator of the same
+    // hidden robot).
+    let trials = |r: &Recording| -> Vec<(proto::Genome, f64)> {
+        r.evaluations
+            .iter()
+            .map(|e| (e.genome.clone().expect("genome"), e.evaluation.fitness))
+            .collect()
+    };
+    assert_eq!(trials(&a), trials(&b));
+    let steps =
+        |r: &Recording| -> Vec<proto::ModelStep> { r.model_steps.iter().map(decided).collect() };
+    assert_eq!(steps(&a), steps(&b));
+    // Only 8 trials ran on the robot: the kill came between two.
+    let journal = killed.journal();
+    assert_eq!(
+        journal
+            .matches("completed after 210 steps; all actuators retracted")
+            .count(),
+        8,
+        "{journal}"
+    );
+    // `analyze model`: a row per step, the robot's measure beside the
+    // models' prediction, recomputed here from the evaluations.
+    let output = Command::new(binary("analyze"))
+        .args(["model", "--format", "json"])
+        .arg(&record)
+        .output()
+        .expect("analyze runs");
+    succeeded(&output);
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&output.stdout).expect("JSON");
+    assert_eq!(rows.len(), 8);
+    for (row, (evaluation, step)) in rows.iter().zip(b.evaluations.iter().zip(&b.model_steps)) {
+        let d = evaluation
+            .evaluation
+            .settled_marker_displacement_m
+            .as_ref()
+            .expect("the camera's measure");
+        let distance = d.x.hypot(d.y);
+        let measured = row["measured_distance_m"].as_f64().expect("measured");
+        assert!((measured - distance).abs() < 1e-9, "{row}");
+        if step.candidates.is_empty() {
+            assert!(row["prediction_error_m"].is_null(), "{row}");
+        } else {
+            let error = row["prediction_error_m"].as_f64().expect("error");
+            assert!((error - (step.predicted_mean_m - distance)).abs() < 1e-9);
+        }
+    }
+    println!(
+        "model-assisted fitnesses: {:?}",
+        trials(&a).iter().map(|t| t.1).collect::<Vec<_>>()
+    );
 }
