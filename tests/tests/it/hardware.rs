@@ -1230,6 +1230,32 @@ fn an_emulator_with_hidden_parameters_tells_the_host_the_nominal_robot_and_moves
     assert!(still.iter().all(|&f| f < 3.0), "{still:?}");
 }
 
+/// The arguments of `capture emulate` for a hidden robot pushing with 35 N,
+/// not the model's 47.1 N (−26 %), in a 4 m arena (in the 1.22 m cage the
+/// robot meets the walls, which no simulation of a trial from an unknown
+/// heading knows of, and its trials come out short); and the arena's
+/// camera configuration, files in `dir`.
+fn weak_robot_in_an_arena(dir: &Path) -> ([String; 6], String) {
+    let hidden = dir.join("hidden.toml");
+    std::fs::write(&hidden, "[actuator]\npush_force_n = 35.0\n").expect("toml");
+    let arena = dir.join("arena.toml");
+    std::fs::write(
+        &arena,
+        "cage_px = [20.0, 20.0, 820.0, 820.0]\ncage_m = [4.0, 4.0]\n",
+    )
+    .expect("toml");
+    let path = |p: &Path| p.to_str().expect("utf-8").to_owned();
+    let emulate = [
+        "--speed".to_owned(),
+        "max".to_owned(),
+        "--camera-config".to_owned(),
+        path(&arena),
+        "--true-params".to_owned(),
+        path(&hidden),
+    ];
+    (emulate, path(&arena))
+}
+
 /// `evolve calibrate` of `record` fitting `actuator.push_force_n` only:
 /// its report.
 fn calibrated_push_force(record: &Path) -> serde_json::Value {
@@ -1265,31 +1291,10 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
 
 #[test]
 fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is() {
-    // The hidden robot pushes with 35 N, not the model's 47.1 N (−26 %).
-    // A 4 m arena: in the 1.22 m cage the robot meets the walls, which no
-    // simulation of a trial from an unknown heading knows of, and its
-    // trials come out short.
     let dir = tempfile::tempdir().expect("dir");
-    let hidden = dir.path().join("hidden.toml");
-    std::fs::write(&hidden, "[actuator]\npush_force_n = 35.0\n").expect("toml");
-    let arena = dir.path().join("arena.toml");
-    std::fs::write(
-        &arena,
-        "cage_px = [20.0, 20.0, 820.0, 820.0]\ncage_m = [4.0, 4.0]\n",
-    )
-    .expect("toml");
-    let arena = arena.to_str().expect("utf-8");
-    let weak = Emulator::start(
-        &[
-            "--speed",
-            "max",
-            "--camera-config",
-            arena,
-            "--true-params",
-            hidden.to_str().expect("utf-8"),
-        ],
-        RELAXED_LINK,
-    );
+    let (emulate, arena) = weak_robot_in_an_arena(dir.path());
+    let arena = arena.as_str();
+    let weak = Emulator::start(&emulate.each_ref().map(String::as_str), RELAXED_LINK);
     let nominal = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
     for (emulator, truth) in [(&weak, 35.0), (&nominal, 47.1)] {
         let run_dir = tempfile::tempdir().expect("dir");
@@ -1353,23 +1358,8 @@ fn decided(step: &proto::ModelStep) -> proto::ModelStep {
 fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a_kill_to_the_same_result()
  {
     let dir = tempfile::tempdir().expect("dir");
-    let hidden = dir.path().join("hidden.toml");
-    std::fs::write(&hidden, "[actuator]\npush_force_n = 35.0\n").expect("toml");
-    let arena = dir.path().join("arena.toml");
-    std::fs::write(
-        &arena,
-        "cage_px = [20.0, 20.0, 820.0, 820.0]\ncage_m = [4.0, 4.0]\n",
-    )
-    .expect("toml");
-    let arena = arena.to_str().expect("utf-8");
-    let emulate = [
-        "--speed",
-        "max",
-        "--camera-config",
-        arena,
-        "--true-params",
-        hidden.to_str().expect("utf-8"),
-    ];
+    let (emulate, arena) = weak_robot_in_an_arena(dir.path());
+    let (emulate, arena) = (emulate.each_ref().map(String::as_str), arena.as_str());
     // The same hidden robot twice: one run straight through, one killed.
     let straight = Emulator::start(&emulate, RELAXED_LINK);
     let killed = Emulator::start(&emulate, RELAXED_LINK);
