@@ -289,4 +289,11 @@ pub struct ViewArgs {
     /// last reading stopped, never again from the start.
     #[arg(long, conflicts_with = "best")]
     pub follow: bool,
+    /// A simulation's replay of the record (`evolve replay FILE --record
+    /// REPLAY.mcap`): a robot senses no poses, so the 3D panel shows the
+    /// replay's robot in each of the record's evaluations, step for step
+    /// on the record's own timeline, with the camera's marker before and
+    /// after the trial over it (placed from the replay's start).
+    #[arg(long, value_name = "REPLAY.mcap", conflicts_with = "follow")]
+    pub beside: Option<PathBuf>,
 }

@@ -25,7 +25,8 @@ pub fn run(args: ViewArgs) -> anyhow::Result<Outcome> {
     };
     let mut last_report = Instant::now();
     let follow = args.follow.then_some(Duration::from_millis(500));
-    let report = view::view(&args.file, &selection, &destination, timeout, follow, |done| {
+    let beside = args.beside.as_deref();
+    let report = view::view(&args.file, &selection, &destination, timeout, follow, beside, |done| {
         if last_report.elapsed() >= Duration::from_secs(2) {
             eprintln!("sent {done} evaluations");
             last_report = Instant::now();

@@ -11,6 +11,11 @@
 //! log time: simulated time laid end to end, or wall-clock time on
 //! hardware) and `evaluation`.
 //!
+//! A robot senses no poses: its record's 3D panel is empty unless a replay
+//! of it (`evolve replay`) is played beside it (`--beside`), whose robot
+//! the panel then shows on the robot record's timeline, step for step, with
+//! the camera's marker before and after the trial over it.
+//!
 //! The record is read once: each chosen evaluation is sent as columns
 //! (Arrow chunks) when its `/evaluation` arrives, so memory stays one
 //! evaluation however long the run; for `--best K` the K fittest so far are
@@ -36,13 +41,14 @@ pub(crate) mod rerun {
     pub use re_sdk_types::datatypes::Quaternion;
 }
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use nonaped_schemas::contract::RobotGeometry;
+use nonaped_schemas::contract::{Genome, RobotGeometry};
 use nonaped_schemas::{
-    Completion, EvaluationRecord, ReadError, RecordEvent, RecordStream, StreamOptions, proto,
+    Completion, EvaluationRecord, ReadError, RecordEvent, RecordStream, Recording, StreamOptions,
+    proto,
 };
 use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
 
@@ -99,6 +105,16 @@ pub enum ViewError {
     Flush(#[from] rerun::sink::SinkFlushError),
     #[error("the viewer did not take the recording within {0:?}; is it running at that address?")]
     Timeout(Duration),
+    #[error(
+        "{beside}: evaluation {id} is another genome than {path}'s; --beside takes a replay of the record (evolve replay)"
+    )]
+    NotAReplay {
+        path: PathBuf,
+        beside: PathBuf,
+        id: u64,
+    },
+    #[error("{0} has no poses to draw (a robot's record?); --beside takes a simulation's replay")]
+    NoPoses(PathBuf),
 }
 
 type Result<T, E = ViewError> = std::result::Result<T, E>;
@@ -111,14 +127,21 @@ type Result<T, E = ViewError> = std::result::Result<T, E>;
 /// With `follow` (a poll interval) a record still being written is played
 /// as it grows: whenever the file has grown it is read again and the
 /// evaluations not yet sent are sent, until its writer finishes it.
+///
+/// With `beside` (a simulation's replay of the record), the 3D panel shows
+/// the replay's robot in each evaluation of the record, at the record's
+/// step times.
+#[allow(clippy::too_many_arguments)]
 pub fn view(
     path: &Path,
     selection: &Selection,
     destination: &Destination,
     timeout: Duration,
     follow: Option<Duration>,
+    beside: Option<&Path>,
     progress: impl FnMut(usize),
 ) -> Result<ViewReport> {
+    let beside = beside.map(read_beside).transpose()?;
     let mut stream = RecordStream::open(path, StreamOptions::PARTS.with_images())?;
     let mut playback = Playback {
         path,
@@ -133,6 +156,7 @@ pub fn view(
         evaluations: 0,
         steps: 0,
         progress,
+        beside,
     };
     let mut chosen = Chosen {
         run: path.display().to_string(),
@@ -170,6 +194,61 @@ pub fn view(
         completion,
         bytes_read,
     })
+}
+
+/// A replay played beside a record: its evaluations by id.
+struct Beside {
+    path: PathBuf,
+    evaluations: BTreeMap<u64, EvaluationRecord>,
+}
+
+fn read_beside(path: &Path) -> Result<Beside> {
+    let recording = Recording::read(path, StreamOptions::PARTS)?;
+    let evaluations: BTreeMap<u64, EvaluationRecord> = recording
+        .evaluations
+        .into_iter()
+        .map(|e| (e.evaluation.id, e))
+        .collect();
+    let posed = evaluations
+        .values()
+        .any(|e| e.samples.iter().any(|s| !s.sample.body_poses.is_empty()));
+    if !posed {
+        return Err(ViewError::NoPoses(path.to_owned()));
+    }
+    Ok(Beside {
+        path: path.to_owned(),
+        evaluations,
+    })
+}
+
+/// `replay`'s trial of `record` drawn on `record`'s timeline: its samples
+/// at the log times of `record`'s samples of the same steps (steps `record`
+/// lacks left out).
+fn on_timeline_of(record: &EvaluationRecord, replay: &EvaluationRecord) -> EvaluationRecord {
+    let times: BTreeMap<u32, u64> = record
+        .samples
+        .iter()
+        .map(|s| (s.sample.step, s.log_time_ns))
+        .collect();
+    let mut drawn = replay.clone();
+    drawn.samples = replay
+        .samples
+        .iter()
+        .filter_map(|s| {
+            times.get(&s.sample.step).map(|&t| {
+                let mut s = s.clone();
+                s.log_time_ns = t;
+                s
+            })
+        })
+        .collect();
+    drawn.commands = record.commands.clone();
+    drawn
+}
+
+/// The genome of a `/genome`, where it is one.
+fn genome_of(genome: Option<&proto::Genome>) -> Option<Genome> {
+    genome.and_then(|g| Genome::from_proto(g).ok())
 }
 
 /// What of the record goes to the viewer, as it is read.
@@ -275,10 +354,30 @@ struct Playback<'a, F> {
     evaluations: usize,
     steps: u64,
     progress: F,
+    beside: Option<Beside>,
 }
 
 impl<F: FnMut(usize)> Playback<'_, F> {
     fn paint(&mut self, metrics: &EvaluationMetrics, record: &EvaluationRecord) -> Result<()> {
+        let scene = match &self.beside {
+            None => None,
+            Some(beside) => match beside.evaluations.get(&record.evaluation.id) {
+                None => None,
+                Some(replay) => {
+                    if genome_of(replay.genome.as_ref()) != genome_of(record.genome.as_ref()) {
+                        return Err(ViewError::NotAReplay {
+                            path: self.path.to_owned(),
+                            beside: beside.path.clone(),
+                            id: record.evaluation.id,
+                        });
+                    }
+                    Some(on_timeline_of(record, replay))
+                }
+            },
+        };
+        // The robot in 3D: the record's own where it has poses, the
+        // replay's beside it, none for a robot's record alone.
+        let draws_robot = !self.wall_clock || self.beside.is_some();
         let painter = match &mut self.painter {
             Some(painter) => painter,
             None => {
@@ -292,10 +391,16 @@ impl<F: FnMut(usize)> Playback<'_, F> {
                     description,
                     geometry,
                     self.wall_clock,
+                    draws_robot,
                 )?)
             }
         };
-        painter.trial(metrics, record)?;
+        let scene = match (&scene, draws_robot) {
+            (Some(scene), _) => Some(scene),
+            (None, true) if self.beside.is_none() => Some(record),
+            _ => None,
+        };
+        painter.trial(metrics, record, scene)?;
         self.evaluations += 1;
         self.steps += record.samples.len() as u64;
         (self.progress)(self.evaluations);
@@ -323,6 +428,7 @@ impl Painter {
         robot: &proto::RobotDescription,
         geometry: &RobotGeometry,
         wall_clock: bool,
+        draws_robot: bool,
     ) -> Result<Painter> {
         // Active, not only the default: a viewer that is already running
         // (or starts before the layout arrives) would otherwise keep its
@@ -343,7 +449,9 @@ impl Painter {
         };
         // A component logged static hides its temporal values, so what
         // changes is never logged here (the feet's colours come per step).
-        scene::statics(&painter)?;
+        if draws_robot {
+            scene::statics(&painter)?;
+        }
         lanes::statics(&painter)?;
         plots::statics(&painter)?;
         Ok(painter)
@@ -367,8 +475,14 @@ impl Painter {
         ]
     }
 
-    /// One evaluation, as columns.
-    fn trial(&self, metrics: &EvaluationMetrics, record: &EvaluationRecord) -> Result<()> {
+    /// One evaluation, as columns; the robot in 3D as `scene` has it (the
+    /// record itself, a replay of it on its timeline, or none).
+    fn trial(
+        &self,
+        metrics: &EvaluationMetrics,
+        record: &EvaluationRecord,
+        scene: Option<&EvaluationRecord>,
+    ) -> Result<()> {
         let sample_times: Vec<u64> = record.samples.iter().map(|s| s.log_time_ns).collect();
         let Some(&first_ns) = sample_times
             .first()
@@ -388,7 +502,16 @@ impl Painter {
         }
         lanes::contacts(self, metrics.evaluation_id, &record.samples)?;
         plots::extensions(self, metrics.evaluation_id, &record.samples)?;
-        scene::trial(self, metrics.evaluation_id, record)
+        match scene {
+            Some(scene) if !scene.samples.is_empty() => {
+                scene::trial(self, metrics.evaluation_id, scene)?;
+                if !std::ptr::eq(scene, record) {
+                    scene::camera_marker(self, metrics.evaluation_id, record, scene)?;
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
     }
 
     /// A hardware evaluation's overhead images, each at the time it was

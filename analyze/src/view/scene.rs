@@ -16,6 +16,8 @@ use crate::stability;
 const MARKER_COLOR: u32 = 0xE0_1B_24_FF;
 const COM_COLOR: u32 = 0x6A_3D_9A_FF;
 const SUPPORTED_COLOR: u32 = 0x2C_A0_2C_FF;
+/// The camera's marker over a replay: yellow, as on its images.
+const CAMERA_MARKER_COLOR: u32 = 0xFF_FF_00_FF;
 
 fn dvec3(v: Option<&proto::Vector3>) -> DVec3 {
     v.map_or(DVec3::ZERO, |&v| v.into())
@@ -271,6 +273,63 @@ fn support(painter: &Painter, id: u64, posed: &[&StampedSample], times: &[u64]) 
             .with_colors(polygons.iter().map(|&(_, color)| color))
             .with_radii(std::iter::repeat_n(0.005f32, posed.len()))
             .columns_of_unit_batches()?,
+    )?;
+    Ok(())
+}
+
+/// Over a replay drawn beside a robot's record: the markers the camera
+/// found before and after the trial, moved so that the one before is
+/// where the replay's marker starts (the camera's coordinates are the
+/// cage's, and where the robot faced is not known: the distance between
+/// the two is the camera's, their direction the cage's).
+pub(super) fn camera_marker(
+    painter: &Painter,
+    id: u64,
+    record: &EvaluationRecord,
+    replay: &EvaluationRecord,
+) -> Result<()> {
+    let found: Vec<&proto::MarkerDetection> = record.markers.iter().filter(|m| m.found).collect();
+    let (Some(before), Some(first)) = (
+        found
+            .iter()
+            .find(|m| m.phase() == proto::CameraPhase::Before),
+        replay.samples.first(),
+    ) else {
+        return Ok(());
+    };
+    let start = first.sample.marker_m;
+    let at = |m: &proto::MarkerDetection| {
+        [
+            (start.x + m.x_m - before.x_m) as f32,
+            (start.y + m.y_m - before.y_m) as f32,
+            0.0,
+        ]
+    };
+    // Each at the time of its image, the after one kept to the end.
+    let shown: Vec<(u64, Vec<[f32; 3]>)> = found
+        .iter()
+        .scan(Vec::new(), |so_far: &mut Vec<[f32; 3]>, m| {
+            so_far.push(at(m));
+            Some((m.image_unix_ns.max(first.log_time_ns), so_far.clone()))
+        })
+        .collect();
+    let times: Vec<u64> = shown.iter().map(|(t, _)| *t).collect();
+    painter.rec.send_columns(
+        "robot/camera_marker",
+        painter.timelines(&times, id),
+        rerun::Points3D::update_fields()
+            .with_positions(shown.iter().flat_map(|(_, p)| p.clone()))
+            .with_radii(
+                shown
+                    .iter()
+                    .flat_map(|(_, p)| std::iter::repeat_n(0.025f32, p.len())),
+            )
+            .with_colors(
+                shown
+                    .iter()
+                    .flat_map(|(_, p)| std::iter::repeat_n(CAMERA_MARKER_COLOR, p.len())),
+            )
+            .columns(shown.iter().map(|(_, p)| p.len()))?,
     )?;
     Ok(())
 }

@@ -92,19 +92,18 @@ impl Emulator {
         let mut command = self.host(url, record);
         command
             .args(["--generations", generations, "--population", population])
-            .args(["--pairs", "1", "--shielded", "1"]);
+            .args(["--pairs", "1", "--shielded", "1", "--seed", "5"]);
         command
     }
 
-    /// `evolve` recording a run against this emulator at `url`, seed 5.
+    /// `evolve` recording a run against this emulator at `url`.
     fn host(&self, url: &str, record: &Path) -> Command {
         let mut command = Command::new(binary("evolve"));
         command
             .args(["--robot", url, "--token-file"])
             .arg(&self.token)
             .args(["--camera", "emulator", "--record"])
-            .arg(record)
-            .args(["--seed", "5"]);
+            .arg(record);
         command
     }
 }
@@ -299,6 +298,98 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     let view = analyze(&["view", "--save", rrd.to_str().expect("utf-8"), path]);
     succeeded(&view);
     assert!(std::fs::metadata(&rrd).expect("rrd written").len() > 100_000);
+    // The robot senses no poses: alone, its record draws no robot in 3D
+    // (once three stray feet at the origin); beside its replay, the 3D
+    // panel shows the replay's robot on the record's wall-clock timeline
+    // with the camera's marker over it.
+    let listing = |rrd: &Path| {
+        let rerun = Path::new(&crate::support::python())
+            .parent()
+            .expect("the venv's bin")
+            .join("rerun");
+        let printed = Command::new(rerun)
+            .args(["rrd", "print", "-vv"])
+            .arg(rrd)
+            .output()
+            .expect("rerun runs");
+        succeeded(&printed);
+        String::from_utf8_lossy(&printed.stdout).into_owned()
+            + &String::from_utf8_lossy(&printed.stderr)
+    };
+    let alone = listing(&rrd);
+    assert!(alone.contains("/contacts/LF"), "the lanes are drawn");
+    for entity in [
+        "/robot/front",
+        "/robot/center_of_mass",
+        "/robot/marker_trail",
+    ] {
+        assert!(!alone.contains(entity), "{entity} drawn without poses");
+    }
+    let replay = dir.path().join("replay.mcap");
+    succeeded(
+        &Command::new(binary("evolve"))
+            .args(["replay", path, "--record"])
+            .arg(&replay)
+            .output()
+            .expect("evolve replay runs"),
+    );
+    let beside = dir.path().join("beside.rrd");
+    let replay_path = replay.to_str().expect("utf-8");
+    let view = analyze(&[
+        "view",
+        "--save",
+        beside.to_str().expect("utf-8"),
+        "--beside",
+        replay_path,
+        path,
+    ]);
+    succeeded(&view);
+    let drawn = listing(&beside);
+    for entity in [
+        "/robot/front",
+        "/robot/center",
+        "/robot/back",
+        "/robot/actuators",
+        "/robot/marker_trail",
+        "/robot/camera_marker",
+        "/contacts/LF",
+    ] {
+        assert!(drawn.contains(entity), "{entity} missing beside the replay");
+    }
+    // Another record's trials are not a replay of this one.
+    let other = dir.path().join("other.mcap");
+    succeeded(
+        &emulator
+            .host(&emulator.url, &other)
+            .args(["--generations", "1", "--population", "2", "--pairs", "1"])
+            .args(["--shielded", "1", "--seed", "6"])
+            .output()
+            .expect("evolve runs"),
+    );
+    let other_replay = dir.path().join("other-replay.mcap");
+    succeeded(
+        &Command::new(binary("evolve"))
+            .args(["replay", other.to_str().expect("utf-8"), "--record"])
+            .arg(&other_replay)
+            .output()
+            .expect("evolve replay runs"),
+    );
+    let refused = analyze(&[
+        "view",
+        "--save",
+        beside.to_str().expect("utf-8"),
+        "--beside",
+        other_replay.to_str().expect("utf-8"),
+        path,
+    ]);
+    assert_eq!(refused.status.code(), Some(1));
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(said.contains("is another genome"), "{said}");
+    // A robot's record has no poses to draw beside.
+    let refused = analyze(&["view", "--save", "x.rrd", "--beside", path, path]);
+    assert_eq!(refused.status.code(), Some(1));
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(said.contains("has no poses to draw"), "{said}");
 }
 
 impl Emulator {
@@ -1337,7 +1428,7 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
 fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
     let mut command = emulator.host(&emulator.url, record);
     command
-        .args(["--camera-config", arena, "--population", "6"])
+        .args(["--camera-config", arena, "--population", "6", "--seed", "5"])
         .args(["--pairs", "3", "--shielded", "2", "--threads", "2"])
         .args(["--model-assisted", "--hardware-budget", "8"])
         .args(["--model-param", "actuator.push_force_n", "--ensemble", "2"])

@@ -1,0 +1,63 @@
+# Sourced by the measurement scripts (scripts/measure-reality-gap,
+# scripts/measure-model-assisted): hidden parameter sets and an emulator
+# hiding one. Needs $bin (the release binaries) and $out (with token and
+# arena.toml).
+
+# The hidden set of number $1: TOML on stdout.
+hidden() {
+    python3 - "$1" <<'EOF'
+import random, sys
+rng = random.Random(int(sys.argv[1]))
+nominal = {
+    ("contact", "ground_friction"): 0.8,
+    ("actuator", "push_force_n"): 47.1,
+    ("actuator", "pull_force_n"): 39.6,
+    ("actuator", "max_speed_m_per_s"): 1.0,
+    ("actuator", "pull_speed_m_per_s"): 1.0,
+    ("actuator", "passive_friction_n"): 5.0,
+    ("mass", "center_section_kg"): 5.988,
+    ("mass", "edge_section_kg"): 1.158,
+}
+tables = {}
+for (table, key), value in nominal.items():
+    tables.setdefault(table, {})[key] = value * rng.uniform(0.7, 1.3)
+tables["actuator"]["valve_delay_s"] = rng.uniform(0.0, 0.03)
+for table, keys in tables.items():
+    print(f"[{table}]")
+    for key, value in keys.items():
+        print(f"{key} = {value:.6f}")
+EOF
+}
+
+# The nominal values the hidden set draws around must be the model's.
+"$bin/evolve" settings | python3 -c '
+import sys, tomllib
+robot = tomllib.loads(sys.stdin.read())["robot"]
+checks = {("contact","ground_friction"):0.8, ("actuator","push_force_n"):47.1,
+          ("actuator","pull_force_n"):39.6, ("actuator","max_speed_m_per_s"):1.0,
+          ("actuator","passive_friction_n"):5.0, ("mass","center_section_kg"):5.988,
+          ("mass","edge_section_kg"):1.158}
+for (t, k), v in checks.items():
+    if abs(robot[t][k] - v) > 1e-9:
+        sys.exit(f"the model'"'"'s {t}.{k} is {robot[t][k]}, not {v}: update this script")
+'
+
+# Starts an emulator at --speed max in the arena hiding "$1/hidden.toml",
+# seeded $2, with more arguments after; sets emulator_pid and
+# emulator_address.
+start_emulator() {
+    local dir="$1" seed="$2"
+    shift 2
+    "$bin/capture" emulate --speed max --token-file "$out/token" --listen 127.0.0.1:0 \
+        --camera-config "$out/arena.toml" --true-params "$dir/hidden.toml" --seed "$seed" \
+        "$@" > "$dir/emulator.out" 2> "$dir/journal.txt" &
+    emulator_pid=$!
+    emulator_address=""
+    for _ in $(seq 100); do
+        emulator_address="$(sed -n 's/^listening on //p' "$dir/emulator.out")"
+        [ -n "$emulator_address" ] && return 0
+        sleep 0.1
+    done
+    echo "the emulator did not start: $(cat "$dir/journal.txt")" >&2
+    return 1
+}
