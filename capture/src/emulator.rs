@@ -10,7 +10,7 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use nonaped_schemas::contract::{LOWER_FEET, StepSample};
+use nonaped_schemas::contract::{CONTROL_STEP_NS, LOWER_FEET, StepSample, TRIAL_STEPS};
 use nonaped_schemas::proto;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -33,6 +33,26 @@ pub struct EmulatedRobot {
     last: StepSample,
     threshold_m: f64,
     varying: Option<Varying>,
+    path: MarkerPath,
+}
+
+/// The marker's path over the current trial, for the camera's track: where
+/// it was as the trial started and after each of its steps.
+#[derive(Default)]
+struct MarkerPath {
+    trials: Option<Arc<dyn Fn() -> u64 + Send + Sync>>,
+    /// The trial (as `trials` counts them) the points are of.
+    trial: u64,
+    points: Vec<glam::DVec3>,
+}
+
+impl std::fmt::Debug for MarkerPath {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MarkerPath")
+            .field("trial", &self.trial)
+            .field("points", &self.points.len())
+            .finish_non_exhaustive()
+    }
 }
 
 /// How the emulated robot varies from trial to trial (`capture emulate
@@ -118,7 +138,36 @@ impl EmulatedRobot {
             world,
             threshold_m: contact_threshold_m,
             varying: None,
+            path: MarkerPath::default(),
         }
+    }
+
+    /// From now on, keeps the marker's path over each trial (as `trials`
+    /// counts them) for the camera's track.
+    pub fn keep_paths(&mut self, trials: Arc<dyn Fn() -> u64 + Send + Sync>) {
+        self.path = MarkerPath {
+            trial: trials(),
+            trials: Some(trials),
+            points: Vec::new(),
+        };
+    }
+
+    /// Starts the path anew if a trial has started since it last did.
+    fn path_for_new_trial(&mut self) {
+        let Some(trials) = &self.path.trials else {
+            return;
+        };
+        let trial = trials();
+        if trial != self.path.trial {
+            self.path.trial = trial;
+            self.path.points = vec![self.last.marker_m];
+        }
+    }
+
+    /// The last trial's marker path: at its start and after each of its
+    /// steps (none before the first trial).
+    pub fn last_path(&self) -> &[glam::DVec3] {
+        &self.path.points
     }
 
     /// From now on, each trial (as `trials` counts them) starts varied as
@@ -206,6 +255,7 @@ impl RobotIo for SimIo {
     fn apply(&mut self, valves: u32) -> Result<(), IoError> {
         let mut robot = self.robot()?;
         robot.vary_for_new_trial();
+        robot.path_for_new_trial();
         robot.world.set_valves(valves);
         Ok(())
     }
@@ -214,6 +264,11 @@ impl RobotIo for SimIo {
         let mut robot = self.robot()?;
         robot.world.step();
         robot.last = robot.world.sample();
+        let marker = robot.last.marker_m;
+        let path = &mut robot.path.points;
+        if !path.is_empty() && path.len() <= TRIAL_STEPS as usize {
+            path.push(marker);
+        }
         let threshold = robot.threshold_m;
         Ok(robot.world.feet_within(&robot.last, threshold) & LOWER_FEET)
     }
@@ -409,6 +464,52 @@ impl EmulatedCamera {
         }
     }
 
+    /// The marker over the last trial at `hz` of trial time, from its step
+    /// 0 to its last step's end: pixels, projected through the camera's
+    /// calibration from the path the world kept (linear between steps).
+    /// The journal (stderr) tells the points.
+    pub fn track_points(&self, hz: f64) -> Result<Vec<proto::TrackPoint>, String> {
+        if !(hz.is_finite() && hz > 0.0 && hz <= 1000.0) {
+            return Err(format!("a track at {hz} Hz: 0 to 1000 Hz"));
+        }
+        let robot = self
+            .robot
+            .lock()
+            .map_err(|_| "the emulated robot's world is poisoned".to_owned())?;
+        let path = robot.last_path();
+        if path.len() < 2 {
+            return Err("no trial to track yet".to_owned());
+        }
+        let step_s = CONTROL_STEP_NS as f64 / 1e9;
+        let end_s = (path.len() - 1) as f64 * step_s;
+        let points: Vec<proto::TrackPoint> = (0..)
+            .map(|k| k as f64 / hz)
+            .take_while(|&t| t <= end_s + 1e-12)
+            .map(|t| {
+                let at = t / step_s;
+                let i = (at.floor() as usize).min(path.len() - 2);
+                let marker = path[i].lerp(path[i + 1], at - i as f64);
+                let (u, v) = self.config.to_pixel(marker.x, marker.y);
+                proto::TrackPoint {
+                    trial_time_ns: (t * 1e9).round() as u64,
+                    u_px: u,
+                    v_px: v,
+                }
+            })
+            .collect();
+        let listed: Vec<String> = points
+            .iter()
+            .map(|p| format!("{:.3},{:.3}", p.u_px, p.v_px))
+            .collect();
+        eprintln!(
+            "camera track: trial {}, {} points at {hz} Hz (px): {}",
+            (self.trials)(),
+            points.len(),
+            listed.join(" ")
+        );
+        Ok(points)
+    }
+
     /// An image now: PNG bytes.
     pub fn take_image(&self) -> Result<Vec<u8>, String> {
         let marker = self
@@ -459,6 +560,21 @@ impl OverheadCamera for Arc<EmulatedCamera> {
             data,
             frame_id: "overhead_camera".to_owned(),
         }))
+    }
+
+    async fn track(
+        &self,
+        request: Request<proto::TrackRequest>,
+    ) -> Result<Response<proto::MarkerTrack>, Status> {
+        if !(self.token_check)(&request.get_ref().session) {
+            return Err(Status::permission_denied(
+                "not the robot's owner: open a session with Hello first",
+            ));
+        }
+        let points = self
+            .track_points(request.get_ref().hz)
+            .map_err(Status::failed_precondition)?;
+        Ok(Response::new(proto::MarkerTrack { points }))
     }
 }
 
@@ -521,7 +637,7 @@ mod tests {
     fn marker_at_outcome_and_at_rest(settle_ns: u64) -> (glam::DVec3, glam::DVec3) {
         use crate::daemon::clock::VirtualClock;
         use crate::daemon::control::{Controller, LinkWatch, LoopConfig, LoopEvent, TrialJob};
-        use nonaped_schemas::contract::{TRIAL_STEPS, ValvePair};
+        use nonaped_schemas::contract::ValvePair;
         let sim = SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("robot");
         let robot = Arc::new(Mutex::new(EmulatedRobot::new(&sim, 0.006, [3.05, 1.22])));
         let clock = VirtualClock::new();

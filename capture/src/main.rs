@@ -365,6 +365,10 @@ mod emulate {
             let service = service.clone();
             Arc::new(move || service.trials_requested())
         };
+        world
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the emulated robot's world is poisoned"))?
+            .keep_paths(trials.clone());
         if let Some(variation) = args.variation {
             world
                 .lock()

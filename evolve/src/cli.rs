@@ -228,6 +228,13 @@ pub struct RunArgs {
     /// marker's size (TOML; defaults fit the emulator's camera).
     #[arg(long, value_name = "CAMERA.toml")]
     pub camera_config: Option<PathBuf>,
+    /// With a grpc:// robot: follow the marker during each trial at HZ,
+    /// recorded on /camera/marker (CAMERA_PHASE_DURING, with its trial
+    /// time; no image kept), beside the before and after images that score
+    /// the fitness. The emulator's camera projects the marker's path; a
+    /// v4l2: camera's frames are tracked.
+    #[arg(long, value_name = "HZ")]
+    pub camera_track: Option<f64>,
     /// Failed attempts at a hardware trial (link lost, marker not found)
     /// tried again before the run stops, resumable.
     #[arg(long, default_value_t = nonaped_evolve::run_loop::DEFAULT_RETRIES)]

@@ -17,7 +17,7 @@ use nonaped_schemas::params::RobotParams;
 use crate::session::RunPlan;
 
 /// What names a run's robot (`evolve --robot …`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotOptions {
     /// `sim`, `grpc://HOST:PORT` or `grpcs://HOST:PORT`.
     pub robot: String,
@@ -28,6 +28,8 @@ pub struct RobotOptions {
     /// The overhead camera (`emulator`, `dir:PATH`, `v4l2:/dev/videoN`).
     pub camera: String,
     pub camera_config: Option<PathBuf>,
+    /// Follow the marker during each trial at this rate (Hz).
+    pub camera_track_hz: Option<f64>,
 }
 
 impl RobotOptions {
@@ -39,6 +41,7 @@ impl RobotOptions {
             tls_ca: None,
             camera: "emulator".to_owned(),
             camera_config: None,
+            camera_track_hz: None,
         }
     }
 
@@ -101,6 +104,7 @@ pub fn connect(
         client: client.to_owned(),
         // Long enough for the lease of a killed run's client to lapse.
         wait_in_use: Duration::from_secs(15),
+        camera_track_hz: options.camera_track_hz,
     })?;
     let hello = robot.hello().clone();
     if !hello.robot_parameters_toml.is_empty() {

@@ -350,6 +350,9 @@ impl<W: Write + Seek> Recorder<W> {
         self.write_camera(evidence, evaluation_id, entry.attempt, |shot| {
             shot.detection.phase == phase
         })?;
+        // The marker followed during the trial, each at its time among the
+        // steps'.
+        let mut track = evidence.map_or(&[][..], |e| &e.track[..]).iter().peekable();
         for (step, &scheduled) in entry.schedule.steps().iter().enumerate() {
             let sample = samples.get(step);
             let step = step as u32;
@@ -357,6 +360,9 @@ impl<W: Write + Seek> Recorder<W> {
             let applied = sample.and_then(|s| s.applied_valves);
             let times = robot_times.as_ref().and_then(|t| t.get(step as usize));
             let command_log_ns = times.map_or(start_ns + command_ns, |&(valves, _)| valves);
+            while let Some(point) = track.next_if(|p| p.image_unix_ns <= command_log_ns) {
+                self.write_track_point(point, evaluation_id, entry.attempt)?;
+            }
             self.write(
                 Topic::Valves,
                 command_log_ns,
@@ -388,6 +394,9 @@ impl<W: Write + Seek> Recorder<W> {
             if let Some(points) = points {
                 self.write(Topic::RobotPoints, sample_ns, &points)?;
             }
+        }
+        for point in track {
+            self.write_track_point(point, evaluation_id, entry.attempt)?;
         }
         self.write_camera(evidence, evaluation_id, entry.attempt, |shot| {
             shot.detection.phase != phase
@@ -449,6 +458,21 @@ impl<W: Write + Seek> Recorder<W> {
             self.write(Topic::CameraMarker, time_ns, &detection)?;
         }
         Ok(())
+    }
+
+    /// A marker followed during a trial, on `/camera/marker` at its time.
+    fn write_track_point(
+        &mut self,
+        point: &proto::MarkerDetection,
+        evaluation_id: u64,
+        attempt: u32,
+    ) -> Result<(), RecordError> {
+        let detection = proto::MarkerDetection {
+            evaluation_id,
+            attempt,
+            ..point.clone()
+        };
+        self.write(Topic::CameraMarker, point.image_unix_ns, &detection)
     }
 
     /// Copies a message of another record of the contract as it is (the

@@ -136,6 +136,15 @@ struct Latest {
     failed: Option<String>,
     /// Frames taken since warm-up.
     count: u64,
+    /// While a trial is followed: the frames kept, one per period at most.
+    track: Option<Track>,
+}
+
+/// Frames kept for a track: at most one each `period_ns`.
+struct Track {
+    period_ns: u64,
+    next_ns: u64,
+    frames: Vec<Frame>,
 }
 
 /// A camera kept streaming on a thread of its own.
@@ -181,6 +190,12 @@ impl LiveCamera {
                     match source.next_frame() {
                         Ok(frame) => {
                             if let Ok(mut latest) = state.lock() {
+                                if let Some(track) = latest.track.as_mut()
+                                    && frame.unix_ns >= track.next_ns
+                                {
+                                    track.next_ns = frame.unix_ns + track.period_ns;
+                                    track.frames.push(frame.clone());
+                                }
                                 latest.frame = Some(frame);
                                 latest.count += 1;
                             }
@@ -192,6 +207,28 @@ impl LiveCamera {
             })
             .map_err(|err| format!("cannot start the camera's thread: {err}"))?;
         Ok(LiveCamera { latest })
+    }
+
+    /// Keeps the frames streamed from now on, at most `hz` a second, until
+    /// [`LiveCamera::take_track`].
+    pub fn start_track(&self, hz: f64) {
+        if let Ok(mut latest) = self.latest.0.lock() {
+            latest.track = Some(Track {
+                period_ns: (1e9 / hz) as u64,
+                next_ns: 0,
+                frames: Vec::new(),
+            });
+        }
+    }
+
+    /// The frames kept since [`LiveCamera::start_track`], and no more kept.
+    pub fn take_track(&self) -> Vec<Frame> {
+        self.latest
+            .0
+            .lock()
+            .ok()
+            .and_then(|mut latest| latest.track.take())
+            .map_or_else(Vec::new, |t| t.frames)
     }
 
     /// The first frame taken after now, within `timeout`.

@@ -45,6 +45,9 @@ pub struct LinkOptions {
     /// How long to wait for a robot in use by another session (say, of a
     /// host process that was killed: its lease lapses within seconds).
     pub wait_in_use: Duration,
+    /// Follow the marker during each trial at this rate (Hz): the
+    /// emulator's camera projects it, a V4L2 camera's frames are tracked.
+    pub camera_track_hz: Option<f64>,
 }
 
 /// What went wrong opening the link.
@@ -115,6 +118,7 @@ pub struct HardwareRobot {
     /// Why the run must stop before the next trial: the last one was
     /// measured and kept, but the robot could not be put back after it.
     stop_before_next: Option<String>,
+    camera_track_hz: Option<f64>,
 }
 
 impl std::fmt::Debug for HardwareRobot {
@@ -299,6 +303,18 @@ impl HardwareRobot {
         let emulator = (hello.robot_kind() == proto::RobotKind::Emulator)
             .then(|| EmulatorClient::new(channel.clone()));
         let camera = open_camera(&options, emulator.is_some(), &channel)?;
+        if let Some(hz) = options.camera_track_hz {
+            if !(hz.is_finite() && hz > 0.0 && hz <= 1000.0) {
+                return Err(LinkError::Camera(format!(
+                    "--camera-track {hz}: a rate of 0 to 1000 Hz"
+                )));
+            }
+            if matches!(camera, Camera::Dir(_)) {
+                return Err(LinkError::Camera(
+                    "--camera-track needs a camera that streams: the emulator's or v4l2:/dev/videoN (a dir: camera writes an image when asked)".to_owned(),
+                ));
+            }
+        }
         let keepalive = keep_alive(&runtime, &control, &hello);
         let token = options
             .token
@@ -318,6 +334,7 @@ impl HardwareRobot {
             keepalive,
             on_edge: None,
             stop_before_next: None,
+            camera_track_hz: options.camera_track_hz,
         })
     }
 
@@ -404,6 +421,78 @@ impl HardwareRobot {
             detection,
         };
         Ok((shot, found.position_px))
+    }
+
+    /// Starts following the marker, where the camera streams its frames.
+    fn start_track(&mut self) {
+        #[cfg(target_os = "linux")]
+        if let (Some(hz), Camera::V4l2(_, live)) = (self.camera_track_hz, &self.camera) {
+            live.start_track(hz);
+        }
+    }
+
+    /// The marker over the trial just run, at the track's rate: the
+    /// emulator's projection of it, or the streamed frames tracked.
+    fn track(&mut self, evidence: &TrialEvidence) -> Result<Vec<proto::MarkerDetection>, String> {
+        let Some(hz) = self.camera_track_hz else {
+            return Ok(Vec::new());
+        };
+        let start = evidence.start_unix_ns;
+        match &mut self.camera {
+            Camera::Emulator(client) => {
+                let request = proto::TrackRequest {
+                    session: self.session.clone(),
+                    hz,
+                };
+                let track = self
+                    .runtime
+                    .block_on(async {
+                        tokio::time::timeout(CAMERA_TIMEOUT, client.track(request)).await
+                    })
+                    .map_err(|_| "the camera gave no track in time".to_owned())?
+                    .map_err(|status| format!("the camera's track failed: {}", status.message()))?
+                    .into_inner();
+                Ok(track
+                    .points
+                    .iter()
+                    .map(|p| {
+                        let (x_m, y_m) = self.camera_config.to_cage(p.u_px, p.v_px);
+                        proto::MarkerDetection {
+                            phase: proto::CameraPhase::During as i32,
+                            found: true,
+                            u_px: p.u_px,
+                            v_px: p.v_px,
+                            x_m,
+                            y_m,
+                            frame_id: "overhead_camera".to_owned(),
+                            image_unix_ns: start + p.trial_time_ns,
+                            trial_time_ns: p.trial_time_ns,
+                            ..proto::MarkerDetection::default()
+                        }
+                    })
+                    .collect())
+            }
+            Camera::Dir(_) => Ok(Vec::new()),
+            #[cfg(target_os = "linux")]
+            Camera::V4l2(_, live) => {
+                let frames = live.take_track();
+                let end = evidence.end_unix_ns;
+                frames
+                    .iter()
+                    .filter(|f| f.unix_ns >= start && f.unix_ns <= end.max(start))
+                    .map(|frame| {
+                        let image = decode(frame)?;
+                        let found = find_marker(&image, &self.camera_config);
+                        let mut detection =
+                            found.to_message(&self.camera_config, proto::CameraPhase::During);
+                        detection.frame_id.clone_from(&frame.frame_id);
+                        detection.image_unix_ns = frame.unix_ns;
+                        detection.trial_time_ns = frame.unix_ns - start;
+                        Ok(detection)
+                    })
+                    .collect()
+            }
+        }
     }
 
     /// The image before a trial and the marker in it (into `evidence`);
@@ -605,6 +694,7 @@ impl Robot for HardwareRobot {
                 ..TrialEvidence::default()
             };
             let before_px = self.before_image(&mut evidence)?;
+            self.start_track();
             if let Some(run) = self.run_once(schedule, &mut waits)? {
                 break (evidence, before_px, run);
             }
@@ -646,6 +736,12 @@ impl Robot for HardwareRobot {
                     schedule.steps().len()
                 ),
             ));
+        }
+        // The marker during the trial: a track that fails leaves the
+        // trial, measured by its two images, without one.
+        match self.track(&evidence) {
+            Ok(track) => evidence.track = track,
+            Err(why) => eprintln!("warning: no camera track of this trial: {why}"),
         }
         let after = self.shot(proto::CameraPhase::After);
         let (shot, after_px) = match after {

@@ -198,6 +198,9 @@ fn resume_command(args: &RunArgs, path: &Path, generations: u32) -> String {
         if let Some(config) = &args.camera_config {
             words.push(format!("--camera-config {}", quote(config)));
         }
+        if let Some(hz) = args.camera_track {
+            words.push(format!("--camera-track {hz}"));
+        }
     }
     if args.allow_different {
         words.push("--allow-different".to_owned());
@@ -226,6 +229,7 @@ fn robot(args: &RunArgs, plan: &mut RunPlan) -> anyhow::Result<Box<dyn Robot>> {
         tls_ca: args.tls_ca.clone(),
         camera: args.camera.clone(),
         camera_config: args.camera_config.clone(),
+        camera_track_hz: args.camera_track,
     };
     // On a terminal, the operator carries the robot back from the edge.
     let on_edge: Option<OperatorPrompt> = std::io::stdin().is_terminal().then(|| {

@@ -373,6 +373,10 @@ pub struct TrialEvidence {
     /// When the host was done with it (its last image).
     pub finish_unix_ns: u64,
     pub camera: Vec<CameraShot>,
+    /// The marker followed during the trial (`--camera-track`), in time
+    /// order: `CAMERA_PHASE_DURING` detections with their `trial_time_ns`
+    /// and `image_unix_ns`, no image kept.
+    pub track: Vec<proto::MarkerDetection>,
     /// Steps the robot skipped after a stall.
     pub skipped_steps: u32,
     /// The latest step's lateness on the robot's clock, ns.

@@ -1616,3 +1616,73 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
         trials(&a).iter().map(|t| t.1).collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn the_marker_tracked_during_a_trial_is_on_the_record_at_the_asked_rate_within_half_a_pixel_of_the_truth()
+ {
+    let emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
+    let dir = tempfile::tempdir().expect("dir");
+    let record = dir.path().join("tracked.mcap");
+    succeeded(
+        &emulator
+            .evolve(&record, "1", "2")
+            .args(["--camera-track", "20"])
+            .output()
+            .expect("evolve runs"),
+    );
+    let recording = read(&record);
+    assert_complete(&recording, 2);
+    // The emulator's truth: the marker's pixels it projected, in its
+    // journal, one line a trial.
+    let journal = emulator.journal();
+    let truths: Vec<Vec<(f64, f64)>> = journal
+        .lines()
+        .filter_map(|l| l.split_once("points at 20 Hz (px): "))
+        .map(|(_, points)| {
+            points
+                .split(' ')
+                .map(|p| {
+                    let (u, v) = p.split_once(',').expect("u,v");
+                    (u.parse().expect("u"), v.parse().expect("v"))
+                })
+                .collect()
+        })
+        .collect();
+    assert_eq!(truths.len(), 2, "{journal}");
+    for (evaluation, truth) in recording.evaluations.iter().zip(&truths) {
+        let during: Vec<&proto::MarkerDetection> = evaluation
+            .markers
+            .iter()
+            .filter(|m| m.phase() == proto::CameraPhase::During)
+            .collect();
+        // 20 Hz over the 210 steps of 25 ms: t = 0, 50 ms, …, 5.25 s.
+        assert_eq!(during.len(), 106);
+        assert_eq!(truth.len(), 106);
+        for (k, (m, &(u, v))) in during.iter().zip(truth).enumerate() {
+            assert_eq!(m.trial_time_ns, k as u64 * 50_000_000);
+            assert_eq!(m.evaluation_id, evaluation.evaluation.id);
+            assert!(m.found);
+            let error = (m.u_px - u).hypot(m.v_px - v);
+            assert!(error <= 0.5, "point {k}: {error} px from the truth");
+        }
+        // The track starts where the camera's before image, tracked from
+        // its pixels, saw the marker.
+        let before = evaluation
+            .markers
+            .iter()
+            .find(|m| m.phase() == proto::CameraPhase::Before)
+            .expect("a before image");
+        let gap = (during[0].u_px - before.u_px).hypot(during[0].v_px - before.v_px);
+        assert!(
+            gap <= 0.5,
+            "the track starts {gap} px from the before image's marker"
+        );
+        // The marker moved during the trial, and the track saw it move.
+        let last = during.last().expect("points");
+        assert!((last.u_px - during[0].u_px).hypot(last.v_px - during[0].v_px) > 1.0);
+        // On the record between the trial's steps, in time order.
+        let times: Vec<u64> = during.iter().map(|m| m.image_unix_ns).collect();
+        assert!(times.windows(2).all(|w| w[0] < w[1]));
+    }
+    assert_log_times_never_go_back(&record);
+}
