@@ -9,7 +9,9 @@
 //! difference of the lengths (signed: the second record's less the
 //! first's) and the angle between them; per-foot contact agreement over
 //! the 200 gait steps, on the feet both sense; the dynamic fractions'
-//! difference; and over every genome the rank correlation (Spearman) of
+//! difference; where one record tracked the marker during the trial
+//! (`--camera-track`) and the other simulated it, the track error; and over
+//! every genome the rank correlation (Spearman) of
 //! the two fitnesses, which may be of different kinds (pixels, metres).
 
 use std::collections::BTreeMap;
@@ -17,8 +19,10 @@ use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
 use arrow::error::ArrowError;
-use glam::DVec2;
-use nonaped_schemas::contract::{FOOT_COUNT, INIT_STEPS, fitness_unit, marker_displacement_xy};
+use glam::{DVec2, DVec3};
+use nonaped_schemas::contract::{
+    FOOT_COUNT, INIT_STEPS, fitness_unit, marker_displacement_xy, track_distance_error_m,
+};
 use nonaped_schemas::{Completion, ReadError, RecordEvent, RecordStream, StreamOptions, proto};
 
 use crate::findings::spearman;
@@ -35,6 +39,12 @@ pub struct Side {
     pub sensed_feet: u16,
     /// Per gait step, whether its contacts were read.
     pub read: Vec<bool>,
+    /// The marker the camera followed during the trial (`--camera-track`):
+    /// time after step 0's deadline (ns) and cage position (m).
+    pub track: Vec<(u64, DVec2)>,
+    /// The marker at the end of each step, where the record knows it (a
+    /// simulation's).
+    pub path: Vec<DVec3>,
 }
 
 /// One record, read for comparing.
@@ -71,6 +81,7 @@ impl CompareRecord {
         let mut stream = RecordStream::open(path, StreamOptions::STEPS)?;
         let name = path.display().to_string();
         let mut trials = BTreeMap::new();
+        let simulated = stream.run().robot_kind() == proto::RobotKind::Sim;
         for event in stream.by_ref() {
             let RecordEvent::Evaluation(record) = event else {
                 continue;
@@ -88,6 +99,17 @@ impl CompareRecord {
                 .filter(|s| s.sample.step >= INIT_STEPS)
                 .map(|s| !s.sample.contacts_missing)
                 .collect();
+            let track = record
+                .markers
+                .iter()
+                .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
+                .map(|m| (m.trial_time_ns, DVec2::new(m.x_m, m.y_m)))
+                .collect();
+            let path = if simulated {
+                record.samples.iter().map(|s| s.sample.marker_m).collect()
+            } else {
+                Vec::new()
+            };
             trials.insert(
                 record.evaluation.id,
                 Side {
@@ -96,6 +118,8 @@ impl CompareRecord {
                     metrics: EvaluationMetrics::of(&record, None, &name),
                     sensed_feet: if sensed == 0 { ALL_FEET } else { sensed },
                     read,
+                    track,
+                    path,
                 },
             );
         }
@@ -155,6 +179,11 @@ pub struct GenomeGap {
     pub contact_agreement: [Option<f64>; FOOT_COUNT],
     pub dynamic_fraction_a: Option<f64>,
     pub dynamic_fraction_b: Option<f64>,
+    /// Where one record tracked the marker during the trial and the other
+    /// simulated its path: the distances from the start apart, metres
+    /// (root mean square over the track; see
+    /// `nonaped_schemas::contract::track_distance_error_m`).
+    pub track_error_m: Option<f64>,
 }
 
 impl GenomeGap {
@@ -291,6 +320,8 @@ impl Gap {
                 contact_agreement: agreement(side_a, side_b),
                 dynamic_fraction_a: side_a.metrics.dynamic_fraction,
                 dynamic_fraction_b: side_b.metrics.dynamic_fraction,
+                track_error_m: track_distance_error_m(&side_a.track, &side_b.path)
+                    .or_else(|| track_distance_error_m(&side_b.track, &side_a.path)),
             });
         }
         if genomes.is_empty() {
@@ -377,6 +408,11 @@ impl Gap {
         })
     }
 
+    /// The mean track error over the genomes tracked, metres.
+    pub fn mean_track_error_m(&self) -> Option<f64> {
+        mean(self.genomes.iter().filter_map(|g| g.track_error_m))
+    }
+
     /// The mean of the dynamic fractions' differences (second less first).
     pub fn mean_dynamic_fraction_difference(&self) -> Option<f64> {
         mean(
@@ -410,6 +446,7 @@ impl Gap {
                 opt(&GenomeGap::distance_difference_m),
             ),
             column_of("direction_error_deg", opt(&GenomeGap::direction_error_deg)),
+            column_of("track_error_m", opt(&|g| g.track_error_m)),
             column_of("contact_agreement", opt(&GenomeGap::contact_agreement_all)),
             column_of("dynamic_fraction_a", opt(&|g| g.dynamic_fraction_a)),
             column_of("dynamic_fraction_b", opt(&|g| g.dynamic_fraction_b)),
@@ -484,6 +521,7 @@ mod tests {
             contact_agreement: [None; FOOT_COUNT],
             dynamic_fraction_a: Some(0.25),
             dynamic_fraction_b: Some(0.5),
+            track_error_m: None,
         }
     }
 

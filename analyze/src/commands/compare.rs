@@ -91,6 +91,7 @@ fn overall_json(args: &CompareArgs, gap: &Gap) -> serde_json::Value {
         "mean_displacement_error_m": number(gap.mean_displacement_error_m()),
         "mean_distance_difference_m": number(gap.mean_distance_difference_m()),
         "mean_direction_error_deg": number(gap.mean_direction_error_deg()),
+        "mean_track_error_m": number(gap.mean_track_error_m()),
         "mean_contact_agreement": number(gap.mean_contact_agreement()),
         "contact_agreement_by_foot": by_foot,
         "mean_dynamic_fraction_difference": number(gap.mean_dynamic_fraction_difference()),
@@ -117,6 +118,12 @@ fn write_overall(args: &CompareArgs, gap: &Gap, out: &mut dyn Write) -> std::io:
         show(gap.mean_distance_difference_m(), 4),
         show(gap.mean_direction_error_deg(), 1)
     )?;
+    if let Some(track) = gap.mean_track_error_m() {
+        writeln!(
+            out,
+            "track error:            {track:.4} m mean (the distances from the start during the trial, RMS)"
+        )?;
+    }
     let by_foot: Vec<String> = FOOT_NAMES
         .iter()
         .zip(gap.contact_agreement_by_foot())

@@ -37,7 +37,7 @@ pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
     TrialEvidence, TrialFailure, TrialResult, contact_bits, evaluation_message,
-    marker_displacement_xy, timestamp, transforms_message,
+    marker_displacement_xy, timestamp, track_distance_error_m, transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

@@ -5,7 +5,9 @@ use bytes::Bytes;
 use glam::{DQuat, DVec2, DVec3};
 
 use super::dvec3;
-use super::{ACTUATOR_COUNT, FOOT_COUNT, INIT_STEPS, PoseGrid, TRIAL_STEPS, WORLD_FRAME};
+use super::{
+    ACTUATOR_COUNT, CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, PoseGrid, TRIAL_STEPS, WORLD_FRAME,
+};
 use crate::foxglove_messages as fox;
 use crate::proto;
 
@@ -476,10 +478,68 @@ pub fn marker_displacement_xy(evaluation: &proto::Evaluation, at_rest: bool) -> 
     Some(DVec2::new(v.x, v.y))
 }
 
+/// How far a tracked marker's path is from a simulated one, metres: the
+/// root mean square, over the track's points, of the difference between
+/// the two distances from where each started (a robot's heading is not
+/// measured: the distance from the start is what both know alike).
+/// `track` is the camera's, (time after step 0's deadline in ns, position),
+/// its first point the start; `path` the simulation's marker at the end of
+/// each step (step i ends at (i + 1) · 25 ms; before step 0 ends it is
+/// taken where step 0 left it), linear between steps. `None` for an empty
+/// track or path.
+pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<f64> {
+    let (&(_, start), first) = (track.first()?, path.first()?);
+    let step_ns = CONTROL_STEP_NS as f64;
+    let at = |t_ns: u64| -> DVec2 {
+        let x = t_ns as f64 / step_ns - 1.0;
+        if x <= 0.0 || path.len() == 1 {
+            return first.truncate();
+        }
+        let i = (x.floor() as usize).min(path.len() - 2);
+        path[i]
+            .lerp(path[i + 1], (x - i as f64).min(1.0))
+            .truncate()
+    };
+    let sim_start = at(track[0].0);
+    let squares: f64 = track
+        .iter()
+        .map(|&(t, p)| {
+            let d = (p - start).length() - (at(t) - sim_start).length();
+            d * d
+        })
+        .sum();
+    Some((squares / track.len() as f64).sqrt())
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_track_error_by_hand() {
+        // The simulation moves 1 cm a step along x; the robot's camera sees
+        // 1 cm a step along y (another heading), then stops.
+        let path: Vec<DVec3> = (0..4)
+            .map(|i| DVec3::new(0.01 * i as f64, 0.0, 0.0))
+            .collect();
+        let step = CONTROL_STEP_NS;
+        let track = [
+            (step, DVec2::new(5.0, 5.0)),
+            (2 * step, DVec2::new(5.0, 5.01)),
+            (3 * step, DVec2::new(5.0, 5.01)),
+        ];
+        // Distances: robot 0, 0.01, 0.01; simulation 0, 0.01, 0.02.
+        let error = track_distance_error_m(&track, &path).expect("an error");
+        assert!(
+            (error - (0.01f64 * 0.01 / 3.0).sqrt()).abs() < 1e-12,
+            "{error}"
+        );
+        assert_eq!(track_distance_error_m(&[], &path), None);
+        // Half-way through step 1 (t = 37.5 ms): half a centimetre.
+        let half = [(step, DVec2::ZERO), (step * 3 / 2, DVec2::new(0.005, 0.0))];
+        assert!(track_distance_error_m(&half, &path).expect("an error") < 1e-12);
+    }
 
     fn finite() -> impl Strategy<Value = f64> {
         -1e3f64..1e3

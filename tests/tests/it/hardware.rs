@@ -1685,4 +1685,62 @@ fn the_marker_tracked_during_a_trial_is_on_the_record_at_the_asked_rate_within_h
         assert!(times.windows(2).all(|w| w[0] < w[1]));
     }
     assert_log_times_never_go_back(&record);
+
+    // `analyze compare` against the record's replay: the track error,
+    // recomputed here from the decoded markers and the replay's samples.
+    let replay = dir.path().join("replay.mcap");
+    succeeded(
+        &Command::new(binary("evolve"))
+            .arg("replay")
+            .arg(&record)
+            .arg("--record")
+            .arg(&replay)
+            .output()
+            .expect("evolve replay runs"),
+    );
+    let compared = Command::new(binary("analyze"))
+        .args(["compare", "--format", "json"])
+        .arg(&record)
+        .arg(&replay)
+        .output()
+        .expect("analyze runs");
+    succeeded(&compared);
+    let report: serde_json::Value = serde_json::from_slice(&compared.stdout).expect("JSON");
+    let simulated = Recording::read(&replay, StreamOptions::STEPS).expect("the replay");
+    for (row, (robot, sim)) in report["genomes"]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .zip(recording.evaluations.iter().zip(&simulated.evaluations))
+    {
+        let track: Vec<&proto::MarkerDetection> = robot
+            .markers
+            .iter()
+            .filter(|m| m.phase() == proto::CameraPhase::During)
+            .collect();
+        let marker = |i: usize| sim.samples[i].sample.marker_m;
+        let (x0, y0) = (track[0].x_m, track[0].y_m);
+        let mut squares = 0.0;
+        for m in &track {
+            // Step i ends at (i + 1) · 25 ms; before that, step 0's end.
+            let steps = m.trial_time_ns as f64 / 25e6 - 1.0;
+            let sim_at = if steps <= 0.0 {
+                marker(0)
+            } else {
+                let i = (steps.floor() as usize).min(sim.samples.len() - 2);
+                let f = steps - i as f64;
+                marker(i) * (1.0 - f) + marker(i + 1) * f
+            };
+            let d_robot = (m.x_m - x0).hypot(m.y_m - y0);
+            let d_sim = (sim_at.x - marker(0).x).hypot(sim_at.y - marker(0).y);
+            squares += (d_robot - d_sim).powi(2);
+        }
+        let expected = (squares / track.len() as f64).sqrt();
+        let found = row["track_error_m"].as_f64().expect("a track error");
+        assert!(
+            (found - expected).abs() < 1e-9,
+            "{found} against {expected}"
+        );
+    }
+    assert!(report["mean_track_error_m"].as_f64().is_some(), "{report}");
 }
