@@ -7,13 +7,16 @@
 //! the trials it is fitted to,
 //!
 //! ```text
-//! ((|d_sim| − |d_robot|) / 5 cm)² + 10 · (1 − contact agreement)
+//! ((|d_sim| − |d_robot|) / 5 cm)² + 10 · (1 − contact agreement) + (e_track / 5 cm)²
 //! ```
 //!
 //! where d is the marker's displacement as the record measures it (from
 //! at rest before the trial to at rest after it for a robot's record:
 //! the camera's) and the agreement is the share of gait steps, over the
-//! feet the robot senses, whose contact reads the same. The distance, not
+//! feet the robot senses, whose contact reads the same; e_track, where the
+//! camera followed the marker during the trial (`--camera-track`), is the
+//! track error (the distances from the start during the trial apart, RMS:
+//! `nonaped_schemas::contract::track_distance_error_m`), 0 elsewhere. The distance, not
 //! the displacement vector: a robot's trial starts where the last one left
 //! it, turned by an angle nobody measured. Each parameter is searched in a
 //! box (half to one and a half times its nominal value by default; the
@@ -31,6 +34,7 @@ use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
     FOOT_COUNT, INIT_STEPS, Observation, contact_bits, marker_displacement_xy,
+    track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -137,6 +141,8 @@ struct Target {
     contacts: Vec<Option<u16>>,
     sensed: u16,
     held_out: bool,
+    /// The camera's track of the marker, where it followed it.
+    track: Vec<(u64, glam::DVec2)>,
 }
 
 /// How far a parameter set is from the record's trials.
@@ -150,6 +156,9 @@ pub struct Disagreement {
     pub held_out_error_m: Option<f64>,
     /// The mean contact agreement over the trials fitted.
     pub contact_agreement: f64,
+    /// The mean track error over the trials fitted that were tracked,
+    /// metres.
+    pub track_error_m: Option<f64>,
 }
 
 /// One parameter's estimate.
@@ -267,6 +276,7 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
                     .observation
                     .map_or((1 << FOOT_COUNT) - 1, |o| o.sensed_feet),
                 held_out: holdout_every > 0 && (i + 1) % holdout_every == 0,
+                track: trial.track.clone(),
             })
         })
         .collect()
@@ -281,14 +291,15 @@ fn gait_contacts(trial: &RecordedTrial) -> Vec<Option<u16>> {
         .collect()
 }
 
-/// One simulation of a trial: the distance the marker moved and the
-/// contact agreement with the target; `None` where it failed.
+/// One simulation of a trial: the distance the marker moved, the contact
+/// agreement with the target and the track error where it was tracked;
+/// `None` where it failed.
 fn simulated(
     robot: &SimRobot,
     target: &Target,
     observation: Option<&Observation>,
     start: Start,
-) -> Option<(f64, f64)> {
+) -> Option<(f64, f64, Option<f64>)> {
     let trial = match observation {
         Some(observation) => robot.simulate_observed(&target.schedule, observation, start),
         None => robot.clone().run_trial(&target.schedule),
@@ -316,7 +327,9 @@ fn simulated(
     } else {
         1.0
     };
-    Some((d.x.hypot(d.y), agreement))
+    let path: Vec<glam::DVec3> = trial.samples.iter().map(|s| s.marker_m).collect();
+    let track = track_distance_error_m(&target.track, &path);
+    Some((d.x.hypot(d.y), agreement, track))
 }
 
 /// How one trial's simulation met the record.
@@ -326,6 +339,8 @@ struct TrialFit {
     error_m: f64,
     /// The share of contact readings that agree.
     agreement: f64,
+    /// The track error, metres, where the trial was tracked.
+    track_error_m: Option<f64>,
 }
 
 impl TrialFit {
@@ -334,13 +349,16 @@ impl TrialFit {
     const FAILED: TrialFit = TrialFit {
         error_m: 10.0 * DISTANCE_SCALE_M,
         agreement: 0.0,
+        track_error_m: None,
     };
 
-    /// The two residuals whose squares add up to its loss.
-    fn residuals(&self) -> [f64; 2] {
+    /// The three residuals whose squares add up to its loss (the track's 0
+    /// where it was not tracked).
+    fn residuals(&self) -> [f64; 3] {
         [
             self.error_m / DISTANCE_SCALE_M,
             (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
+            self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M,
         ]
     }
 
@@ -373,9 +391,12 @@ fn trial_fit(
         }
     }
     let n = runs.len() as f64;
+    let tracked: Vec<f64> = runs.iter().filter_map(|r| r.2).collect();
     TrialFit {
         error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
         agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
+        track_error_m: (!tracked.is_empty())
+            .then(|| tracked.iter().sum::<f64>() / tracked.len() as f64),
     }
 }
 
@@ -430,6 +451,15 @@ fn disagreement(
         fit_error_m: mean(false, |f| f.error_m.abs()).unwrap_or(0.0),
         held_out_error_m: mean(true, |f| f.error_m.abs()),
         contact_agreement: mean(false, |f| f.agreement).unwrap_or(1.0),
+        track_error_m: {
+            let tracked: Vec<f64> = targets
+                .iter()
+                .zip(&fits)
+                .filter(|(t, _)| !t.held_out)
+                .filter_map(|(_, f)| f.track_error_m)
+                .collect();
+            (!tracked.is_empty()).then(|| tracked.iter().sum::<f64>() / tracked.len() as f64)
+        },
     })
 }
 

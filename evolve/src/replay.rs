@@ -32,6 +32,9 @@ pub struct RecordedTrial {
     /// Per step, the contacts the robot read (bit i: foot i), of its
     /// sensed feet; `None` where it read none.
     pub contacts: Vec<Option<u16>>,
+    /// The marker the camera followed during the trial (`--camera-track`):
+    /// time after step 0's deadline (ns) and cage position (m).
+    pub track: Vec<(u64, glam::DVec2)>,
 }
 
 /// The trials of a record, in record order, with what it says of its
@@ -88,6 +91,12 @@ impl RecordedTrials {
                     .samples
                     .iter()
                     .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
+                    .collect(),
+                track: record
+                    .markers
+                    .iter()
+                    .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
+                    .map(|m| (m.trial_time_ns, glam::DVec2::new(m.x_m, m.y_m)))
                     .collect(),
             });
         }

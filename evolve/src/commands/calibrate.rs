@@ -178,8 +178,11 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
         100.0 * PINNED_SPREAD
     )?;
     let line = |d: &Disagreement| {
+        let track = d
+            .track_error_m
+            .map_or(String::new(), |t| format!(", track error {t:.4} m"));
         format!(
-            "loss {:.4}, distance error {:.4} m, contact agreement {:.3}",
+            "loss {:.4}, distance error {:.4} m, contact agreement {:.3}{track}",
             d.loss, d.fit_error_m, d.contact_agreement
         )
     };
@@ -214,6 +217,7 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
             "distance_error_m": d.fit_error_m,
             "held_out_distance_error_m": d.held_out_error_m,
             "contact_agreement": d.contact_agreement,
+            "track_error_m": d.track_error_m,
         })
     };
     json!({
