@@ -537,17 +537,26 @@ impl EmulatedCamera {
     }
 }
 
+impl EmulatedCamera {
+    /// Refuses a caller that does not own the robot's session.
+    fn owner(&self, session: &str) -> Result<(), Status> {
+        if (self.token_check)(session) {
+            Ok(())
+        } else {
+            Err(Status::permission_denied(
+                "not the robot's owner: open a session with Hello first",
+            ))
+        }
+    }
+}
+
 #[tonic::async_trait]
 impl OverheadCamera for Arc<EmulatedCamera> {
     async fn capture(
         &self,
         request: Request<proto::CaptureRequest>,
     ) -> Result<Response<proto::CameraFrame>, Status> {
-        if !(self.token_check)(&request.get_ref().session) {
-            return Err(Status::permission_denied(
-                "not the robot's owner: open a session with Hello first",
-            ));
-        }
+        self.owner(&request.get_ref().session)?;
         let camera = Arc::clone(self);
         let unix_ns = unix_now_ns();
         let data = tokio::task::spawn_blocking(move || camera.take_image())
@@ -566,11 +575,7 @@ impl OverheadCamera for Arc<EmulatedCamera> {
         &self,
         request: Request<proto::TrackRequest>,
     ) -> Result<Response<proto::MarkerTrack>, Status> {
-        if !(self.token_check)(&request.get_ref().session) {
-            return Err(Status::permission_denied(
-                "not the robot's owner: open a session with Hello first",
-            ));
-        }
+        self.owner(&request.get_ref().session)?;
         let points = self
             .track_points(request.get_ref().hz)
             .map_err(Status::failed_precondition)?;
