@@ -21,7 +21,8 @@ use arrow::array::RecordBatch;
 use arrow::error::ArrowError;
 use glam::{DVec2, DVec3};
 use nonaped_schemas::contract::{
-    FOOT_COUNT, INIT_STEPS, fitness_unit, marker_displacement_xy, track_distance_error_m,
+    FOOT_COUNT, INIT_STEPS, camera_track, fitness_unit, marker_displacement_xy,
+    track_distance_error_m,
 };
 use nonaped_schemas::{Completion, ReadError, RecordEvent, RecordStream, StreamOptions, proto};
 
@@ -99,12 +100,7 @@ impl CompareRecord {
                 .filter(|s| s.sample.step >= INIT_STEPS)
                 .map(|s| !s.sample.contacts_missing)
                 .collect();
-            let track = record
-                .markers
-                .iter()
-                .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
-                .map(|m| (m.trial_time_ns, DVec2::new(m.x_m, m.y_m)))
-                .collect();
+            let track = camera_track(&record.markers);
             let path = if simulated {
                 record.samples.iter().map(|s| s.sample.marker_m).collect()
             } else {

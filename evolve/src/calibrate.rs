@@ -391,12 +391,10 @@ fn trial_fit(
         }
     }
     let n = runs.len() as f64;
-    let tracked: Vec<f64> = runs.iter().filter_map(|r| r.2).collect();
     TrialFit {
         error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
         agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
-        track_error_m: (!tracked.is_empty())
-            .then(|| tracked.iter().sum::<f64>() / tracked.len() as f64),
+        track_error_m: mean_of(runs.iter().filter_map(|r| r.2)),
     }
 }
 
@@ -437,30 +435,27 @@ fn disagreement(
     pool: &rayon::ThreadPool,
 ) -> Result<Disagreement, CalibrationError> {
     let fits = fits(source, params, targets, replicas, pool)?;
-    let mean = |held_out: bool, pick: fn(&TrialFit) -> f64| {
-        let values: Vec<f64> = targets
+    let of = |held_out: bool| {
+        targets
             .iter()
             .zip(&fits)
-            .filter(|(t, _)| t.held_out == held_out)
-            .map(|(_, f)| pick(f))
-            .collect();
-        (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+            .filter(move |(t, _)| t.held_out == held_out)
+            .map(|(_, f)| f)
     };
+    let mean = |held_out: bool, pick: fn(&TrialFit) -> f64| mean_of(of(held_out).map(pick));
     Ok(Disagreement {
         loss: mean(false, TrialFit::loss).unwrap_or(0.0),
         fit_error_m: mean(false, |f| f.error_m.abs()).unwrap_or(0.0),
         held_out_error_m: mean(true, |f| f.error_m.abs()),
         contact_agreement: mean(false, |f| f.agreement).unwrap_or(1.0),
-        track_error_m: {
-            let tracked: Vec<f64> = targets
-                .iter()
-                .zip(&fits)
-                .filter(|(t, _)| !t.held_out)
-                .filter_map(|(_, f)| f.track_error_m)
-                .collect();
-            (!tracked.is_empty()).then(|| tracked.iter().sum::<f64>() / tracked.len() as f64)
-        },
+        track_error_m: mean_of(of(false).filter_map(|f| f.track_error_m)),
     })
+}
+
+/// The mean of `values`; `None` for none.
+fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
 }
 
 /// The step of the finite differences, in scaled units (5 % of a box).

@@ -11,7 +11,7 @@ use std::path::Path;
 
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
-use nonaped_schemas::contract::{Genome, Observation, TrialResult, ValveSchedule};
+use nonaped_schemas::contract::{Genome, Observation, TrialResult, ValveSchedule, camera_track};
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{
     Completion, EvaluationEntry, RecorderStats, Recording, StreamOptions, proto,
@@ -92,12 +92,7 @@ impl RecordedTrials {
                     .iter()
                     .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
                     .collect(),
-                track: record
-                    .markers
-                    .iter()
-                    .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
-                    .map(|m| (m.trial_time_ns, glam::DVec2::new(m.x_m, m.y_m)))
-                    .collect(),
+                track: camera_track(&record.markers),
             });
         }
         Ok(RecordedTrials {

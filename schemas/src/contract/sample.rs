@@ -478,6 +478,17 @@ pub fn marker_displacement_xy(evaluation: &proto::Evaluation, at_rest: bool) -> 
     Some(DVec2::new(v.x, v.y))
 }
 
+/// The marker the camera followed during a trial (`--camera-track`), from
+/// an evaluation's detections: (time after step 0's deadline in ns, cage
+/// position in m) of each `CAMERA_PHASE_DURING` one that found it.
+pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
+    markers
+        .iter()
+        .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
+        .map(|m| (m.trial_time_ns, DVec2::new(m.x_m, m.y_m)))
+        .collect()
+}
+
 /// How far a tracked marker's path is from a simulated one, metres: the
 /// root mean square, over the track's points, of the difference between
 /// the two distances from where each started (a robot's heading is not
