@@ -19,6 +19,10 @@ const RELAXED_LINK: &str = "heartbeat_timeout_ms = 1000";
 /// The default 100 ms heartbeat timeout, with steps late by up to 24 ms
 /// and 30 of 40 allowed: real time on a busy test machine.
 const RELAXED_TIMING: &str = "late_threshold_ms = 24\nmax_misses = 30";
+/// Both: a test of stopping in real time, not of the loop's timing, on a
+/// machine whose other tests can hold a step back by 6 ms.
+const RELAXED_LINK_AND_TIMING: &str =
+    "heartbeat_timeout_ms = 1000\nlate_threshold_ms = 24\nmax_misses = 30";
 
 /// A `capture emulate` on a free port of loopback; stopped when dropped.
 struct Emulator {
@@ -459,7 +463,7 @@ fn a_panic_in_the_control_loop_retracts_ends_the_daemon_non_zero_and_the_run_kee
 fn sigterm_sighup_and_sigquit_mid_trial_retract_at_once_and_the_daemon_exits_within_a_second() {
     for signal in ["TERM", "HUP", "QUIT"] {
         // Real time: a trial takes 5.25 s.
-        let mut emulator = Emulator::start(&[], RELAXED_LINK);
+        let mut emulator = Emulator::start(&[], RELAXED_LINK_AND_TIMING);
         let dir = tempfile::tempdir().expect("dir");
         let record = dir.path().join("hw.mcap");
         let evolve = emulator
@@ -508,7 +512,10 @@ fn sigterm_sighup_and_sigquit_mid_trial_retract_at_once_and_the_daemon_exits_wit
 fn a_second_sigint_stops_the_daemon_at_once_while_a_stream_drains() {
     // Every report held back a second: the trial's stream would keep the
     // daemon draining after the first SIGINT.
-    let mut emulator = Emulator::start(&["--fault", "delay@trial=1,step=0,ms=1000"], RELAXED_LINK);
+    let mut emulator = Emulator::start(
+        &["--fault", "delay@trial=1,step=0,ms=1000"],
+        RELAXED_LINK_AND_TIMING,
+    );
     let dir = tempfile::tempdir().expect("dir");
     let mut evolve = emulator
         .evolve(&dir.path().join("hw.mcap"), "1", "3")
