@@ -10,7 +10,12 @@
 //!   the completed trials on the record ([`crate::calibrate`], one CMA-ES
 //!   run each, no trials held out), the first to all of them, the others
 //!   to bootstrap resamples, so that where the trials do not pin a
-//!   parameter down the candidates disagree;
+//!   parameter down the candidates disagree. The first model step searches
+//!   each candidate's whole box from the record's parameters
+//!   (`calibration_evaluations` sets); a later one refines each candidate
+//!   of the step before on its new sample (`refit_evaluations` sets from
+//!   its parameters, a third of the step), which the trial just added
+//!   moves little — unless `refit_evaluations` is 0;
 //! - **exploration**: the run's GA evolves genomes for `model_generations`
 //!   generations, seeded with the genomes tried so far (fittest first) and
 //!   random ones, each genome simulated in every candidate, as the robot
@@ -35,12 +40,13 @@ use std::time::Instant;
 
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{Genome, Observation};
+use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::proto;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::calibrate::{CalibrationError, CalibrationPlan, calibrate};
+use crate::calibrate::{CalibrationError, CalibrationPlan, SEARCH_STEP, calibrate, distinct};
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::replay::{RecordedTrial, RecordedTrials};
 use crate::run_loop::{RunError, Stop};
@@ -281,14 +287,47 @@ fn best_fitness(trials: &[RecordedTrial]) -> f64 {
 /// One candidate model: its parameters and how it met the trials it was
 /// fitted to.
 struct Candidate {
-    params: nonaped_schemas::params::RobotParams,
+    params: RobotParams,
     loss: f64,
     fit_error_m: f64,
     simulations: u64,
 }
 
+/// A refit's initial CMA-ES step, in scaled units: a third of a search's.
+const REFIT_STEP: f64 = SEARCH_STEP / 3.0;
+
+/// The parameters each candidate of the latest model step before `step`
+/// had (on the record's parameters), in candidate order; none before the
+/// first model step.
+fn previous_candidates(trials: &RecordedTrials, step: u32) -> Result<Vec<RobotParams>, RunError> {
+    let Some(previous) = trials
+        .model_steps
+        .iter()
+        .filter(|m| m.step < step && !m.candidates.is_empty())
+        .max_by_key(|m| m.step)
+    else {
+        return Ok(Vec::new());
+    };
+    previous
+        .candidates
+        .iter()
+        .map(|c| {
+            c.parameters.iter().try_fold(trials.params.clone(), |p, v| {
+                p.with_value(&v.key, v.value).map_err(|err| {
+                    RunError::Resume(format!(
+                        "model step {}: candidate parameter {}: {err}",
+                        previous.step, v.key
+                    ))
+                })
+            })
+        })
+        .collect()
+}
+
 /// Fits the ensemble: candidate 0 to every trial, the others to bootstrap
-/// resamples of them.
+/// resamples of them; each refining the same candidate of the step before
+/// where there is one and refits are on, else searching the whole box from
+/// the record's parameters.
 fn fit_ensemble(
     input: &StepInput<'_>,
     trials: &RecordedTrials,
@@ -297,6 +336,11 @@ fn fit_ensemble(
 ) -> Result<Vec<Candidate>, RunError> {
     let n = trials.trials.len();
     let count = input.model.ensemble.max(1) as usize;
+    let previous = if input.model.refit_evaluations > 0 {
+        previous_candidates(trials, input.step)?
+    } else {
+        Vec::new()
+    };
     let mut candidates = Vec::with_capacity(count);
     for candidate in 0..count {
         let mut sample = trials.clone();
@@ -305,17 +349,27 @@ fn fit_ensemble(
                 .map(|_| trials.trials[rng.random_range(0..n)].clone())
                 .collect();
         }
+        let (base, evaluations, step_size) = match previous.get(candidate) {
+            Some(params) => (params, input.model.refit_evaluations, REFIT_STEP),
+            None => (
+                &trials.params,
+                input.model.calibration_evaluations,
+                SEARCH_STEP,
+            ),
+        };
         let plan = CalibrationPlan {
             knobs: input.model.parameters.clone(),
             restarts: 1,
-            evaluations: input.model.calibration_evaluations as usize,
+            evaluations: evaluations as usize,
             holdout_every: 0,
             replicas: 1,
             seed: rng.next_u64(),
             threads: input.threads,
             uncertainty: false,
+            step_size,
         };
-        let calibration = calibrate(&sample, &trials.params, &plan, input.stop, &mut |p| {
+        let distinct = distinct_evaluations(&sample.trials);
+        let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {
             on_progress(&ModelProgress::Fitting {
                 step: input.step,
                 candidate,
@@ -332,11 +386,18 @@ fn fit_ensemble(
             params: calibration.params,
             loss: calibration.after.loss,
             fit_error_m: calibration.after.fit_error_m,
-            // The search's, and the fits before and after.
-            simulations: (calibration.evaluations as u64 + 2) * n as u64,
+            // The search's, and the fits before and after, of each trial
+            // of the sample once.
+            simulations: (calibration.evaluations as u64 + 2) * distinct as u64,
         });
     }
     Ok(candidates)
+}
+
+/// How many distinct evaluations `trials` holds.
+fn distinct_evaluations(trials: &[RecordedTrial]) -> usize {
+    let ids: Vec<u64> = trials.iter().map(|t| t.evaluation.id).collect();
+    distinct(&ids).0.len()
 }
 
 /// A genome the GA in the models evaluated.

@@ -130,11 +130,21 @@ pub struct CalibrationPlan {
     /// Compute the estimates' standard errors (2p + 1 more fits); without,
     /// the tolerance is the restarts' spread alone.
     pub uncertainty: bool,
+    /// CMA-ES's initial step, in the boxes' scaled units (a box is 2 wide):
+    /// [`SEARCH_STEP`] for a search of the whole box; less to refine a
+    /// start known to be near.
+    pub step_size: f64,
 }
+
+/// The initial step of a search of the whole box.
+pub const SEARCH_STEP: f64 = 0.3;
 
 /// The record's measure of one trial, and which parameters it fits.
 #[derive(Debug, Clone)]
 struct Target {
+    /// The trial's evaluation: a bootstrap resample holds some trials more
+    /// than once, and each is simulated once.
+    evaluation_id: u64,
     schedule: nonaped_schemas::contract::ValveSchedule,
     distance_m: f64,
     /// Per gait step, the contacts read, on `sensed` feet.
@@ -269,6 +279,7 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
             let d =
                 marker_displacement_xy(e, settled).ok_or(CalibrationError::NoDisplacement(e.id))?;
             Ok(Target {
+                evaluation_id: e.id,
                 schedule: trial.schedule.clone(),
                 distance_m: d.length(),
                 contacts: gait_contacts(trial),
@@ -408,7 +419,8 @@ fn params_at(base: &RobotParams, knobs: &[Knob], x: &[f64]) -> Result<RobotParam
         })
 }
 
-/// Every target's fit under `params`, simulated in parallel on `pool`.
+/// Every target's fit under `params`, simulated in parallel on `pool`:
+/// a trial that is there more than once (a bootstrap resample), once.
 fn fits(
     source: &RecordedTrials,
     params: RobotParams,
@@ -418,12 +430,35 @@ fn fits(
 ) -> Result<Vec<TrialFit>, CalibrationError> {
     let robot = SimRobot::new(params)?;
     let observation = source.observation.as_ref();
-    Ok(pool.install(|| {
-        targets
+    let ids: Vec<u64> = targets.iter().map(|t| t.evaluation_id).collect();
+    let (first, of_target) = distinct(&ids);
+    let simulated: Vec<TrialFit> = pool.install(|| {
+        first
             .par_iter()
-            .map(|t| trial_fit(&robot, t, observation, replicas))
+            .map(|&i| trial_fit(&robot, &targets[i], observation, replicas))
             .collect()
-    }))
+    });
+    Ok(of_target.iter().map(|&k| simulated[k]).collect())
+}
+
+/// The first position of each distinct value of `ids`, and for each
+/// position the index of its value's among those.
+pub(crate) fn distinct(ids: &[u64]) -> (Vec<usize>, Vec<usize>) {
+    let mut first: Vec<usize> = Vec::new();
+    let of_position = ids
+        .iter()
+        .enumerate()
+        .map(|(j, id)| {
+            first
+                .iter()
+                .position(|&i| ids[i] == *id)
+                .unwrap_or_else(|| {
+                    first.push(j);
+                    first.len() - 1
+                })
+        })
+        .collect();
+    (first, of_position)
 }
 
 /// A parameter set's disagreement with the targets.
@@ -633,7 +668,7 @@ pub fn calibrate(
                 }
             }
         };
-        let mut search = CMAESOptions::new(start, 0.3)
+        let mut search = CMAESOptions::new(start, plan.step_size)
             .max_function_evals(per_restart)
             .tol_fun(1e-4)
             .seed(plan.seed.wrapping_add(restart as u64))
@@ -747,5 +782,19 @@ pub fn robot_words(run: &proto::Run) -> &'static str {
         proto::RobotKind::Hardware => "robot",
         proto::RobotKind::Emulator => "emulated robot",
         proto::RobotKind::Sim | proto::RobotKind::Unspecified => "simulation",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resample_s_repeated_trials_map_to_their_first_place() {
+        // Evaluations 7, 3, 7, 9, 3: three distinct, at places 0, 1 and 3.
+        let (first, of_position) = distinct(&[7, 3, 7, 9, 3]);
+        assert_eq!(first, vec![0, 1, 3]);
+        assert_eq!(of_position, vec![0, 1, 0, 2, 1]);
+        assert_eq!(distinct(&[]), (vec![], vec![]));
     }
 }

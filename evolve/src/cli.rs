@@ -311,6 +311,18 @@ pub struct ModelArgs {
         default_value_t = 120
     )]
     pub model_evaluations: u32,
+    /// Parameter sets each candidate's CMA-ES tries at the later steps,
+    /// refining the same candidate of the step before (from its
+    /// parameters, a third of the first search's step) instead of
+    /// searching the whole box again; 0: every step searches the whole box
+    /// with --model-evaluations.
+    #[arg(
+        long,
+        value_name = "E",
+        requires = "model_assisted",
+        default_value_t = 40
+    )]
+    pub model_refit_evaluations: u32,
     /// Generations of the GA in the models at each step.
     #[arg(
         long,

@@ -52,6 +52,8 @@ pub struct RecordedTrials {
     /// Failed trials on it, which are not replayed.
     pub failed: usize,
     pub completion: Completion,
+    /// The record's `/model` steps (a model-assisted run's), in order.
+    pub model_steps: Vec<proto::ModelStep>,
 }
 
 impl RecordedTrials {
@@ -103,6 +105,7 @@ impl RecordedTrials {
             trials,
             failed,
             completion: recording.completion,
+            model_steps: recording.model_steps,
         })
     }
 

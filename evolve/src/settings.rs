@@ -61,6 +61,12 @@ pub struct ModelSettings {
     /// Parameter sets each candidate's CMA-ES tries.
     #[serde(default = "default_calibration_evaluations")]
     pub calibration_evaluations: u32,
+    /// Parameter sets each candidate's CMA-ES tries at a later model step,
+    /// started from the same candidate of the step before with a third of
+    /// the first search's step; 0: each step searches afresh from the
+    /// record's parameters with `calibration_evaluations`.
+    #[serde(default = "default_refit_evaluations")]
+    pub refit_evaluations: u32,
     /// Generations of the GA (the run's `ga` settings) run in the models
     /// at each step.
     #[serde(default = "default_model_generations")]
@@ -80,6 +86,9 @@ fn default_ensemble() -> u32 {
 fn default_calibration_evaluations() -> u32 {
     120
 }
+fn default_refit_evaluations() -> u32 {
+    40
+}
 fn default_model_generations() -> u32 {
     10
 }
@@ -95,6 +104,7 @@ impl ModelSettings {
             ensemble: default_ensemble(),
             parameters,
             calibration_evaluations: default_calibration_evaluations(),
+            refit_evaluations: default_refit_evaluations(),
             model_generations: default_model_generations(),
             kappa: default_kappa(),
         }
@@ -120,6 +130,12 @@ impl ModelSettings {
             return fail(format!(
                 "ensemble and model_generations must be at least 1 and calibration_evaluations at least 8 (they are {}, {}, {})",
                 self.ensemble, self.model_generations, self.calibration_evaluations
+            ));
+        }
+        if (1..8).contains(&self.refit_evaluations) {
+            return fail(format!(
+                "refit_evaluations must be 0 (no refits) or at least 8, not {}",
+                self.refit_evaluations
             ));
         }
         if !(self.kappa.is_finite() && self.kappa >= 0.0) {
@@ -159,6 +175,7 @@ impl ModelSettings {
             calibration_evaluations: self.calibration_evaluations,
             model_generations: self.model_generations,
             kappa: self.kappa,
+            refit_evaluations: self.refit_evaluations,
         }
     }
 
@@ -176,6 +193,7 @@ impl ModelSettings {
                 })
                 .collect(),
             calibration_evaluations: message.calibration_evaluations,
+            refit_evaluations: message.refit_evaluations,
             model_generations: message.model_generations,
             kappa: message.kappa,
         }

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
-    Calibration, CalibrationError, CalibrationPlan, Disagreement, Knob, PINNED_SPREAD, calibrate,
-    calibrated_toml, default_knobs, robot_words,
+    Calibration, CalibrationError, CalibrationPlan, Disagreement, Knob, PINNED_SPREAD, SEARCH_STEP,
+    calibrate, calibrated_toml, default_knobs, robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -92,6 +92,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         threads,
         uncertainty: true,
+        step_size: SEARCH_STEP,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",

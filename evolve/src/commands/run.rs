@@ -169,6 +169,7 @@ fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::R
         ensemble: m.ensemble,
         parameters: knobs,
         calibration_evaluations: m.model_evaluations,
+        refit_evaluations: m.model_refit_evaluations,
         model_generations: m.model_generations,
         kappa: m.kappa,
     });

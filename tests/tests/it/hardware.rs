@@ -1439,7 +1439,8 @@ fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
         .args(["--pairs", "3", "--shielded", "2", "--threads", "2"])
         .args(["--model-assisted", "--hardware-budget", "8"])
         .args(["--model-param", "actuator.push_force_n", "--ensemble", "2"])
-        .args(["--model-evaluations", "8", "--model-generations", "1"]);
+        .args(["--model-evaluations", "8", "--model-refit-evaluations", "8"])
+        .args(["--model-generations", "1"]);
     command
 }
 
@@ -1514,6 +1515,7 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
             .as_ref()
             .expect("/run says how");
         assert_eq!(model.hardware_budget, 8);
+        assert_eq!(model.refit_evaluations, 8);
         assert_eq!(model.parameters[0].key, "actuator.push_force_n");
         // A step before each trial, naming the evaluation it chose.
         let steps = &recording.model_steps;
