@@ -131,6 +131,9 @@ struct HumanProgress {
     best: String,
     /// A model step's trial and stage last told.
     model_stage: Option<(u32, String)>,
+    /// A model-assisted run: each generation is one trial of the budget,
+    /// told as such.
+    trial_per_generation: bool,
 }
 
 impl HumanProgress {
@@ -165,6 +168,7 @@ impl HumanProgress {
             unit,
             best: String::new(),
             model_stage: None,
+            trial_per_generation: plan.settings.model.is_some(),
         }
     }
 
@@ -184,13 +188,17 @@ impl HumanProgress {
                 if let Some(late) = max_lateness_ms {
                     let done_now = (*evaluations - self.evaluations_before) as f64;
                     let left = self.evaluations_at_end.saturating_sub(*evaluations) as f64;
-                    let eta = started.elapsed().as_secs_f64() / done_now.max(1.0) * left;
+                    let eta =
+                        format_duration(started.elapsed().as_secs_f64() / done_now.max(1.0) * left);
+                    let trial = if self.trial_per_generation {
+                        format!("trial {}/{}", generation + 1, self.evaluations_at_end)
+                    } else {
+                        format!("generation {} trial {done}/{of}", generation + 1)
+                    };
                     self.bar.suspend(|| {
                         eprintln!(
-                            "generation {} trial {done}/{of}: fitness {fitness:.1}, latest step {late:.2} ms late, {} failed attempts so far, about {} left",
-                            generation + 1,
+                            "{trial}: fitness {fitness:.1}, latest step {late:.2} ms late, {} failed attempts so far, about {eta} left",
                             self.failures,
-                            format_duration(eta)
                         )
                     });
                 }
@@ -240,6 +248,8 @@ impl HumanProgress {
                 );
                 if self.interactive {
                     self.bar.set_message(message);
+                } else if self.trial_per_generation {
+                    eprintln!("after trial {}/{generations}: {message}", generation + 1);
                 } else {
                     eprintln!("generation {}/{generations}: {message}", generation + 1);
                 }
