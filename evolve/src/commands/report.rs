@@ -134,6 +134,9 @@ struct HumanProgress {
     /// A model-assisted run: each generation is one trial of the budget,
     /// told as such.
     trial_per_generation: bool,
+    /// A model-assisted run's best fitness so far (its generations'
+    /// "best" is their one trial's).
+    best_so_far: f64,
 }
 
 impl HumanProgress {
@@ -169,6 +172,7 @@ impl HumanProgress {
             best: String::new(),
             model_stage: None,
             trial_per_generation: plan.settings.model.is_some(),
+            best_so_far: 0.0,
         }
     }
 
@@ -190,14 +194,21 @@ impl HumanProgress {
                     let left = self.evaluations_at_end.saturating_sub(*evaluations) as f64;
                     let eta =
                         format_duration(started.elapsed().as_secs_f64() / done_now.max(1.0) * left);
-                    let trial = if self.trial_per_generation {
-                        format!("trial {}/{}", generation + 1, self.evaluations_at_end)
+                    let (trial, best) = if self.trial_per_generation {
+                        self.best_so_far = self.best_so_far.max(*fitness);
+                        (
+                            format!("trial {}/{}", generation + 1, self.evaluations_at_end),
+                            format!(" (best so far {:.1})", self.best_so_far),
+                        )
                     } else {
-                        format!("generation {} trial {done}/{of}", generation + 1)
+                        (
+                            format!("generation {} trial {done}/{of}", generation + 1),
+                            String::new(),
+                        )
                     };
                     self.bar.suspend(|| {
                         eprintln!(
-                            "{trial}: fitness {fitness:.1}, latest step {late:.2} ms late, {} failed attempts so far, about {eta} left",
+                            "{trial}: fitness {fitness:.1}{best}, latest step {late:.2} ms late, {} failed attempts so far, about {eta} left",
                             self.failures,
                         )
                     });
@@ -237,19 +248,29 @@ impl HumanProgress {
                 best_genome_id,
                 evaluations_per_s,
             } => {
+                self.bar.set_position(u64::from(generation + 1));
+                if self.trial_per_generation {
+                    // Its trial's line told it; the bar keeps the best so far.
+                    self.best_so_far = self.best_so_far.max(*best_fitness);
+                    self.best = format!("best so far {:.4} {}, ", self.best_so_far, self.unit);
+                    if self.interactive {
+                        self.bar.set_message(format!(
+                            "{evaluations} trials, {}",
+                            self.best.trim_end_matches(", ")
+                        ));
+                    }
+                    return;
+                }
                 self.best = format!(
                     "best {best_fitness:.4} {} (genome {best_genome_id}), ",
                     self.unit
                 );
-                self.bar.set_position(u64::from(generation + 1));
                 let message = format!(
                     "{evaluations} evaluations, best {best_fitness:.4} {} (genome {best_genome_id}), {evaluations_per_s:.1} evaluations/s",
                     self.unit,
                 );
                 if self.interactive {
                     self.bar.set_message(message);
-                } else if self.trial_per_generation {
-                    eprintln!("after trial {}/{generations}: {message}", generation + 1);
                 } else {
                     eprintln!("generation {}/{generations}: {message}", generation + 1);
                 }
@@ -279,8 +300,11 @@ impl HumanProgress {
                 step,
                 reason,
                 seconds,
+                best_fitness,
                 ..
             } => {
+                // The record's best before this trial (a resumed run's too).
+                self.best_so_far = self.best_so_far.max(*best_fitness);
                 let trials = self.bar.length().unwrap_or(0);
                 self.bar.suspend(|| {
                     eprintln!("trial {}/{trials}: {reason} ({seconds:.1} s)", step + 1)
