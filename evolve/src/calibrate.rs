@@ -500,8 +500,9 @@ const DIFFERENCE_STEP: f64 = 0.1;
 /// trials, by the Gauss–Newton
 /// approximation: the residuals' Jacobian J by central differences of
 /// [`DIFFERENCE_STEP`] (one-sided at a box's edge), the residual variance
-/// s² = RSS / (m − p), and the covariance s² (JᵀJ)⁻¹. `None` for a knob
-/// the data does not constrain at all (a singular JᵀJ).
+/// s² = RSS / (m − p), and the covariance s² (JᵀJ)⁻¹
+/// ([`gauss_newton_errors`]). `None` for a knob the data does not
+/// constrain at all.
 fn standard_errors(
     source: &RecordedTrials,
     base: &RobotParams,
@@ -536,29 +537,47 @@ fn standard_errors(
         }
     }
     let rss: f64 = at.iter().map(|r| r * r).sum();
-    let variance = rss / (m.saturating_sub(p).max(1)) as f64;
-    let normal: Vec<Vec<f64>> = (0..p)
-        .map(|a| {
-            (0..p)
-                .map(|b| (0..m).map(|i| jacobian[i][a] * jacobian[i][b]).sum())
+    Ok(gauss_newton_errors(&jacobian, rss)
+        .iter()
+        .zip(&plan.knobs)
+        // From scaled units to the parameter's own.
+        .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
+        .collect())
+}
+
+/// The standard errors s·√((JᵀJ)⁻¹)ⱼⱼ, s² = `rss` / (m − p), of a fit whose
+/// residuals' Jacobian is `jacobian` (m rows of p). A parameter no
+/// residual moves (its column zero: a step of the valve delay within one
+/// physics substep) gets `None`, and the others' come from the rest of the
+/// matrix, as if it were fixed where it is; all `None` if the rest is
+/// singular too.
+fn gauss_newton_errors(jacobian: &[Vec<f64>], rss: f64) -> Vec<Option<f64>> {
+    let m = jacobian.len();
+    let p = jacobian.first().map_or(0, Vec::len);
+    let column_norm = |j: usize| jacobian.iter().map(|row| row[j] * row[j]).sum::<f64>();
+    let largest = (0..p).map(column_norm).fold(0.0f64, f64::max);
+    let moved: Vec<usize> = (0..p)
+        .filter(|&j| largest > 0.0 && column_norm(j) > 1e-18 * largest)
+        .collect();
+    let mut errors = vec![None; p];
+    let normal: Vec<Vec<f64>> = moved
+        .iter()
+        .map(|&a| {
+            moved
+                .iter()
+                .map(|&b| jacobian.iter().map(|row| row[a] * row[b]).sum())
                 .collect()
         })
         .collect();
     let Some(inverse) = invert(normal) else {
-        return Ok(vec![None; p]);
+        return errors;
     };
-    Ok(plan
-        .knobs
-        .iter()
-        .enumerate()
-        .map(|(j, knob)| {
-            let scaled = (variance * inverse[j][j]).sqrt();
-            // From scaled units to the parameter's own.
-            scaled
-                .is_finite()
-                .then(|| scaled * (knob.high - knob.low) / 2.0)
-        })
-        .collect())
+    let variance = rss / (m.saturating_sub(moved.len()).max(1)) as f64;
+    for (k, &j) in moved.iter().enumerate() {
+        let e = (variance * inverse[k][k]).sqrt();
+        errors[j] = e.is_finite().then_some(e);
+    }
+    errors
 }
 
 /// The inverse of a symmetric positive definite matrix by Gauss–Jordan
@@ -796,5 +815,32 @@ mod tests {
         assert_eq!(first, vec![0, 1, 3]);
         assert_eq!(of_position, vec![0, 1, 0, 2, 1]);
         assert_eq!(distinct(&[]), (vec![], vec![]));
+    }
+
+    #[test]
+    fn a_parameter_no_residual_moves_has_no_error_and_the_others_keep_theirs() {
+        // Four residuals, three parameters; the second moves none. JᵀJ of
+        // the other two: [[2, 1], [1, 2]], inverse [[2, −1], [−1, 2]] / 3;
+        // s² = RSS / (4 − 2) = 6 / 2 = 3; each error √(3 · 2/3) = √2.
+        let jacobian = vec![
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+            vec![1.0, 0.0, 1.0],
+            vec![0.0, 0.0, 0.0],
+        ];
+        let errors = gauss_newton_errors(&jacobian, 6.0);
+        assert_eq!(errors[1], None);
+        for e in [errors[0], errors[2]] {
+            let e = e.expect("an error");
+            assert!((e - 2f64.sqrt()).abs() < 1e-12, "{e}");
+        }
+        // Two equal columns cannot be told apart: none.
+        let twins = vec![vec![1.0, 1.0], vec![2.0, 2.0], vec![0.5, 0.5]];
+        assert_eq!(gauss_newton_errors(&twins, 1.0), vec![None, None]);
+        // Nothing moves at all: none.
+        assert_eq!(
+            gauss_newton_errors(&[vec![0.0], vec![0.0]], 1.0),
+            vec![None]
+        );
     }
 }
