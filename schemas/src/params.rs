@@ -117,8 +117,9 @@ pub struct ActuatorParams {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub pull_speed_m_per_s: Option<f64>,
     /// Time from a valve word to the air moving the pistons (a real
-    /// valve's opening delay), applied to the simulation's substeps; 0: at
-    /// once, as the model has always had it.
+    /// valve's opening delay); a physics substep the new word reaches
+    /// part of the way through is stepped in two, so that it is
+    /// continuous; 0: at once, as the model has always had it.
     #[serde(skip_serializing_if = "is_zero")]
     pub valve_delay_s: f64,
     /// Largest force a locked actuator, valve pair (1, 1), holds its extension against.

@@ -625,6 +625,28 @@ mod tests {
     }
 
     #[test]
+    fn the_piston_moves_less_in_its_first_step_the_longer_the_valve_delay_even_within_a_substep() {
+        // A push commanded at step 10 acts for 25 ms less the delay of that
+        // step: the stroke by its end shrinks with every delay, 2.5 ms
+        // (a fifth of a 12.5 ms substep) and 18.75 ms (one and a half)
+        // included, and is nothing at 25 ms.
+        let first_step = |delay_s: f64| {
+            let mut params = RobotParams::default();
+            params.actuator.valve_delay_s = delay_s;
+            let e = pushed_from_step_10(params);
+            e[10] - e[9]
+        };
+        let strokes: Vec<f64> = [0.0, 0.0025, 0.00625, 0.0125, 0.01875, 0.025]
+            .into_iter()
+            .map(first_step)
+            .collect();
+        for pair in strokes.windows(2) {
+            assert!(pair[1] < pair[0] - 1e-4, "{strokes:?}");
+        }
+        assert!(strokes[5].abs() < 1e-3, "{strokes:?}");
+    }
+
+    #[test]
     fn a_valve_delay_holds_the_air_back_as_long() {
         let nominal = pushed_from_step_10(RobotParams::default());
         let mut delayed = RobotParams::default();

@@ -17,11 +17,36 @@ use crate::model::{self, BODY_COUNT, RobotModel};
 pub(super) const ROBOT_GROUP: Group = Group::GROUP_1;
 pub(super) const GROUND_GROUP: Group = Group::GROUP_2;
 
-/// A valve delay of `delay_s` in physics substeps of a 25 ms step cut into
-/// `substeps`, to the nearest.
-fn delay_substeps(delay_s: f64, substeps: f64) -> usize {
-    let substep_s = CONTROL_STEP_NS as f64 * 1e-9 / substeps;
-    (delay_s / substep_s).round() as usize
+/// A valve delay in physics substeps of a 25 ms step: whole ones and the
+/// fraction of one more.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct ValveDelay {
+    pub(super) whole: usize,
+    /// In [0, 1); 0 within a billionth of a substep of a whole number.
+    pub(super) fraction: f32,
+}
+
+impl ValveDelay {
+    /// `delay_s` in substeps of a 25 ms step cut into `substeps`.
+    pub(super) fn of(delay_s: f64, substeps: f64) -> ValveDelay {
+        let substep_s = CONTROL_STEP_NS as f64 * 1e-9 / substeps;
+        let exact = (delay_s / substep_s).max(0.0);
+        let nearest = exact.round();
+        if (exact - nearest).abs() < 1e-9 {
+            return ValveDelay {
+                whole: nearest as usize,
+                fraction: 0.0,
+            };
+        }
+        ValveDelay {
+            whole: exact.floor() as usize,
+            fraction: exact.fract() as f32,
+        }
+    }
+
+    fn is_zero(&self) -> bool {
+        self.whole == 0 && self.fraction == 0.0
+    }
 }
 
 /// Collision groups of the robot's colliders: ground only.
@@ -41,12 +66,12 @@ pub(super) struct SimWorld {
     /// Per actuator, the valve pair its motor was last set for.
     pairs: [Option<ValvePair>; ACTUATOR_COUNT],
     /// With a valve delay: the words commanded in the last substeps, oldest
-    /// first, the oldest one `delay_substeps` old being the one the air
-    /// follows; the word commanded now.
+    /// first (the newest this substep's), as many as the delay reaches
+    /// back; the word commanded now.
     delayed: std::collections::VecDeque<u32>,
     commanded: Option<u32>,
-    /// The valve delay in physics substeps (0: valves act at once).
-    delay_substeps: usize,
+    /// The valve delay (zero: valves act at once).
+    delay: ValveDelay,
     /// The friction of the ground's contacts now.
     ground_friction: f32,
 }
@@ -92,7 +117,7 @@ impl SimWorld {
             pairs: [None; ACTUATOR_COUNT],
             delayed: std::collections::VecDeque::new(),
             commanded: None,
-            delay_substeps: delay_substeps(
+            delay: ValveDelay::of(
                 model.params.actuator.valve_delay_s,
                 f64::from(solver.substeps),
             ),
@@ -157,9 +182,9 @@ impl SimWorld {
     }
 
     /// Commands the valves for the steps that follow: at once, or, with a
-    /// valve delay, as the air follows them `delay_substeps` later.
+    /// valve delay, as the air follows them that much later.
     pub(super) fn set_valves(&mut self, valves: u32) {
-        if self.delay_substeps == 0 {
+        if self.delay.is_zero() {
             self.apply_valves(valves);
         } else {
             self.commanded = Some(valves);
@@ -188,17 +213,43 @@ impl SimWorld {
     }
 
     /// One control step: the physics substeps of 25 ms.
+    ///
+    /// With a valve delay of w whole substeps and a fraction f, the air
+    /// in substep j follows the word commanded in substep j − w − 1 for
+    /// the first f of it and then the one of substep j − w: where the two
+    /// differ, the substep is stepped in two, f and 1 − f of it long, so
+    /// that the delay is continuous and not rounded to a substep.
     pub(super) fn step(&mut self) {
         for _ in 0..self.model.params.solver.substeps {
-            if let Some(commanded) = self.commanded {
-                self.delayed.push_back(commanded);
-                if self.delayed.len() > self.delay_substeps
-                    && let Some(word) = self.delayed.pop_front()
-                {
+            let Some(commanded) = self.commanded else {
+                self.physics.step();
+                continue;
+            };
+            let ValveDelay { whole, fraction } = self.delay;
+            self.delayed.push_back(commanded);
+            while self.delayed.len() > whole + 2 {
+                self.delayed.pop_front();
+            }
+            let n = self.delayed.len();
+            let current = (n > whole).then(|| self.delayed[n - 1 - whole]);
+            let earlier = (n > whole + 1).then(|| self.delayed[n - 2 - whole]);
+            match current {
+                // Nothing commanded has reached the pistons yet.
+                None => self.physics.step(),
+                Some(word) if fraction == 0.0 || earlier == Some(word) => {
                     self.apply_valves(word);
+                    self.physics.step();
+                }
+                Some(word) => {
+                    let dt = self.physics.integration_parameters.dt;
+                    self.physics.integration_parameters.dt = dt * fraction;
+                    self.physics.step();
+                    self.apply_valves(word);
+                    self.physics.integration_parameters.dt = dt * (1.0 - fraction);
+                    self.physics.step();
+                    self.physics.integration_parameters.dt = dt;
                 }
             }
-            self.physics.step();
         }
     }
 
