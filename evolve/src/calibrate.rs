@@ -732,14 +732,25 @@ pub fn calibrate(
             bests.push(best);
         }
     }
-    let (_, best_x) = bests
+    let (best_loss, best_x) = bests
         .iter()
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .cloned()
         .ok_or_else(|| {
             CalibrationError::Search("no restart evaluated a parameter set".to_owned())
         })?;
-    let params = params_at(base, &plan.knobs, &best_x)?;
+    // The start (CMA-ES does not evaluate its mean) may fit better than
+    // every set the search tried, as a short refit's can: then it stays,
+    // as it is, where it lies in its boxes.
+    let start_inside = plan.knobs.iter().all(|k| {
+        base.value_of(&k.key)
+            .is_some_and(|v| (k.low..=k.high).contains(&v))
+    });
+    let (params, best_x) = if start_inside && before.loss <= best_loss {
+        (base.clone(), nominal_x.clone())
+    } else {
+        (params_at(base, &plan.knobs, &best_x)?, best_x)
+    };
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
     let errors = if plan.uncertainty {
         standard_errors(source, base, plan, &fitted_targets, &best_x, &pool)?
@@ -753,7 +764,9 @@ pub fn calibrate(
         .map(|(i, knob)| Estimate {
             knob: knob.clone(),
             nominal: base.value_of(&knob.key).unwrap_or(f64::NAN),
-            value: knob.value(best_x[i]),
+            value: params
+                .value_of(&knob.key)
+                .unwrap_or_else(|| knob.value(best_x[i])),
             restarts: bests.iter().map(|(_, x)| knob.value(x[i])).collect(),
             standard_error: errors[i],
         })
