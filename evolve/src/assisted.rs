@@ -368,7 +368,7 @@ fn fit_ensemble(
             uncertainty: false,
             step_size,
         };
-        let distinct = distinct_evaluations(&sample.trials);
+        let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {
             on_progress(&ModelProgress::Fitting {
                 step: input.step,
@@ -388,7 +388,7 @@ fn fit_ensemble(
             fit_error_m: calibration.after.fit_error_m,
             // The search's, and the fits before and after, of each trial
             // of the sample once.
-            simulations: (calibration.evaluations as u64 + 2) * distinct as u64,
+            simulations: (calibration.evaluations as u64 + 2) * distinct_trials as u64,
         });
     }
     Ok(candidates)
