@@ -367,6 +367,7 @@ fn fit_ensemble(
             threads: input.threads,
             uncertainty: false,
             step_size,
+            polish_rounds: 0,
         };
         let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {

@@ -22,7 +22,8 @@
 //! box (half to one and a half times its nominal value by default; the
 //! valve delay 0 to 50 ms), scaled to [−1, 1] and clamped there, by CMA-ES
 //! restarted from the nominal set and from random points in the box; the
-//! estimate is the best restart's. Which parameters the data pins down
+//! best restart's set is polished by a few Levenberg–Marquardt rounds
+//! ([`polish`]), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
 //! Jacobian by finite differences) and of the restarts' spread. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
@@ -134,6 +135,10 @@ pub struct CalibrationPlan {
     /// [`SEARCH_STEP`] for a search of the whole box; less to refine a
     /// start known to be near.
     pub step_size: f64,
+    /// Levenberg–Marquardt rounds after the search, from its best set
+    /// ([`polish`]): each a Jacobian (2p sets) and up to
+    /// [`POLISH_TRIES`] steps (a set each); 0 for none.
+    pub polish_rounds: usize,
 }
 
 /// The initial step of a search of the whole box.
@@ -222,6 +227,10 @@ pub struct Calibration {
     pub after: Disagreement,
     /// Each restart's best loss.
     pub restart_losses: Vec<f64>,
+    /// The loss where the search left it, before the polish.
+    pub search_loss: f64,
+    /// The polish's steps kept (rounds that moved the estimate).
+    pub polish_steps: usize,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     pub evaluations: usize,
@@ -233,6 +242,9 @@ pub struct Calibration {
 pub struct CalibrationProgress {
     pub restart: usize,
     pub restarts: usize,
+    /// The Levenberg–Marquardt round under way (from 0), once the restarts
+    /// are done.
+    pub polish_round: Option<usize>,
     pub evaluations: usize,
     pub budget: usize,
     pub best_loss: f64,
@@ -496,29 +508,18 @@ fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
 /// The step of the finite differences, in scaled units (5 % of a box).
 const DIFFERENCE_STEP: f64 = 0.1;
 
-/// Standard errors of the knobs at `x` (scaled units) from the `fitted`
-/// trials, by the Gauss–Newton
-/// approximation: the residuals' Jacobian J by central differences of
-/// [`DIFFERENCE_STEP`] (one-sided at a box's edge), the residual variance
-/// s² = RSS / (m − p), and the covariance s² (JᵀJ)⁻¹
-/// ([`gauss_newton_errors`]). `None` for a knob the data does not
-/// constrain at all.
-fn standard_errors(
-    source: &RecordedTrials,
-    base: &RobotParams,
-    plan: &CalibrationPlan,
-    fitted: &[Target],
+/// The residuals of every fitted trial at a point of the scaled boxes,
+/// in trial order (three a trial: [`TrialFit::residuals`]).
+type Residuals<'a> = dyn FnMut(&[f64]) -> Result<Vec<f64>, CalibrationError> + 'a;
+
+/// The residuals' Jacobian at `x` (scaled units; `at` the residuals
+/// there) by central differences of [`DIFFERENCE_STEP`], one-sided at a
+/// box's edge: 2p more parameter sets.
+fn jacobian(
+    residuals: &mut Residuals<'_>,
     x: &[f64],
-    pool: &rayon::ThreadPool,
-) -> Result<Vec<Option<f64>>, CalibrationError> {
-    let residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
-        let params = params_at(base, &plan.knobs, x)?;
-        Ok(fits(source, params, fitted, plan.replicas, pool)?
-            .iter()
-            .flat_map(TrialFit::residuals)
-            .collect())
-    };
-    let at = residuals(x)?;
+    at: &[f64],
+) -> Result<Vec<Vec<f64>>, CalibrationError> {
     let (m, p) = (at.len(), x.len());
     let mut jacobian = vec![vec![0.0; p]; m];
     for j in 0..p {
@@ -536,13 +537,141 @@ fn standard_errors(
             jacobian[i][j] = (r_hi[i] - r_lo[i]) / (hi - lo);
         }
     }
-    let rss: f64 = at.iter().map(|r| r * r).sum();
-    Ok(gauss_newton_errors(&jacobian, rss)
+    Ok(jacobian)
+}
+
+/// The steps a polishing round tries, the damping raised after each that
+/// fits worse.
+pub const POLISH_TRIES: usize = 5;
+
+/// Where a polish ended: the point, its residuals and their Jacobian
+/// there, and how many of its rounds moved it.
+#[derive(Debug, Clone, PartialEq)]
+struct Polished {
+    x: Vec<f64>,
+    residuals: Vec<f64>,
+    jacobian: Vec<Vec<f64>>,
+    moved: usize,
+}
+
+/// Levenberg–Marquardt from `x` (residuals `at`) in the box [−1, 1]ᵖ:
+/// each round the Jacobian there ([`jacobian`]), then the step δ solving
+/// (JᵀJ + λ·diag JᵀJ) δ = −Jᵀr, clamped to the box, kept if its residuals'
+/// sum of squares is less (λ then falls threefold), else λ raised tenfold
+/// and tried again, [`POLISH_TRIES`] times at most (from λ 0.01 a step
+/// shortens toward the steepest descent's, so some step fits better
+/// unless the point is the bottom, or the loss's noise hides the way). Ends after `rounds`
+/// rounds, or a round that found nothing better; the Jacobian returned is
+/// at the point returned. `between` runs before each round (progress, a
+/// stop request). The search's best set lies in a valley CMA-ES narrows
+/// slowly: forces and masses trade off, and a few gradient steps along it
+/// cost less than the generations that would find the same.
+fn polish(
+    residuals: &mut Residuals<'_>,
+    x: Vec<f64>,
+    at: Vec<f64>,
+    rounds: usize,
+    between: &mut dyn FnMut(usize) -> Result<(), CalibrationError>,
+) -> Result<Polished, CalibrationError> {
+    let rss = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
+    between(0)?;
+    let mut polished = Polished {
+        jacobian: jacobian(residuals, &x, &at)?,
+        x,
+        residuals: at,
+        moved: 0,
+    };
+    let mut damping = 1e-2;
+    for round in 0..rounds {
+        let mut better = None;
+        for _ in 0..POLISH_TRIES {
+            let Some(step) = damped_step(&polished.jacobian, &polished.residuals, damping) else {
+                break;
+            };
+            let y: Vec<f64> = polished
+                .x
+                .iter()
+                .zip(&step)
+                .map(|(x, d)| (x + d).clamp(-1.0, 1.0))
+                .collect();
+            if y == polished.x {
+                break;
+            }
+            let r = residuals(&y)?;
+            if rss(&r) < rss(&polished.residuals) {
+                damping /= 3.0;
+                better = Some((y, r));
+                break;
+            }
+            damping *= 10.0;
+        }
+        let Some((x, r)) = better else {
+            break;
+        };
+        polished.moved += 1;
+        if round + 1 < rounds {
+            between(round + 1)?;
+        }
+        polished.jacobian = jacobian(residuals, &x, &r)?;
+        polished.x = x;
+        polished.residuals = r;
+    }
+    Ok(polished)
+}
+
+/// The Levenberg–Marquardt step δ = −(JᵀJ + λ·diag JᵀJ)⁻¹ Jᵀr; 0 for a
+/// parameter no residual moves; `None` if the rest is singular.
+fn damped_step(jacobian: &[Vec<f64>], residuals: &[f64], damping: f64) -> Option<Vec<f64>> {
+    let p = jacobian.first().map_or(0, Vec::len);
+    let moved = moved_columns(jacobian);
+    let mut normal = normal_matrix(jacobian, &moved);
+    for (k, row) in normal.iter_mut().enumerate() {
+        row[k] *= 1.0 + damping;
+    }
+    let inverse = invert(normal)?;
+    let gradient: Vec<f64> = moved
         .iter()
-        .zip(&plan.knobs)
-        // From scaled units to the parameter's own.
-        .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
-        .collect())
+        .map(|&j| {
+            jacobian
+                .iter()
+                .zip(residuals)
+                .map(|(row, r)| row[j] * r)
+                .sum()
+        })
+        .collect();
+    let mut step = vec![0.0; p];
+    for (k, &j) in moved.iter().enumerate() {
+        step[j] = -inverse[k]
+            .iter()
+            .zip(&gradient)
+            .map(|(a, g)| a * g)
+            .sum::<f64>();
+    }
+    Some(step)
+}
+
+/// The columns of `jacobian` some residual moves (not zero, relative to
+/// the largest).
+fn moved_columns(jacobian: &[Vec<f64>]) -> Vec<usize> {
+    let p = jacobian.first().map_or(0, Vec::len);
+    let column_norm = |j: usize| jacobian.iter().map(|row| row[j] * row[j]).sum::<f64>();
+    let largest = (0..p).map(column_norm).fold(0.0f64, f64::max);
+    (0..p)
+        .filter(|&j| largest > 0.0 && column_norm(j) > 1e-18 * largest)
+        .collect()
+}
+
+/// JᵀJ over the columns `moved`.
+fn normal_matrix(jacobian: &[Vec<f64>], moved: &[usize]) -> Vec<Vec<f64>> {
+    moved
+        .iter()
+        .map(|&a| {
+            moved
+                .iter()
+                .map(|&b| jacobian.iter().map(|row| row[a] * row[b]).sum())
+                .collect()
+        })
+        .collect()
 }
 
 /// The standard errors s·√((JᵀJ)⁻¹)ⱼⱼ, s² = `rss` / (m − p), of a fit whose
@@ -554,22 +683,9 @@ fn standard_errors(
 fn gauss_newton_errors(jacobian: &[Vec<f64>], rss: f64) -> Vec<Option<f64>> {
     let m = jacobian.len();
     let p = jacobian.first().map_or(0, Vec::len);
-    let column_norm = |j: usize| jacobian.iter().map(|row| row[j] * row[j]).sum::<f64>();
-    let largest = (0..p).map(column_norm).fold(0.0f64, f64::max);
-    let moved: Vec<usize> = (0..p)
-        .filter(|&j| largest > 0.0 && column_norm(j) > 1e-18 * largest)
-        .collect();
+    let moved = moved_columns(jacobian);
     let mut errors = vec![None; p];
-    let normal: Vec<Vec<f64>> = moved
-        .iter()
-        .map(|&a| {
-            moved
-                .iter()
-                .map(|&b| jacobian.iter().map(|row| row[a] * row[b]).sum())
-                .collect()
-        })
-        .collect();
-    let Some(inverse) = invert(normal) else {
+    let Some(inverse) = invert(normal_matrix(jacobian, &moved)) else {
         return errors;
     };
     let variance = rss / (m.saturating_sub(moved.len()).max(1)) as f64;
@@ -661,6 +777,13 @@ pub fn calibrate(
         .collect();
     let restarts = plan.restarts.max(1);
     let per_restart = (plan.evaluations / restarts).max(8);
+    let p = plan.knobs.len();
+    let polish_budget = if plan.uncertainty || plan.polish_rounds > 0 {
+        1 + (plan.polish_rounds + 1) * 2 * p + plan.polish_rounds * POLISH_TRIES
+    } else {
+        0
+    };
+    let budget = per_restart * restarts + polish_budget;
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
     let mut evaluations = 0usize;
     let mut best_overall = f64::INFINITY;
@@ -704,8 +827,9 @@ pub fn calibrate(
             on_progress(&CalibrationProgress {
                 restart,
                 restarts,
+                polish_round: None,
                 evaluations,
-                budget: per_restart * restarts,
+                budget,
                 best_loss: best_overall,
             });
             if ended.is_some() {
@@ -746,17 +870,80 @@ pub fn calibrate(
         base.value_of(&k.key)
             .is_some_and(|v| (k.low..=k.high).contains(&v))
     });
-    let (params, best_x) = if start_inside && before.loss <= best_loss {
-        (base.clone(), nominal_x.clone())
+    let (params, best_x, chosen_loss) = if start_inside && before.loss <= best_loss {
+        (base.clone(), nominal_x.clone(), before.loss)
     } else {
-        (params_at(base, &plan.knobs, &best_x)?, best_x)
+        (params_at(base, &plan.knobs, &best_x)?, best_x, best_loss)
+    };
+    let mut polish_steps = 0;
+    let (params, best_x, errors) = if plan.uncertainty || plan.polish_rounds > 0 {
+        let sets = std::cell::Cell::new(evaluations);
+        let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+            sets.set(sets.get() + 1);
+            let params = params_at(base, &plan.knobs, x)?;
+            Ok(fits(source, params, &fitted_targets, plan.replicas, &pool)?
+                .iter()
+                .flat_map(TrialFit::residuals)
+                .collect())
+        };
+        let at = residuals(&best_x)?;
+        let loss_of = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>() / fitted as f64;
+        let best_loss = chosen_loss.min(loss_of(&at));
+        let mut between = |round: usize| -> Result<(), CalibrationError> {
+            on_progress(&CalibrationProgress {
+                restart: restarts - 1,
+                restarts,
+                polish_round: Some(round),
+                evaluations: sets.get(),
+                budget,
+                best_loss: best_overall.min(best_loss),
+            });
+            if stop.requested() {
+                return Err(RunError::Interrupted {
+                    evaluations: sets.get() as u64,
+                }
+                .into());
+            }
+            Ok(())
+        };
+        let polished = polish(
+            &mut residuals,
+            best_x.clone(),
+            at,
+            plan.polish_rounds,
+            &mut between,
+        )?;
+        evaluations = sets.get();
+        let polished_loss = loss_of(&polished.residuals);
+        let errors = if plan.uncertainty {
+            let rss = polished_loss * fitted as f64;
+            gauss_newton_errors(&polished.jacobian, rss)
+                .iter()
+                .zip(&plan.knobs)
+                // From scaled units to the parameter's own.
+                .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
+                .collect()
+        } else {
+            vec![None; p]
+        };
+        // The record's own parameters, kept as they are, may fit a little
+        // differently from their point in the boxes: a polish of that
+        // point is kept only if it fits better than they do (the
+        // tolerances then from the polish's end, close by).
+        if polished.moved > 0 && polished_loss < chosen_loss {
+            polish_steps = polished.moved;
+            (
+                params_at(base, &plan.knobs, &polished.x)?,
+                polished.x,
+                errors,
+            )
+        } else {
+            (params, best_x, errors)
+        }
+    } else {
+        (params, best_x, vec![None; p])
     };
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
-    let errors = if plan.uncertainty {
-        standard_errors(source, base, plan, &fitted_targets, &best_x, &pool)?
-    } else {
-        vec![None; plan.knobs.len()]
-    };
     let estimates = plan
         .knobs
         .iter()
@@ -777,6 +964,8 @@ pub fn calibrate(
         before,
         after,
         restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
+        search_loss: chosen_loss,
+        polish_steps,
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         evaluations,
@@ -828,6 +1017,72 @@ mod tests {
         assert_eq!(first, vec![0, 1, 3]);
         assert_eq!(of_position, vec![0, 1, 0, 2, 1]);
         assert_eq!(distinct(&[]), (vec![], vec![]));
+    }
+
+    #[test]
+    fn an_undamped_step_of_a_linear_fit_lands_on_its_least_squares_solution() {
+        // r(x) = A x − b, A = [[1, 0], [0, 2], [1, 1]], b = (1, 2, 3):
+        // AᵀA = [[2, 1], [1, 5]], Aᵀb = (4, 7), so x* = (AᵀA)⁻¹ Aᵀb
+        // = [[5, −1], [−1, 2]] (4, 7) / 9 = (13/9, 10/9). From x = 0 (r =
+        // −b) the step without damping is x* itself.
+        let a = vec![vec![1.0, 0.0], vec![0.0, 2.0], vec![1.0, 1.0]];
+        let step = damped_step(&a, &[-1.0, -2.0, -3.0], 0.0).expect("a step");
+        assert!((step[0] - 13.0 / 9.0).abs() < 1e-12, "{step:?}");
+        assert!((step[1] - 10.0 / 9.0).abs() < 1e-12, "{step:?}");
+        // Damping shortens it; a parameter no residual moves stays.
+        let damped = damped_step(&a, &[-1.0, -2.0, -3.0], 1.0).expect("a step");
+        assert!(damped[0].hypot(damped[1]) < step[0].hypot(step[1]));
+        let with_a_dead_column = vec![
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, 0.0, 2.0],
+            vec![1.0, 0.0, 1.0],
+        ];
+        let step = damped_step(&with_a_dead_column, &[-1.0, -2.0, -3.0], 0.0).expect("a step");
+        assert_eq!(step[1], 0.0);
+        assert!((step[2] - 10.0 / 9.0).abs() < 1e-12, "{step:?}");
+    }
+
+    #[test]
+    fn polishing_a_curved_valley_reaches_its_bottom_and_stops_there() {
+        // Rosenbrock's valley as residuals, its bottom moved into the box:
+        // r = (10 (y − x²), 0.5 − x), zero only at (0.5, 0.25). Central
+        // differences of a quadratic are exact, so the Jacobian is too.
+        let mut calls = 0;
+        let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+            calls += 1;
+            Ok(vec![10.0 * (x[1] - x[0] * x[0]), 0.5 - x[0]])
+        };
+        let start = vec![-0.5, 0.6];
+        let at = residuals(&start).expect("residuals");
+        let mut rounds_begun = Vec::new();
+        let polished = polish(&mut residuals, start, at, 50, &mut |round| {
+            rounds_begun.push(round);
+            Ok(())
+        })
+        .expect("polished");
+        assert!((polished.x[0] - 0.5).abs() < 1e-6, "{:?}", polished.x);
+        assert!((polished.x[1] - 0.25).abs() < 1e-6, "{:?}", polished.x);
+        assert!(polished.residuals.iter().all(|r| r.abs() < 1e-5));
+        // It stopped once nothing was better, well before 50 rounds, and
+        // its Jacobian is the one at its end: ∂r/∂x = (−20x, −1) at x = 0.5.
+        assert!(polished.moved < 50, "{}", polished.moved);
+        assert!((polished.jacobian[0][0] + 10.0).abs() < 1e-4);
+        assert!((polished.jacobian[0][1] - 10.0).abs() < 1e-12);
+        assert!((polished.jacobian[1][0] + 1.0).abs() < 1e-12);
+        assert_eq!(rounds_begun[0], 0);
+        // A stop request between rounds ends it with that error.
+        let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+            Ok(vec![10.0 * (x[1] - x[0] * x[0]), 0.5 - x[0]])
+        };
+        let at = residuals(&[-0.5, 0.6]).expect("residuals");
+        let stopped = polish(&mut residuals, vec![-0.5, 0.6], at, 5, &mut |round| {
+            if round == 1 {
+                Err(CalibrationError::TooFew(0))
+            } else {
+                Ok(())
+            }
+        });
+        assert!(matches!(stopped, Err(CalibrationError::TooFew(0))));
     }
 
     #[test]

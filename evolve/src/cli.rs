@@ -451,9 +451,16 @@ pub struct CalibrateArgs {
     /// from random points of the boxes.
     #[arg(long, default_value_t = 3)]
     pub restarts: usize,
-    /// Parameter sets tried in all (each simulates every fitted trial).
+    /// Parameter sets the restarts try in all (each simulates every fitted
+    /// trial). The polish and the standard errors come after, on top.
     #[arg(long, default_value_t = 600)]
     pub evaluations: usize,
+    /// Levenberg–Marquardt rounds from the restarts' best set: each a
+    /// Jacobian by finite differences (2 sets a parameter) and up to 5
+    /// damped steps, ending early when a round finds nothing better; the
+    /// standard errors come from the last Jacobian, at the estimate.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub polish_rounds: usize,
     /// Hold every Nth trial out of the fit, to measure the calibrated
     /// model on trials it was not fitted to; 0 holds none out.
     #[arg(long, value_name = "N", default_value_t = 4)]

@@ -93,6 +93,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         threads,
         uncertainty: true,
         step_size: SEARCH_STEP,
+        polish_rounds: args.polish_rounds,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",
@@ -109,14 +110,14 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let mut progress = WorkProgress::new("parameter sets", plan.evaluations as u64);
     let result = calibrate(&source, &base, &plan, &stop, &mut |p| {
         progress.set_total(p.budget as u64);
+        let phase = match p.polish_round {
+            Some(_) if plan.polish_rounds == 0 => "standard errors".to_owned(),
+            Some(round) => format!("polish round {}/{}", round + 1, plan.polish_rounds),
+            None => format!("restart {}/{}", p.restart + 1, p.restarts),
+        };
         progress.set(
             p.evaluations as u64,
-            &format!(
-                "restart {}/{}, best loss {:.4}",
-                p.restart + 1,
-                p.restarts,
-                p.best_loss
-            ),
+            &format!("{phase}, best loss {:.4}", p.best_loss),
         );
     });
     progress.clear();
@@ -208,6 +209,11 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             .map(|l| format!("{l:.4}"))
             .collect::<Vec<_>>()
             .join(" ")
+    )?;
+    writeln!(
+        out,
+        "polish:     {} Levenberg–Marquardt steps kept, loss {:.4} -> {:.4}",
+        c.polish_steps, c.search_loss, c.after.loss
     )
 }
 
@@ -230,6 +236,8 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
         "before": disagreement(&c.before),
         "after": disagreement(&c.after),
         "restart_losses": c.restart_losses,
+        "search_loss": c.search_loss,
+        "polish_steps": c.polish_steps,
         "pinned_spread": PINNED_SPREAD,
         "parameters": c.estimates.iter().map(|e| json!({
             "key": e.knob.key,
