@@ -1,7 +1,31 @@
 # Sourced by the measurement scripts (scripts/measure-reality-gap,
-# scripts/measure-model-assisted): hidden parameter sets and an emulator
-# hiding one. Needs $bin (the release binaries) and $out (with token and
-# arena.toml).
+# scripts/measure-model-assisted): their output folder, hidden parameter
+# sets and an emulator hiding one. Needs $bin (the release binaries) and
+# $out (the folder; prepare_out makes it).
+
+# Makes the folder $out (and sets $out to its absolute path) for the
+# measurement named $1 of settings $2, with a token and the 4 m arena. A
+# folder that holds runs of other settings is refused: a run there is kept
+# and the next run of the script does only what is missing.
+prepare_out() {
+    local name="$1" settings="$2"
+    mkdir -p "$out"
+    out="$(cd "$out" && pwd)"
+    if [ -e "$out/settings" ] && [ "$(cat "$out/settings")" != "$settings" ]; then
+        echo "$out holds runs of other settings ($(cat "$out/settings")); not mixing them with $settings" >&2
+        exit 2
+    fi
+    echo "$settings" > "$out/settings"
+    (umask 077; echo "$name" > "$out/token")
+    cat > "$out/arena.toml" <<'ARENA'
+cage_px = [20.0, 20.0, 820.0, 820.0]
+cage_m = [4.0, 4.0]
+# Carried back to the middle when the marker ends within 0.6 m of a wall:
+# a gait that walks 2 m a trial otherwise ends against one, and every
+# trial after it is blocked there.
+edge_margin_m = 0.6
+ARENA
+}
 
 # The hidden set of number $1: TOML on stdout.
 hidden() {
