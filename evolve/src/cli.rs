@@ -458,8 +458,12 @@ pub struct CalibrateArgs {
     /// Levenberg–Marquardt rounds from the restarts' best set: each a
     /// Jacobian by finite differences (2 sets a parameter) and up to 5
     /// damped steps, ending early when a round finds nothing better; the
-    /// standard errors come from the last Jacobian, at the estimate.
-    #[arg(long, value_name = "N", default_value_t = 3)]
+    /// standard errors come from the last Jacobian, at the estimate. None
+    /// by default: on five hidden sets the polish lowered the fitted
+    /// trials' loss, below the true parameters' twice, but raised the
+    /// held-out error on three of the five runs it moved and lowered it
+    /// on one (docs/design.md, "The reality gap").
+    #[arg(long, value_name = "N", default_value_t = 0)]
     pub polish_rounds: usize,
     /// Hold every Nth trial out of the fit, to measure the calibrated
     /// model on trials it was not fitted to; 0 holds none out.
