@@ -22,8 +22,8 @@
 //! box (half to one and a half times its nominal value by default; the
 //! valve delay 0 to 50 ms), scaled to [−1, 1] and clamped there, by CMA-ES
 //! restarted from the nominal set and from random points in the box; the
-//! best restart's set is polished by a few Levenberg–Marquardt rounds
-//! ([`polish`]), and the estimate is where they end. Which parameters the data pins down
+//! best restart's set may be polished by a few Levenberg–Marquardt rounds
+//! ([`polish`]; none by default), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
 //! Jacobian by finite differences) and of the restarts' spread. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
@@ -386,7 +386,7 @@ impl TrialFit {
     }
 
     fn loss(&self) -> f64 {
-        self.residuals().iter().map(|r| r * r).sum()
+        sum_of_squares(&self.residuals())
     }
 }
 
@@ -573,7 +573,6 @@ fn polish(
     rounds: usize,
     between: &mut dyn FnMut(usize) -> Result<(), CalibrationError>,
 ) -> Result<Polished, CalibrationError> {
-    let rss = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
     between(0)?;
     let mut polished = Polished {
         jacobian: jacobian(residuals, &x, &at)?,
@@ -598,7 +597,7 @@ fn polish(
                 break;
             }
             let r = residuals(&y)?;
-            if rss(&r) < rss(&polished.residuals) {
+            if sum_of_squares(&r) < sum_of_squares(&polished.residuals) {
                 damping /= 3.0;
                 better = Some((y, r));
                 break;
@@ -617,6 +616,18 @@ fn polish(
         polished.residuals = r;
     }
     Ok(polished)
+}
+
+/// The most parameter sets a [`polish`] of `rounds` rounds of `p`
+/// parameters simulates, with the residuals at its start: a Jacobian
+/// (2p) at the start and after each kept step, and its tries.
+fn polish_sets(p: usize, rounds: usize) -> usize {
+    1 + (rounds + 1) * 2 * p + rounds * POLISH_TRIES
+}
+
+/// The sum of the squares of `residuals`.
+fn sum_of_squares(residuals: &[f64]) -> f64 {
+    residuals.iter().map(|r| r * r).sum()
 }
 
 /// The Levenberg–Marquardt step δ = −(JᵀJ + λ·diag JᵀJ)⁻¹ Jᵀr; 0 for a
@@ -779,7 +790,7 @@ pub fn calibrate(
     let per_restart = (plan.evaluations / restarts).max(8);
     let p = plan.knobs.len();
     let polish_budget = if plan.uncertainty || plan.polish_rounds > 0 {
-        1 + (plan.polish_rounds + 1) * 2 * p + plan.polish_rounds * POLISH_TRIES
+        polish_sets(p, plan.polish_rounds)
     } else {
         0
     };
@@ -887,7 +898,7 @@ pub fn calibrate(
                 .collect())
         };
         let at = residuals(&best_x)?;
-        let loss_of = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>() / fitted as f64;
+        let loss_of = |r: &[f64]| sum_of_squares(r) / fitted as f64;
         let best_loss = chosen_loss.min(loss_of(&at));
         let mut between = |round: usize| -> Result<(), CalibrationError> {
             on_progress(&CalibrationProgress {
@@ -916,8 +927,7 @@ pub fn calibrate(
         evaluations = sets.get();
         let polished_loss = loss_of(&polished.residuals);
         let errors = if plan.uncertainty {
-            let rss = polished_loss * fitted as f64;
-            gauss_newton_errors(&polished.jacobian, rss)
+            gauss_newton_errors(&polished.jacobian, sum_of_squares(&polished.residuals))
                 .iter()
                 .zip(&plan.knobs)
                 // From scaled units to the parameter's own.
@@ -1047,9 +1057,7 @@ mod tests {
         // Rosenbrock's valley as residuals, its bottom moved into the box:
         // r = (10 (y − x²), 0.5 − x), zero only at (0.5, 0.25). Central
         // differences of a quadratic are exact, so the Jacobian is too.
-        let mut calls = 0;
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
-            calls += 1;
             Ok(vec![10.0 * (x[1] - x[0] * x[0]), 0.5 - x[0]])
         };
         let start = vec![-0.5, 0.6];
