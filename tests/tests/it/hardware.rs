@@ -19,12 +19,14 @@ mod realtime;
 /// trial by accident (the link's own tests set their faults).
 const RELAXED_LINK: &str = "heartbeat_timeout_ms = 1000";
 /// The default 100 ms heartbeat timeout, with steps late by up to 24 ms
-/// and 30 of 40 allowed: real time on a busy test machine.
-const RELAXED_TIMING: &str = "late_threshold_ms = 24\nmax_misses = 30";
+/// (just under a step: later is a skipped step) and 30 of 40 allowed, and
+/// a trial with a step that late still a fitness: real time on a busy test
+/// machine.
+const RELAXED_TIMING: &str = "late_threshold_ms = 24\nmax_misses = 30\nmax_late_ms = 24";
 /// Both: a test of stopping in real time, not of the loop's timing, on a
 /// machine whose other tests can hold a step back by 6 ms.
 const RELAXED_LINK_AND_TIMING: &str =
-    "heartbeat_timeout_ms = 1000\nlate_threshold_ms = 24\nmax_misses = 30";
+    "heartbeat_timeout_ms = 1000\nlate_threshold_ms = 24\nmax_misses = 30\nmax_late_ms = 24";
 
 /// A `capture emulate` on a free port of loopback; stopped when dropped.
 struct Emulator {

@@ -7,12 +7,19 @@
 //! so `scripts/test` runs these after all the others, one at a time
 //! (`cargo test -p nonaped-tests --test it -- hardware::realtime::
 //! --test-threads 1`), and skips them in the run of the others.
+//!
+//! Alone is not idle: CI's machines are shared, and a step held back
+//! 13 ms three trials running has been seen there with nothing else of
+//! ours running. So these tests relax the loop's limits (`RELAXED_TIMING`)
+//! where their claim is not the loop's timing, and set aside, printed,
+//! the attempts the loop failed for its timing: the daemon is right to
+//! fail them, and they say nothing of the claim under test.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use nonaped_schemas::proto;
+use nonaped_schemas::{Recording, proto};
 
 use super::{
     Emulator, KillOnDrop, RELAXED_TIMING, assert_complete, assert_log_times_never_go_back, read,
@@ -129,11 +136,16 @@ fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
     );
     let (_dir, recording) = emulator.evolved("1", "2");
     assert_complete(&recording, 2);
-    assert_eq!(recording.attempts.len(), 1);
-    let attempt = &recording.attempts[0];
+    let (attempts, set_aside) = attempts_beside_timing(&recording);
+    assert_eq!(attempts.len(), 1, "{attempts:?}");
+    let attempt = attempts[0];
     assert!(attempt.reason.contains("link"), "{}", attempt.reason);
     assert!(attempt.retried);
-    assert_eq!(attempt.evaluation_id, 2);
+    // The robot's trial 2: evaluation 2's first attempt, unless the timing
+    // failed one before it.
+    if set_aside == 0 {
+        assert_eq!(attempt.evaluation_id, 2);
+    }
     // The daemon saw the link go and retracted within a step or two.
     let line = emulator.journal_line("LINK_LOST");
     assert!(line.starts_with("trial 2 "), "{line}");
@@ -257,7 +269,8 @@ fn a_robot_busy_with_an_earlier_hosts_trial_is_waited_for() {
     assert_eq!(messages, 1 + 210 + 1);
     let recording = read(&record);
     assert_complete(&recording, 2);
-    assert!(recording.attempts.is_empty(), "{:?}", recording.attempts);
+    let (attempts, _) = attempts_beside_timing(&recording);
+    assert!(attempts.is_empty(), "{attempts:?}");
     for e in &recording.evaluations {
         for m in e.markers.iter().filter(|m| m.found) {
             assert!(
@@ -318,10 +331,35 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     assert!(line.contains("all actuators retracted"));
     let recording = read(&record);
     assert_complete(&recording, 2);
-    assert_eq!(recording.attempts.len(), 1);
+    let (attempts, _) = attempts_beside_timing(&recording);
+    assert_eq!(attempts.len(), 1, "{attempts:?}");
     assert!(
-        recording.attempts[0].reason.contains("HEARTBEAT_LOST"),
+        attempts[0].reason.contains("HEARTBEAT_LOST"),
         "{}",
-        recording.attempts[0].reason
+        attempts[0].reason
     );
+}
+
+/// The record's failed attempts but those the daemon failed for the
+/// loop's own timing (a step applied late or skipped, too many missed
+/// deadlines), and how many of those there were, each printed.
+fn attempts_beside_timing(recording: &Recording) -> (Vec<&proto::FailedAttempt>, usize) {
+    let timing = |a: &proto::FailedAttempt| {
+        a.reason.contains("ABORT_REASON_LATE") || a.reason.contains("ABORT_REASON_MISSED_STEPS")
+    };
+    let mut set_aside = 0;
+    let rest = recording
+        .attempts
+        .iter()
+        .filter(|a| {
+            if timing(a) {
+                eprintln!("set aside, a failure of the machine's timing: {a:?}");
+                set_aside += 1;
+                false
+            } else {
+                true
+            }
+        })
+        .collect();
+    (rest, set_aside)
 }
