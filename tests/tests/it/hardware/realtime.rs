@@ -141,11 +141,12 @@ fn a_link_dropped_mid_trial_is_retracted_retried_and_recorded_once() {
     let attempt = attempts[0];
     assert!(attempt.reason.contains("link"), "{}", attempt.reason);
     assert!(attempt.retried);
-    // The robot's trial 2: evaluation 2's first attempt, unless the timing
-    // failed one before it.
-    if set_aside == 0 {
-        assert_eq!(attempt.evaluation_id, 2);
-    }
+    // The robot's trial 2: evaluation 2's first attempt, or evaluation 1's
+    // second if the timing failed its first.
+    let failed_before = set_aside
+        .iter()
+        .any(|a| a.start_unix_ns < attempt.start_unix_ns);
+    assert_eq!(attempt.evaluation_id, if failed_before { 1 } else { 2 });
     // The daemon saw the link go and retracted within a step or two.
     let line = emulator.journal_line("LINK_LOST");
     assert!(line.starts_with("trial 2 "), "{line}");
@@ -340,26 +341,17 @@ fn a_host_frozen_mid_trial_loses_the_trial_within_the_heartbeat_timeout() {
     );
 }
 
-/// The record's failed attempts but those the daemon failed for the
+/// The record's failed attempts split: those the daemon failed for the
 /// loop's own timing (a step applied late or skipped, too many missed
-/// deadlines), and how many of those there were, each printed.
-fn attempts_beside_timing(recording: &Recording) -> (Vec<&proto::FailedAttempt>, usize) {
-    let timing = |a: &proto::FailedAttempt| {
+/// deadlines), each printed, and the rest.
+fn attempts_beside_timing(
+    recording: &Recording,
+) -> (Vec<&proto::FailedAttempt>, Vec<&proto::FailedAttempt>) {
+    let (timing, rest): (Vec<_>, Vec<_>) = recording.attempts.iter().partition(|a| {
         a.reason.contains("ABORT_REASON_LATE") || a.reason.contains("ABORT_REASON_MISSED_STEPS")
-    };
-    let mut set_aside = 0;
-    let rest = recording
-        .attempts
-        .iter()
-        .filter(|a| {
-            if timing(a) {
-                eprintln!("set aside, a failure of the machine's timing: {a:?}");
-                set_aside += 1;
-                false
-            } else {
-                true
-            }
-        })
-        .collect();
-    (rest, set_aside)
+    });
+    for a in &timing {
+        eprintln!("set aside, a failure of the machine's timing: {a:?}");
+    }
+    (rest, timing)
 }
