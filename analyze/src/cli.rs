@@ -129,6 +129,18 @@ pub struct ModelArgs {
     /// Write to this file instead of standard output (needed for parquet).
     #[arg(short, long, value_name = "PATH")]
     pub output: Option<PathBuf>,
+    /// Also draw how the models converged (PNG or SVG): per trial the
+    /// distance they predicted against the one measured, and the fitness;
+    /// per fitted parameter the candidates' values at each step over its
+    /// box, the record's value dashed.
+    #[arg(long, value_name = "PATH")]
+    pub figure: Option<PathBuf>,
+    /// A parameter file of the robot's true parameters (an emulator's
+    /// `--true-params`), drawn in the figure's parameter panels beside the
+    /// models' and, in the table format, listed after the table with the
+    /// last step's candidates: how near the truth they came.
+    #[arg(long, value_name = "PARAMS.toml")]
+    pub truth: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

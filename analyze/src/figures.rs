@@ -1,6 +1,7 @@
 //! The paper's figures, as PNG or SVG (by the output's extension):
 //! Fig. 8 footprints, Fig. 4 progress of a run, Fig. 5 gaits of many runs;
-//! and one record's fitness against another's (the reality gap).
+//! one record's fitness against another's (the reality gap); and how a
+//! model-assisted run's models converged.
 
 use std::path::Path;
 use std::sync::Once;
@@ -10,7 +11,9 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use crate::metrics::EvaluationMetrics;
+use crate::model::{Convergence, ParameterTrace, mean_and_spread};
 use crate::stability::Stability;
+use nonaped_schemas::proto;
 
 /// Font every figure draws its text in (ab_glyph finds no system fonts).
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -554,6 +557,301 @@ impl Figure for FitnessPairs<'_> {
             .map_err(draw_err)?;
         Ok(())
     }
+}
+
+/// How a model-assisted run's models converged (`analyze model
+/// --figure`): (a) per trial the distance the candidates predicted (mean,
+/// ± their spread, coloured by why the trial was chosen) and the one the
+/// camera measured; (b) each trial's fitness and the best so far; then a
+/// panel per fitted parameter, over its box: each candidate's value at
+/// each model step, their mean, the record's value (dashed) and the
+/// robot's true one where known (green).
+#[derive(Debug)]
+pub struct ModelConvergence<'a> {
+    pub convergence: &'a Convergence,
+    pub title: String,
+}
+
+const PARAMETER_COLUMNS: usize = 3;
+
+impl ModelConvergence<'_> {
+    fn parameter_rows(&self) -> usize {
+        self.convergence
+            .parameters
+            .len()
+            .div_ceil(PARAMETER_COLUMNS)
+    }
+}
+
+impl Figure for ModelConvergence<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1500, 40 + 340 + 250 * self.parameter_rows() as u32)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError> {
+        let c = self.convergence;
+        if c.trials.is_empty() {
+            return Err(FigureError::Empty(
+                "the record holds no model step".to_owned(),
+            ));
+        }
+        let (header, body) = root.split_vertically(40);
+        header
+            .draw(&Text::new(
+                self.title.clone(),
+                (60, 10),
+                ("sans-serif", 18).into_font(),
+            ))
+            .map_err(draw_err)?;
+        let (top, grid) = body.split_vertically(340);
+        let (left, right) = top.split_horizontally(900);
+        let last = c.trials.iter().map(|t| t.trial).max().unwrap_or(1);
+        let trials = 0.5..f64::from(last) + 0.5;
+        distance_panel(&left, c, trials.clone())?;
+        fitness_panel(&right, c, trials.clone())?;
+        let rows = self.parameter_rows().max(1);
+        for (area, trace) in grid
+            .split_evenly((rows, PARAMETER_COLUMNS))
+            .iter()
+            .zip(&c.parameters)
+        {
+            parameter_panel(area, trace, trials.clone())?;
+        }
+        Ok(())
+    }
+}
+
+const MEASURED: RGBColor = RGBColor(20, 20, 20);
+const TRUTH: RGBColor = RGBColor(30, 150, 60);
+
+fn choice_color(choice: proto::ModelChoice) -> RGBColor {
+    match choice {
+        proto::ModelChoice::Explore => RGBColor(70, 110, 200),
+        proto::ModelChoice::Exploit => RGBColor(220, 120, 20),
+        _ => RGBColor(150, 150, 150),
+    }
+}
+
+fn distance_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    c: &Convergence,
+    trials: std::ops::Range<f64>,
+) -> Result<(), FigureError> {
+    let top = c
+        .trials
+        .iter()
+        .flat_map(|t| [t.measured_m, t.predicted.map(|(m, s)| m + s)])
+        .flatten()
+        .fold(0.0f64, f64::max);
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(34)
+        .y_label_area_size(60)
+        .caption(
+            "a: distance per trial, the models' prediction (mean ± spread) and the camera's",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(trials, 0.0..(top * 1.08).max(0.01))
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("hardware trial")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_desc("marker distance, at rest to at rest (m)")
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(draw_err)?;
+    let predicted: Vec<(f64, f64, f64, RGBColor)> = c
+        .trials
+        .iter()
+        .filter_map(|t| {
+            let (mean, spread) = t.predicted?;
+            Some((f64::from(t.trial), mean, spread, choice_color(t.choice)))
+        })
+        .collect();
+    chart
+        .draw_series(predicted.iter().map(|&(x, mean, spread, color)| {
+            PathElement::new(
+                vec![(x, mean - spread), (x, mean + spread)],
+                color.stroke_width(2),
+            )
+        }))
+        .map_err(draw_err)?;
+    for (choice, name) in [
+        (proto::ModelChoice::Explore, "predicted, exploring (κ > 0)"),
+        (proto::ModelChoice::Exploit, "predicted, exploiting (κ ≤ 0)"),
+    ] {
+        let color = choice_color(choice);
+        chart
+            .draw_series(
+                predicted
+                    .iter()
+                    .filter(|p| p.3 == color)
+                    .map(|&(x, mean, _, _)| {
+                        EmptyElement::at((x, mean))
+                            + Rectangle::new([(-4, -4), (4, 4)], color.filled())
+                    }),
+            )
+            .map_err(draw_err)?
+            .label(name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 4), (x + 8, y + 4)], color.filled()));
+    }
+    chart
+        .draw_series(c.trials.iter().filter_map(|t| {
+            let color = choice_color(t.choice);
+            let style = if t.predicted.is_some() {
+                MEASURED.filled()
+            } else {
+                color.filled()
+            };
+            Some(Circle::new((f64::from(t.trial), t.measured_m?), 4, style))
+        }))
+        .map_err(draw_err)?
+        .label("measured (grey: a random initial trial)")
+        .legend(|(x, y)| Circle::new((x + 4, y), 4, MEASURED.filled()));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(200, 200, 200))
+        .label_font(("sans-serif", 12))
+        .draw()
+        .map_err(draw_err)
+}
+
+fn fitness_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    c: &Convergence,
+    trials: std::ops::Range<f64>,
+) -> Result<(), FigureError> {
+    let (lo, hi) = range(c.trials.iter().filter_map(|t| t.fitness));
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(34)
+        .y_label_area_size(60)
+        .caption(
+            "b: fitness per trial, and the best so far",
+            ("sans-serif", 15),
+        )
+        .build_cartesian_2d(trials, lo.min(0.0)..hi)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("hardware trial")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_desc(format!("fitness ({})", c.fitness_unit))
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(draw_err)?;
+    chart
+        .draw_series(c.trials.iter().filter_map(|t| {
+            Some(Circle::new(
+                (f64::from(t.trial), t.fitness?),
+                3,
+                choice_color(t.choice).filled(),
+            ))
+        }))
+        .map_err(draw_err)?;
+    let best: Vec<(f64, f64)> = c
+        .trials
+        .iter()
+        .filter_map(|t| Some((f64::from(t.trial), t.best_fitness?)))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(
+            best,
+            ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(2),
+        ))
+        .map_err(draw_err)?;
+    Ok(())
+}
+
+fn parameter_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    trace: &ParameterTrace,
+    trials: std::ops::Range<f64>,
+) -> Result<(), FigureError> {
+    let short = trace.key.rsplit('.').next().unwrap_or(&trace.key);
+    let digits = |v: f64| {
+        if v.abs() >= 10.0 {
+            1
+        } else if v.abs() >= 0.1 {
+            3
+        } else {
+            4
+        }
+    };
+    let show = |v: f64| format!("{v:.*}", digits(v));
+    let mut caption = match trace.last() {
+        Some((mean, spread)) => format!("{short}: {} ± {spread:.*}", show(mean), digits(mean)),
+        None => short.to_owned(),
+    };
+    if let Some(truth) = trace.truth {
+        caption += &format!(" (truth {})", show(truth));
+    }
+    let (low, high) = trace.bounds;
+    let (low, high) = if high > low {
+        (low, high)
+    } else {
+        (low - 0.5, low + 0.5)
+    };
+    let (x0, x1) = (trials.start, trials.end);
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(28)
+        .y_label_area_size(56)
+        .caption(caption, ("sans-serif", 14))
+        .build_cartesian_2d(trials, low..high)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| show(*y))
+        .light_line_style(RGBColor(245, 245, 245))
+        .label_style(("sans-serif", 11))
+        .draw()
+        .map_err(draw_err)?;
+    if let Some(record) = trace.record {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x0, record), (x1, record)],
+                6,
+                4,
+                RGBColor(120, 120, 120).stroke_width(1),
+            ))
+            .map_err(draw_err)?;
+    }
+    if let Some(truth) = trace.truth {
+        chart
+            .draw_series(LineSeries::new(
+                [(x0, truth), (x1, truth)],
+                TRUTH.stroke_width(2),
+            ))
+            .map_err(draw_err)?;
+    }
+    chart
+        .draw_series(trace.steps.iter().flat_map(|(trial, values)| {
+            values.iter().map(move |&v| {
+                Circle::new(
+                    (f64::from(*trial), v),
+                    2,
+                    RGBColor(70, 110, 200).mix(0.6).filled(),
+                )
+            })
+        }))
+        .map_err(draw_err)?;
+    let means: Vec<(f64, f64)> = trace
+        .steps
+        .iter()
+        .filter_map(|(trial, values)| Some((f64::from(*trial), mean_and_spread(values)?.0)))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(
+            means,
+            RGBColor(70, 110, 200).stroke_width(2),
+        ))
+        .map_err(draw_err)?;
+    Ok(())
 }
 
 #[cfg(test)]

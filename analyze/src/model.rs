@@ -7,7 +7,8 @@ use std::path::Path;
 
 use arrow::array::RecordBatch;
 use arrow::error::ArrowError;
-use nonaped_schemas::contract::marker_displacement_xy;
+use nonaped_schemas::contract::{fitness_unit, marker_displacement_xy};
+use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{Completion, ReadError, Recording, StreamOptions, proto};
 
 use crate::table::column_of;
@@ -37,19 +38,16 @@ impl StepRow {
     /// Over the candidates, each parameter's mean and (population)
     /// standard deviation.
     pub fn parameter_spread(&self, key: &str) -> Option<(f64, f64)> {
-        let values: Vec<f64> = self
-            .step
+        mean_and_spread(&self.candidate_values(key))
+    }
+
+    /// Each candidate's value of parameter `key`.
+    pub fn candidate_values(&self, key: &str) -> Vec<f64> {
+        self.step
             .candidates
             .iter()
             .filter_map(|c| c.parameters.iter().find(|p| p.key == key).map(|p| p.value))
-            .collect();
-        if values.is_empty() {
-            return None;
-        }
-        let n = values.len() as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        let variance = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-        Some((mean, variance.sqrt()))
+            .collect()
     }
 }
 
@@ -59,6 +57,13 @@ pub struct ModelSteps {
     pub completion: Completion,
     /// The parameters the models fit, as `/run` names them.
     pub keys: Vec<String>,
+    /// Each one's box (low, high), in the order of `keys`.
+    pub boxes: Vec<(f64, f64)>,
+    /// The record's parameter set (`/run`'s, the model the run started
+    /// from); `None` where it does not read as one.
+    pub record_parameters: Option<RobotParams>,
+    /// The unit of the trials' fitness (`px` from a camera).
+    pub fitness_unit: &'static str,
     pub rows: Vec<StepRow>,
 }
 
@@ -80,6 +85,13 @@ impl ModelSteps {
             return Err(ModelError::NotAssisted(path.display().to_string()));
         };
         let keys = settings.parameters.iter().map(|p| p.key.clone()).collect();
+        let boxes = settings
+            .parameters
+            .iter()
+            .map(|p| (p.low, p.high))
+            .collect();
+        let record_parameters =
+            RobotParams::from_toml_str(&recording.run.robot_parameters_toml).ok();
         let evaluations: BTreeMap<u64, &proto::Evaluation> = recording
             .evaluations
             .iter()
@@ -110,8 +122,58 @@ impl ModelSteps {
         Ok(ModelSteps {
             completion: recording.completion,
             keys,
+            boxes,
+            record_parameters,
+            fitness_unit: recording
+                .evaluations
+                .first()
+                .map_or("px", |e| fitness_unit(e.evaluation.fitness_kind())),
             rows,
         })
+    }
+
+    /// The figure of how the models converged, with the parameters the
+    /// robot truly has drawn beside theirs where they are known (an
+    /// emulator's `--true-params`).
+    pub fn convergence(&self, truth: Option<&RobotParams>) -> Convergence {
+        let trials = self
+            .rows
+            .iter()
+            .map(|row| TrialPoint {
+                trial: row.step.step + 1,
+                choice: row.step.choice(),
+                predicted: (!row.step.candidates.is_empty())
+                    .then_some((row.step.predicted_mean_m, row.step.predicted_spread_m)),
+                measured_m: row.measured_distance_m,
+                fitness: row.fitness,
+                best_fitness: row.best_fitness,
+            })
+            .collect();
+        let parameters = self
+            .keys
+            .iter()
+            .zip(&self.boxes)
+            .map(|(key, &bounds)| ParameterTrace {
+                key: key.clone(),
+                bounds,
+                record: self
+                    .record_parameters
+                    .as_ref()
+                    .and_then(|p| p.value_of(key)),
+                truth: truth.and_then(|p| p.value_of(key)),
+                steps: self
+                    .rows
+                    .iter()
+                    .filter(|row| !row.step.candidates.is_empty())
+                    .map(|row| (row.step.step + 1, row.candidate_values(key)))
+                    .collect(),
+            })
+            .collect();
+        Convergence {
+            trials,
+            parameters,
+            fitness_unit: self.fitness_unit,
+        }
     }
 
     /// A row per step: its choice, κ, the models' prediction and the
@@ -169,6 +231,64 @@ impl ModelSteps {
     }
 }
 
+/// What [`crate::figures`] draws of a model-assisted run: per trial the
+/// models' prediction and the robot's measure, and per fitted parameter
+/// the candidates' values at each model step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Convergence {
+    pub trials: Vec<TrialPoint>,
+    pub parameters: Vec<ParameterTrace>,
+    pub fitness_unit: &'static str,
+}
+
+/// One hardware trial of a model-assisted run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialPoint {
+    /// From 1.
+    pub trial: u32,
+    pub choice: proto::ModelChoice,
+    /// The candidates' predicted distance, mean and spread (metres); none
+    /// for an initial trial.
+    pub predicted: Option<(f64, f64)>,
+    pub measured_m: Option<f64>,
+    pub fitness: Option<f64>,
+    pub best_fitness: Option<f64>,
+}
+
+/// One fitted parameter over a run's model steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParameterTrace {
+    pub key: String,
+    /// Its box (low, high).
+    pub bounds: (f64, f64),
+    /// The record's value (the model the run started from).
+    pub record: Option<f64>,
+    /// The robot's true value, where known.
+    pub truth: Option<f64>,
+    /// Per model step: the trial it chose (from 1) and each candidate's
+    /// value.
+    pub steps: Vec<(u32, Vec<f64>)>,
+}
+
+impl ParameterTrace {
+    /// The candidates' mean and (population) standard deviation at the
+    /// last model step.
+    pub fn last(&self) -> Option<(f64, f64)> {
+        mean_and_spread(&self.steps.last()?.1)
+    }
+}
+
+/// Mean and population standard deviation; `None` of nothing.
+pub fn mean_and_spread(values: &[f64]) -> Option<(f64, f64)> {
+    if values.is_empty() {
+        return None;
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let variance = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    Some((mean, variance.sqrt()))
+}
+
 /// The choice as the tables name it.
 pub fn choice_name(choice: proto::ModelChoice) -> &'static str {
     match choice {
@@ -219,5 +339,58 @@ mod tests {
             ..row
         };
         assert_eq!(initial.prediction_error_m(), None);
+    }
+
+    #[test]
+    fn the_convergence_figure_s_data_by_hand() {
+        let initial = StepRow {
+            step: proto::ModelStep::default(),
+            fitness: Some(50.0),
+            measured_distance_m: Some(0.25),
+            best_fitness: Some(50.0),
+        };
+        let mut model = proto::ModelStep {
+            step: 1,
+            candidates: vec![candidate(30.0, 0.5), candidate(36.0, 0.9)],
+            predicted_mean_m: 0.7,
+            predicted_spread_m: 0.2,
+            ..proto::ModelStep::default()
+        };
+        model.set_choice(proto::ModelChoice::Exploit);
+        let steps = ModelSteps {
+            completion: Completion::Finished,
+            keys: vec!["actuator.push_force_n".to_owned(), "mass.rod_kg".to_owned()],
+            boxes: vec![(20.0, 70.0), (0.1, 0.3)],
+            record_parameters: Some(RobotParams::default()),
+            fitness_unit: "px",
+            rows: vec![
+                initial,
+                StepRow {
+                    step: model,
+                    fitness: Some(40.0),
+                    measured_distance_m: Some(0.6),
+                    best_fitness: Some(50.0),
+                },
+            ],
+        };
+        let truth = RobotParams::from_toml_str("[actuator]\npush_force_n = 35.0\n").expect("toml");
+        let c = steps.convergence(Some(&truth));
+        assert_eq!(c.trials.len(), 2);
+        assert_eq!((c.trials[0].trial, c.trials[0].predicted), (1, None));
+        assert_eq!(c.trials[1].trial, 2);
+        assert_eq!(c.trials[1].predicted, Some((0.7, 0.2)));
+        assert_eq!(c.trials[1].choice, proto::ModelChoice::Exploit);
+        let push = &c.parameters[0];
+        assert_eq!(push.bounds, (20.0, 70.0));
+        assert_eq!(push.record, Some(47.1), "the model's push force");
+        assert_eq!(push.truth, Some(35.0));
+        // Only the model step has candidates: the trial it chose, theirs.
+        assert_eq!(push.steps, vec![(2, vec![30.0, 36.0])]);
+        assert_eq!(push.last(), Some((33.0, 3.0)));
+        // A key no candidate holds and no parameter file has.
+        let other = &c.parameters[1];
+        assert_eq!((other.record, other.truth), (None, None));
+        assert_eq!(other.steps, vec![(2, vec![])]);
+        assert_eq!(other.last(), None);
     }
 }

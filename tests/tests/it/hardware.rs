@@ -1317,10 +1317,91 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
             assert!((error - (step.predicted_mean_m - distance)).abs() < 1e-9);
         }
     }
+    assert_model_figure_and_truth(&b, &record, &dir.path().join("hidden.toml"));
     println!(
         "model-assisted fitnesses: {:?}",
         trials(&a).iter().map(|t| t.1).collect::<Vec<_>>()
     );
+}
+
+/// `analyze model --truth --figure` of a model-assisted record whose robot
+/// hid a push force of 35 N: the last step's candidates beside the truth,
+/// recomputed here from the record, in the table and in the figure's
+/// caption; the figure as PNG (its size: one parameter panel) and as SVG.
+fn assert_model_figure_and_truth(recording: &Recording, record: &Path, hidden: &Path) {
+    let last = recording.model_steps.last().expect("model steps");
+    let push: Vec<f64> = last
+        .candidates
+        .iter()
+        .map(|c| c.parameters[0].value)
+        .collect();
+    let mean = push.iter().sum::<f64>() / push.len() as f64;
+    let spread = (push.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / push.len() as f64).sqrt();
+    let dir = record.parent().expect("a folder");
+    for extension in ["png", "svg"] {
+        let figure = dir.join(format!("model.{extension}"));
+        let output = Command::new(binary("analyze"))
+            .arg("model")
+            .arg(record)
+            .arg("--truth")
+            .arg(hidden)
+            .arg("--figure")
+            .arg(&figure)
+            .output()
+            .expect("analyze runs");
+        succeeded(&output);
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with("actuator.push_force_n"))
+            .unwrap_or_else(|| panic!("no truth line: {stdout}"));
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let number = |i: usize| words[i].parse::<f64>().expect("a number");
+        assert!((number(1) - mean).abs() < 1e-4, "{line}");
+        assert!((number(2) - spread).abs() < 1e-4, "{line}");
+        assert_eq!(number(3), 35.0, "{line}");
+        let error = format!("{:+.1}", (mean - 35.0) / 35.0 * 100.0);
+        assert_eq!(words[4], error, "{line}");
+        let within = if (mean - 35.0).abs() <= spread {
+            "yes"
+        } else {
+            "no"
+        };
+        assert_eq!(words.last(), Some(&within), "{line}");
+        if extension == "png" {
+            let image = image::open(&figure).expect("a PNG").to_rgb8();
+            assert_eq!(image.dimensions(), (1500, 40 + 340 + 250));
+            // Drawn on: not one colour.
+            let first = image.get_pixel(0, 0);
+            assert!(image.pixels().any(|p| p != first));
+        } else {
+            let text = std::fs::read_to_string(&figure).expect("svg");
+            let document = roxmltree::Document::parse(&text).expect("SVG is XML");
+            let caption = format!("push_force_n: {mean:.1} ± {spread:.1} (truth 35.0)");
+            assert!(
+                document
+                    .descendants()
+                    .filter_map(|n| n.text())
+                    .any(|t| t.trim() == caption),
+                "no caption {caption:?} in the SVG"
+            );
+        }
+    }
+    // A truth that is not a parameter file is refused, before anything is
+    // written.
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[actuator]\npush_force_n = \"strong\"\n").expect("toml");
+    let output = Command::new(binary("analyze"))
+        .arg("model")
+        .arg(record)
+        .arg("--truth")
+        .arg(&bad)
+        .output()
+        .expect("analyze runs");
+    assert!(!output.status.success());
+    assert!(output.stdout.is_empty());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("is not a robot parameter file"), "{stderr}");
 }
 
 #[test]
