@@ -25,7 +25,10 @@
 //! best restart's set may be polished by a few Levenberg–Marquardt rounds
 //! ([`polish`]; none by default), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
-//! Jacobian by finite differences) and of the restarts' spread. Every fourth trial (by
+//! Jacobian by finite differences) and of the restarts' spread. Where no
+//! parameter is pinned down alone, a product of powers of them may be
+//! (forces over masses): [`combinations`], the principal axes of the
+//! estimates' covariance in logarithms. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
 
 use std::time::Instant;
@@ -218,11 +221,48 @@ impl Estimate {
     }
 }
 
+/// A combination Πθⱼ^eⱼ of the estimates is pinned down when it is known
+/// within this share of its value (two standard errors).
+pub const PINNED_COMBINATION: f64 = 0.05;
+
+/// A product of powers of the parameters, Πθⱼ^eⱼ, along one principal axis
+/// of the estimates' covariance in logarithms ([`combinations`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Combination {
+    /// Per knob, in the plan's order, its exponent: the largest 1 in
+    /// magnitude, the first of a twentieth of that or more positive; 0 for
+    /// a parameter left out (no residual moves it, or its estimate is not
+    /// positive).
+    pub exponents: Vec<f64>,
+    /// Two standard errors of log Πθⱼ^eⱼ: the product is known within a
+    /// factor of exp(±tolerance), about ± that share of it.
+    pub tolerance: f64,
+}
+
+impl Combination {
+    /// The product at the parameter values `values` (the plan's order).
+    pub fn value(&self, values: &[f64]) -> f64 {
+        self.exponents
+            .iter()
+            .zip(values)
+            .filter(|(e, _)| **e != 0.0)
+            .map(|(e, v)| v.powf(*e))
+            .product()
+    }
+
+    pub fn pinned(&self) -> bool {
+        self.tolerance <= PINNED_COMBINATION
+    }
+}
+
 /// What a calibration found.
 #[derive(Debug, Clone)]
 pub struct Calibration {
     pub params: RobotParams,
     pub estimates: Vec<Estimate>,
+    /// The combinations of the estimates, best known first (empty without
+    /// the standard errors).
+    pub combinations: Vec<Combination>,
     pub before: Disagreement,
     pub after: Disagreement,
     /// Each restart's best loss.
@@ -707,6 +747,115 @@ fn gauss_newton_errors(jacobian: &[Vec<f64>], rss: f64) -> Vec<Option<f64>> {
     errors
 }
 
+/// The principal axes of the estimates' covariance s²(JᵀJ)⁻¹ (as in
+/// [`gauss_newton_errors`]) in the logarithms of the parameters, best
+/// known first: each a product Πθⱼ^eⱼ and how well the fit knows it. The
+/// scaled coordinate uⱼ of [`Knob::value`] moves θⱼ by (high − low)/2 a
+/// unit, so d log θⱼ = duⱼ (high − low) / (2θⱼ). Parameters whose estimate
+/// (`values`, the knobs' order) is not positive have no logarithm and are
+/// left out; marginalised, not held fixed: the others' covariance is taken
+/// as it is. Where forces trade off against masses the trials pin down
+/// their ratio better than either (the "sloppy" directions of a model's
+/// parameters are the long axes).
+pub fn combinations(
+    jacobian: &[Vec<f64>],
+    rss: f64,
+    knobs: &[Knob],
+    values: &[f64],
+) -> Vec<Combination> {
+    let m = jacobian.len();
+    let moved = moved_columns(jacobian);
+    let Some(inverse) = invert(normal_matrix(jacobian, &moved)) else {
+        return Vec::new();
+    };
+    let variance = rss / (m.saturating_sub(moved.len()).max(1)) as f64;
+    // Positions in `moved` of the parameters with a logarithm, and the
+    // factor from scaled units to it.
+    let logs: Vec<(usize, f64)> = moved
+        .iter()
+        .enumerate()
+        .filter(|&(_, &j)| values[j] > 0.0)
+        .map(|(k, &j)| (k, (knobs[j].high - knobs[j].low) / (2.0 * values[j])))
+        .collect();
+    let covariance: Vec<Vec<f64>> = logs
+        .iter()
+        .map(|&(a, fa)| {
+            logs.iter()
+                .map(|&(b, fb)| variance * inverse[a][b] * fa * fb)
+                .collect()
+        })
+        .collect();
+    let (eigenvalues, eigenvectors) = symmetric_eigen(covariance);
+    let mut out: Vec<Combination> = eigenvalues
+        .iter()
+        .zip(&eigenvectors)
+        .filter_map(|(&lambda, axis)| {
+            let largest = axis.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+            if largest == 0.0 || !lambda.is_finite() {
+                return None;
+            }
+            // The first exponent of some weight positive.
+            let first = axis.iter().find(|c| c.abs() >= 0.05 * largest)?;
+            let scale = largest.copysign(*first);
+            let mut exponents = vec![0.0; knobs.len()];
+            for (&(k, _), component) in logs.iter().zip(axis) {
+                exponents[moved[k]] = component / scale;
+            }
+            Some(Combination {
+                exponents,
+                tolerance: 2.0 * lambda.max(0.0).sqrt() / scale.abs(),
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| a.tolerance.total_cmp(&b.tolerance));
+    out
+}
+
+/// The eigenvalues of a symmetric matrix and their unit eigenvectors (the
+/// i-th vector the i-th value's), by cyclic Jacobi rotations.
+fn symmetric_eigen(mut a: Vec<Vec<f64>>) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let n = a.len();
+    let mut v: Vec<Vec<f64>> = (0..n)
+        .map(|i| (0..n).map(|j| f64::from(u8::from(i == j))).collect())
+        .collect();
+    let total: f64 = a.iter().flatten().map(|x| x * x).sum();
+    for _sweep in 0..64 {
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i][j] * a[i][j])
+            .sum();
+        if off <= 1e-30 * total {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                if a[p][q] == 0.0 {
+                    continue;
+                }
+                // The rotation J that zeroes a[p][q] in JᵀAJ.
+                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                let rotate = |x: f64, y: f64| (c * x - s * y, s * x + c * y);
+                for row in a.iter_mut() {
+                    (row[p], row[q]) = rotate(row[p], row[q]);
+                }
+                let (upper, lower) = a.split_at_mut(q);
+                for (x, y) in upper[p].iter_mut().zip(lower[0].iter_mut()) {
+                    (*x, *y) = rotate(*x, *y);
+                }
+                for row in v.iter_mut() {
+                    (row[p], row[q]) = rotate(row[p], row[q]);
+                }
+            }
+        }
+    }
+    let values = (0..n).map(|i| a[i][i]).collect();
+    let vectors = (0..n).map(|i| (0..n).map(|k| v[k][i]).collect()).collect();
+    (values, vectors)
+}
+
 /// The inverse of a symmetric positive definite matrix by Gauss–Jordan
 /// elimination with partial pivoting; `None` when it is singular.
 fn invert(mut a: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
@@ -887,7 +1036,7 @@ pub fn calibrate(
         (params_at(base, &plan.knobs, &best_x)?, best_x, best_loss)
     };
     let mut polish_steps = 0;
-    let (params, best_x, errors) = if plan.uncertainty || plan.polish_rounds > 0 {
+    let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
         let sets = std::cell::Cell::new(evaluations);
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
             sets.set(sets.get() + 1);
@@ -926,15 +1075,25 @@ pub fn calibrate(
         )?;
         evaluations = sets.get();
         let polished_loss = loss_of(&polished.residuals);
-        let errors = if plan.uncertainty {
-            gauss_newton_errors(&polished.jacobian, sum_of_squares(&polished.residuals))
+        let (errors, combinations) = if plan.uncertainty {
+            let rss = sum_of_squares(&polished.residuals);
+            let at: Vec<f64> = plan
+                .knobs
                 .iter()
-                .zip(&plan.knobs)
-                // From scaled units to the parameter's own.
-                .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
-                .collect()
+                .zip(&polished.x)
+                .map(|(knob, &x)| knob.value(x))
+                .collect();
+            (
+                gauss_newton_errors(&polished.jacobian, rss)
+                    .iter()
+                    .zip(&plan.knobs)
+                    // From scaled units to the parameter's own.
+                    .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
+                    .collect(),
+                combinations(&polished.jacobian, rss, &plan.knobs, &at),
+            )
         } else {
-            vec![None; p]
+            (vec![None; p], Vec::new())
         };
         // The record's own parameters, kept as they are, may fit a little
         // differently from their point in the boxes: a polish of that
@@ -946,12 +1105,13 @@ pub fn calibrate(
                 params_at(base, &plan.knobs, &polished.x)?,
                 polished.x,
                 errors,
+                combinations,
             )
         } else {
-            (params, best_x, errors)
+            (params, best_x, errors, combinations)
         }
     } else {
-        (params, best_x, vec![None; p])
+        (params, best_x, vec![None; p], Vec::new())
     };
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
     let estimates = plan
@@ -971,6 +1131,7 @@ pub fn calibrate(
     Ok(Calibration {
         params,
         estimates,
+        combinations,
         before,
         after,
         restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
@@ -1118,5 +1279,113 @@ mod tests {
             gauss_newton_errors(&[vec![0.0], vec![0.0]], 1.0),
             vec![None]
         );
+    }
+
+    #[test]
+    fn jacobi_rotations_find_the_eigenvalues_and_eigenvectors() {
+        // [[2, 1], [1, 2]]: 1 along (1, −1)/√2, 3 along (1, 1)/√2.
+        let (values, vectors) = symmetric_eigen(vec![vec![2.0, 1.0], vec![1.0, 2.0]]);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let mut pairs: Vec<(f64, Vec<f64>)> = values.into_iter().zip(vectors).collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert!((pairs[0].0 - 1.0).abs() < 1e-12 && (pairs[1].0 - 3.0).abs() < 1e-12);
+        let sign = |v: &[f64]| v[0].signum();
+        let first: Vec<f64> = pairs[0].1.iter().map(|x| x * sign(&pairs[0].1)).collect();
+        let second: Vec<f64> = pairs[1].1.iter().map(|x| x * sign(&pairs[1].1)).collect();
+        assert!((first[0] - h).abs() < 1e-12 && (first[1] + h).abs() < 1e-12);
+        assert!((second[0] - h).abs() < 1e-12 && (second[1] - h).abs() < 1e-12);
+        // A 5 × 5 without structure: A v = λ v, the vectors orthonormal,
+        // and the values summing to the trace.
+        let a: Vec<Vec<f64>> = (0..5)
+            .map(|i| {
+                (0..5)
+                    .map(|j| {
+                        let (i, j) = (i.min(j) as f64, i.max(j) as f64);
+                        (1.0 + i * 0.7 + j * j * 0.3).sin() + if i == j { 2.0 } else { 0.0 }
+                    })
+                    .collect()
+            })
+            .collect();
+        let (values, vectors) = symmetric_eigen(a.clone());
+        for (lambda, v) in values.iter().zip(&vectors) {
+            for (row, vi) in a.iter().zip(v) {
+                let av: f64 = row.iter().zip(v).map(|(x, y)| x * y).sum();
+                assert!(
+                    (av - lambda * vi).abs() < 1e-10,
+                    "{av} against {}",
+                    lambda * vi
+                );
+            }
+        }
+        for (i, u) in vectors.iter().enumerate() {
+            for (j, w) in vectors.iter().enumerate() {
+                let dot: f64 = u.iter().zip(w).map(|(x, y)| x * y).sum();
+                assert!((dot - f64::from(u8::from(i == j))).abs() < 1e-10);
+            }
+        }
+        let trace: f64 = (0..5).map(|i| a[i][i]).sum();
+        assert!((values.iter().sum::<f64>() - trace).abs() < 1e-10);
+    }
+
+    #[test]
+    fn a_ratio_the_residuals_see_is_pinned_down_and_the_scale_they_hardly_see_is_not() {
+        // In logarithms ℓ = log θ the residuals move with a·(ℓ₁ − ℓ₂) +
+        // ε·b·(ℓ₁ + ℓ₂), a = (10, 10, 0, 0), b = (0, 0, 1, 1), ε = 0.01:
+        // the ratio θ₁/θ₂ strongly, the product faintly. JᵀJ in ℓ has 2|a|²
+        // = 400 along (1, −1)/√2 and 2ε²|b|² = 4·10⁻⁴ along (1, 1)/√2; with
+        // s² = 1 the covariance 1/400 and 2500 there. Normalised to an
+        // exponent of 1, the ratio's log has a standard error √(1/400)·√2,
+        // the product's √2500·√2: tolerances (two of them) 0.1·√2 and
+        // 100·√2. A third parameter at 0 (the valve delay) has no
+        // logarithm: left out.
+        let knobs = [
+            Knob {
+                key: "actuator.push_force_n".to_owned(),
+                low: 20.0,
+                high: 60.0,
+            },
+            Knob {
+                key: "mass.center_section_kg".to_owned(),
+                low: 2.0,
+                high: 10.0,
+            },
+            Knob {
+                key: "actuator.valve_delay_s".to_owned(),
+                low: 0.0,
+                high: 0.05,
+            },
+        ];
+        let values = [40.0, 4.0, 0.0];
+        // dℓ/du = (high − low) / (2θ): 0.5 and 1, so dr/du = dr/dℓ · that.
+        let (a, b, e) = ([10.0, 10.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], 0.01);
+        let third = [0.0, 0.0, 1.0, -1.0];
+        let jacobian: Vec<Vec<f64>> = (0..4)
+            .map(|i| vec![(a[i] + e * b[i]) * 0.5, (-a[i] + e * b[i]) * 1.0, third[i]])
+            .collect();
+        // s² = rss / (m − p) = 1.
+        let found = combinations(&jacobian, 1.0, &knobs, &values);
+        assert_eq!(found.len(), 2, "{found:#?}");
+        let ratio = &found[0];
+        assert!((ratio.exponents[0] - 1.0).abs() < 1e-9, "{ratio:?}");
+        assert!((ratio.exponents[1] + 1.0).abs() < 1e-9, "{ratio:?}");
+        assert_eq!(ratio.exponents[2], 0.0);
+        assert!(
+            (ratio.tolerance - 0.1 * 2f64.sqrt()).abs() < 1e-9,
+            "{ratio:?}"
+        );
+        assert!(!ratio.pinned());
+        assert!((ratio.value(&values) - 10.0).abs() < 1e-12);
+        let product = &found[1];
+        assert!((product.exponents[0] - 1.0).abs() < 1e-9, "{product:?}");
+        assert!((product.exponents[1] - 1.0).abs() < 1e-9, "{product:?}");
+        assert!((product.tolerance - 100.0 * 2f64.sqrt()).abs() < 1e-6);
+        // Ten times the residuals' pull, a tenth of the tolerance: pinned.
+        let strong: Vec<Vec<f64>> = jacobian
+            .iter()
+            .map(|row| row.iter().map(|x| x * 10.0).collect())
+            .collect();
+        let found = combinations(&strong, 1.0, &knobs, &values);
+        assert!((found[0].tolerance - 0.01 * 2f64.sqrt()).abs() < 1e-9);
+        assert!(found[0].pinned());
     }
 }

@@ -6,8 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
-    Calibration, CalibrationError, CalibrationPlan, Disagreement, Knob, PINNED_SPREAD, SEARCH_STEP,
-    calibrate, calibrated_toml, default_knobs, robot_words,
+    Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
+    PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, calibrate, calibrated_toml, default_knobs,
+    robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -179,6 +180,26 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
         "(±: two standard errors, or half the restarts' range if more; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
+    if !c.combinations.is_empty() {
+        writeln!(
+            out,
+            "combinations, best known first (principal axes of the estimates' covariance in logarithms):"
+        )?;
+        for combination in &c.combinations {
+            writeln!(
+                out,
+                "  ± {:>6.1} %{}  {}",
+                100.0 * combination.tolerance,
+                if combination.pinned() { "*" } else { " " },
+                combination_words(c, combination)
+            )?;
+        }
+        writeln!(
+            out,
+            "(±: two standard errors of the product's logarithm, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            100.0 * PINNED_COMBINATION
+        )?;
+    }
     let line = |d: &Disagreement| {
         let track = d
             .track_error_m
@@ -217,6 +238,21 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
     )
 }
 
+/// `push_force_n^1.00 · center_section_kg^-0.93`: the exponents of 0.1 or
+/// more, by the parameters' short names.
+fn combination_words(c: &Calibration, combination: &Combination) -> String {
+    c.estimates
+        .iter()
+        .zip(&combination.exponents)
+        .filter(|(_, e)| e.abs() >= 0.1)
+        .map(|(estimate, e)| {
+            let key = &estimate.knob.key;
+            format!("{}^{e:.2}", key.rsplit('.').next().unwrap_or(key))
+        })
+        .collect::<Vec<_>>()
+        .join(" · ")
+}
+
 fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
     let disagreement = |d: &Disagreement| {
         json!({
@@ -239,6 +275,23 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
         "search_loss": c.search_loss,
         "polish_steps": c.polish_steps,
         "pinned_spread": PINNED_SPREAD,
+        "pinned_combination": PINNED_COMBINATION,
+        "combinations": c.combinations.iter().map(|combination| {
+            let values: Vec<f64> = c.estimates.iter().map(|e| e.value).collect();
+            let exponents: serde_json::Map<String, serde_json::Value> = c
+                .estimates
+                .iter()
+                .zip(&combination.exponents)
+                .filter(|(_, e)| **e != 0.0)
+                .map(|(estimate, e)| (estimate.knob.key.clone(), json!(e)))
+                .collect();
+            json!({
+                "exponents": exponents,
+                "value": combination.value(&values),
+                "tolerance": combination.tolerance,
+                "pinned": combination.pinned(),
+            })
+        }).collect::<Vec<_>>(),
         "parameters": c.estimates.iter().map(|e| json!({
             "key": e.knob.key,
             "low": e.knob.low,

@@ -1075,11 +1075,26 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
         &std::fs::read_to_string(&out).expect("the parameters"),
     )
     .expect("a parameter file");
+    let found = &report["parameters"][0];
+    let estimate = found["estimate"].as_f64().expect("estimate");
+    assert_eq!(params.actuator.push_force_n, estimate);
+    // One parameter: one combination, the parameter itself, known to
+    // within two standard errors of it (its tolerance is those, or the
+    // restarts' spread if more).
+    let combinations = report["combinations"].as_array().expect("combinations");
+    assert_eq!(combinations.len(), 1, "{report}");
+    let only = &combinations[0];
     assert_eq!(
-        params.actuator.push_force_n,
-        report["parameters"][0]["estimate"]
-            .as_f64()
-            .expect("estimate")
+        only["exponents"],
+        serde_json::json!({"actuator.push_force_n": 1.0})
+    );
+    let value = only["value"].as_f64().expect("value");
+    assert!((value - estimate).abs() <= 1e-9 * estimate, "{only}");
+    let relative = only["tolerance"].as_f64().expect("tolerance");
+    let tolerance = found["tolerance"].as_f64().expect("tolerance");
+    assert!(
+        relative > 0.0 && relative * estimate <= tolerance * (1.0 + 1e-9),
+        "{report}"
     );
     report
 }
