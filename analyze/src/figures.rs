@@ -52,20 +52,37 @@ pub trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError>;
 }
 
+/// The figure's format by the extension of `path`: `png` or `svg`.
+fn format_of(path: &Path) -> Result<&'static str, FigureError> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("png") => Ok("png"),
+        Some("svg") => Ok("svg"),
+        _ => Err(FigureError::Extension(path.display().to_string())),
+    }
+}
+
+/// Refuses a figure path [`render`] would refuse for its extension, so
+/// that a command can say so before its work.
+pub fn check_path(path: &Path) -> Result<(), FigureError> {
+    format_of(path).map(|_| ())
+}
+
 /// Renders `figure` to `path`, PNG or SVG by its extension.
 pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
     register_font();
     let size = figure.size();
-    let extension = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
+    let format = format_of(path)?;
     let write_error = |message: String| FigureError::Write {
         path: path.display().to_string(),
         message,
     };
-    match extension.as_deref() {
-        Some("png") => {
+    match format {
+        "png" => {
             let mut buffer = vec![0u8; size.0 as usize * size.1 as usize * 3];
             {
                 let root = BitMapBackend::with_buffer(&mut buffer, size).into_drawing_area();
@@ -82,7 +99,7 @@ pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
             )
             .map_err(|err| write_error(err.to_string()))
         }
-        Some("svg") => {
+        _ => {
             let mut svg = String::new();
             {
                 let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
@@ -92,7 +109,6 @@ pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
             }
             std::fs::write(path, svg).map_err(|err| write_error(err.to_string()))
         }
-        _ => Err(FigureError::Extension(path.display().to_string())),
     }
 }
 

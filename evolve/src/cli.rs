@@ -43,10 +43,12 @@ pub enum Command {
     /// under which the simulation, observing each recorded trial as the
     /// record's robot did, best reproduces the distance the marker moved
     /// and the feet's contacts. CMA-ES over a box around each parameter,
-    /// restarted; reports each estimate and its spread over the restarts
-    /// (which parameters the data pins down), the disagreement before and
-    /// after, and the error on trials held out of the fit. Writes a
-    /// parameter file that --config takes.
+    /// restarted; reports each estimate with its tolerance (two standard
+    /// errors, or the restarts' spread: which parameters the data pins
+    /// down), the products of powers of them the data knows best (a force
+    /// over a mass, say), the disagreement before and after, and the error
+    /// on trials held out of the fit. Writes a parameter file that
+    /// --config takes.
     Calibrate(CalibrateArgs),
     /// Print the best genome of a record as JSON.
     Best(BestArgs),

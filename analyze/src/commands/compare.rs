@@ -16,6 +16,9 @@ pub fn run(args: CompareArgs) -> anyhow::Result<Outcome> {
     if args.format == Format::Parquet && args.output.is_none() {
         anyhow::bail!("--format parquet needs -o PATH (Parquet is binary)");
     }
+    if let Some(path) = &args.figure {
+        nonaped_analyze::figures::check_path(path)?;
+    }
     let (a, b) = rayon::join(
         || CompareRecord::read(&args.first),
         || CompareRecord::read(&args.second),

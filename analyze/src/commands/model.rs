@@ -15,6 +15,9 @@ pub fn run(args: ModelArgs) -> anyhow::Result<Outcome> {
     if args.format == Format::Parquet && args.output.is_none() {
         anyhow::bail!("--format parquet needs -o PATH (Parquet is binary)");
     }
+    if let Some(path) = &args.figure {
+        nonaped_analyze::figures::check_path(path)?;
+    }
     let truth = args
         .truth
         .as_deref()

@@ -1402,21 +1402,31 @@ fn assert_model_figure_and_truth(recording: &Recording, record: &Path, hidden: &
             );
         }
     }
-    // A truth that is not a parameter file is refused, before anything is
-    // written.
+    // A truth that is not a parameter file, or a figure of neither format,
+    // is refused before anything is written.
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[actuator]\npush_force_n = \"strong\"\n").expect("toml");
-    let output = Command::new(binary("analyze"))
-        .arg("model")
-        .arg(record)
-        .arg("--truth")
-        .arg(&bad)
-        .output()
-        .expect("analyze runs");
-    assert!(!output.status.success());
-    assert!(output.stdout.is_empty());
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("is not a robot parameter file"), "{stderr}");
+    for (option, value, needle) in [
+        ("--truth", bad, "is not a robot parameter file"),
+        (
+            "--figure",
+            dir.join("model.jpg"),
+            "must end in .png or .svg",
+        ),
+    ] {
+        let output = Command::new(binary("analyze"))
+            .arg("model")
+            .arg(record)
+            .arg(option)
+            .arg(&value)
+            .output()
+            .expect("analyze runs");
+        assert!(!output.status.success());
+        assert!(output.stdout.is_empty());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(needle), "{stderr}");
+    }
+    assert!(!dir.join("model.jpg").exists());
 }
 
 #[test]
