@@ -35,11 +35,23 @@ fn run(controller: &Controller, clock: &VirtualClock, steps: usize) -> (Vec<Loop
             sink,
         })
         .expect("queued");
-    while let Ok(event) = received.recv() {
-        let done = matches!(event, LoopEvent::Outcome(_) | LoopEvent::Refused(_));
-        out.push(event);
-        if done {
-            break;
+    // Polled, never waited on: a receiver that blocks registers with the
+    // new channel's waker, whose list allocates the first time (seen under
+    // load, up to five times in one trial). That is this test's reader,
+    // not the loop or its report thread.
+    loop {
+        match received.try_recv() {
+            Ok(event) => {
+                let done = matches!(event, LoopEvent::Outcome(_) | LoopEvent::Refused(_));
+                out.push(event);
+                if done {
+                    break;
+                }
+            }
+            Err(std::sync::mpsc::TryRecvError::Empty) => {
+                std::thread::sleep(std::time::Duration::from_micros(100));
+            }
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
         }
     }
     let change = region.change();
@@ -64,10 +76,7 @@ fn the_loop_allocates_nothing_per_step_and_every_report_of_the_longest_trial_arr
     let longest = 10 * TRIAL_STEPS as usize;
     let (long, long_allocations) = run(&controller, &clock, longest);
     assert_eq!(short.len(), TRIAL_STEPS as usize + 2);
-    // Not one more for ten times the steps. (Fewer may be: a receiver that
-    // blocks for the first time, when the events come slower than it
-    // reads them, allocates its thread's waiting context once, in
-    // whichever trial that happens.)
+    // Not one more for ten times the steps.
     assert!(
         long_allocations <= short_allocations,
         "2,100 steps allocated {long_allocations} times, 210 steps {short_allocations}"
