@@ -46,7 +46,9 @@ use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::calibrate::{CalibrationError, CalibrationPlan, SEARCH_STEP, calibrate, distinct};
+use crate::calibrate::{
+    CalibrationError, CalibrationPlan, REFIT_STEP, SEARCH_STEP, calibrate, distinct,
+};
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::replay::{RecordedTrial, RecordedTrials};
 use crate::run_loop::{RunError, Stop};
@@ -292,9 +294,6 @@ struct Candidate {
     fit_error_m: f64,
     simulations: u64,
 }
-
-/// A refit's initial CMA-ES step, in scaled units: a third of a search's.
-const REFIT_STEP: f64 = SEARCH_STEP / 3.0;
 
 /// The parameters each candidate of the latest model step before `step`
 /// had (on the record's parameters), in candidate order; none before the

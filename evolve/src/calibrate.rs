@@ -42,7 +42,7 @@ use nonaped_schemas::contract::{
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -191,6 +191,9 @@ pub struct Estimate {
     /// Its standard error by the Gauss–Newton approximation at the
     /// estimate; `None` where the data does not constrain it at all.
     pub standard_error: Option<f64>,
+    /// Its value refitted to each bootstrap resample of the fitted trials
+    /// ([`bootstrap`]); empty without.
+    pub bootstrap: Vec<f64>,
 }
 
 impl Estimate {
@@ -206,12 +209,13 @@ impl Estimate {
 
     /// How far from the estimate the parameter may be, as this
     /// calibration can tell: two standard errors (the whole box where the
-    /// data does not constrain it), or half the restarts' range if that is
-    /// more.
+    /// data does not constrain it), half the restarts' range, or two
+    /// standard deviations over the bootstrap's refits, whichever is most.
     pub fn tolerance(&self) -> f64 {
         let width = self.knob.high - self.knob.low;
         let errors = self.standard_error.map_or(width, |e| 2.0 * e);
-        errors.max(self.spread() * width / 2.0)
+        let resampled = standard_deviation(&self.bootstrap).map_or(0.0, |sd| 2.0 * sd);
+        errors.max(self.spread() * width / 2.0).max(resampled)
     }
 
     /// The data pins it down: its tolerance is within [`PINNED_SPREAD`] of
@@ -235,8 +239,13 @@ pub struct Combination {
     /// positive).
     pub exponents: Vec<f64>,
     /// Two standard errors of log Πθⱼ^eⱼ: the product is known within a
-    /// factor of exp(±tolerance), about ± that share of it.
+    /// factor of exp(±tolerance), about ± that share of it. The larger of
+    /// `curvature` and `bootstrap` (where there is one).
     pub tolerance: f64,
+    /// The Gauss–Newton covariance's two standard errors along the axis.
+    pub curvature: f64,
+    /// Two standard deviations of log Πθⱼ^eⱼ over the bootstrap's refits.
+    pub bootstrap: Option<f64>,
 }
 
 impl Combination {
@@ -801,9 +810,12 @@ pub fn combinations(
             for (&(k, _), component) in logs.iter().zip(axis) {
                 exponents[moved[k]] = component / scale;
             }
+            let tolerance = 2.0 * lambda.max(0.0).sqrt() / scale.abs();
             Some(Combination {
                 exponents,
-                tolerance: 2.0 * lambda.max(0.0).sqrt() / scale.abs(),
+                tolerance,
+                curvature: tolerance,
+                bootstrap: None,
             })
         })
         .collect();
@@ -1126,6 +1138,7 @@ pub fn calibrate(
                 .unwrap_or_else(|| knob.value(best_x[i])),
             restarts: bests.iter().map(|(_, x)| knob.value(x[i])).collect(),
             standard_error: errors[i],
+            bootstrap: Vec::new(),
         })
         .collect();
     Ok(Calibration {
@@ -1142,6 +1155,116 @@ pub fn calibrate(
         evaluations,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The (sample) standard deviation of `values`; `None` of fewer than two.
+fn standard_deviation(values: &[f64]) -> Option<f64> {
+    let n = values.len();
+    if n < 2 {
+        return None;
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    Some((values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt())
+}
+
+/// The initial step of a refit from a start known to be near (a third of
+/// [`SEARCH_STEP`]).
+pub const REFIT_STEP: f64 = SEARCH_STEP / 3.0;
+
+/// How a calibration's tolerances are checked by resampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BootstrapPlan {
+    /// Resamples of the fitted trials (drawn with replacement, as many as
+    /// they are), each refitted.
+    pub resamples: usize,
+    /// Parameter sets each refit's CMA-ES tries, from the estimate with
+    /// [`REFIT_STEP`].
+    pub evaluations: usize,
+}
+
+/// Refits `calibration`'s estimate to resamples of the trials it was
+/// fitted to (`plan`'s held-out trials stay out), and widens its
+/// tolerances to what they spread: each estimate's to two standard
+/// deviations of its refits, each combination's to two of its product's
+/// logarithm, where that is more. The Gauss–Newton errors are a local
+/// curvature's: on chaotic gaits and a search that stops short of the
+/// minimum they are too narrow (docs/design.md, "The reality gap", finding
+/// 8), while a resample moves the minimum as other trials would.
+/// `on_progress` hears (resample, resamples) before each refit; a stop
+/// request ends it between them.
+pub fn bootstrap(
+    calibration: &mut Calibration,
+    source: &RecordedTrials,
+    plan: &CalibrationPlan,
+    bootstrap: &BootstrapPlan,
+    stop: &Stop,
+    on_progress: &mut dyn FnMut(usize, usize),
+) -> Result<(), CalibrationError> {
+    let fitted: Vec<&RecordedTrial> = source
+        .trials
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| plan.holdout_every == 0 || (i + 1) % plan.holdout_every != 0)
+        .map(|(_, t)| t)
+        .collect();
+    let knobs_of = |params: &RobotParams| -> Vec<f64> {
+        plan.knobs
+            .iter()
+            .map(|k| params.value_of(&k.key).unwrap_or(f64::NAN))
+            .collect()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xb007_5742_u64);
+    let mut refits: Vec<Vec<f64>> = Vec::with_capacity(bootstrap.resamples);
+    for resample in 0..bootstrap.resamples {
+        on_progress(resample, bootstrap.resamples);
+        if stop.requested() {
+            return Err(RunError::Interrupted {
+                evaluations: resample as u64,
+            }
+            .into());
+        }
+        let mut sample = source.clone();
+        sample.trials = (0..fitted.len())
+            .map(|_| fitted[rng.random_range(0..fitted.len())].clone())
+            .collect();
+        let refit_plan = CalibrationPlan {
+            restarts: 1,
+            evaluations: bootstrap.evaluations,
+            holdout_every: 0,
+            seed: rng.next_u64(),
+            uncertainty: false,
+            step_size: REFIT_STEP,
+            polish_rounds: 0,
+            ..plan.clone()
+        };
+        let refit = calibrate(&sample, &calibration.params, &refit_plan, stop, &mut |_| {})?;
+        refits.push(knobs_of(&refit.params));
+    }
+    for (i, estimate) in calibration.estimates.iter_mut().enumerate() {
+        estimate.bootstrap = refits.iter().map(|r| r[i]).collect();
+    }
+    for combination in &mut calibration.combinations {
+        let logs: Vec<f64> = refits
+            .iter()
+            .map(|r| {
+                combination
+                    .exponents
+                    .iter()
+                    .zip(r)
+                    .filter(|(e, _)| **e != 0.0)
+                    .map(|(e, v)| e * v.ln())
+                    .sum()
+            })
+            .collect();
+        combination.bootstrap = standard_deviation(&logs).map(|sd| 2.0 * sd);
+        combination.tolerance = combination
+            .curvature
+            .max(combination.bootstrap.unwrap_or(0.0));
+    }
+    calibration
+        .combinations
+        .sort_by(|a, b| a.tolerance.total_cmp(&b.tolerance));
+    Ok(())
 }
 
 /// The calibrated parameter set as the file `evolve --config` reads, with

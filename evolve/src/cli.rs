@@ -467,6 +467,17 @@ pub struct CalibrateArgs {
     /// on one (docs/design.md, "The reality gap").
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub polish_rounds: usize,
+    /// Check the tolerances by resampling: refit the estimate to N
+    /// bootstrap resamples of the fitted trials and widen each tolerance
+    /// to two standard deviations of the refits where that is more. The
+    /// standard errors alone are a local curvature's and on chaotic gaits
+    /// too narrow: on ten hidden sets the truth lay within two of them on
+    /// 40 of 84 combinations (docs/design.md, "The reality gap").
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub bootstrap: usize,
+    /// Parameter sets each bootstrap refit tries, from the estimate.
+    #[arg(long, value_name = "SETS", default_value_t = 16)]
+    pub bootstrap_evaluations: usize,
     /// Hold every Nth trial out of the fit, to measure the calibrated
     /// model on trials it was not fitted to; 0 holds none out.
     #[arg(long, value_name = "N", default_value_t = 4)]

@@ -6,9 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
-    Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
-    PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, calibrate, calibrated_toml, default_knobs,
-    robot_words,
+    BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
+    PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate, calibrated_toml,
+    default_knobs, robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -57,6 +57,12 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let threads = super::threads(args.threads)?;
     if args.restarts == 0 || args.evaluations == 0 {
         anyhow::bail!("--restarts and --evaluations must be at least 1");
+    }
+    if args.bootstrap == 1 {
+        anyhow::bail!("--bootstrap needs at least 2 resamples to spread (or 0 for none)");
+    }
+    if args.bootstrap > 0 && args.bootstrap_evaluations == 0 {
+        anyhow::bail!("--bootstrap-evaluations must be at least 1");
     }
     if args.output.exists() && !args.force {
         anyhow::bail!(
@@ -121,6 +127,34 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             &format!("{phase}, best loss {:.4}", p.best_loss),
         );
     });
+    let result = result.and_then(|mut c| {
+        if args.bootstrap == 0 {
+            return Ok(c);
+        }
+        let plan_b = BootstrapPlan {
+            resamples: args.bootstrap,
+            evaluations: args.bootstrap_evaluations,
+        };
+        let searched = c.evaluations as u64;
+        let per_refit = plan_b.evaluations as u64 + 2;
+        progress.set_total(searched + plan_b.resamples as u64 * per_refit);
+        bootstrap(&mut c, &source, &plan, &plan_b, &stop, &mut |k, n| {
+            progress.set(
+                searched + k as u64 * per_refit,
+                &format!("bootstrap refit {}/{n}", k + 1),
+            );
+        })
+        .map(|()| c)
+        .map_err(|err| match err {
+            // Counted in parameter sets, as the search's.
+            CalibrationError::Run(RunError::Interrupted { evaluations }) => {
+                CalibrationError::Run(RunError::Interrupted {
+                    evaluations: searched + evaluations * per_refit,
+                })
+            }
+            other => other,
+        })
+    });
     progress.clear();
     let calibration = match result {
         Ok(c) => c,
@@ -175,9 +209,15 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             restarts.join(" ")
         )?;
     }
+    let resampled = c.estimates.first().map_or(0, |e| e.bootstrap.len());
+    let bootstrap_words = if resampled > 0 {
+        format!(", or two standard deviations over {resampled} bootstrap refits")
+    } else {
+        String::new()
+    };
     writeln!(
         out,
-        "(±: two standard errors, or half the restarts' range if more; * pinned down: ± within {:.0} % of its box)",
+        "(±: two standard errors, or half the restarts' range{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
     if !c.combinations.is_empty() {
@@ -186,9 +226,16 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             "combinations, best known first (principal axes of the estimates' covariance in logarithms):"
         )?;
         for combination in &c.combinations {
+            let resampled = combination.bootstrap.map_or(String::new(), |b| {
+                format!(
+                    " (curvature {:.1} %, bootstrap {:.1} %)",
+                    100.0 * combination.curvature,
+                    100.0 * b
+                )
+            });
             writeln!(
                 out,
-                "  ± {:>6.1} %{}  {}",
+                "  ± {:>6.1} %{}  {}{resampled}",
                 100.0 * combination.tolerance,
                 if combination.pinned() { "*" } else { " " },
                 combination_words(c, combination)
@@ -196,7 +243,12 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
         }
         writeln!(
             out,
-            "(±: two standard errors of the product's logarithm, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            "(±: two standard errors of the product's logarithm{}, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            if resampled > 0 {
+                ", or two standard deviations over the bootstrap refits if more"
+            } else {
+                ""
+            },
             100.0 * PINNED_COMBINATION
         )?;
     }
@@ -289,6 +341,8 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
                 "exponents": exponents,
                 "value": combination.value(&values),
                 "tolerance": combination.tolerance,
+                "curvature_tolerance": combination.curvature,
+                "bootstrap_tolerance": combination.bootstrap,
                 "pinned": combination.pinned(),
             })
         }).collect::<Vec<_>>(),
@@ -299,6 +353,7 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
             "nominal": e.nominal,
             "estimate": e.value,
             "restarts": e.restarts,
+            "bootstrap": e.bootstrap,
             "spread": e.spread(),
             "tolerance": e.tolerance(),
             "pinned": e.pinned(),
