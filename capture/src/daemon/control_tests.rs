@@ -322,9 +322,12 @@ fn the_watchdog_flips_while_commands_keep_coming() {
 fn shutdown_during_a_trial_aborts_it_at_the_next_step_and_returns() {
     // On the real clock (a virtual one would finish the trial first),
     // with 5 ms steps whose lateness is never a fault (the test
-    // machine is busy).
+    // machine is busy), and the longest trial the loop takes: 10.5 s, so
+    // that the shutdown lands in it even when this thread is held back a
+    // second (a 1 s trial once ran to its end, late, on a loaded machine).
     let clock = crate::daemon::clock::MonotonicClock::new();
     let io = FakeIo::new(clock.link_clock());
+    let steps = 10 * TRIAL_STEPS;
     let mut controller = Controller::spawn(
         io.clone(),
         clock,
@@ -332,16 +335,17 @@ fn shutdown_during_a_trial_aborts_it_at_the_next_step_and_returns() {
             step_ns: 5_000_000,
             late_threshold_ns: 1_000_000_000,
             max_late_ns: 1_000_000_000,
+            max_trial_steps: steps,
             ..patient()
         },
     )
     .expect("the loop starts");
     let watch = controller.watch();
-    let (events, received) = Controller::event_queue(TRIAL_STEPS as usize);
+    let (events, received) = Controller::event_queue(steps as usize);
     controller
         .run_trial(TrialJob {
             trial_id: 3,
-            valves: schedule(),
+            valves: (0..steps).map(|k| (k * 7919) & 0xFF_FFFF).collect(),
             watch,
             sink: Box::new(events),
         })
@@ -359,8 +363,8 @@ fn shutdown_during_a_trial_aborts_it_at_the_next_step_and_returns() {
     seen.extend(received.iter());
     let done = outcome(&seen);
     assert!(!done.completed);
-    assert_eq!(done.reason, AbortReason::Shutdown as i32);
-    assert!(done.steps < TRIAL_STEPS);
+    assert_eq!(done.reason, AbortReason::Shutdown as i32, "{done:?}");
+    assert!(done.steps < steps);
     let last = io.applied().last().expect("applied").valves;
     assert!(retracts_all(last));
 }
