@@ -268,8 +268,35 @@ fn a_panic_in_the_loop_retracts_as_it_unwinds_and_the_controller_refuses_everyth
     controller.shutdown();
 }
 
+/// Waits (up to 10 s, doing `meanwhile` every 5 ms) until the watchdog
+/// has flipped 5 times since `since`, and checks that it flipped no more
+/// often than once a step of real time: the toggles of an idle loop are
+/// counted, not timed (the virtual clock stands still). A loaded machine
+/// may hold the loop back (3 toggles in 300 ms beside a CI run), never
+/// make it flip faster.
+fn flips_once_a_step_of_real_time(
+    io: &FakeIo,
+    since: std::time::Instant,
+    meanwhile: &mut dyn FnMut(),
+) {
+    let deadline = since + std::time::Duration::from_secs(10);
+    while io.toggles().len() < 5 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{} toggles in 10 s",
+            io.toggles().len()
+        );
+        meanwhile();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let n = io.toggles().len() as u128;
+    let steps = since.elapsed().as_nanos() / u128::from(CONTROL_STEP_NS);
+    assert!(n <= steps + 2, "{n} toggles in {steps} steps of real time");
+}
+
 #[test]
 fn the_watchdog_flips_every_step_and_stops_when_the_loop_dies() {
+    let started = std::time::Instant::now();
     let (mut controller, io, clock) = start_faulty(
         patient(),
         vec![LoopFault::Panic {
@@ -277,11 +304,8 @@ fn the_watchdog_flips_every_step_and_stops_when_the_loop_dies() {
             step: 100,
         }],
     );
-    // Idle: once a step of real time (the virtual clock stands still,
-    // so the toggles are counted, not timed).
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    let idle = io.toggles().len();
-    assert!((5..=13).contains(&idle), "{idle} toggles in 300 ms idle");
+    // Idle: once a step of real time.
+    flips_once_a_step_of_real_time(&io, started, &mut || {});
     // A trial: one toggle per step, 25 ms apart on the loop's clock,
     // each right after its word.
     let before = io.toggles().len();
@@ -307,14 +331,11 @@ fn the_watchdog_flips_every_step_and_stops_when_the_loop_dies() {
 
 #[test]
 fn the_watchdog_flips_while_commands_keep_coming() {
-    let (mut controller, io, _clock) = start(patient());
     let started = std::time::Instant::now();
-    while started.elapsed() < std::time::Duration::from_millis(300) {
+    let (mut controller, io, _clock) = start(patient());
+    flips_once_a_step_of_real_time(&io, started, &mut || {
         controller.retract().expect("retracts");
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    let n = io.toggles().len();
-    assert!((5..=13).contains(&n), "{n} toggles in 300 ms of commands");
+    });
     controller.shutdown();
 }
 
