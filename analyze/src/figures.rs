@@ -52,16 +52,22 @@ pub trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), FigureError>;
 }
 
-/// The figure's format by the extension of `path`: `png` or `svg`.
-fn format_of(path: &Path) -> Result<&'static str, FigureError> {
+/// The formats a figure is drawn in.
+enum ImageFormat {
+    Png,
+    Svg,
+}
+
+/// The figure's format by the extension of `path`.
+fn format_of(path: &Path) -> Result<ImageFormat, FigureError> {
     match path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .as_deref()
     {
-        Some("png") => Ok("png"),
-        Some("svg") => Ok("svg"),
+        Some("png") => Ok(ImageFormat::Png),
+        Some("svg") => Ok(ImageFormat::Svg),
         _ => Err(FigureError::Extension(path.display().to_string())),
     }
 }
@@ -82,7 +88,7 @@ pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
         message,
     };
     match format {
-        "png" => {
+        ImageFormat::Png => {
             let mut buffer = vec![0u8; size.0 as usize * size.1 as usize * 3];
             {
                 let root = BitMapBackend::with_buffer(&mut buffer, size).into_drawing_area();
@@ -99,7 +105,7 @@ pub fn render(path: &Path, figure: &impl Figure) -> Result<(), FigureError> {
             )
             .map_err(|err| write_error(err.to_string()))
         }
-        _ => {
+        ImageFormat::Svg => {
             let mut svg = String::new();
             {
                 let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();

@@ -42,12 +42,12 @@ use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{Genome, Observation};
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::proto;
-use rand::{Rng, RngCore, SeedableRng};
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::calibrate::{
-    CalibrationError, CalibrationPlan, REFIT_STEP, SEARCH_STEP, calibrate, distinct,
+    CalibrationError, CalibrationPlan, REFIT_STEP, SEARCH_STEP, calibrate, distinct, resample,
 };
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::replay::{RecordedTrial, RecordedTrials};
@@ -333,7 +333,6 @@ fn fit_ensemble(
     rng: &mut ChaCha8Rng,
     on_progress: &mut dyn FnMut(&ModelProgress),
 ) -> Result<Vec<Candidate>, RunError> {
-    let n = trials.trials.len();
     let count = input.model.ensemble.max(1) as usize;
     let previous = if input.model.refit_evaluations > 0 {
         previous_candidates(trials, input.step)?
@@ -344,9 +343,7 @@ fn fit_ensemble(
     for candidate in 0..count {
         let mut sample = trials.clone();
         if candidate > 0 {
-            sample.trials = (0..n)
-                .map(|_| trials.trials[rng.random_range(0..n)].clone())
-                .collect();
+            sample.trials = resample(&trials.trials, rng);
         }
         let (base, evaluations, step_size) = match previous.get(candidate) {
             Some(params) => (params, input.model.refit_evaluations, REFIT_STEP),

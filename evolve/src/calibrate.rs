@@ -238,11 +238,8 @@ pub struct Combination {
     /// a parameter left out (no residual moves it, or its estimate is not
     /// positive).
     pub exponents: Vec<f64>,
-    /// Two standard errors of log Πθⱼ^eⱼ: the product is known within a
-    /// factor of exp(±tolerance), about ± that share of it. The larger of
-    /// `curvature` and `bootstrap` (where there is one).
-    pub tolerance: f64,
-    /// The Gauss–Newton covariance's two standard errors along the axis.
+    /// The Gauss–Newton covariance's two standard errors of log Πθⱼ^eⱼ
+    /// along the axis.
     pub curvature: f64,
     /// Two standard deviations of log Πθⱼ^eⱼ over the bootstrap's refits.
     pub bootstrap: Option<f64>,
@@ -259,8 +256,15 @@ impl Combination {
             .product()
     }
 
+    /// How well the calibration knows the product: within a factor of
+    /// exp(±tolerance), about ± that share of it. The larger of
+    /// `curvature` and `bootstrap` (where there is one).
+    pub fn tolerance(&self) -> f64 {
+        self.curvature.max(self.bootstrap.unwrap_or(0.0))
+    }
+
     pub fn pinned(&self) -> bool {
-        self.tolerance <= PINNED_COMBINATION
+        self.tolerance() <= PINNED_COMBINATION
     }
 }
 
@@ -347,10 +351,24 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
                 sensed: source
                     .observation
                     .map_or((1 << FOOT_COUNT) - 1, |o| o.sensed_feet),
-                held_out: holdout_every > 0 && (i + 1) % holdout_every == 0,
+                held_out: held_out(i, holdout_every),
                 track: trial.track.clone(),
             })
         })
+        .collect()
+}
+
+/// Whether the trial at `index` (from 0) of a record is held out of a fit
+/// that holds out every `holdout_every`-th (the 4th, 8th, …; 0: none).
+fn held_out(index: usize, holdout_every: usize) -> bool {
+    holdout_every > 0 && (index + 1).is_multiple_of(holdout_every)
+}
+
+/// A bootstrap resample of `trials`: as many, drawn with replacement.
+pub(crate) fn resample(trials: &[RecordedTrial], rng: &mut impl Rng) -> Vec<RecordedTrial> {
+    let n = trials.len();
+    (0..n)
+        .map(|_| trials[rng.random_range(0..n)].clone())
         .collect()
 }
 
@@ -810,16 +828,14 @@ pub fn combinations(
             for (&(k, _), component) in logs.iter().zip(axis) {
                 exponents[moved[k]] = component / scale;
             }
-            let tolerance = 2.0 * lambda.max(0.0).sqrt() / scale.abs();
             Some(Combination {
                 exponents,
-                tolerance,
-                curvature: tolerance,
+                curvature: 2.0 * lambda.max(0.0).sqrt() / scale.abs(),
                 bootstrap: None,
             })
         })
         .collect();
-    out.sort_by(|a, b| a.tolerance.total_cmp(&b.tolerance));
+    out.sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
     out
 }
 
@@ -1200,12 +1216,12 @@ pub fn bootstrap(
     stop: &Stop,
     on_progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(), CalibrationError> {
-    let fitted: Vec<&RecordedTrial> = source
+    let fitted: Vec<RecordedTrial> = source
         .trials
         .iter()
         .enumerate()
-        .filter(|(i, _)| plan.holdout_every == 0 || (i + 1) % plan.holdout_every != 0)
-        .map(|(_, t)| t)
+        .filter(|&(i, _)| !held_out(i, plan.holdout_every))
+        .map(|(_, t)| t.clone())
         .collect();
     let knobs_of = |params: &RobotParams| -> Vec<f64> {
         plan.knobs
@@ -1215,18 +1231,16 @@ pub fn bootstrap(
     };
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xb007_5742_u64);
     let mut refits: Vec<Vec<f64>> = Vec::with_capacity(bootstrap.resamples);
-    for resample in 0..bootstrap.resamples {
-        on_progress(resample, bootstrap.resamples);
+    for k in 0..bootstrap.resamples {
+        on_progress(k, bootstrap.resamples);
         if stop.requested() {
             return Err(RunError::Interrupted {
-                evaluations: resample as u64,
+                evaluations: k as u64,
             }
             .into());
         }
         let mut sample = source.clone();
-        sample.trials = (0..fitted.len())
-            .map(|_| fitted[rng.random_range(0..fitted.len())].clone())
-            .collect();
+        sample.trials = resample(&fitted, &mut rng);
         let refit_plan = CalibrationPlan {
             restarts: 1,
             evaluations: bootstrap.evaluations,
@@ -1244,26 +1258,12 @@ pub fn bootstrap(
         estimate.bootstrap = refits.iter().map(|r| r[i]).collect();
     }
     for combination in &mut calibration.combinations {
-        let logs: Vec<f64> = refits
-            .iter()
-            .map(|r| {
-                combination
-                    .exponents
-                    .iter()
-                    .zip(r)
-                    .filter(|(e, _)| **e != 0.0)
-                    .map(|(e, v)| e * v.ln())
-                    .sum()
-            })
-            .collect();
+        let logs: Vec<f64> = refits.iter().map(|r| combination.value(r).ln()).collect();
         combination.bootstrap = standard_deviation(&logs).map(|sd| 2.0 * sd);
-        combination.tolerance = combination
-            .curvature
-            .max(combination.bootstrap.unwrap_or(0.0));
     }
     calibration
         .combinations
-        .sort_by(|a, b| a.tolerance.total_cmp(&b.tolerance));
+        .sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
     Ok(())
 }
 
@@ -1493,7 +1493,7 @@ mod tests {
         assert!((ratio.exponents[1] + 1.0).abs() < 1e-9, "{ratio:?}");
         assert_eq!(ratio.exponents[2], 0.0);
         assert!(
-            (ratio.tolerance - 0.1 * 2f64.sqrt()).abs() < 1e-9,
+            (ratio.tolerance() - 0.1 * 2f64.sqrt()).abs() < 1e-9,
             "{ratio:?}"
         );
         assert!(!ratio.pinned());
@@ -1501,14 +1501,14 @@ mod tests {
         let product = &found[1];
         assert!((product.exponents[0] - 1.0).abs() < 1e-9, "{product:?}");
         assert!((product.exponents[1] - 1.0).abs() < 1e-9, "{product:?}");
-        assert!((product.tolerance - 100.0 * 2f64.sqrt()).abs() < 1e-6);
+        assert!((product.tolerance() - 100.0 * 2f64.sqrt()).abs() < 1e-6);
         // Ten times the residuals' pull, a tenth of the tolerance: pinned.
         let strong: Vec<Vec<f64>> = jacobian
             .iter()
             .map(|row| row.iter().map(|x| x * 10.0).collect())
             .collect();
         let found = combinations(&strong, 1.0, &knobs, &values);
-        assert!((found[0].tolerance - 0.01 * 2f64.sqrt()).abs() < 1e-9);
+        assert!((found[0].tolerance() - 0.01 * 2f64.sqrt()).abs() < 1e-9);
         assert!(found[0].pinned());
     }
 }

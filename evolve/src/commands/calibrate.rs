@@ -236,7 +236,7 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             writeln!(
                 out,
                 "  ± {:>6.1} %{}  {}{resampled}",
-                100.0 * combination.tolerance,
+                100.0 * combination.tolerance(),
                 if combination.pinned() { "*" } else { " " },
                 combination_words(c, combination)
             )?;
@@ -306,6 +306,7 @@ fn combination_words(c: &Calibration, combination: &Combination) -> String {
 }
 
 fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
+    let values: Vec<f64> = c.estimates.iter().map(|e| e.value).collect();
     let disagreement = |d: &Disagreement| {
         json!({
             "loss": d.loss,
@@ -329,7 +330,6 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
         "combinations": c.combinations.iter().map(|combination| {
-            let values: Vec<f64> = c.estimates.iter().map(|e| e.value).collect();
             let exponents: serde_json::Map<String, serde_json::Value> = c
                 .estimates
                 .iter()
@@ -340,7 +340,7 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
             json!({
                 "exponents": exponents,
                 "value": combination.value(&values),
-                "tolerance": combination.tolerance,
+                "tolerance": combination.tolerance(),
                 "curvature_tolerance": combination.curvature,
                 "bootstrap_tolerance": combination.bootstrap,
                 "pinned": combination.pinned(),
