@@ -4,11 +4,19 @@
 # $out (the folder; prepare_out makes it).
 
 # Makes the folder $out (and sets $out to its absolute path) for the
-# measurement named $1 of settings $2, with a token and the 4 m arena. A
-# folder that holds runs of other settings is refused: a run there is kept
-# and the next run of the script does only what is missing.
+# measurement named $1 of settings $2, with a token and a square arena of
+# $3 metres (4 if not given) at 200 px/m, the camera's image the arena and
+# 20 px around it. A folder that holds runs of other settings is refused:
+# a run there is kept and the next run of the script does only what is
+# missing.
 prepare_out() {
-    local name="$1" settings="$2"
+    local name="$1" settings="$2" arena_m="${3:-4}"
+    if ! [[ "$arena_m" =~ ^[0-9]+$ ]] || [ "$arena_m" -lt 3 ] || [ "$arena_m" -gt 12 ]; then
+        echo "the arena is $arena_m m; give whole metres, 3 to 12" >&2
+        exit 2
+    fi
+    # A 4 m arena says nothing of itself, so that earlier folders stay valid.
+    [ "$arena_m" != 4 ] && settings="$settings, arena $arena_m m"
     mkdir -p "$out"
     out="$(cd "$out" && pwd)"
     if [ -e "$out/settings" ] && [ "$(cat "$out/settings")" != "$settings" ]; then
@@ -17,9 +25,10 @@ prepare_out() {
     fi
     echo "$settings" > "$out/settings"
     (umask 077; echo "$name" > "$out/token")
-    cat > "$out/arena.toml" <<'ARENA'
-cage_px = [20.0, 20.0, 820.0, 820.0]
-cage_m = [4.0, 4.0]
+    local far_px=$((20 + 200 * arena_m))
+    cat > "$out/arena.toml" <<ARENA
+cage_px = [20.0, 20.0, $far_px.0, $far_px.0]
+cage_m = [$arena_m.0, $arena_m.0]
 # Carried back to the middle when the marker ends within 0.6 m of a wall:
 # a gait that walks 2 m a trial otherwise ends against one, and every
 # trial after it is blocked there.

@@ -25,7 +25,8 @@
 //! best restart's set may be polished by a few Levenberg–Marquardt rounds
 //! ([`polish`]; none by default), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
-//! Jacobian by finite differences) and of the restarts' spread. Where no
+//! Jacobian by finite differences; by the loss's curvature and clustered
+//! by trial, [`Covariance`]) and of the restarts' spread. Where no
 //! parameter is pinned down alone, a product of powers of them may be
 //! (forces over masses): [`combinations`], the principal axes of the
 //! estimates' covariance in logarithms. Every fourth trial (by
@@ -191,6 +192,9 @@ pub struct Estimate {
     /// Its standard error by the Gauss–Newton approximation at the
     /// estimate; `None` where the data does not constrain it at all.
     pub standard_error: Option<f64>,
+    /// Its standard error by the covariance clustered by trial
+    /// ([`Covariance::of_trials`]); `None` where there is none.
+    pub trial_error: Option<f64>,
     /// Its value refitted to each bootstrap resample of the fitted trials
     /// ([`bootstrap`]); empty without.
     pub bootstrap: Vec<f64>,
@@ -209,11 +213,15 @@ impl Estimate {
 
     /// How far from the estimate the parameter may be, as this
     /// calibration can tell: two standard errors (the whole box where the
-    /// data does not constrain it), half the restarts' range, or two
-    /// standard deviations over the bootstrap's refits, whichever is most.
+    /// data does not constrain it), two by the covariance clustered by
+    /// trial, half the restarts' range, or two standard deviations over the
+    /// bootstrap's refits, whichever is most.
     pub fn tolerance(&self) -> f64 {
         let width = self.knob.high - self.knob.low;
-        let errors = self.standard_error.map_or(width, |e| 2.0 * e);
+        let errors = self
+            .standard_error
+            .map_or(width, |e| 2.0 * e)
+            .max(self.trial_error.map_or(0.0, |e| 2.0 * e));
         let resampled = standard_deviation(&self.bootstrap).map_or(0.0, |sd| 2.0 * sd);
         errors.max(self.spread() * width / 2.0).max(resampled)
     }
@@ -241,6 +249,13 @@ pub struct Combination {
     /// The Gauss–Newton covariance's two standard errors of log Πθⱼ^eⱼ
     /// along the axis.
     pub curvature: f64,
+    /// Two standard errors of log Πθⱼ^eⱼ by the covariance clustered by
+    /// trial ([`Covariance::of_trials`]), where there is one.
+    pub trials: Option<f64>,
+    /// Half the range of log Πθⱼ^eⱼ over the restarts' best sets (0 of
+    /// one restart): the restarts end in different places, as an
+    /// estimate's do ([`Estimate::spread`]).
+    pub restarts: f64,
     /// Two standard deviations of log Πθⱼ^eⱼ over the bootstrap's refits.
     pub bootstrap: Option<f64>,
 }
@@ -257,10 +272,31 @@ impl Combination {
     }
 
     /// How well the calibration knows the product: within a factor of
-    /// exp(±tolerance), about ± that share of it. The larger of
-    /// `curvature` and `bootstrap` (where there is one).
+    /// exp(±tolerance), about ± that share of it. The largest of
+    /// `curvature`, `trials`, `restarts` and `bootstrap` (where there are).
     pub fn tolerance(&self) -> f64 {
-        self.curvature.max(self.bootstrap.unwrap_or(0.0))
+        self.curvature
+            .max(self.trials.unwrap_or(0.0))
+            .max(self.restarts)
+            .max(self.bootstrap.unwrap_or(0.0))
+    }
+
+    /// Half the range of the product's logarithm over `sets` (each the
+    /// parameter values in the plan's order); sets where it has none (a
+    /// parameter of the product at 0) are left out; 0 of fewer than two.
+    pub fn restarts_spread(&self, sets: &[Vec<f64>]) -> f64 {
+        let logs: Vec<f64> = sets
+            .iter()
+            .map(|values| self.value(values).ln())
+            .filter(|l| l.is_finite())
+            .collect();
+        if logs.len() < 2 {
+            return 0.0;
+        }
+        let (lo, hi) = logs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), &l| (lo.min(l), hi.max(l)));
+        (hi - lo) / 2.0
     }
 
     pub fn pinned(&self) -> bool {
@@ -752,50 +788,134 @@ fn normal_matrix(jacobian: &[Vec<f64>], moved: &[usize]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// The standard errors s·√((JᵀJ)⁻¹)ⱼⱼ, s² = `rss` / (m − p), of a fit whose
-/// residuals' Jacobian is `jacobian` (m rows of p). A parameter no
-/// residual moves (its column zero: a step of the valve delay within one
-/// physics substep) gets `None`, and the others' come from the rest of the
-/// matrix, as if it were fixed where it is; all `None` if the rest is
-/// singular too.
-fn gauss_newton_errors(jacobian: &[Vec<f64>], rss: f64) -> Vec<Option<f64>> {
-    let m = jacobian.len();
-    let p = jacobian.first().map_or(0, Vec::len);
-    let moved = moved_columns(jacobian);
-    let mut errors = vec![None; p];
-    let Some(inverse) = invert(normal_matrix(jacobian, &moved)) else {
-        return errors;
-    };
-    let variance = rss / (m.saturating_sub(moved.len()).max(1)) as f64;
-    for (k, &j) in moved.iter().enumerate() {
-        let e = (variance * inverse[k][k]).sqrt();
-        errors[j] = e.is_finite().then_some(e);
-    }
-    errors
+/// The residuals of one trial ([`TrialFit::residuals`]).
+const RESIDUALS_PER_TRIAL: usize = 3;
+
+/// The estimates' covariance in scaled units, by a linearisation at the
+/// estimate: over the columns of the residuals' Jacobian some residual
+/// moves (a parameter no residual moves, its column zero, has none: a step
+/// of the valve delay within one physics substep), as if the others were
+/// fixed where they are.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Covariance {
+    /// The parameters it is of, in the knobs' order.
+    moved: Vec<usize>,
+    /// Over `moved`.
+    matrix: Vec<Vec<f64>>,
 }
 
-/// The principal axes of the estimates' covariance s²(JᵀJ)⁻¹ (as in
-/// [`gauss_newton_errors`]) in the logarithms of the parameters, best
-/// known first: each a product Πθⱼ^eⱼ and how well the fit knows it. The
-/// scaled coordinate uⱼ of [`Knob::value`] moves θⱼ by (high − low)/2 a
-/// unit, so d log θⱼ = duⱼ (high − low) / (2θⱼ). Parameters whose estimate
-/// (`values`, the knobs' order) is not positive have no logarithm and are
-/// left out; marginalised, not held fixed: the others' covariance is taken
-/// as it is. Where forces trade off against masses the trials pin down
-/// their ratio better than either (the "sloppy" directions of a model's
-/// parameters are the long axes).
-pub fn combinations(
-    jacobian: &[Vec<f64>],
-    rss: f64,
+impl Covariance {
+    /// The loss's curvature: s²(JᵀJ)⁻¹, s² = `rss` / (m − p), of a fit
+    /// whose residuals' Jacobian is `jacobian` (m rows of p), as if every
+    /// residual were an error of its own of one variance. `None` if JᵀJ is
+    /// singular (two columns alike, or none moved).
+    fn of_curvature(jacobian: &[Vec<f64>], rss: f64) -> Option<Covariance> {
+        let moved = moved_columns(jacobian);
+        let inverse = invert(normal_matrix(jacobian, &moved))?;
+        let variance = rss / (jacobian.len().saturating_sub(moved.len()).max(1)) as f64;
+        Some(Covariance {
+            matrix: scaled(&inverse, variance),
+            moved,
+        })
+    }
+
+    /// Clustered by trial: (JᵀJ)⁻¹ (Σₜ gₜgₜᵀ) (JᵀJ)⁻¹ · G/(G − 1) · (m −
+    /// 1)/(m − p), gₜ = Jₜᵀrₜ over trial t's `per_trial` residuals (rows
+    /// in trial order), G trials (the sandwich estimator with its usual
+    /// small-sample factor). A trial's residuals come from one chaotic
+    /// run, so they err together: the curvature counts them as three
+    /// errors where there is about one, and is then too narrow; this one
+    /// asks only that the trials err independently, of variances of their
+    /// own. `None` as [`Covariance::of_curvature`], or for fewer than two
+    /// trials.
+    fn of_trials(jacobian: &[Vec<f64>], residuals: &[f64], per_trial: usize) -> Option<Covariance> {
+        let (m, per_trial) = (jacobian.len(), per_trial.max(1));
+        let trials = m / per_trial;
+        if trials < 2 || residuals.len() != m {
+            return None;
+        }
+        let moved = moved_columns(jacobian);
+        let inverse = invert(normal_matrix(jacobian, &moved))?;
+        let k = moved.len();
+        let mut meat = vec![vec![0.0; k]; k];
+        for (rows, r) in jacobian.chunks(per_trial).zip(residuals.chunks(per_trial)) {
+            let g: Vec<f64> = moved
+                .iter()
+                .map(|&j| rows.iter().zip(r).map(|(row, r)| row[j] * r).sum())
+                .collect();
+            for a in 0..k {
+                for b in 0..k {
+                    meat[a][b] += g[a] * g[b];
+                }
+            }
+        }
+        let factor = trials as f64 / (trials - 1) as f64 * (m - 1) as f64
+            / (m.saturating_sub(k).max(1)) as f64;
+        let sandwich = product(&product(&inverse, &meat), &inverse);
+        Some(Covariance {
+            matrix: scaled(&sandwich, factor),
+            moved,
+        })
+    }
+
+    /// Each parameter's standard error (`p` of them): `None` for one the
+    /// covariance is not of.
+    fn errors(&self, p: usize) -> Vec<Option<f64>> {
+        let mut errors = vec![None; p];
+        for (k, &j) in self.moved.iter().enumerate() {
+            let e = self.matrix[k][k].sqrt();
+            errors[j] = e.is_finite().then_some(e);
+        }
+        errors
+    }
+}
+
+/// Every element of `a` times `by`.
+fn scaled(a: &[Vec<f64>], by: f64) -> Vec<Vec<f64>> {
+    a.iter()
+        .map(|row| row.iter().map(|x| x * by).collect())
+        .collect()
+}
+
+/// The matrix product a·b.
+fn product(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let columns = b.first().map_or(0, Vec::len);
+    a.iter()
+        .map(|row| {
+            (0..columns)
+                .map(|j| row.iter().zip(b).map(|(x, b_row)| x * b_row[j]).sum())
+                .collect()
+        })
+        .collect()
+}
+
+/// The standard errors of [`Covariance::of_curvature`]; all `None` where
+/// it is singular.
+#[cfg(test)]
+fn gauss_newton_errors(jacobian: &[Vec<f64>], rss: f64) -> Vec<Option<f64>> {
+    let p = jacobian.first().map_or(0, Vec::len);
+    Covariance::of_curvature(jacobian, rss).map_or(vec![None; p], |c| c.errors(p))
+}
+
+/// The principal axes of the estimates' `curvature` covariance
+/// ([`Covariance::of_curvature`]) in the logarithms of the parameters,
+/// best known first: each a product Πθⱼ^eⱼ and how well the fit knows it,
+/// by that covariance and by `trials` ([`Covariance::of_trials`], of the
+/// same columns) where there is one. The scaled coordinate uⱼ of
+/// [`Knob::value`] moves θⱼ by (high − low)/2 a unit, so d log θⱼ = duⱼ
+/// (high − low) / (2θⱼ). Parameters whose estimate (`values`, the knobs'
+/// order) is not positive have no logarithm and are left out;
+/// marginalised, not held fixed: the others' covariance is taken as it is.
+/// Where forces trade off against masses the trials pin down their ratio
+/// better than either (the "sloppy" directions of a model's parameters are
+/// the long axes).
+pub(crate) fn combinations(
+    curvature: &Covariance,
+    trials: Option<&Covariance>,
     knobs: &[Knob],
     values: &[f64],
 ) -> Vec<Combination> {
-    let m = jacobian.len();
-    let moved = moved_columns(jacobian);
-    let Some(inverse) = invert(normal_matrix(jacobian, &moved)) else {
-        return Vec::new();
-    };
-    let variance = rss / (m.saturating_sub(moved.len()).max(1)) as f64;
+    let moved = &curvature.moved;
     // Positions in `moved` of the parameters with a logarithm, and the
     // factor from scaled units to it.
     let logs: Vec<(usize, f64)> = moved
@@ -804,15 +924,15 @@ pub fn combinations(
         .filter(|&(_, &j)| values[j] > 0.0)
         .map(|(k, &j)| (k, (knobs[j].high - knobs[j].low) / (2.0 * values[j])))
         .collect();
-    let covariance: Vec<Vec<f64>> = logs
-        .iter()
-        .map(|&(a, fa)| {
-            logs.iter()
-                .map(|&(b, fb)| variance * inverse[a][b] * fa * fb)
-                .collect()
-        })
-        .collect();
-    let (eigenvalues, eigenvectors) = symmetric_eigen(covariance);
+    let in_logs = |matrix: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        logs.iter()
+            .map(|&(a, fa)| logs.iter().map(|&(b, fb)| matrix[a][b] * fa * fb).collect())
+            .collect()
+    };
+    let trials = trials
+        .filter(|t| t.moved == *moved)
+        .map(|t| in_logs(&t.matrix));
+    let (eigenvalues, eigenvectors) = symmetric_eigen(in_logs(&curvature.matrix));
     let mut out: Vec<Combination> = eigenvalues
         .iter()
         .zip(&eigenvectors)
@@ -828,9 +948,22 @@ pub fn combinations(
             for (&(k, _), component) in logs.iter().zip(axis) {
                 exponents[moved[k]] = component / scale;
             }
+            // The product's logarithm is axis · ℓ / scale.
+            let trials = trials.as_ref().map(|t| {
+                let variance: f64 = (0..axis.len())
+                    .map(|a| {
+                        (0..axis.len())
+                            .map(|b| axis[a] * t[a][b] * axis[b])
+                            .sum::<f64>()
+                    })
+                    .sum();
+                2.0 * variance.max(0.0).sqrt() / scale.abs()
+            });
             Some(Combination {
                 exponents,
                 curvature: 2.0 * lambda.max(0.0).sqrt() / scale.abs(),
+                trials,
+                restarts: 0.0,
                 bootstrap: None,
             })
         })
@@ -1111,17 +1244,26 @@ pub fn calibrate(
                 .zip(&polished.x)
                 .map(|(knob, &x)| knob.value(x))
                 .collect();
-            (
-                gauss_newton_errors(&polished.jacobian, rss)
+            let curvature = Covariance::of_curvature(&polished.jacobian, rss);
+            let trials =
+                Covariance::of_trials(&polished.jacobian, &polished.residuals, RESIDUALS_PER_TRIAL);
+            // From scaled units to the parameter's own.
+            let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
+                c.as_ref()
+                    .map_or(vec![None; p], |c| c.errors(p))
                     .iter()
                     .zip(&plan.knobs)
-                    // From scaled units to the parameter's own.
                     .map(|(e, knob)| e.map(|e| e * (knob.high - knob.low) / 2.0))
-                    .collect(),
-                combinations(&polished.jacobian, rss, &plan.knobs, &at),
+                    .collect()
+            };
+            (
+                own(&curvature).into_iter().zip(own(&trials)).collect(),
+                curvature.as_ref().map_or(Vec::new(), |c| {
+                    combinations(c, trials.as_ref(), &plan.knobs, &at)
+                }),
             )
         } else {
-            (vec![None; p], Vec::new())
+            (vec![(None, None); p], Vec::new())
         };
         // The record's own parameters, kept as they are, may fit a little
         // differently from their point in the boxes: a polish of that
@@ -1139,7 +1281,7 @@ pub fn calibrate(
             (params, best_x, errors, combinations)
         }
     } else {
-        (params, best_x, vec![None; p], Vec::new())
+        (params, best_x, vec![(None, None); p], Vec::new())
     };
     let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
     let estimates = plan
@@ -1153,10 +1295,20 @@ pub fn calibrate(
                 .value_of(&knob.key)
                 .unwrap_or_else(|| knob.value(best_x[i])),
             restarts: bests.iter().map(|(_, x)| knob.value(x[i])).collect(),
-            standard_error: errors[i],
+            standard_error: errors[i].0,
+            trial_error: errors[i].1,
             bootstrap: Vec::new(),
         })
+        .collect::<Vec<Estimate>>();
+    // A combination's spread over the restarts, as an estimate's.
+    let restart_values: Vec<Vec<f64>> = (0..bests.len())
+        .map(|k| estimates.iter().map(|e| e.restarts[k]).collect())
         .collect();
+    let mut combinations = combinations;
+    for combination in &mut combinations {
+        combination.restarts = combination.restarts_spread(&restart_values);
+    }
+    combinations.sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
     Ok(Calibration {
         params,
         estimates,
@@ -1405,6 +1557,65 @@ mod tests {
     }
 
     #[test]
+    fn residuals_that_err_together_within_a_trial_widen_the_trial_clustered_errors() {
+        // One parameter, four trials of three residuals, each moving with
+        // it by 1 (J a column of twelve 1s); the residuals (1, 1, 1), (−1,
+        // −1, −1), (1, 1, 1), (−1, −1, −1). JᵀJ = 12, RSS = 12, s² = 12 /
+        // (12 − 1): the curvature's variance s²/12 = 1/11. By trial: each
+        // gₜ = ±3, Σ gₜ² = 36, (JᵀJ)⁻¹ 36 (JᵀJ)⁻¹ = 1/4, times 4/3 · 11/11:
+        // 1/3, three times the curvature's (11/33), as three residuals
+        // that err together are one error, not three.
+        let jacobian = vec![vec![1.0]; 12];
+        let residuals: Vec<f64> = [1.0, -1.0, 1.0, -1.0]
+            .iter()
+            .flat_map(|&r| [r; 3])
+            .collect();
+        let rss = sum_of_squares(&residuals);
+        let curvature = Covariance::of_curvature(&jacobian, rss).expect("not singular");
+        let trials = Covariance::of_trials(&jacobian, &residuals, 3).expect("four trials");
+        assert!((curvature.errors(1)[0].unwrap() - (1.0f64 / 11.0).sqrt()).abs() < 1e-12);
+        assert!((trials.errors(1)[0].unwrap() - (1.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        // Residuals that alternate within each trial, (1, −1, 1) and (−1,
+        // 1, −1): gₜ = ±1, Σ gₜ² = 4, 4/144 · 4/3 = 1/27, narrower than
+        // the curvature's 1/11.
+        let alternating: Vec<f64> = [1.0, -1.0, 1.0, -1.0]
+            .iter()
+            .flat_map(|&r| [r, -r, r])
+            .collect();
+        let trials = Covariance::of_trials(&jacobian, &alternating, 3).expect("four trials");
+        assert!((trials.errors(1)[0].unwrap() - (1.0f64 / 27.0).sqrt()).abs() < 1e-12);
+        // One trial is no sample of trials.
+        assert_eq!(
+            Covariance::of_trials(&jacobian[..3], &residuals[..3], 3),
+            None
+        );
+        // The combination of the one parameter θ = 1 in a box (0, 2) (d log
+        // θ = du): itself, with both tolerances two of those errors.
+        let knobs = [Knob {
+            key: "actuator.push_force_n".to_owned(),
+            low: 0.0,
+            high: 2.0,
+        }];
+        let trials = Covariance::of_trials(&jacobian, &residuals, 3).expect("four trials");
+        let found = combinations(&curvature, Some(&trials), &knobs, &[1.0]);
+        assert_eq!(found.len(), 1);
+        assert_eq!(found[0].exponents, vec![1.0]);
+        assert!((found[0].curvature - 2.0 * (1.0f64 / 11.0).sqrt()).abs() < 1e-12);
+        let by_trial = found[0].trials.expect("by trial");
+        assert!((by_trial - 2.0 * (1.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(found[0].tolerance(), by_trial);
+        // Restarts that ended at θ = e^1, e^−1.5 and e^0.5: half the range
+        // of the logarithm, 1.25, more than the 2/√3 = 1.155 by trial.
+        let mut combination = found[0].clone();
+        let ends = [1.0f64, -1.5, 0.5].map(|l| vec![l.exp()]);
+        combination.restarts = combination.restarts_spread(&ends);
+        assert!((combination.restarts - 1.25).abs() < 1e-12);
+        assert!((combination.tolerance() - 1.25).abs() < 1e-12);
+        // A restart at 0 has no logarithm, and one alone no range.
+        assert_eq!(combination.restarts_spread(&[vec![0.0], vec![2.0]]), 0.0);
+    }
+
+    #[test]
     fn jacobi_rotations_find_the_eigenvalues_and_eigenvectors() {
         // [[2, 1], [1, 2]]: 1 along (1, −1)/√2, 3 along (1, 1)/√2.
         let (values, vectors) = symmetric_eigen(vec![vec![2.0, 1.0], vec![1.0, 2.0]]);
@@ -1486,7 +1697,8 @@ mod tests {
             .map(|i| vec![(a[i] + e * b[i]) * 0.5, (-a[i] + e * b[i]) * 1.0, third[i]])
             .collect();
         // s² = rss / (m − p) = 1.
-        let found = combinations(&jacobian, 1.0, &knobs, &values);
+        let curvature = Covariance::of_curvature(&jacobian, 1.0).expect("not singular");
+        let found = combinations(&curvature, None, &knobs, &values);
         assert_eq!(found.len(), 2, "{found:#?}");
         let ratio = &found[0];
         assert!((ratio.exponents[0] - 1.0).abs() < 1e-9, "{ratio:?}");
@@ -1507,7 +1719,8 @@ mod tests {
             .iter()
             .map(|row| row.iter().map(|x| x * 10.0).collect())
             .collect();
-        let found = combinations(&strong, 1.0, &knobs, &values);
+        let curvature = Covariance::of_curvature(&strong, 1.0).expect("not singular");
+        let found = combinations(&curvature, None, &knobs, &values);
         assert!((found[0].tolerance() - 0.01 * 2f64.sqrt()).abs() < 1e-9);
         assert!(found[0].pinned());
     }

@@ -470,9 +470,10 @@ pub struct CalibrateArgs {
     /// Check the tolerances by resampling: refit the estimate to N
     /// bootstrap resamples of the fitted trials and widen each tolerance
     /// to two standard deviations of the refits where that is more. The
-    /// standard errors alone are a local curvature's and on chaotic gaits
-    /// too narrow: on ten hidden sets the truth lay within two of them on
-    /// 40 of 84 combinations (docs/design.md, "The reality gap").
+    /// standard errors alone are a local linearisation's and on chaotic
+    /// gaits too narrow: on ten hidden sets the truth lay within the
+    /// tolerances on 61 of 84 combinations, 40 by the curvature alone
+    /// (docs/design.md, "The reality gap").
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub bootstrap: usize,
     /// Parameter sets each bootstrap refit tries, from the estimate.

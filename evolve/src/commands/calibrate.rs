@@ -217,7 +217,7 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
     };
     writeln!(
         out,
-        "(±: two standard errors, or half the restarts' range{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
+        "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
     if !c.combinations.is_empty() {
@@ -226,26 +226,30 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             "combinations, best known first (principal axes of the estimates' covariance in logarithms):"
         )?;
         for combination in &c.combinations {
-            let resampled = combination.bootstrap.map_or(String::new(), |b| {
-                format!(
-                    " (curvature {:.1} %, bootstrap {:.1} %)",
-                    100.0 * combination.curvature,
-                    100.0 * b
-                )
-            });
+            let mut parts = vec![format!("curvature {:.1} %", 100.0 * combination.curvature)];
+            if let Some(t) = combination.trials {
+                parts.push(format!("by trial {:.1} %", 100.0 * t));
+            }
+            if combination.restarts > 0.0 {
+                parts.push(format!("restarts {:.1} %", 100.0 * combination.restarts));
+            }
+            if let Some(b) = combination.bootstrap {
+                parts.push(format!("bootstrap {:.1} %", 100.0 * b));
+            }
             writeln!(
                 out,
-                "  ± {:>6.1} %{}  {}{resampled}",
+                "  ± {:>6.1} %{}  {} ({})",
                 100.0 * combination.tolerance(),
                 if combination.pinned() { "*" } else { " " },
-                combination_words(c, combination)
+                combination_words(c, combination),
+                parts.join(", ")
             )?;
         }
         writeln!(
             out,
-            "(±: two standard errors of the product's logarithm{}, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            "(±: two standard errors of the product's logarithm, by the loss's curvature or clustered by trial, or half its restarts' range{}, whichever is most, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
             if resampled > 0 {
-                ", or two standard deviations over the bootstrap refits if more"
+                ", or two standard deviations over the bootstrap refits"
             } else {
                 ""
             },
@@ -342,6 +346,8 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
                 "value": combination.value(&values),
                 "tolerance": combination.tolerance(),
                 "curvature_tolerance": combination.curvature,
+                "trial_tolerance": combination.trials,
+                "restarts_tolerance": combination.restarts,
                 "bootstrap_tolerance": combination.bootstrap,
                 "pinned": combination.pinned(),
             })
@@ -354,6 +360,8 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
             "estimate": e.value,
             "restarts": e.restarts,
             "bootstrap": e.bootstrap,
+            "standard_error": e.standard_error,
+            "trial_standard_error": e.trial_error,
             "spread": e.spread(),
             "tolerance": e.tolerance(),
             "pinned": e.pinned(),

@@ -1063,6 +1063,7 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
         .arg(&out)
         .args(["--param", "actuator.push_force_n", "--evaluations", "100"])
         .args(["--restarts", "2", "--replicas", "2", "--threads", "2"])
+        .args(["--bootstrap", "4", "--bootstrap-evaluations", "8"])
         .arg("--report")
         .arg(&report)
         .output()
@@ -1094,6 +1095,64 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     let tolerance = found["tolerance"].as_f64().expect("tolerance");
     assert!(
         relative > 0.0 && relative * estimate <= tolerance * (1.0 + 1e-9),
+        "{report}"
+    );
+    // Both standard errors are there, and the tolerance is at least two of
+    // each; the product's logarithm is the parameter's, d log θ = dθ / θ,
+    // so its two standard errors by trial are 2 e / θ.
+    let error = |key: &str| {
+        found[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}: {report}"))
+    };
+    let (curvature, by_trial) = (error("standard_error"), error("trial_standard_error"));
+    assert!(
+        tolerance >= 2.0 * curvature.max(by_trial) * (1.0 - 1e-9),
+        "{report}"
+    );
+    let trial_tolerance = only["trial_tolerance"].as_f64().expect("by trial");
+    assert!(
+        (trial_tolerance - 2.0 * by_trial / estimate).abs() <= 1e-9 * trial_tolerance,
+        "{report}"
+    );
+    // Over the restarts, the product's logarithm spans ln(max / min) of
+    // their values; its restarts' tolerance is half that.
+    let restarts: Vec<f64> = found["restarts"]
+        .as_array()
+        .expect("restarts")
+        .iter()
+        .map(|v| v.as_f64().expect("a value"))
+        .collect();
+    let (lo, hi) = restarts
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let restarts_tolerance = only["restarts_tolerance"].as_f64().expect("restarts");
+    assert!(
+        (restarts_tolerance - (hi / lo).ln() / 2.0).abs() <= 1e-9,
+        "{report}"
+    );
+    // Four bootstrap refits: the tolerance is at least two of their sample
+    // standard deviations, the product's two of their logarithms'.
+    let refits: Vec<f64> = found["bootstrap"]
+        .as_array()
+        .expect("bootstrap")
+        .iter()
+        .map(|v| v.as_f64().expect("a value"))
+        .collect();
+    assert_eq!(refits.len(), 4, "{report}");
+    let sample_sd = |values: &[f64]| {
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (values.len() - 1) as f64).sqrt()
+    };
+    assert!(
+        tolerance >= 2.0 * sample_sd(&refits) * (1.0 - 1e-9),
+        "{report}"
+    );
+    let logs: Vec<f64> = refits.iter().map(|v| v.ln()).collect();
+    let bootstrap_tolerance = only["bootstrap_tolerance"].as_f64().expect("bootstrap");
+    assert!(
+        (bootstrap_tolerance - 2.0 * sample_sd(&logs)).abs()
+            <= 1e-9 * bootstrap_tolerance.max(1e-9),
         "{report}"
     );
     report
