@@ -163,7 +163,14 @@ pub fn choose(
         )));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let candidates = fit_ensemble(input, &trials, &mut rng, on_progress)?;
+    // A stop during the step ends the run after the trials on the record
+    // (not the fit's parameter sets, nor the GA's simulations).
+    let evaluations = trials.trials.len() as u64;
+    let stopped = |err: RunError| match err {
+        RunError::Interrupted { .. } => RunError::Interrupted { evaluations },
+        other => other,
+    };
+    let candidates = fit_ensemble(input, &trials, &mut rng, on_progress).map_err(stopped)?;
     let kappa = kappa_at(input.model, input.settings.generations, input.step);
     let models: Vec<SimRobot> = candidates
         .iter()
@@ -190,7 +197,8 @@ pub fn choose(
         &pool,
         &mut rng,
         on_progress,
-    )?;
+    )
+    .map_err(stopped)?;
     let best = explored
         .scored
         .iter()

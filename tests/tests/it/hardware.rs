@@ -1215,6 +1215,45 @@ fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
     command
 }
 
+#[test]
+fn a_model_assisted_run_stopped_by_sigterm_says_how_many_trials_the_record_keeps() {
+    let dir = tempfile::tempdir().expect("dir");
+    let (emulate, arena) = weak_robot_in_an_arena(dir.path());
+    let emulator = Emulator::start(&emulate.each_ref().map(String::as_str), RELAXED_LINK);
+    // SIGTERM once the 5th trial is on disk: most often during the model
+    // step that chooses the 6th (it takes seconds), else in that trial.
+    let record = dir.path().join("stopped.mcap");
+    let child = model_assisted(&emulator, &record, arena.as_str())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("evolve starts");
+    let deadline = std::time::Instant::now() + Duration::from_secs(300);
+    while Recording::read(&record, StreamOptions::SUMMARY).map_or(0, |r| r.evaluations.len()) < 5 {
+        assert!(std::time::Instant::now() < deadline, "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success());
+    let output = child.wait_with_output().expect("waits");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    // The count it gives is the record's trials, not the model fit's
+    // parameter sets or the GA's simulations.
+    let kept = read(&record).evaluations.len();
+    assert!(kept == 5 || kept == 6, "{kept} trials kept\n{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "SIGTERM: stopped on request after {kept} evaluations"
+        )),
+        "{kept} trials on the record\n{stderr}"
+    );
+    assert!(stderr.contains("resume with: evolve --resume"), "{stderr}");
+}
+
 /// A model step with its wall-clock time left out: the rest is decided
 /// by the trials and the seed.
 fn decided(step: &proto::ModelStep) -> proto::ModelStep {
