@@ -1115,14 +1115,17 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
         (trial_tolerance - 2.0 * by_trial / estimate).abs() <= 1e-9 * trial_tolerance,
         "{report}"
     );
+    let values = |key: &str| -> Vec<f64> {
+        found[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key}: {report}"))
+            .iter()
+            .map(|v| v.as_f64().expect("a value"))
+            .collect()
+    };
     // Over the restarts, the product's logarithm spans ln(max / min) of
     // their values; its restarts' tolerance is half that.
-    let restarts: Vec<f64> = found["restarts"]
-        .as_array()
-        .expect("restarts")
-        .iter()
-        .map(|v| v.as_f64().expect("a value"))
-        .collect();
+    let restarts = values("restarts");
     let (lo, hi) = restarts
         .iter()
         .fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
@@ -1133,12 +1136,7 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     );
     // Four bootstrap refits: the tolerance is at least two of their sample
     // standard deviations, the product's two of their logarithms'.
-    let refits: Vec<f64> = found["bootstrap"]
-        .as_array()
-        .expect("bootstrap")
-        .iter()
-        .map(|v| v.as_f64().expect("a value"))
-        .collect();
+    let refits = values("bootstrap");
     assert_eq!(refits.len(), 4, "{report}");
     let sample_sd = |values: &[f64]| {
         let mean = values.iter().sum::<f64>() / values.len() as f64;
