@@ -44,8 +44,8 @@ pub enum Command {
     /// record's robot did, best reproduces the distance the marker moved
     /// and the feet's contacts. CMA-ES over a box around each parameter,
     /// restarted; reports each estimate with its tolerance (two standard
-    /// errors, or the restarts' spread: which parameters the data pins
-    /// down), the products of powers of them the data knows best (a force
+    /// errors, by the loss's curvature or clustered by trial, or the
+    /// restarts' spread: which parameters the data pins down), the products of powers of them the data knows best (a force
     /// over a mass, say), the disagreement before and after, and the error
     /// on trials held out of the fit. Writes a parameter file that
     /// --config takes.
@@ -494,7 +494,8 @@ pub struct CalibrateArgs {
     /// Threads simulating trials (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Also write the report as JSON here.
+    /// Also write the report as JSON here (its fields: docs/design.md,
+    /// "The calibration report").
     #[arg(long, value_name = "PATH")]
     pub report: Option<PathBuf>,
     /// Start from these parameters instead of the record's (TOML over the
