@@ -810,8 +810,7 @@ impl Covariance {
     /// residual were an error of its own of one variance. `None` if JᵀJ is
     /// singular (two columns alike, or none moved).
     fn of_curvature(jacobian: &[Vec<f64>], rss: f64) -> Option<Covariance> {
-        let moved = moved_columns(jacobian);
-        let inverse = invert(normal_matrix(jacobian, &moved))?;
+        let (moved, inverse) = normal_inverse(jacobian)?;
         let variance = rss / (jacobian.len().saturating_sub(moved.len()).max(1)) as f64;
         Some(Covariance {
             matrix: scaled(&inverse, variance),
@@ -834,8 +833,7 @@ impl Covariance {
         if trials < 2 || residuals.len() != m {
             return None;
         }
-        let moved = moved_columns(jacobian);
-        let inverse = invert(normal_matrix(jacobian, &moved))?;
+        let (moved, inverse) = normal_inverse(jacobian)?;
         let k = moved.len();
         let mut meat = vec![vec![0.0; k]; k];
         for (rows, r) in jacobian.chunks(per_trial).zip(residuals.chunks(per_trial)) {
@@ -868,6 +866,20 @@ impl Covariance {
         }
         errors
     }
+}
+
+/// The columns of `jacobian` some residual moves, and (JᵀJ)⁻¹ over them;
+/// `None` if that is singular.
+fn normal_inverse(jacobian: &[Vec<f64>]) -> Option<(Vec<usize>, Vec<Vec<f64>>)> {
+    let moved = moved_columns(jacobian);
+    let inverse = invert(normal_matrix(jacobian, &moved))?;
+    Some((moved, inverse))
+}
+
+/// Orders `combinations` best known first: by their tolerance, which
+/// every part added to them (restarts, bootstrap) may change.
+fn best_known_first(combinations: &mut [Combination]) {
+    combinations.sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
 }
 
 /// Every element of `a` times `by`.
@@ -968,7 +980,7 @@ pub(crate) fn combinations(
             })
         })
         .collect();
-    out.sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
+    best_known_first(&mut out);
     out
 }
 
@@ -1308,7 +1320,7 @@ pub fn calibrate(
     for combination in &mut combinations {
         combination.restarts = combination.restarts_spread(&restart_values);
     }
-    combinations.sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
+    best_known_first(&mut combinations);
     Ok(Calibration {
         params,
         estimates,
@@ -1413,9 +1425,7 @@ pub fn bootstrap(
         let logs: Vec<f64> = refits.iter().map(|r| combination.value(r).ln()).collect();
         combination.bootstrap = standard_deviation(&logs).map(|sd| 2.0 * sd);
     }
-    calibration
-        .combinations
-        .sort_by(|a, b| a.tolerance().total_cmp(&b.tolerance()));
+    best_known_first(&mut calibration.combinations);
     Ok(())
 }
 

@@ -45,10 +45,11 @@ pub enum Command {
     /// and the feet's contacts. CMA-ES over a box around each parameter,
     /// restarted; reports each estimate with its tolerance (two standard
     /// errors, by the loss's curvature or clustered by trial, or the
-    /// restarts' spread: which parameters the data pins down), the products of powers of them the data knows best (a force
-    /// over a mass, say), the disagreement before and after, and the error
-    /// on trials held out of the fit. Writes a parameter file that
-    /// --config takes.
+    /// restarts' spread: which parameters the data pins down), the
+    /// products of powers of them the data knows best (a force over a
+    /// mass, say), the disagreement before and after, and the error on
+    /// trials held out of the fit. Writes a parameter file that --config
+    /// takes.
     Calibrate(CalibrateArgs),
     /// Print the best genome of a record as JSON.
     Best(BestArgs),
