@@ -450,9 +450,13 @@ pub struct CalibrateArgs {
     /// mass.edge_section_kg.
     #[arg(long = "param", value_name = "KEY[=LOW:HIGH]")]
     pub params: Vec<String>,
-    /// CMA-ES runs: the first from the record's parameters, the others
-    /// from random points of the boxes.
-    #[arg(long, default_value_t = 3)]
+    /// CMA-ES runs, sharing --evaluations: the first from the record's
+    /// parameters, the others from random points of the boxes. Their
+    /// spread is part of each tolerance, but a run cut short fits worse:
+    /// on ten hidden sets, one run of 300 sets fitted better than three
+    /// of 100 on nine and ranked the trials better on seven, worse on two
+    /// (docs/design.md, "The reality gap").
+    #[arg(long, default_value_t = 2)]
     pub restarts: usize,
     /// Parameter sets the restarts try in all (each simulates every fitted
     /// trial). The polish and the standard errors come after, on top.

@@ -30,3 +30,68 @@ fn same_seed_gives_byte_identical_messages_twice_and_with_one_or_two_threads() {
         "another seed gives the same run"
     );
 }
+
+/// `evolve calibrate` of the committed fixture, fitting the push force
+/// alone, with `--restarts` runs sharing `--evaluations`: its report.
+fn calibration_report(
+    dir: &std::path::Path,
+    name: &str,
+    restarts: &str,
+    sets: &str,
+) -> serde_json::Value {
+    let fixture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/fixtures/seed7-population4-generations2.mcap"
+    );
+    let report = dir.join(format!("{name}.json"));
+    let output = std::process::Command::new(crate::support::binary("evolve"))
+        .arg("calibrate")
+        .arg(fixture)
+        .arg("-o")
+        .arg(dir.join(format!("{name}.toml")))
+        .args(["--param", "actuator.push_force_n", "--replicas", "1"])
+        .args(["--restarts", restarts, "--evaluations", sets, "--seed", "3"])
+        .args(["--holdout-every", "0", "--threads", "2"])
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .expect("evolve calibrate runs");
+    crate::support::succeeded(&output);
+    serde_json::from_str(&std::fs::read_to_string(report).expect("the report")).expect("JSON")
+}
+
+#[test]
+fn a_calibration_s_first_restart_is_the_same_search_however_many_restarts_follow() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let alone = calibration_report(dir.path(), "alone", "1", "4");
+    let again = calibration_report(dir.path(), "again", "1", "4");
+    let two = calibration_report(dir.path(), "two", "2", "8");
+    let first = |report: &serde_json::Value| {
+        (
+            report["restart_losses"][0].as_f64().expect("a loss"),
+            report["parameters"][0]["restarts"][0]
+                .as_f64()
+                .expect("a value"),
+        )
+    };
+    // A seed reproduces a calibration (its time aside), and the first of
+    // two restarts of 4 sets each (one CMA-ES generation of a parameter) is
+    // the search of one restart of 4.
+    let timeless = |mut report: serde_json::Value| {
+        report["seconds"] = serde_json::Value::Null;
+        report["record"] = serde_json::Value::Null;
+        report
+    };
+    assert_eq!(timeless(alone.clone()), timeless(again));
+    assert_eq!(first(&alone), first(&two), "{alone}\n{two}");
+    assert_eq!(two["restart_losses"].as_array().map(Vec::len), Some(2));
+    // The estimate is the better restart's.
+    let losses: Vec<f64> = two["restart_losses"]
+        .as_array()
+        .expect("losses")
+        .iter()
+        .map(|l| l.as_f64().expect("a loss"))
+        .collect();
+    let search = two["search_loss"].as_f64().expect("search loss");
+    assert!(search <= losses[0].min(losses[1]) + 1e-12, "{two}");
+}
