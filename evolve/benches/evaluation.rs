@@ -1,4 +1,8 @@
-//! One evaluation (expand a genome, simulate 210 control steps) and one
+//! One evaluation (expand a genome, simulate 210 control steps); one
+//! robot's trial simulated as a calibration sees it (the gait, then the
+//! daemon's settle retracted, contacts read as the sensors read them: each
+//! parameter set a calibration or a model step tries simulates every
+//! fitted trial from `--replicas` starts, so 12 × 3 of these); one
 //! generation (30 new genomes evaluated and recorded, on 1 and 2 threads:
 //! the 2-core speed-up, and the record's size per evaluation) with the
 //! default robot parameters; and that generation recorded to a file on disk
@@ -9,11 +13,11 @@
 use std::io::Cursor;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use nonaped_capture::sim::SimRobot;
+use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_evolve::run_loop::evolve;
 use nonaped_evolve::session::{RecordOptions, RunPlan, record_run};
 use nonaped_evolve::settings::{Mode, RecordSettings, RunSettings};
-use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
+use nonaped_schemas::contract::{DEFAULT_POSE_GRID_BITS, Observation};
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{Recorder, proto};
 use rand::SeedableRng;
@@ -37,6 +41,16 @@ fn evaluation(c: &mut Criterion) {
             let genome = &genomes[next % genomes.len()];
             next += 1;
             robot.simulate(&genome.expand()).expect("trial")
+        })
+    });
+    let observation = Observation::DEFAULT;
+    group.bench_function("one_robot_trial_observed_one_core", |b| {
+        b.iter(|| {
+            let genome = &genomes[next % genomes.len()];
+            next += 1;
+            robot
+                .simulate_observed(&genome.expand(), &observation, Start::REST)
+                .expect("trial")
         })
     });
     group.finish();
