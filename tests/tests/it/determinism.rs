@@ -1,6 +1,7 @@
 //! A seed reproduces a run bit for bit, whatever the number of threads.
 
-use crate::support::{messages, record_run, small_settings};
+use crate::fixture::FIXTURE;
+use crate::support::{binary, messages, record_run, small_settings, succeeded};
 
 fn payloads(path: &std::path::Path) -> Vec<(String, u64, Vec<u8>)> {
     messages(path)
@@ -39,14 +40,10 @@ fn calibration_report(
     restarts: &str,
     sets: &str,
 ) -> serde_json::Value {
-    let fixture = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/fixtures/seed7-population4-generations2.mcap"
-    );
     let report = dir.join(format!("{name}.json"));
-    let output = std::process::Command::new(crate::support::binary("evolve"))
+    let output = std::process::Command::new(binary("evolve"))
         .arg("calibrate")
-        .arg(fixture)
+        .arg(FIXTURE)
         .arg("-o")
         .arg(dir.join(format!("{name}.toml")))
         .args(["--param", "actuator.push_force_n", "--replicas", "1"])
@@ -56,7 +53,7 @@ fn calibration_report(
         .arg(&report)
         .output()
         .expect("evolve calibrate runs");
-    crate::support::succeeded(&output);
+    succeeded(&output);
     serde_json::from_str(&std::fs::read_to_string(report).expect("the report")).expect("JSON")
 }
 
@@ -79,19 +76,13 @@ fn a_calibration_s_first_restart_is_the_same_search_however_many_restarts_follow
     // the search of one restart of 4.
     let timeless = |mut report: serde_json::Value| {
         report["seconds"] = serde_json::Value::Null;
-        report["record"] = serde_json::Value::Null;
         report
     };
     assert_eq!(timeless(alone.clone()), timeless(again));
     assert_eq!(first(&alone), first(&two), "{alone}\n{two}");
     assert_eq!(two["restart_losses"].as_array().map(Vec::len), Some(2));
     // The estimate is the better restart's.
-    let losses: Vec<f64> = two["restart_losses"]
-        .as_array()
-        .expect("losses")
-        .iter()
-        .map(|l| l.as_f64().expect("a loss"))
-        .collect();
-    let search = two["search_loss"].as_f64().expect("search loss");
-    assert!(search <= losses[0].min(losses[1]) + 1e-12, "{two}");
+    let loss = |of: &serde_json::Value| of.as_f64().expect("a loss");
+    let better = loss(&two["restart_losses"][0]).min(loss(&two["restart_losses"][1]));
+    assert!(loss(&two["search_loss"]) <= better + 1e-12, "{two}");
 }

@@ -16,7 +16,8 @@ use prost_reflect::{DescriptorPool, DynamicMessage, MessageDescriptor, ReflectMe
 
 use crate::support;
 
-const FIXTURE: &str = concat!(
+/// The committed record of seed 7 (population 4, 2 generations).
+pub const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/fixtures/seed7-population4-generations2.mcap"
 );
