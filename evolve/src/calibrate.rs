@@ -425,7 +425,7 @@ fn simulated(
     target: &Target,
     observation: Option<&Observation>,
     start: Start,
-) -> Option<(f64, f64, Option<f64>)> {
+) -> Option<Run> {
     let trial = match observation {
         Some(observation) => robot.simulate_observed(&target.schedule, observation, start),
         None => robot.clone().run_trial(&target.schedule),
@@ -493,34 +493,41 @@ impl TrialFit {
     }
 }
 
-/// One trial under `robot`: a robot's trial simulated from `replicas`
-/// starts turned evenly about the vertical (where it started facing is not
-/// known, and the gaits are chaotic: the mean over starts is the model's
-/// prediction), a simulation's from its rest pose.
-fn trial_fit(
-    robot: &SimRobot,
-    target: &Target,
-    observation: Option<&Observation>,
-    replicas: usize,
-) -> TrialFit {
-    let starts = if observation.is_some() {
+/// What one simulation of a trial gives: the distance, the contact
+/// agreement and the track error ([`simulated`]).
+type Run = (f64, f64, Option<f64>);
+
+/// How many starts a trial is simulated from: a robot's trial from
+/// `replicas` starts turned evenly about the vertical (where it started
+/// facing is not known, and the gaits are chaotic: the mean over starts is
+/// the model's prediction), a simulation's from its rest pose alone.
+fn starts_of(observation: Option<&Observation>, replicas: usize) -> usize {
+    if observation.is_some() {
         replicas.max(1)
     } else {
         1
-    };
-    let mut runs = Vec::with_capacity(starts);
-    for k in 0..starts {
-        let yaw = std::f64::consts::TAU * k as f64 / starts as f64;
-        match simulated(robot, target, observation, Start::turned(yaw)) {
-            Some(run) => runs.push(run),
-            None => return TrialFit::FAILED,
-        }
     }
-    let n = runs.len() as f64;
-    TrialFit {
-        error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
-        agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
-        track_error_m: mean_of(runs.iter().filter_map(|r| r.2)),
+}
+
+/// The heading of start `k` of `starts`, radians.
+fn start_yaw(k: usize, starts: usize) -> f64 {
+    std::f64::consts::TAU * k as f64 / starts as f64
+}
+
+impl TrialFit {
+    /// A trial's fit from its simulations from each start, in the starts'
+    /// order: their mean against `target`, [`TrialFit::FAILED`] if any
+    /// failed.
+    fn of_runs(target: &Target, runs: &[Option<Run>]) -> TrialFit {
+        let Some(runs) = runs.iter().copied().collect::<Option<Vec<Run>>>() else {
+            return TrialFit::FAILED;
+        };
+        let n = runs.len() as f64;
+        TrialFit {
+            error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
+            agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
+            track_error_m: mean_of(runs.iter().filter_map(|r| r.2)),
+        }
     }
 }
 
@@ -547,12 +554,23 @@ fn fits(
     let observation = source.observation.as_ref();
     let ids: Vec<u64> = targets.iter().map(|t| t.evaluation_id).collect();
     let (first, of_target) = distinct(&ids);
-    let simulated: Vec<TrialFit> = pool.install(|| {
-        first
-            .par_iter()
-            .map(|&i| trial_fit(&robot, &targets[i], observation, replicas))
+    // Every start of every trial is a task of its own: a trial's starts
+    // on one thread would leave the other idle while the last trials run.
+    let starts = starts_of(observation, replicas);
+    let runs: Vec<Option<Run>> = pool.install(|| {
+        (0..first.len() * starts)
+            .into_par_iter()
+            .map(|n| {
+                let start = Start::turned(start_yaw(n % starts, starts));
+                simulated(&robot, &targets[first[n / starts]], observation, start)
+            })
             .collect()
     });
+    let simulated: Vec<TrialFit> = first
+        .iter()
+        .zip(runs.chunks(starts))
+        .map(|(&i, runs)| TrialFit::of_runs(&targets[i], runs))
+        .collect();
     Ok(of_target.iter().map(|&k| simulated[k]).collect())
 }
 
