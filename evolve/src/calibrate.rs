@@ -626,8 +626,13 @@ fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
-/// The step of the finite differences, in scaled units (5 % of a box).
-const DIFFERENCE_STEP: f64 = 0.1;
+/// The step of the finite differences, in scaled units (15 % of a box).
+/// A gait's distance is chaotic: any change of a parameter draws its
+/// chaos anew, so a difference over a small step is mostly that draw, and
+/// JᵀJ mostly the draws' variance, which the standard errors took for
+/// curvature (at the 0.1 used before, they came out half as wide as at
+/// this step: docs/design.md, "The reality gap", finding 10).
+const DIFFERENCE_STEP: f64 = 0.3;
 
 /// The residuals of every fitted trial at a point of the scaled boxes,
 /// in trial order (three a trial: [`TrialFit::residuals`]).
@@ -641,13 +646,20 @@ fn jacobian(
     x: &[f64],
     at: &[f64],
 ) -> Result<Vec<Vec<f64>>, CalibrationError> {
+    jacobian_by(residuals, x, at, DIFFERENCE_STEP)
+}
+
+/// [`jacobian`] by differences of `step`.
+fn jacobian_by(
+    residuals: &mut Residuals<'_>,
+    x: &[f64],
+    at: &[f64],
+    step: f64,
+) -> Result<Vec<Vec<f64>>, CalibrationError> {
     let (m, p) = (at.len(), x.len());
     let mut jacobian = vec![vec![0.0; p]; m];
     for j in 0..p {
-        let (lo, hi) = (
-            (x[j] - DIFFERENCE_STEP).max(-1.0),
-            (x[j] + DIFFERENCE_STEP).min(1.0),
-        );
+        let (lo, hi) = ((x[j] - step).max(-1.0), (x[j] + step).min(1.0));
         let moved = |v: f64| {
             let mut y = x.to_vec();
             y[j] = v;
@@ -1555,6 +1567,47 @@ mod tests {
             }
         });
         assert!(matches!(stopped, Err(CalibrationError::TooFew(0))));
+    }
+
+    /// A uniform draw in [−1, 1] from `i` and the bits of `x`: for any
+    /// change of `x`, another draw (splitmix64), as a chaotic gait's
+    /// distance is another for any change of a parameter.
+    fn jitter(i: usize, x: f64) -> f64 {
+        let mut z = (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ x.to_bits();
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    #[test]
+    fn a_chaotic_jitter_in_the_residuals_is_not_taken_for_curvature() {
+        // 36 residuals (twelve trials' three) of slope 1 in one parameter,
+        // each with a jitter of ±0.49 drawn anew for any change of it:
+        // about as large against the slope as the gaits' chaos against
+        // the weaker parameters' effect. The exact slopes give JᵀJ = 36.
+        // A central difference over ±h adds a noise of variance 0.49² /
+        // (6h²) to each slope, so JᵀJ is about 36 (1 + 0.04 / h²): five
+        // times too large at the earlier step of 0.1 (standard errors less
+        // than half what they are), 1.4 times at 0.3.
+        const AMPLITUDE: f64 = 0.49;
+        let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+            Ok((0..36)
+                .map(|i| x[0] - 0.2 + AMPLITUDE * jitter(i, x[0]))
+                .collect())
+        };
+        let x = [0.2];
+        let at = residuals(&x).expect("residuals");
+        let rss = sum_of_squares(&at);
+        let exact = gauss_newton_errors(&vec![vec![1.0]; 36], rss)[0].expect("an error");
+        let by = |step: f64, residuals: &mut Residuals<'_>| {
+            let jacobian = jacobian_by(residuals, &x, &at, step).expect("a jacobian");
+            gauss_newton_errors(&jacobian, rss)[0].expect("an error") / exact
+        };
+        let now = by(DIFFERENCE_STEP, &mut residuals);
+        let before = by(0.1, &mut residuals);
+        assert!(now > 0.75 && now < 1.05, "{now}");
+        assert!(before < 0.6, "{before}");
     }
 
     #[test]
