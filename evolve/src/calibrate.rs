@@ -554,8 +554,10 @@ fn fits(
     let observation = source.observation.as_ref();
     let ids: Vec<u64> = targets.iter().map(|t| t.evaluation_id).collect();
     let (first, of_target) = distinct(&ids);
-    // Every start of every trial is a task of its own: a trial's starts
-    // on one thread would leave the other idle while the last trials run.
+    // Every start of every trial is a task of its own, so that the
+    // threads' work comes in pieces of one simulation (measured on a
+    // record: the two cores 96–98 % busy, 94–97 % with a trial's starts
+    // as one task).
     let starts = starts_of(observation, replicas);
     let runs: Vec<Option<Run>> = pool.install(|| {
         (0..first.len() * starts)
@@ -1569,17 +1571,6 @@ mod tests {
         assert!(matches!(stopped, Err(CalibrationError::TooFew(0))));
     }
 
-    /// A uniform draw in [−1, 1] from `i` and the bits of `x`: for any
-    /// change of `x`, another draw (splitmix64), as a chaotic gait's
-    /// distance is another for any change of a parameter.
-    fn jitter(i: usize, x: f64) -> f64 {
-        let mut z = (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ x.to_bits();
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    }
-
     #[test]
     fn a_chaotic_jitter_in_the_residuals_is_not_taken_for_curvature() {
         // 36 residuals (twelve trials' three) of slope 1 in one parameter,
@@ -1591,9 +1582,12 @@ mod tests {
         // times too large at the earlier step of 0.1 (standard errors less
         // than half what they are), 1.4 times at 0.3.
         const AMPLITUDE: f64 = 0.49;
+        // The jitters are drawn from the bits of x: any change of x, other
+        // draws, as a chaotic gait's distance for any change of a parameter.
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
+            let mut draws = ChaCha8Rng::seed_from_u64(x[0].to_bits());
             Ok((0..36)
-                .map(|i| x[0] - 0.2 + AMPLITUDE * jitter(i, x[0]))
+                .map(|_| x[0] - 0.2 + AMPLITUDE * draws.random_range(-1.0..1.0))
                 .collect())
         };
         let x = [0.2];
