@@ -372,6 +372,9 @@ fn fit_ensemble(
             uncertainty: false,
             step_size,
             polish_rounds: 0,
+            // A candidate is fitted from one start a trial, refitted in a
+            // few sets a step: its recheck would cost as much as its refit.
+            rechecks: 0,
         };
         let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {

@@ -143,6 +143,11 @@ pub struct CalibrationPlan {
     /// ([`polish`]): each a Jacobian (2p sets) and up to
     /// [`POLISH_TRIES`] steps (a set each); 0 for none.
     pub polish_rounds: usize,
+    /// On a robot's record, the search's best sets re-simulated from
+    /// starts turned half a step ([`Draw::Fresh`]), with each restart's
+    /// final mean, before choosing the estimate ([`Choice`]); 0 chooses on
+    /// the search's own draw alone.
+    pub rechecks: usize,
 }
 
 /// The initial step of a search of the whole box.
@@ -318,12 +323,89 @@ pub struct Calibration {
     pub restart_losses: Vec<f64>,
     /// The loss where the search left it, before the polish.
     pub search_loss: f64,
+    /// How the search's result was chosen.
+    pub choice: Choice,
     /// The polish's steps kept (rounds that moved the estimate).
     pub polish_steps: usize,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     pub evaluations: usize,
     pub seconds: f64,
+}
+
+/// Where a candidate for the estimate comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// The search's start, the record's (or the given) parameters as they
+    /// are.
+    Start,
+    /// A set the search tried, by its rank on the search's draw (0 the
+    /// best).
+    Tried(usize),
+    /// A restart's final mean, which CMA-ES never evaluates.
+    Mean(usize),
+}
+
+impl std::fmt::Display for Origin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Origin::Start => write!(f, "the start"),
+            Origin::Tried(0) => write!(f, "the best set tried"),
+            Origin::Tried(rank) => write!(f, "the set tried {} best", ordinal(rank + 1)),
+            Origin::Mean(restart) => write!(f, "restart {}'s mean", restart + 1),
+        }
+    }
+}
+
+/// `1st`, `2nd`, `3rd`, `4th`, …
+fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
+/// A candidate for the estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    pub origin: Origin,
+    /// Where it lies in the scaled boxes.
+    pub x: Vec<f64>,
+    /// Its loss from the search's starts.
+    pub searched_loss: f64,
+    /// Its loss from starts turned half a step, where it was rechecked.
+    pub fresh_loss: Option<f64>,
+}
+
+impl Candidate {
+    fn searched(origin: Origin, x: Vec<f64>, loss: f64) -> Candidate {
+        Candidate {
+            origin,
+            x,
+            searched_loss: loss,
+            fresh_loss: None,
+        }
+    }
+
+    /// What it is chosen by: the mean of its losses on both draws, where
+    /// it was rechecked.
+    pub fn loss(&self) -> f64 {
+        self.fresh_loss.map_or(self.searched_loss, |fresh| {
+            (self.searched_loss + fresh) / 2.0
+        })
+    }
+}
+
+/// How the search's result was chosen: the candidate of least
+/// [`Candidate::loss`] (the first of equals, the start listed first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Choice {
+    pub candidates: Vec<Candidate>,
+    pub chosen: usize,
 }
 
 /// How a calibration is going.
@@ -334,6 +416,8 @@ pub struct CalibrationProgress {
     /// The Levenberg–Marquardt round under way (from 0), once the restarts
     /// are done.
     pub polish_round: Option<usize>,
+    /// The candidates are being rechecked ([`Choice`]).
+    pub rechecking: bool,
     pub evaluations: usize,
     pub budget: usize,
     pub best_loss: f64,
@@ -509,9 +593,32 @@ fn starts_of(observation: Option<&Observation>, replicas: usize) -> usize {
     }
 }
 
-/// The heading of start `k` of `starts`, radians.
-fn start_yaw(k: usize, starts: usize) -> f64 {
-    std::f64::consts::TAU * k as f64 / starts as f64
+/// Which headings a robot's trial is simulated from: the search's, or
+/// those between them. A chaotic gait's distance from a start is one draw
+/// of its chaos; the best of hundreds of sets on the search's draw is in
+/// part the set whose draw happened to fit (docs/design.md, "The reality
+/// gap", finding 11), which the other draw does not share.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Draw {
+    /// Starts turned evenly from the rest pose's heading.
+    Searched,
+    /// The same turned half a step more.
+    Fresh,
+}
+
+impl Draw {
+    /// The turn from the search's headings, in steps between starts.
+    fn turn(self) -> f64 {
+        match self {
+            Draw::Searched => 0.0,
+            Draw::Fresh => 0.5,
+        }
+    }
+}
+
+/// The heading of start `k` of `starts` on `draw`, radians.
+fn start_yaw(k: usize, starts: usize, draw: Draw) -> f64 {
+    std::f64::consts::TAU * (k as f64 + draw.turn()) / starts as f64
 }
 
 impl TrialFit {
@@ -541,13 +648,47 @@ fn params_at(base: &RobotParams, knobs: &[Knob], x: &[f64]) -> Result<RobotParam
         })
 }
 
-/// Every target's fit under `params`, simulated in parallel on `pool`:
-/// a trial that is there more than once (a bootstrap resample), once.
+/// Targets of a record simulated as a calibration does: each robot trial
+/// from `replicas` starts, in parallel on `pool`.
+struct Simulation<'a> {
+    source: &'a RecordedTrials,
+    targets: &'a [Target],
+    replicas: usize,
+    pool: &'a rayon::ThreadPool,
+}
+
+impl Simulation<'_> {
+    /// Every target's fit under `params` from `draw`'s starts.
+    fn fits(&self, params: RobotParams, draw: Draw) -> Result<Vec<TrialFit>, CalibrationError> {
+        fits(
+            self.source,
+            params,
+            self.targets,
+            self.replicas,
+            draw,
+            self.pool,
+        )
+    }
+
+    /// The targets' disagreement with `params` from `draw`'s starts.
+    fn disagreement(
+        &self,
+        params: RobotParams,
+        draw: Draw,
+    ) -> Result<Disagreement, CalibrationError> {
+        Ok(disagreement(self.targets, &self.fits(params, draw)?))
+    }
+}
+
+/// Every target's fit under `params` from `draw`'s starts, simulated in
+/// parallel on `pool`: a trial that is there more than once (a bootstrap
+/// resample), once.
 fn fits(
     source: &RecordedTrials,
     params: RobotParams,
     targets: &[Target],
     replicas: usize,
+    draw: Draw,
     pool: &rayon::ThreadPool,
 ) -> Result<Vec<TrialFit>, CalibrationError> {
     let robot = SimRobot::new(params)?;
@@ -563,7 +704,7 @@ fn fits(
         (0..first.len() * starts)
             .into_par_iter()
             .map(|n| {
-                let start = Start::turned(start_yaw(n % starts, starts));
+                let start = Start::turned(start_yaw(n % starts, starts, draw));
                 simulated(&robot, &targets[first[n / starts]], observation, start)
             })
             .collect()
@@ -596,30 +737,23 @@ pub(crate) fn distinct(ids: &[u64]) -> (Vec<usize>, Vec<usize>) {
     (first, of_position)
 }
 
-/// A parameter set's disagreement with the targets.
-fn disagreement(
-    source: &RecordedTrials,
-    params: RobotParams,
-    targets: &[Target],
-    replicas: usize,
-    pool: &rayon::ThreadPool,
-) -> Result<Disagreement, CalibrationError> {
-    let fits = fits(source, params, targets, replicas, pool)?;
+/// The disagreement of `fits` (one a target, in order) with the targets.
+fn disagreement(targets: &[Target], fits: &[TrialFit]) -> Disagreement {
     let of = |held_out: bool| {
         targets
             .iter()
-            .zip(&fits)
+            .zip(fits)
             .filter(move |(t, _)| t.held_out == held_out)
             .map(|(_, f)| f)
     };
     let mean = |held_out: bool, pick: fn(&TrialFit) -> f64| mean_of(of(held_out).map(pick));
-    Ok(Disagreement {
+    Disagreement {
         loss: mean(false, TrialFit::loss).unwrap_or(0.0),
         fit_error_m: mean(false, |f| f.error_m.abs()).unwrap_or(0.0),
         held_out_error_m: mean(true, |f| f.error_m.abs()),
         contact_agreement: mean(false, |f| f.agreement).unwrap_or(1.0),
         track_error_m: mean_of(of(false).filter_map(|f| f.track_error_m)),
-    })
+    }
 }
 
 /// The mean of `values`; `None` for none.
@@ -1131,10 +1265,20 @@ pub fn calibrate(
         .num_threads(plan.threads.max(1))
         .build()
         .map_err(|err| CalibrationError::Search(err.to_string()))?;
-    let before = disagreement(source, base.clone(), &targets, plan.replicas, &pool)?;
+    let all = Simulation {
+        source,
+        targets: &targets,
+        replicas: plan.replicas,
+        pool: &pool,
+    };
+    let before = all.disagreement(base.clone(), Draw::Searched)?;
     // The search sees the fitted trials only: the held-out ones are
     // simulated before and after, not for every parameter set tried.
     let fitted_targets: Vec<Target> = targets.iter().filter(|t| !t.held_out).cloned().collect();
+    let search = Simulation {
+        targets: &fitted_targets,
+        ..all
+    };
     let nominal_x: Vec<f64> = plan
         .knobs
         .iter()
@@ -1148,11 +1292,24 @@ pub fn calibrate(
     } else {
         0
     };
-    let budget = per_restart * restarts + polish_budget;
+    // Each restart's mean on both draws, the best sets and the start on
+    // the fresh one.
+    let observed = source.observation.is_some();
+    let rechecks = if observed { plan.rechecks } else { 0 };
+    let recheck_budget = if rechecks > 0 {
+        rechecks + 1 + 2 * restarts
+    } else {
+        0
+    };
+    let budget = per_restart * restarts + recheck_budget + polish_budget;
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
     let mut evaluations = 0usize;
     let mut best_overall = f64::INFINITY;
     let mut bests: Vec<(f64, Vec<f64>)> = Vec::with_capacity(restarts);
+    // Every set the restarts tried, with its loss, and each one's final
+    // mean: the candidates of the choice.
+    let tried: std::cell::RefCell<Vec<(f64, Vec<f64>)>> = Default::default();
+    let mut means: Vec<Vec<f64>> = Vec::with_capacity(restarts);
     for restart in 0..restarts {
         let start: Vec<f64> = if restart == 0 {
             nominal_x.clone()
@@ -1167,8 +1324,12 @@ pub fn calibrate(
                 Ok(p) => p,
                 Err(_) => return INVALID_PARAMS_LOSS,
             };
-            match disagreement(source, params, &fitted_targets, plan.replicas, &pool) {
-                Ok(d) => d.loss,
+            match search.disagreement(params, Draw::Searched) {
+                Ok(d) => {
+                    let x = x.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+                    tried.borrow_mut().push((d.loss, x));
+                    d.loss
+                }
                 Err(err) => {
                     error.borrow_mut().get_or_insert(err);
                     f64::NAN
@@ -1193,6 +1354,7 @@ pub fn calibrate(
                 restart,
                 restarts,
                 polish_round: None,
+                rechecking: false,
                 evaluations,
                 budget,
                 best_loss: best_overall,
@@ -1213,6 +1375,7 @@ pub fn calibrate(
                 b.point.iter().map(|v| v.clamp(-1.0, 1.0)).collect(),
             )
         });
+        means.push(search.mean().iter().map(|v| v.clamp(-1.0, 1.0)).collect());
         drop(search);
         if let Some(err) = error.into_inner() {
             return Err(err);
@@ -1235,10 +1398,76 @@ pub fn calibrate(
         base.value_of(&k.key)
             .is_some_and(|v| (k.low..=k.high).contains(&v))
     });
-    let (params, best_x, chosen_loss) = if start_inside && before.loss <= best_loss {
-        (base.clone(), nominal_x.clone(), before.loss)
+    let mut candidates: Vec<Candidate> = Vec::new();
+    if start_inside {
+        candidates.push(Candidate::searched(
+            Origin::Start,
+            nominal_x.clone(),
+            before.loss,
+        ));
+    }
+    if rechecks == 0 {
+        candidates.push(Candidate::searched(Origin::Tried(0), best_x, best_loss));
     } else {
-        (params_at(base, &plan.knobs, &best_x)?, best_x, best_loss)
+        let mut tried = tried.into_inner();
+        tried.sort_by(|a, b| a.0.total_cmp(&b.0));
+        tried.dedup_by(|a, b| a.1 == b.1);
+        for (rank, (loss, x)) in tried.into_iter().take(rechecks).enumerate() {
+            candidates.push(Candidate::searched(Origin::Tried(rank), x, loss));
+        }
+        for (restart, x) in means.into_iter().enumerate() {
+            candidates.push(Candidate {
+                origin: Origin::Mean(restart),
+                x,
+                searched_loss: f64::NAN,
+                fresh_loss: None,
+            });
+        }
+        let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
+            Ok(search.disagreement(params, draw)?.loss)
+        };
+        for candidate in &mut candidates {
+            let params = match candidate.origin {
+                Origin::Start => base.clone(),
+                _ => params_at(base, &plan.knobs, &candidate.x)?,
+            };
+            if candidate.searched_loss.is_nan() {
+                candidate.searched_loss = loss_of(params.clone(), Draw::Searched)?;
+                evaluations += 1;
+            }
+            candidate.fresh_loss = Some(loss_of(params, Draw::Fresh)?);
+            evaluations += 1;
+            best_overall = best_overall.min(candidate.searched_loss);
+            on_progress(&CalibrationProgress {
+                restart: restarts - 1,
+                restarts,
+                polish_round: None,
+                rechecking: true,
+                evaluations,
+                budget,
+                best_loss: best_overall,
+            });
+            if stop.requested() {
+                return Err(RunError::Interrupted {
+                    evaluations: evaluations as u64,
+                }
+                .into());
+            }
+        }
+    }
+    // The first of the least: the start where nothing fits better.
+    let chosen = (0..candidates.len())
+        .min_by(|&a, &b| candidates[a].loss().total_cmp(&candidates[b].loss()))
+        .unwrap_or(0);
+    let choice = Choice { candidates, chosen };
+    let pick = &choice.candidates[chosen];
+    let (params, best_x, chosen_loss) = match pick.origin {
+        Origin::Start => (base.clone(), nominal_x.clone(), pick.searched_loss),
+        _ => (
+            params_at(base, &plan.knobs, &pick.x)?,
+            pick.x.clone(),
+            pick.searched_loss,
+        ),
     };
     let mut polish_steps = 0;
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
@@ -1246,7 +1475,8 @@ pub fn calibrate(
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
             sets.set(sets.get() + 1);
             let params = params_at(base, &plan.knobs, x)?;
-            Ok(fits(source, params, &fitted_targets, plan.replicas, &pool)?
+            Ok(search
+                .fits(params, Draw::Searched)?
                 .iter()
                 .flat_map(TrialFit::residuals)
                 .collect())
@@ -1259,6 +1489,7 @@ pub fn calibrate(
                 restart: restarts - 1,
                 restarts,
                 polish_round: Some(round),
+                rechecking: false,
                 evaluations: sets.get(),
                 budget,
                 best_loss: best_overall.min(best_loss),
@@ -1327,7 +1558,7 @@ pub fn calibrate(
     } else {
         (params, best_x, vec![(None, None); p], Vec::new())
     };
-    let after = disagreement(source, params.clone(), &targets, plan.replicas, &pool)?;
+    let after = all.disagreement(params.clone(), Draw::Searched)?;
     let estimates = plan
         .knobs
         .iter()
@@ -1361,6 +1592,7 @@ pub fn calibrate(
         after,
         restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
         search_loss: chosen_loss,
+        choice,
         polish_steps,
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
@@ -1445,6 +1677,9 @@ pub fn bootstrap(
             uncertainty: false,
             step_size: REFIT_STEP,
             polish_rounds: 0,
+            // A refit of a few sets each: a recheck would cost half as
+            // much again.
+            rechecks: 0,
             ..plan.clone()
         };
         let refit = calibrate(&sample, &calibration.params, &refit_plan, stop, &mut |_| {})?;

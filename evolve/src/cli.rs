@@ -472,6 +472,15 @@ pub struct CalibrateArgs {
     /// on one (docs/design.md, "The reality gap").
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub polish_rounds: usize,
+    /// On a robot's record, before choosing the estimate, simulate the N
+    /// best sets the restarts tried and each restart's final mean (and the
+    /// start) again from starts turned half a step, and choose the one
+    /// that fits best on both draws together: the best on one draw of the
+    /// gaits' chaos is in part the set whose draw happened to fit
+    /// (docs/design.md, "The reality gap", finding 11). N + 1 + 2 ×
+    /// restarts sets more; 0 chooses on the search's draw alone.
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub rechecks: usize,
     /// Check the tolerances by resampling: refit the estimate to N
     /// bootstrap resamples of the fitted trials and widen each tolerance
     /// to two standard deviations of the refits where that is more. The

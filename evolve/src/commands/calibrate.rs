@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
-    PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate, calibrated_toml,
+    Origin, PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate, calibrated_toml,
     default_knobs, robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
@@ -101,6 +101,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         uncertainty: true,
         step_size: SEARCH_STEP,
         polish_rounds: args.polish_rounds,
+        rechecks: args.rechecks,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",
@@ -120,6 +121,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         let phase = match p.polish_round {
             Some(_) if plan.polish_rounds == 0 => "standard errors".to_owned(),
             Some(round) => format!("polish round {}/{}", round + 1, plan.polish_rounds),
+            None if p.rechecking => "rechecking the best".to_owned(),
             None => format!("restart {}/{}", p.restart + 1, p.restarts),
         };
         progress.set(
@@ -287,6 +289,20 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             .collect::<Vec<_>>()
             .join(" ")
     )?;
+    let rechecked = c
+        .choice
+        .candidates
+        .iter()
+        .filter(|k| k.fresh_loss.is_some())
+        .count();
+    let pick = c.choice.candidates.get(c.choice.chosen);
+    if let Some((pick, fresh)) = pick.and_then(|k| Some((k, k.fresh_loss?))) {
+        writeln!(
+            out,
+            "chosen:     {} of {rechecked} rechecked from starts turned half a step: loss {:.4} as searched, {fresh:.4} rechecked",
+            pick.origin, pick.searched_loss
+        )?;
+    }
     writeln!(
         out,
         "polish:     {} Levenberg–Marquardt steps kept, loss {:.4} -> {:.4}",
@@ -330,6 +346,33 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
         "after": disagreement(&c.after),
         "restart_losses": c.restart_losses,
         "search_loss": c.search_loss,
+        "choice": {
+            "chosen": c.choice.chosen,
+            "candidates": c.choice.candidates.iter().map(|k| {
+                let (origin, index) = match k.origin {
+                    Origin::Start => ("start", None),
+                    Origin::Tried(rank) => ("tried", Some(rank)),
+                    Origin::Mean(restart) => ("mean", Some(restart)),
+                };
+                let values: Vec<f64> = c
+                    .estimates
+                    .iter()
+                    .zip(&k.x)
+                    .map(|(e, &x)| match k.origin {
+                        Origin::Start => e.nominal,
+                        _ => e.knob.value(x),
+                    })
+                    .collect();
+                json!({
+                    "origin": origin,
+                    "index": index,
+                    "values": values,
+                    "searched_loss": k.searched_loss,
+                    "fresh_loss": k.fresh_loss,
+                    "loss": k.loss(),
+                })
+            }).collect::<Vec<_>>(),
+        },
         "polish_steps": c.polish_steps,
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,

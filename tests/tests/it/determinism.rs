@@ -33,7 +33,8 @@ fn same_seed_gives_byte_identical_messages_twice_and_with_one_or_two_threads() {
 }
 
 /// `evolve calibrate` of the committed fixture, fitting the push force
-/// alone, with `--restarts` runs sharing `--evaluations`: its report.
+/// alone, with `--restarts` runs sharing `--evaluations` and one recheck:
+/// its report.
 fn calibration_report(
     dir: &std::path::Path,
     name: &str,
@@ -48,7 +49,7 @@ fn calibration_report(
         .arg(dir.join(format!("{name}.toml")))
         .args(["--param", "actuator.push_force_n", "--replicas", "1"])
         .args(["--restarts", restarts, "--evaluations", sets, "--seed", "3"])
-        .args(["--holdout-every", "0", "--threads", "2"])
+        .args(["--holdout-every", "0", "--threads", "2", "--rechecks", "1"])
         .arg("--report")
         .arg(&report)
         .output()
@@ -81,8 +82,12 @@ fn a_calibration_s_first_restart_is_the_same_search_however_many_restarts_follow
     assert_eq!(timeless(alone.clone()), timeless(again));
     assert_eq!(first(&alone), first(&two), "{alone}\n{two}");
     assert_eq!(two["restart_losses"].as_array().map(Vec::len), Some(2));
-    // The estimate is the better restart's.
+    // The best set tried is the better restart's, and the estimate the
+    // candidate chosen.
     let loss = |of: &serde_json::Value| of.as_f64().expect("a loss");
     let better = loss(&two["restart_losses"][0]).min(loss(&two["restart_losses"][1]));
-    assert!(loss(&two["search_loss"]) <= better + 1e-12, "{two}");
+    let candidates = &two["choice"]["candidates"];
+    assert_eq!(loss(&candidates[1]["searched_loss"]), better, "{two}");
+    let chosen = &candidates[two["choice"]["chosen"].as_u64().expect("chosen") as usize];
+    assert_eq!(two["search_loss"], chosen["searched_loss"], "{two}");
 }

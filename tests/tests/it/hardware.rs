@@ -1153,7 +1153,59 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
             <= 1e-9 * bootstrap_tolerance.max(1e-9),
         "{report}"
     );
+    rechecked_choice(&report);
     report
+}
+
+/// The choice of a robot record's calibration with the default five
+/// rechecks: the start, the five best sets tried and each restart's mean,
+/// each simulated from both draws, the estimate the least mean of the two.
+fn rechecked_choice(report: &serde_json::Value) {
+    let candidates = report["choice"]["candidates"]
+        .as_array()
+        .unwrap_or_else(|| panic!("candidates: {report}"));
+    let origins: Vec<(&str, Option<u64>)> = candidates
+        .iter()
+        .map(|k| (k["origin"].as_str().expect("origin"), k["index"].as_u64()))
+        .collect();
+    let restarts = report["restart_losses"].as_array().expect("losses");
+    let mut expected = vec![("start", None)];
+    expected.extend((0..5).map(|rank| ("tried", Some(rank))));
+    expected.extend((0..restarts.len() as u64).map(|restart| ("mean", Some(restart))));
+    assert_eq!(origins, expected, "{report}");
+    let loss = |k: &serde_json::Value, key: &str| k[key].as_f64().expect("a loss");
+    // The start's loss as searched is the one before; the best set tried
+    // is the best restart's, and the others follow it.
+    assert_eq!(
+        loss(&candidates[0], "searched_loss"),
+        report["before"]["loss"]
+    );
+    let best = restarts
+        .iter()
+        .map(|l| l.as_f64().expect("a loss"))
+        .fold(f64::MAX, f64::min);
+    assert_eq!(loss(&candidates[1], "searched_loss"), best, "{report}");
+    for pair in candidates[1..6].windows(2) {
+        assert!(loss(&pair[0], "searched_loss") <= loss(&pair[1], "searched_loss"));
+    }
+    // The other draw is another: the start's trials come out otherwise
+    // from headings turned half a step.
+    assert_ne!(
+        loss(&candidates[0], "searched_loss"),
+        loss(&candidates[0], "fresh_loss"),
+        "{report}"
+    );
+    let mean = |k: &serde_json::Value| (loss(k, "searched_loss") + loss(k, "fresh_loss")) / 2.0;
+    let least = (0..candidates.len())
+        .min_by(|&a, &b| mean(&candidates[a]).total_cmp(&mean(&candidates[b])))
+        .expect("candidates");
+    assert_eq!(report["choice"]["chosen"], least, "{report}");
+    let chosen = &candidates[least];
+    assert_eq!(report["search_loss"], chosen["searched_loss"], "{report}");
+    assert_eq!(
+        report["parameters"][0]["estimate"], chosen["values"][0],
+        "{report}"
+    );
 }
 
 #[test]
