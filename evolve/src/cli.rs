@@ -475,11 +475,13 @@ pub struct CalibrateArgs {
     /// On a robot's record, before choosing the estimate, simulate the N
     /// best sets the restarts tried and each restart's final mean (and the
     /// start) again from starts turned half a step, and choose the one
-    /// that fits best on both draws together: the best on one draw of the
-    /// gaits' chaos is in part the set whose draw happened to fit
-    /// (docs/design.md, "The reality gap", finding 11). N + 1 + 2 ×
-    /// restarts sets more; 0 chooses on the search's draw alone.
-    #[arg(long, value_name = "N", default_value_t = 5)]
+    /// that fits best on both draws together (N + 1 + 2 × restarts sets
+    /// more; the report keeps every candidate's two losses). The best on
+    /// one draw of the gaits' chaos is in part the set whose draw happened
+    /// to fit, but on ten hidden sets 5 rechecks changed the estimate on
+    /// four and the held-out error rose on three of those (docs/design.md,
+    /// "The reality gap", finding 11): none by default.
+    #[arg(long, value_name = "N", default_value_t = 0)]
     pub rechecks: usize,
     /// Check the tolerances by resampling: refit the estimate to N
     /// bootstrap resamples of the fitted trials and widen each tolerance

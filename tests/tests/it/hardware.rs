@@ -1051,8 +1051,8 @@ fn weak_robot_in_an_arena(dir: &Path) -> ([String; 6], String) {
     (emulate, path(&arena))
 }
 
-/// `evolve calibrate` of `record` fitting `actuator.push_force_n` only:
-/// its report.
+/// `evolve calibrate` of `record` fitting `actuator.push_force_n` only,
+/// the estimate chosen after five rechecks: its report.
 fn calibrated_push_force(record: &Path) -> serde_json::Value {
     let dir = record.parent().expect("a folder");
     let (out, report) = (dir.join("calibrated.toml"), dir.join("report.json"));
@@ -1064,6 +1064,7 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
         .args(["--param", "actuator.push_force_n", "--evaluations", "100"])
         .args(["--restarts", "2", "--replicas", "2", "--threads", "2"])
         .args(["--bootstrap", "4", "--bootstrap-evaluations", "8"])
+        .args(["--rechecks", "5"])
         .arg("--report")
         .arg(&report)
         .output()
@@ -1157,9 +1158,9 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     report
 }
 
-/// The choice of a robot record's calibration with the default five
-/// rechecks: the start, the five best sets tried and each restart's mean,
-/// each simulated from both draws, the estimate the least mean of the two.
+/// The choice of a robot record's calibration with five rechecks: the
+/// start, the five best sets tried and each restart's mean, each simulated
+/// from both draws, the estimate the least mean of the two.
 fn rechecked_choice(report: &serde_json::Value) {
     let candidates = report["choice"]["candidates"]
         .as_array()
