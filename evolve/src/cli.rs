@@ -479,8 +479,8 @@ pub struct CalibrateArgs {
     /// more; the report keeps every candidate's two losses). The best on
     /// one draw of the gaits' chaos is in part the set whose draw happened
     /// to fit, but on ten hidden sets 5 rechecks changed the estimate on
-    /// four and the held-out error rose on three of those (docs/design.md,
-    /// "The reality gap", finding 11): none by default.
+    /// five and the held-out error rose on three of those and fell on one
+    /// (docs/design.md, "The reality gap", finding 11): none by default.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub rechecks: usize,
     /// Check the tolerances by resampling: refit the estimate to N
