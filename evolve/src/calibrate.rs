@@ -658,16 +658,34 @@ struct Simulation<'a> {
 }
 
 impl Simulation<'_> {
-    /// Every target's fit under `params` from `draw`'s starts.
+    /// Every target's fit under `params` from `draw`'s starts: a trial
+    /// that is there more than once (a bootstrap resample), once.
     fn fits(&self, params: RobotParams, draw: Draw) -> Result<Vec<TrialFit>, CalibrationError> {
-        fits(
-            self.source,
-            params,
-            self.targets,
-            self.replicas,
-            draw,
-            self.pool,
-        )
+        let (targets, replicas) = (self.targets, self.replicas);
+        let robot = SimRobot::new(params)?;
+        let observation = self.source.observation.as_ref();
+        let ids: Vec<u64> = targets.iter().map(|t| t.evaluation_id).collect();
+        let (first, of_target) = distinct(&ids);
+        // Every start of every trial is a task of its own, so that the
+        // threads' work comes in pieces of one simulation (measured on a
+        // record: the two cores 96–98 % busy, 94–97 % with a trial's
+        // starts as one task).
+        let starts = starts_of(observation, replicas);
+        let runs: Vec<Option<Run>> = self.pool.install(|| {
+            (0..first.len() * starts)
+                .into_par_iter()
+                .map(|n| {
+                    let start = Start::turned(start_yaw(n % starts, starts, draw));
+                    simulated(&robot, &targets[first[n / starts]], observation, start)
+                })
+                .collect()
+        });
+        let simulated: Vec<TrialFit> = first
+            .iter()
+            .zip(runs.chunks(starts))
+            .map(|(&i, runs)| TrialFit::of_runs(&targets[i], runs))
+            .collect();
+        Ok(of_target.iter().map(|&k| simulated[k]).collect())
     }
 
     /// The targets' disagreement with `params` from `draw`'s starts.
@@ -678,43 +696,6 @@ impl Simulation<'_> {
     ) -> Result<Disagreement, CalibrationError> {
         Ok(disagreement(self.targets, &self.fits(params, draw)?))
     }
-}
-
-/// Every target's fit under `params` from `draw`'s starts, simulated in
-/// parallel on `pool`: a trial that is there more than once (a bootstrap
-/// resample), once.
-fn fits(
-    source: &RecordedTrials,
-    params: RobotParams,
-    targets: &[Target],
-    replicas: usize,
-    draw: Draw,
-    pool: &rayon::ThreadPool,
-) -> Result<Vec<TrialFit>, CalibrationError> {
-    let robot = SimRobot::new(params)?;
-    let observation = source.observation.as_ref();
-    let ids: Vec<u64> = targets.iter().map(|t| t.evaluation_id).collect();
-    let (first, of_target) = distinct(&ids);
-    // Every start of every trial is a task of its own, so that the
-    // threads' work comes in pieces of one simulation (measured on a
-    // record: the two cores 96–98 % busy, 94–97 % with a trial's starts
-    // as one task).
-    let starts = starts_of(observation, replicas);
-    let runs: Vec<Option<Run>> = pool.install(|| {
-        (0..first.len() * starts)
-            .into_par_iter()
-            .map(|n| {
-                let start = Start::turned(start_yaw(n % starts, starts, draw));
-                simulated(&robot, &targets[first[n / starts]], observation, start)
-            })
-            .collect()
-    });
-    let simulated: Vec<TrialFit> = first
-        .iter()
-        .zip(runs.chunks(starts))
-        .map(|(&i, runs)| TrialFit::of_runs(&targets[i], runs))
-        .collect();
-    Ok(of_target.iter().map(|&k| simulated[k]).collect())
 }
 
 /// The first position of each distinct value of `ids`, and for each
@@ -1406,6 +1387,11 @@ pub fn calibrate(
             before.loss,
         ));
     }
+    // The start as it is; any other candidate at its point of the boxes.
+    let params_of = |k: &Candidate| match k.origin {
+        Origin::Start => Ok(base.clone()),
+        _ => params_at(base, &plan.knobs, &k.x),
+    };
     if rechecks == 0 {
         candidates.push(Candidate::searched(Origin::Tried(0), best_x, best_loss));
     } else {
@@ -1415,27 +1401,17 @@ pub fn calibrate(
         for (rank, (loss, x)) in tried.into_iter().take(rechecks).enumerate() {
             candidates.push(Candidate::searched(Origin::Tried(rank), x, loss));
         }
-        for (restart, x) in means.into_iter().enumerate() {
-            candidates.push(Candidate {
-                origin: Origin::Mean(restart),
-                x,
-                searched_loss: f64::NAN,
-                fresh_loss: None,
-            });
-        }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
             Ok(search.disagreement(params, draw)?.loss)
         };
+        // The means were never evaluated: on the search's draw first.
+        for (restart, x) in means.into_iter().enumerate() {
+            let loss = loss_of(params_at(base, &plan.knobs, &x)?, Draw::Searched)?;
+            evaluations += 1;
+            candidates.push(Candidate::searched(Origin::Mean(restart), x, loss));
+        }
         for candidate in &mut candidates {
-            let params = match candidate.origin {
-                Origin::Start => base.clone(),
-                _ => params_at(base, &plan.knobs, &candidate.x)?,
-            };
-            if candidate.searched_loss.is_nan() {
-                candidate.searched_loss = loss_of(params.clone(), Draw::Searched)?;
-                evaluations += 1;
-            }
-            candidate.fresh_loss = Some(loss_of(params, Draw::Fresh)?);
+            candidate.fresh_loss = Some(loss_of(params_of(candidate)?, Draw::Fresh)?);
             evaluations += 1;
             best_overall = best_overall.min(candidate.searched_loss);
             on_progress(&CalibrationProgress {
@@ -1459,16 +1435,9 @@ pub fn calibrate(
     let chosen = (0..candidates.len())
         .min_by(|&a, &b| candidates[a].loss().total_cmp(&candidates[b].loss()))
         .unwrap_or(0);
+    let pick = &candidates[chosen];
+    let (params, best_x, chosen_loss) = (params_of(pick)?, pick.x.clone(), pick.searched_loss);
     let choice = Choice { candidates, chosen };
-    let pick = &choice.candidates[chosen];
-    let (params, best_x, chosen_loss) = match pick.origin {
-        Origin::Start => (base.clone(), nominal_x.clone(), pick.searched_loss),
-        _ => (
-            params_at(base, &plan.knobs, &pick.x)?,
-            pick.x.clone(),
-            pick.searched_loss,
-        ),
-    };
     let mut polish_steps = 0;
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
         let sets = std::cell::Cell::new(evaluations);
