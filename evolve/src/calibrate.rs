@@ -375,6 +375,9 @@ pub struct Candidate {
     pub origin: Origin,
     /// Where it lies in the scaled boxes.
     pub x: Vec<f64>,
+    /// Its parameters' values, in the plan's order: the start's as they
+    /// are, any other's at `x`.
+    pub values: Vec<f64>,
     /// Its loss from the search's starts.
     pub searched_loss: f64,
     /// Its loss from starts turned half a step, where it was rechecked.
@@ -382,10 +385,11 @@ pub struct Candidate {
 }
 
 impl Candidate {
-    fn searched(origin: Origin, x: Vec<f64>, loss: f64) -> Candidate {
+    fn searched(origin: Origin, x: Vec<f64>, values: Vec<f64>, loss: f64) -> Candidate {
         Candidate {
             origin,
             x,
+            values,
             searched_loss: loss,
             fresh_loss: None,
         }
@@ -1381,25 +1385,45 @@ pub fn calibrate(
     });
     let mut candidates: Vec<Candidate> = Vec::new();
     if start_inside {
+        let values = plan
+            .knobs
+            .iter()
+            .map(|k| base.value_of(&k.key).unwrap_or(f64::NAN))
+            .collect();
         candidates.push(Candidate::searched(
             Origin::Start,
             nominal_x.clone(),
+            values,
             before.loss,
         ));
     }
+    let values_at = |x: &[f64]| {
+        plan.knobs
+            .iter()
+            .zip(x)
+            .map(|(k, &xi)| k.value(xi))
+            .collect()
+    };
     // The start as it is; any other candidate at its point of the boxes.
     let params_of = |k: &Candidate| match k.origin {
         Origin::Start => Ok(base.clone()),
         _ => params_at(base, &plan.knobs, &k.x),
     };
     if rechecks == 0 {
-        candidates.push(Candidate::searched(Origin::Tried(0), best_x, best_loss));
+        let values = values_at(&best_x);
+        candidates.push(Candidate::searched(
+            Origin::Tried(0),
+            best_x,
+            values,
+            best_loss,
+        ));
     } else {
         let mut tried = tried.into_inner();
         tried.sort_by(|a, b| a.0.total_cmp(&b.0));
         tried.dedup_by(|a, b| a.1 == b.1);
         for (rank, (loss, x)) in tried.into_iter().take(rechecks).enumerate() {
-            candidates.push(Candidate::searched(Origin::Tried(rank), x, loss));
+            let values = values_at(&x);
+            candidates.push(Candidate::searched(Origin::Tried(rank), x, values, loss));
         }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
             Ok(search.disagreement(params, draw)?.loss)
@@ -1408,7 +1432,8 @@ pub fn calibrate(
         for (restart, x) in means.into_iter().enumerate() {
             let loss = loss_of(params_at(base, &plan.knobs, &x)?, Draw::Searched)?;
             evaluations += 1;
-            candidates.push(Candidate::searched(Origin::Mean(restart), x, loss));
+            let values = values_at(&x);
+            candidates.push(Candidate::searched(Origin::Mean(restart), x, values, loss));
         }
         for candidate in &mut candidates {
             candidate.fresh_loss = Some(loss_of(params_of(candidate)?, Draw::Fresh)?);

@@ -354,19 +354,10 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
                     Origin::Tried(rank) => ("tried", Some(rank)),
                     Origin::Mean(restart) => ("mean", Some(restart)),
                 };
-                let values: Vec<f64> = c
-                    .estimates
-                    .iter()
-                    .zip(&k.x)
-                    .map(|(e, &x)| match k.origin {
-                        Origin::Start => e.nominal,
-                        _ => e.knob.value(x),
-                    })
-                    .collect();
                 json!({
                     "origin": origin,
                     "index": index,
-                    "values": values,
+                    "values": k.values,
                     "searched_loss": k.searched_loss,
                     "fresh_loss": k.fresh_loss,
                     "loss": k.loss(),
