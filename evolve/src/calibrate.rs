@@ -448,6 +448,17 @@ pub enum CalibrationError {
     Run(#[from] RunError),
 }
 
+/// A parameter measured on the robot rather than fitted
+/// (`evolve calibrate --measured`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured {
+    pub key: String,
+    /// The value measured, as the parameter set holds it.
+    pub value: f64,
+    /// The value it replaced: the record's, or the `--config`'s.
+    pub replaced: f64,
+}
+
 /// The default knobs around `params`.
 pub fn default_knobs(params: &RobotParams) -> Vec<Knob> {
     DEFAULT_KEYS
@@ -1692,7 +1703,7 @@ pub fn bootstrap(
 
 /// The calibrated parameter set as the file `evolve --config` reads, with
 /// what it came from in its opening comments.
-pub fn calibrated_toml(calibration: &Calibration, source: &str) -> String {
+pub fn calibrated_toml(calibration: &Calibration, source: &str, measured: &[Measured]) -> String {
     let mut text = format!(
         "# evolve calibrate {source}: {} trials fitted, {} held out; loss {:.4} -> {:.4}\n",
         calibration.fitted_trials,
@@ -1700,6 +1711,12 @@ pub fn calibrated_toml(calibration: &Calibration, source: &str) -> String {
         calibration.before.loss,
         calibration.after.loss
     );
+    for m in measured {
+        text += &format!(
+            "# {} = {:.6} measured, not fitted (it was {:.6})\n",
+            m.key, m.value, m.replaced
+        );
+    }
     for e in &calibration.estimates {
         text += &format!(
             "# {} = {:.6} ± {:.6} (nominal {:.6}; restarts' spread {:.1} % of its box{})\n",

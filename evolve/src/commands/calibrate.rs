@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
-    Origin, PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate, calibrated_toml,
-    default_knobs, robot_words,
+    Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate,
+    calibrated_toml, default_knobs, robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -53,6 +53,77 @@ pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
     })
 }
 
+/// `KEY=VALUE` of `--measured`: the parameter set to it in `base`.
+fn measure(text: &str, base: &RobotParams) -> anyhow::Result<(RobotParams, Measured)> {
+    let Some((key, value)) = text.split_once('=') else {
+        anyhow::bail!("--measured {text}: give KEY=VALUE, the value measured on the robot");
+    };
+    let key = key.trim();
+    let Some(replaced) = base.value_of(key) else {
+        anyhow::bail!(
+            "--measured {key}: not a numeric robot parameter (docs/design.md lists them)"
+        );
+    };
+    let value = value
+        .trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .with_context(|| format!("--measured {text}: {:?} is not a number", value.trim()))?;
+    let params = base
+        .with_value(key, value)
+        .with_context(|| format!("--measured {text}"))?;
+    let measured = Measured {
+        key: key.to_owned(),
+        value: params.value_of(key).unwrap_or(value),
+        replaced,
+    };
+    Ok((params, measured))
+}
+
+/// The start of the search, the parameters measured set in it, and the
+/// knobs: those of `--param`, or the defaults less the measured.
+fn search_start(
+    args: &CalibrateArgs,
+    source: &RecordedTrials,
+) -> anyhow::Result<(RobotParams, Vec<Measured>, Vec<Knob>)> {
+    let mut base = match &args.robot.config {
+        Some(_) => super::robot_params(&args.robot)?,
+        None => source.params.clone(),
+    };
+    let mut measured: Vec<Measured> = Vec::new();
+    for text in &args.measured {
+        let (params, m) = measure(text, &base)?;
+        if measured.iter().any(|other| other.key == m.key) {
+            anyhow::bail!("--measured {}: given twice", m.key);
+        }
+        base = params;
+        measured.push(m);
+    }
+    let is_measured = |key: &str| measured.iter().any(|m| m.key == key);
+    let knobs: Vec<Knob> = if args.params.is_empty() {
+        default_knobs(&base)
+            .into_iter()
+            .filter(|k| !is_measured(&k.key))
+            .collect()
+    } else {
+        args.params
+            .iter()
+            .map(|p| knob(p, &base))
+            .collect::<anyhow::Result<_>>()?
+    };
+    if let Some(k) = knobs.iter().find(|k| is_measured(&k.key)) {
+        anyhow::bail!(
+            "{} is both --measured and --param: a measured parameter is not fitted",
+            k.key
+        );
+    }
+    if knobs.is_empty() {
+        anyhow::bail!("every parameter to fit is --measured: name one to fit with --param");
+    }
+    Ok((base, measured, knobs))
+}
+
 pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let threads = super::threads(args.threads)?;
     if args.restarts == 0 || args.evaluations == 0 {
@@ -78,18 +149,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             source.completion
         );
     }
-    let base = match &args.robot.config {
-        Some(_) => super::robot_params(&args.robot)?,
-        None => source.params.clone(),
-    };
-    let knobs = if args.params.is_empty() {
-        default_knobs(&base)
-    } else {
-        args.params
-            .iter()
-            .map(|p| knob(p, &base))
-            .collect::<anyhow::Result<_>>()?
-    };
+    let (base, measured, knobs) = search_start(&args, &source)?;
     let plan = CalibrationPlan {
         knobs,
         restarts: args.restarts,
@@ -104,13 +164,18 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         rechecks: args.rechecks,
     };
     eprintln!(
-        "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets",
+        "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets{}",
         plan.knobs.len(),
         source.trials.len(),
         args.record.display(),
         robot_words(&source.run),
         plan.restarts,
-        plan.evaluations
+        plan.evaluations,
+        if measured.is_empty() {
+            String::new()
+        } else {
+            format!(", {} measured", measured.len())
+        }
     );
     let stop = Stop::default();
     let watch = signals::watch()?;
@@ -171,13 +236,17 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         Err(err) => return Err(err.into()),
     };
     let source_name = args.record.display().to_string();
-    std::fs::write(&args.output, calibrated_toml(&calibration, &source_name))
-        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    std::fs::write(
+        &args.output,
+        calibrated_toml(&calibration, &source_name, &measured),
+    )
+    .with_context(|| format!("cannot write {}", args.output.display()))?;
     let mut out = std::io::stdout().lock();
-    print_report(&calibration, &mut out)?;
+    print_report(&calibration, &measured, &mut out)?;
     writeln!(out, "wrote:      {}", args.output.display())?;
     if let Some(path) = &args.report {
-        let text = serde_json::to_string_pretty(&report_json(&calibration, &source_name))?;
+        let text =
+            serde_json::to_string_pretty(&report_json(&calibration, &measured, &source_name))?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
         writeln!(out, "report:     {}", path.display())?;
@@ -185,7 +254,11 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
+fn print_report(
+    c: &Calibration,
+    measured: &[Measured],
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
     writeln!(
         out,
         "{:<30} {:>12} {:>12} {:>10} {:>8} {:>10}  restarts",
@@ -209,6 +282,13 @@ fn print_report(c: &Calibration, out: &mut dyn Write) -> std::io::Result<()> {
             100.0 * e.spread(),
             if e.pinned() { "*" } else { " " },
             restarts.join(" ")
+        )?;
+    }
+    for m in measured {
+        writeln!(
+            out,
+            "{:<30} {:>12.5} {:>12.5}  measured, not fitted",
+            m.key, m.replaced, m.value
         )?;
     }
     let resampled = c.estimates.first().map_or(0, |e| e.bootstrap.len());
@@ -325,7 +405,7 @@ fn combination_words(c: &Calibration, combination: &Combination) -> String {
         .join(" · ")
 }
 
-fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
+fn report_json(c: &Calibration, measured: &[Measured], source: &str) -> serde_json::Value {
     let values: Vec<f64> = c.estimates.iter().map(|e| e.value).collect();
     let disagreement = |d: &Disagreement| {
         json!({
@@ -386,6 +466,11 @@ fn report_json(c: &Calibration, source: &str) -> serde_json::Value {
                 "pinned": combination.pinned(),
             })
         }).collect::<Vec<_>>(),
+        "measured": measured.iter().map(|m| json!({
+            "key": m.key,
+            "value": m.value,
+            "replaced": m.replaced,
+        })).collect::<Vec<_>>(),
         "parameters": c.estimates.iter().map(|e| json!({
             "key": e.knob.key,
             "low": e.knob.low,

@@ -2,6 +2,7 @@
 //! determinism, recovery of cut-off files, and interop with the official
 //! Python MCAP reader. One test binary, as STYLE.md asks.
 
+mod calibrate;
 mod compare;
 mod damage;
 mod determinism;

@@ -1,0 +1,216 @@
+//! `evolve calibrate --measured`: a parameter measured on the robot is set,
+//! not fitted.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use nonaped_schemas::params::RobotParams;
+
+use crate::fixture::FIXTURE;
+use crate::support::{binary, succeeded};
+
+/// The model's centre section, kg (docs/design.md), which the fixture was
+/// recorded with.
+const NOMINAL_CENTER_KG: f64 = 5.988;
+
+/// `evolve calibrate` of the fixture, small (one restart of `sets`
+/// parameter sets, one start a trial, none held out), with `args` after:
+/// its output.
+fn calibrate(dir: &Path, name: &str, sets: &str, args: &[&str]) -> Output {
+    Command::new(binary("evolve"))
+        .arg("calibrate")
+        .arg(FIXTURE)
+        .arg("-o")
+        .arg(dir.join(format!("{name}.toml")))
+        .arg("--report")
+        .arg(dir.join(format!("{name}.json")))
+        .args(["--restarts", "1", "--evaluations", sets, "--replicas", "1"])
+        .args(["--holdout-every", "0", "--seed", "3", "--threads", "2"])
+        .args(args)
+        .output()
+        .expect("evolve calibrate runs")
+}
+
+/// The report and the parameter file of the calibration `name` in `dir`.
+fn results(dir: &Path, name: &str) -> (serde_json::Value, RobotParams, String) {
+    let report = std::fs::read_to_string(dir.join(format!("{name}.json"))).expect("the report");
+    let text = std::fs::read_to_string(dir.join(format!("{name}.toml"))).expect("the parameters");
+    let params = RobotParams::from_toml_str(&text).expect("a parameter file --config takes");
+    (serde_json::from_str(&report).expect("JSON"), params, text)
+}
+
+#[test]
+fn a_measured_parameter_is_the_same_calibration_as_its_value_given_in_a_config() {
+    let dir = tempfile::tempdir().expect("dir");
+    let fitted = ["--param", "actuator.push_force_n"];
+    let measured = ["--measured", "mass.center_section_kg=6.6"];
+    succeeded(&calibrate(
+        dir.path(),
+        "measured",
+        "6",
+        &[&fitted[..], &measured[..]].concat(),
+    ));
+    let config = dir.path().join("weighed.toml");
+    std::fs::write(&config, "[mass]\ncenter_section_kg = 6.6\n").expect("config");
+    let config = config.to_str().expect("utf-8");
+    succeeded(&calibrate(
+        dir.path(),
+        "config",
+        "6",
+        &[&fitted[..], &["--config", config][..]].concat(),
+    ));
+    let (mut with_measured, params, text) = results(dir.path(), "measured");
+    let (mut with_config, config_params, _) = results(dir.path(), "config");
+    // The parameter file holds the measured value, and says so.
+    assert_eq!(params.mass.center_section_kg, 6.6);
+    assert_eq!(params, config_params);
+    assert!(
+        text.contains("# mass.center_section_kg = 6.600000 measured, not fitted (it was 5.988000)"),
+        "{text}"
+    );
+    // The report says what was measured and what it replaced…
+    assert_eq!(
+        with_measured["measured"],
+        serde_json::json!([{
+            "key": "mass.center_section_kg",
+            "value": 6.6,
+            "replaced": NOMINAL_CENTER_KG,
+        }])
+    );
+    assert_eq!(with_config["measured"], serde_json::json!([]));
+    // …and is otherwise the same search, loss for loss, as the value given
+    // in a --config: the start, every set tried and the estimate.
+    for report in [&mut with_measured, &mut with_config] {
+        let object = report.as_object_mut().expect("an object");
+        for key in ["seconds", "measured"] {
+            object.remove(key);
+        }
+    }
+    assert_eq!(with_measured, with_config);
+    assert_ne!(
+        with_measured["before"]["loss"], with_measured["after"]["loss"],
+        "the search moved: {with_measured}"
+    );
+}
+
+#[test]
+fn measured_parameters_leave_the_defaults_and_the_rest_are_fitted() {
+    let dir = tempfile::tempdir().expect("dir");
+    let output = calibrate(
+        dir.path(),
+        "weighed",
+        "1",
+        &[
+            "--measured",
+            "mass.center_section_kg=6.6",
+            "--measured",
+            "mass.edge_section_kg=1.2",
+        ],
+    );
+    succeeded(&output);
+    let (report, params, _) = results(dir.path(), "weighed");
+    let keys: Vec<&str> = report["parameters"]
+        .as_array()
+        .expect("parameters")
+        .iter()
+        .map(|p| p["key"].as_str().expect("a key"))
+        .collect();
+    // The defaults of `evolve calibrate --help`, the masses left out.
+    assert_eq!(
+        keys,
+        [
+            "contact.ground_friction",
+            "actuator.push_force_n",
+            "actuator.pull_force_n",
+            "actuator.max_speed_m_per_s",
+            "actuator.pull_speed_m_per_s",
+            "actuator.valve_delay_s",
+            "actuator.passive_friction_n",
+        ]
+    );
+    assert_eq!(
+        (params.mass.center_section_kg, params.mass.edge_section_kg),
+        (6.6, 1.2)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("mass.edge_section_kg") && stdout.contains("1.20000  measured, not fitted"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn bad_measured_parameters_are_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().expect("dir");
+    for (args, says) in [
+        (
+            &["--measured", "mass.center_section_kg"][..],
+            "give KEY=VALUE",
+        ),
+        (
+            &["--measured", "mass.legs_kg=2"][..],
+            "not a numeric robot parameter",
+        ),
+        (
+            &["--measured", "mass.center_section_kg=heavy"][..],
+            "is not a number",
+        ),
+        (
+            &["--measured", "mass.center_section_kg=-1"][..],
+            "out of range",
+        ),
+        (
+            &[
+                "--measured",
+                "mass.center_section_kg=6",
+                "--measured",
+                "mass.center_section_kg=7",
+            ][..],
+            "given twice",
+        ),
+        (
+            &[
+                "--measured",
+                "mass.center_section_kg=6",
+                "--param",
+                "mass.center_section_kg",
+            ][..],
+            "both --measured and --param",
+        ),
+        (
+            &[
+                "--measured",
+                "actuator.push_force_n=40",
+                "--param",
+                "actuator.push_force_n",
+            ][..],
+            "both --measured and --param",
+        ),
+    ] {
+        let output = calibrate(dir.path(), "refused", "1", args);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert!(!dir.path().join("refused.toml").exists(), "{args:?}");
+    }
+    // Every default measured: nothing is left to fit.
+    let all: Vec<String> = [
+        "contact.ground_friction=0.8",
+        "actuator.push_force_n=47",
+        "actuator.pull_force_n=40",
+        "actuator.max_speed_m_per_s=1",
+        "actuator.pull_speed_m_per_s=1",
+        "actuator.valve_delay_s=0.01",
+        "actuator.passive_friction_n=5",
+        "mass.center_section_kg=6",
+        "mass.edge_section_kg=1.2",
+    ]
+    .iter()
+    .flat_map(|m| ["--measured".to_owned(), (*m).to_owned()])
+    .collect();
+    let all: Vec<&str> = all.iter().map(String::as_str).collect();
+    let output = calibrate(dir.path(), "refused", "1", &all);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("name one to fit with --param"), "{stderr}");
+}
