@@ -453,10 +453,10 @@ pub struct CalibrateArgs {
     /// A parameter measured on the robot, KEY=VALUE (a section weighed,
     /// say): set to VALUE and not fitted, so left out of the default
     /// parameters (naming it in --param too is refused); again for more.
-    /// The trials know forces and masses mostly as their ratios: on three
-    /// hidden sets, with the masses weighed the push and pull forces came
-    /// within 2–5 % of the truth, against 10–38 % off with all nine fitted
-    /// (docs/design.md, "The reality gap", finding 12).
+    /// The trials know forces and masses mostly as their ratios: on ten
+    /// hidden sets, with the masses weighed the push and pull forces both
+    /// came within 5 % of the truth on seven, three with all nine
+    /// fitted (docs/design.md, "The reality gap", finding 13).
     #[arg(long = "measured", value_name = "KEY=VALUE")]
     pub measured: Vec<String>,
     /// CMA-ES runs, sharing --evaluations: the first from the record's
