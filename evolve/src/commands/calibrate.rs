@@ -20,6 +20,15 @@ use serde_json::json;
 use super::report::WorkProgress;
 use crate::cli::CalibrateArgs;
 
+/// `s` as a finite number; else an error saying which option's `s` it is.
+fn number(s: &str, option: impl FnOnce() -> String) -> anyhow::Result<f64> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .with_context(|| format!("{}: {s:?} is not a number", option()))
+}
+
 /// `KEY` or `KEY=LOW:HIGH`, its default box around the base's value.
 pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
     let (key, range) = match text.split_once('=') {
@@ -32,16 +41,10 @@ pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
     let Some(range) = range else {
         return Ok(Knob::around(key, value));
     };
-    let parse = |s: &str| -> anyhow::Result<f64> {
-        s.trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .with_context(|| format!("--param {text}: {s:?} is not a number"))
-    };
     let (low, high) = range
         .split_once(':')
         .with_context(|| format!("--param {text}: the box is LOW:HIGH"))?;
+    let parse = |s: &str| number(s, || format!("--param {text}"));
     let (low, high) = (parse(low)?, parse(high)?);
     if high <= low {
         anyhow::bail!("--param {text}: LOW must be below HIGH");
@@ -64,12 +67,7 @@ fn measure(text: &str, base: &RobotParams) -> anyhow::Result<(RobotParams, Measu
             "--measured {key}: not a numeric robot parameter (docs/design.md lists them)"
         );
     };
-    let value = value
-        .trim()
-        .parse::<f64>()
-        .ok()
-        .filter(|v| v.is_finite())
-        .with_context(|| format!("--measured {text}: {:?} is not a number", value.trim()))?;
+    let value = number(value, || format!("--measured {text}"))?;
     let params = base
         .with_value(key, value)
         .with_context(|| format!("--measured {text}"))?;
