@@ -375,6 +375,7 @@ fn fit_ensemble(
             // A candidate is fitted from one start a trial, refitted in a
             // few sets a step: its recheck would cost as much as its refit.
             rechecks: 0,
+            prior: None,
         };
         let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {

@@ -31,6 +31,10 @@
 //! (forces over masses): [`combinations`], the principal axes of the
 //! estimates' covariance in logarithms. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
+//!
+//! A [`Prior`] may pull the estimate towards values believed beforehand
+//! (the start's): the search then minimises the loss plus its penalty,
+//! and every loss reported is the trials' alone.
 
 use std::time::Instant;
 
@@ -148,6 +152,60 @@ pub struct CalibrationPlan {
     /// final mean, before choosing the estimate ([`Choice`]); 0 chooses on
     /// the search's own draw alone.
     pub rechecks: usize,
+    /// A pull towards values believed beforehand; `None` for none.
+    pub prior: Option<Prior>,
+}
+
+/// A pull of the estimate towards values believed beforehand (as a rule
+/// the search's start, the record's or the given parameters): the search
+/// minimises the trials' loss plus
+///
+/// ```text
+/// weight · Σ ((value − centre) / (half the box))²
+/// ```
+///
+/// so a parameter moved by half its box (from the middle of a default box
+/// to its edge: ±50 %) adds `weight`, by a quarter of it (±25 %) a
+/// quarter of that. The trials of a chaotic gait are fitted too closely
+/// by many parameters (docs/design.md, "The reality gap", findings 7 and
+/// 12); the penalty keeps a parameter the trials say little about near
+/// the centre. The tolerances stay the trials' own: the prior narrows
+/// none.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prior {
+    /// The penalty of half a box; finite, and above 0.
+    pub weight: f64,
+    /// The values pulled towards, in the plan's knobs' order.
+    pub centre: Vec<f64>,
+}
+
+impl Prior {
+    /// Each knob's distance from the centre at `values` (in the knobs'
+    /// order), in half boxes.
+    fn distances<'a>(
+        &'a self,
+        knobs: &'a [Knob],
+        values: &'a [f64],
+    ) -> impl Iterator<Item = f64> + 'a {
+        knobs
+            .iter()
+            .zip(values)
+            .zip(&self.centre)
+            .map(|((knob, value), centre)| (value - centre) / ((knob.high - knob.low) / 2.0))
+    }
+
+    /// The penalty at `values`.
+    pub fn penalty(&self, knobs: &[Knob], values: &[f64]) -> f64 {
+        self.weight * self.distances(knobs, values).map(|d| d * d).sum::<f64>()
+    }
+
+    /// The penalty as residuals beside `trials` trials' (whose squares'
+    /// sum, over the trials, is their loss): the squares of these, over
+    /// the trials, add up to it.
+    fn residuals(&self, knobs: &[Knob], values: &[f64], trials: usize) -> Vec<f64> {
+        let scale = (self.weight * trials as f64).sqrt();
+        self.distances(knobs, values).map(|d| scale * d).collect()
+    }
 }
 
 /// The initial step of a search of the whole box.
@@ -319,10 +377,13 @@ pub struct Calibration {
     pub combinations: Vec<Combination>,
     pub before: Disagreement,
     pub after: Disagreement,
-    /// Each restart's best loss.
+    /// Each restart's best loss (with a prior, plus its penalty: what the
+    /// restart minimised).
     pub restart_losses: Vec<f64>,
     /// The loss where the search left it, before the polish.
     pub search_loss: f64,
+    /// The prior's penalty at the estimate; 0 without one.
+    pub penalty: f64,
     /// How the search's result was chosen.
     pub choice: Choice,
     /// The polish's steps kept (rounds that moved the estimate).
@@ -382,25 +443,34 @@ pub struct Candidate {
     pub searched_loss: f64,
     /// Its loss from starts turned half a step, where it was rechecked.
     pub fresh_loss: Option<f64>,
+    /// The prior's penalty at it; 0 without one.
+    pub penalty: f64,
 }
 
 impl Candidate {
-    fn searched(origin: Origin, x: Vec<f64>, values: Vec<f64>, loss: f64) -> Candidate {
+    fn searched(
+        origin: Origin,
+        x: Vec<f64>,
+        values: Vec<f64>,
+        loss: f64,
+        penalty: f64,
+    ) -> Candidate {
         Candidate {
             origin,
             x,
             values,
             searched_loss: loss,
             fresh_loss: None,
+            penalty,
         }
     }
 
     /// What it is chosen by: the mean of its losses on both draws, where
-    /// it was rechecked.
+    /// it was rechecked, plus the prior's penalty.
     pub fn loss(&self) -> f64 {
         self.fresh_loss.map_or(self.searched_loss, |fresh| {
             (self.searched_loss + fresh) / 2.0
-        })
+        }) + self.penalty
     }
 }
 
@@ -442,6 +512,8 @@ pub enum CalibrationError {
     NoDisplacement(u64),
     #[error("the search could not start: {0}")]
     Search(String),
+    #[error("the prior's weight must be a number above 0 and its centre one value a parameter")]
+    BadPrior,
     #[error(transparent)]
     Params(#[from] ParamsError),
     #[error(transparent)]
@@ -1252,6 +1324,13 @@ pub fn calibrate(
             });
         }
     }
+    if let Some(prior) = &plan.prior
+        && (prior.centre.len() != plan.knobs.len()
+            || !(prior.weight.is_finite() && prior.weight > 0.0)
+            || prior.centre.iter().any(|c| !c.is_finite()))
+    {
+        return Err(CalibrationError::BadPrior);
+    }
     let targets = targets(source, plan.holdout_every)?;
     let fitted = targets.iter().filter(|t| !t.held_out).count();
     if fitted < 2 {
@@ -1280,6 +1359,18 @@ pub fn calibrate(
         .iter()
         .map(|k| k.scaled(base.value_of(&k.key).unwrap_or(k.low)))
         .collect();
+    let values_at = |x: &[f64]| -> Vec<f64> {
+        plan.knobs
+            .iter()
+            .zip(x)
+            .map(|(k, &xi)| k.value(xi))
+            .collect()
+    };
+    let penalty = |values: &[f64]| {
+        plan.prior
+            .as_ref()
+            .map_or(0.0, |prior| prior.penalty(&plan.knobs, values))
+    };
     let restarts = plan.restarts.max(1);
     let per_restart = (plan.evaluations / restarts).max(8);
     let p = plan.knobs.len();
@@ -1302,9 +1393,10 @@ pub fn calibrate(
     let mut evaluations = 0usize;
     let mut best_overall = f64::INFINITY;
     let mut bests: Vec<(f64, Vec<f64>)> = Vec::with_capacity(restarts);
-    // Every set the restarts tried, with its loss, and each one's final
-    // mean: the candidates of the choice.
-    let tried: std::cell::RefCell<Vec<(f64, Vec<f64>)>> = Default::default();
+    // Every set the restarts tried, with what they minimised (the loss,
+    // plus the prior's penalty) and its loss, and each one's final mean:
+    // the candidates of the choice.
+    let tried: std::cell::RefCell<Vec<(f64, f64, Vec<f64>)>> = Default::default();
     let mut means: Vec<Vec<f64>> = Vec::with_capacity(restarts);
     for restart in 0..restarts {
         let start: Vec<f64> = if restart == 0 {
@@ -1322,9 +1414,10 @@ pub fn calibrate(
             };
             match search.disagreement(params, Draw::Searched) {
                 Ok(d) => {
-                    let x = x.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
-                    tried.borrow_mut().push((d.loss, x));
-                    d.loss
+                    let x: Vec<f64> = x.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
+                    let objective = d.loss + penalty(&values_at(&x));
+                    tried.borrow_mut().push((objective, d.loss, x));
+                    objective
                 }
                 Err(err) => {
                     error.borrow_mut().get_or_insert(err);
@@ -1396,25 +1489,20 @@ pub fn calibrate(
     });
     let mut candidates: Vec<Candidate> = Vec::new();
     if start_inside {
-        let values = plan
+        let values: Vec<f64> = plan
             .knobs
             .iter()
             .map(|k| base.value_of(&k.key).unwrap_or(f64::NAN))
             .collect();
+        let at = penalty(&values);
         candidates.push(Candidate::searched(
             Origin::Start,
             nominal_x.clone(),
             values,
             before.loss,
+            at,
         ));
     }
-    let values_at = |x: &[f64]| {
-        plan.knobs
-            .iter()
-            .zip(x)
-            .map(|(k, &xi)| k.value(xi))
-            .collect()
-    };
     // The start as it is; any other candidate at its point of the boxes.
     let params_of = |k: &Candidate| match k.origin {
         Origin::Start => Ok(base.clone()),
@@ -1422,19 +1510,28 @@ pub fn calibrate(
     };
     if rechecks == 0 {
         let values = values_at(&best_x);
+        let at = penalty(&values);
         candidates.push(Candidate::searched(
             Origin::Tried(0),
             best_x,
             values,
-            best_loss,
+            best_loss - at,
+            at,
         ));
     } else {
         let mut tried = tried.into_inner();
         tried.sort_by(|a, b| a.0.total_cmp(&b.0));
-        tried.dedup_by(|a, b| a.1 == b.1);
-        for (rank, (loss, x)) in tried.into_iter().take(rechecks).enumerate() {
+        tried.dedup_by(|a, b| a.2 == b.2);
+        for (rank, (_, loss, x)) in tried.into_iter().take(rechecks).enumerate() {
             let values = values_at(&x);
-            candidates.push(Candidate::searched(Origin::Tried(rank), x, values, loss));
+            let at = penalty(&values);
+            candidates.push(Candidate::searched(
+                Origin::Tried(rank),
+                x,
+                values,
+                loss,
+                at,
+            ));
         }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
             Ok(search.disagreement(params, draw)?.loss)
@@ -1444,7 +1541,14 @@ pub fn calibrate(
             let loss = loss_of(params_at(base, &plan.knobs, &x)?, Draw::Searched)?;
             evaluations += 1;
             let values = values_at(&x);
-            candidates.push(Candidate::searched(Origin::Mean(restart), x, values, loss));
+            let at = penalty(&values);
+            candidates.push(Candidate::searched(
+                Origin::Mean(restart),
+                x,
+                values,
+                loss,
+                at,
+            ));
         }
         for candidate in &mut candidates {
             candidate.fresh_loss = Some(loss_of(params_of(candidate)?, Draw::Fresh)?);
@@ -1473,6 +1577,9 @@ pub fn calibrate(
         .unwrap_or(0);
     let pick = &candidates[chosen];
     let (params, best_x, chosen_loss) = (params_of(pick)?, pick.x.clone(), pick.searched_loss);
+    let chosen_penalty = pick.penalty;
+    // The residuals the polish minimises: the trials', then the prior's.
+    let data_rows = fitted * RESIDUALS_PER_TRIAL;
     let choice = Choice { candidates, chosen };
     let mut polish_steps = 0;
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
@@ -1480,15 +1587,21 @@ pub fn calibrate(
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
             sets.set(sets.get() + 1);
             let params = params_at(base, &plan.knobs, x)?;
-            Ok(search
+            let mut r: Vec<f64> = search
                 .fits(params, Draw::Searched)?
                 .iter()
                 .flat_map(TrialFit::residuals)
-                .collect())
+                .collect();
+            if let Some(prior) = &plan.prior {
+                r.extend(prior.residuals(&plan.knobs, &values_at(x), fitted));
+            }
+            Ok(r)
         };
         let at = residuals(&best_x)?;
+        // The loss plus the prior's penalty.
         let loss_of = |r: &[f64]| sum_of_squares(r) / fitted as f64;
-        let best_loss = chosen_loss.min(loss_of(&at));
+        let chosen_objective = chosen_loss + chosen_penalty;
+        let best_loss = chosen_objective.min(loss_of(&at));
         let mut between = |round: usize| -> Result<(), CalibrationError> {
             on_progress(&CalibrationProgress {
                 restart: restarts - 1,
@@ -1517,16 +1630,20 @@ pub fn calibrate(
         evaluations = sets.get();
         let polished_loss = loss_of(&polished.residuals);
         let (errors, combinations) = if plan.uncertainty {
-            let rss = sum_of_squares(&polished.residuals);
+            // The trials' own: the prior narrows no tolerance.
+            let (jacobian, residuals) = (
+                &polished.jacobian[..data_rows],
+                &polished.residuals[..data_rows],
+            );
+            let rss = sum_of_squares(residuals);
             let at: Vec<f64> = plan
                 .knobs
                 .iter()
                 .zip(&polished.x)
                 .map(|(knob, &x)| knob.value(x))
                 .collect();
-            let curvature = Covariance::of_curvature(&polished.jacobian, rss);
-            let trials =
-                Covariance::of_trials(&polished.jacobian, &polished.residuals, RESIDUALS_PER_TRIAL);
+            let curvature = Covariance::of_curvature(jacobian, rss);
+            let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
             // From scaled units to the parameter's own.
             let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
                 c.as_ref()
@@ -1549,7 +1666,7 @@ pub fn calibrate(
         // differently from their point in the boxes: a polish of that
         // point is kept only if it fits better than they do (the
         // tolerances then from the polish's end, close by).
-        if polished.moved > 0 && polished_loss < chosen_loss {
+        if polished.moved > 0 && polished_loss < chosen_objective {
             polish_steps = polished.moved;
             (
                 params_at(base, &plan.knobs, &polished.x)?,
@@ -1564,6 +1681,11 @@ pub fn calibrate(
         (params, best_x, vec![(None, None); p], Vec::new())
     };
     let after = all.disagreement(params.clone(), Draw::Searched)?;
+    let estimated: Vec<f64> = plan
+        .knobs
+        .iter()
+        .map(|k| params.value_of(&k.key).unwrap_or(f64::NAN))
+        .collect();
     let estimates = plan
         .knobs
         .iter()
@@ -1597,6 +1719,7 @@ pub fn calibrate(
         after,
         restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
         search_loss: chosen_loss,
+        penalty: penalty(&estimated),
         choice,
         polish_steps,
         fitted_trials: fitted,
@@ -1703,7 +1826,12 @@ pub fn bootstrap(
 
 /// The calibrated parameter set as the file `evolve --config` reads, with
 /// what it came from in its opening comments.
-pub fn calibrated_toml(calibration: &Calibration, source: &str, measured: &[Measured]) -> String {
+pub fn calibrated_toml(
+    calibration: &Calibration,
+    source: &str,
+    measured: &[Measured],
+    prior: Option<&Prior>,
+) -> String {
     let mut text = format!(
         "# evolve calibrate {source}: {} trials fitted, {} held out; loss {:.4} -> {:.4}\n",
         calibration.fitted_trials,
@@ -1715,6 +1843,12 @@ pub fn calibrated_toml(calibration: &Calibration, source: &str, measured: &[Meas
         text += &format!(
             "# {} = {:.6} measured, not fitted (it was {:.6})\n",
             m.key, m.value, m.replaced
+        );
+    }
+    if let Some(prior) = prior {
+        text += &format!(
+            "# pulled towards the start's values: weight {}, penalty {:.4}\n",
+            prior.weight, calibration.penalty
         );
     }
     for e in &calibration.estimates {
@@ -1743,6 +1877,38 @@ pub fn robot_words(run: &proto::Run) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_prior_s_penalty_counts_each_shift_in_half_boxes() {
+        let knobs = [
+            Knob {
+                key: "actuator.push_force_n".to_owned(),
+                low: 10.0,
+                high: 30.0,
+            },
+            Knob {
+                key: "actuator.valve_delay_s".to_owned(),
+                low: 0.0,
+                high: 0.05,
+            },
+        ];
+        let prior = Prior {
+            weight: 2.0,
+            centre: vec![20.0, 0.01],
+        };
+        // 5 N of a 10 N half box, 25 ms of a 25 ms one: 2 · (0.5² + 1²).
+        let values = [25.0, 0.035];
+        assert!((prior.penalty(&knobs, &values) - 2.5).abs() < 1e-12);
+        assert_eq!(prior.penalty(&knobs, &[20.0, 0.01]), 0.0);
+        // As residuals beside 8 trials': √(2 · 8) · (0.5, 1), whose squares
+        // over the 8 trials are the penalty again.
+        let r = prior.residuals(&knobs, &values, 8);
+        assert!(
+            (r[0] - 2.0).abs() < 1e-12 && (r[1] - 4.0).abs() < 1e-12,
+            "{r:?}"
+        );
+        assert!((sum_of_squares(&r) / 8.0 - 2.5).abs() < 1e-12);
+    }
 
     #[test]
     fn a_resample_s_repeated_trials_map_to_their_first_place() {

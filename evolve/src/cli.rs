@@ -459,6 +459,15 @@ pub struct CalibrateArgs {
     /// fitted (docs/design.md, "The reality gap", finding 13).
     #[arg(long = "measured", value_name = "KEY=VALUE")]
     pub measured: Vec<String>,
+    /// Pull the estimates towards the start's values (the record's, or
+    /// --config's): the search minimises the trials' loss plus W × Σ
+    /// (shift / half the box)², so a parameter moved by half its box (a
+    /// default box's middle to its edge, ±50 %) adds W to the loss, by
+    /// ±25 % a quarter of W. Against fitting the chaos of a few trials
+    /// with many parameters; the losses reported are the trials' alone,
+    /// and the tolerances too. 0 (the default): no pull.
+    #[arg(long, value_name = "W", default_value_t = 0.0)]
+    pub prior_weight: f64,
     /// CMA-ES runs, sharing --evaluations: the first from the record's
     /// parameters, the others from random points of the boxes. Their
     /// spread is part of each tolerance, but a run cut short fits worse:

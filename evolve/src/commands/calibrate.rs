@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
-    Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, SEARCH_STEP, bootstrap, calibrate,
+    Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, SEARCH_STEP, bootstrap, calibrate,
     calibrated_toml, default_knobs, robot_words,
 };
 use nonaped_evolve::replay::RecordedTrials;
@@ -130,6 +130,12 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     if args.bootstrap == 1 {
         anyhow::bail!("--bootstrap needs at least 2 resamples to spread (or 0 for none)");
     }
+    if !(args.prior_weight.is_finite() && args.prior_weight >= 0.0) {
+        anyhow::bail!(
+            "--prior-weight {}: give a weight of 0 (no pull) or more",
+            args.prior_weight
+        );
+    }
     if args.bootstrap > 0 && args.bootstrap_evaluations == 0 {
         anyhow::bail!("--bootstrap-evaluations must be at least 1");
     }
@@ -148,6 +154,14 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let (base, measured, knobs) = search_start(&args, &source)?;
+    // Towards the start, where there is a pull.
+    let prior = (args.prior_weight > 0.0).then(|| Prior {
+        weight: args.prior_weight,
+        centre: knobs
+            .iter()
+            .map(|k| base.value_of(&k.key).unwrap_or(f64::NAN))
+            .collect(),
+    });
     let plan = CalibrationPlan {
         knobs,
         restarts: args.restarts,
@@ -160,6 +174,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         step_size: SEARCH_STEP,
         polish_rounds: args.polish_rounds,
         rechecks: args.rechecks,
+        prior,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets{}",
@@ -175,6 +190,12 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             format!(", {} measured", measured.len())
         }
     );
+    if let Some(prior) = &plan.prior {
+        eprintln!(
+            "pulled towards the start's values: a shift of half a box adds {} to the loss",
+            prior.weight
+        );
+    }
     let stop = Stop::default();
     let watch = signals::watch()?;
     watch.arm(&stop, &super::command_line());
@@ -236,15 +257,19 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     let source_name = args.record.display().to_string();
     std::fs::write(
         &args.output,
-        calibrated_toml(&calibration, &source_name, &measured),
+        calibrated_toml(&calibration, &source_name, &measured, plan.prior.as_ref()),
     )
     .with_context(|| format!("cannot write {}", args.output.display()))?;
     let mut out = std::io::stdout().lock();
-    print_report(&calibration, &measured, &mut out)?;
+    print_report(&calibration, &measured, plan.prior.as_ref(), &mut out)?;
     writeln!(out, "wrote:      {}", args.output.display())?;
     if let Some(path) = &args.report {
-        let text =
-            serde_json::to_string_pretty(&report_json(&calibration, &measured, &source_name))?;
+        let text = serde_json::to_string_pretty(&report_json(
+            &calibration,
+            &measured,
+            plan.prior.as_ref(),
+            &source_name,
+        ))?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
         writeln!(out, "report:     {}", path.display())?;
@@ -255,6 +280,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
 fn print_report(
     c: &Calibration,
     measured: &[Measured],
+    prior: Option<&Prior>,
     out: &mut dyn Write,
 ) -> std::io::Result<()> {
     writeln!(
@@ -345,6 +371,13 @@ fn print_report(
             d.loss, d.fit_error_m, d.contact_agreement
         )
     };
+    if let Some(prior) = prior {
+        writeln!(
+            out,
+            "prior:      weight {}, penalty {:.4} at the estimate (searched: the loss plus it)",
+            prior.weight, c.penalty
+        )?;
+    }
     writeln!(out, "before:     {}", line(&c.before))?;
     writeln!(out, "after:      {}", line(&c.after))?;
     if let (Some(before), Some(after)) = (c.before.held_out_error_m, c.after.held_out_error_m) {
@@ -403,7 +436,12 @@ fn combination_words(c: &Calibration, combination: &Combination) -> String {
         .join(" · ")
 }
 
-fn report_json(c: &Calibration, measured: &[Measured], source: &str) -> serde_json::Value {
+fn report_json(
+    c: &Calibration,
+    measured: &[Measured],
+    prior: Option<&Prior>,
+    source: &str,
+) -> serde_json::Value {
     let values: Vec<f64> = c.estimates.iter().map(|e| e.value).collect();
     let disagreement = |d: &Disagreement| {
         json!({
@@ -438,6 +476,7 @@ fn report_json(c: &Calibration, measured: &[Measured], source: &str) -> serde_js
                     "values": k.values,
                     "searched_loss": k.searched_loss,
                     "fresh_loss": k.fresh_loss,
+                    "penalty": k.penalty,
                     "loss": k.loss(),
                 })
             }).collect::<Vec<_>>(),
@@ -464,6 +503,11 @@ fn report_json(c: &Calibration, measured: &[Measured], source: &str) -> serde_js
                 "pinned": combination.pinned(),
             })
         }).collect::<Vec<_>>(),
+        "prior": prior.map(|prior| json!({
+            "weight": prior.weight,
+            "centre": prior.centre,
+            "penalty": c.penalty,
+        })),
         "measured": measured.iter().map(|m| json!({
             "key": m.key,
             "value": m.value,

@@ -1,5 +1,5 @@
 //! `evolve calibrate --measured`: a parameter measured on the robot is set,
-//! not fitted.
+//! not fitted; `--prior-weight`: the estimates pulled towards the start.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -12,6 +12,8 @@ use crate::support::{binary, succeeded};
 /// The model's centre section, kg (docs/design.md), which the fixture was
 /// recorded with.
 const NOMINAL_CENTER_KG: f64 = 5.988;
+/// The model's push force, N, likewise.
+const NOMINAL_PUSH_N: f64 = 47.1;
 
 /// `evolve calibrate` of the fixture, small (one restart of `sets`
 /// parameter sets, one start a trial, none held out), with `args` after:
@@ -213,4 +215,111 @@ fn bad_measured_parameters_are_refused_before_anything_runs() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("name one to fit with --param"), "{stderr}");
+}
+
+#[test]
+fn a_prior_pulls_the_estimate_towards_the_start_as_far_as_its_weight_says() {
+    let dir = tempfile::tempdir().expect("dir");
+    // A start 11 N above the force the fixture was recorded with.
+    let start = 58.0;
+    let config = dir.path().join("start.toml");
+    std::fs::write(&config, format!("[actuator]\npush_force_n = {start}\n")).expect("config");
+    let config = config.to_str().expect("utf-8");
+    let mut shifts = Vec::new();
+    for weight in [0.0, 0.05, 1e4] {
+        let name = format!("prior{weight}");
+        let output = calibrate(
+            dir.path(),
+            &name,
+            "12",
+            &[
+                "--param",
+                "actuator.push_force_n",
+                "--config",
+                config,
+                "--prior-weight",
+                &weight.to_string(),
+            ],
+        );
+        succeeded(&output);
+        let (report, params, text) = results(dir.path(), &name);
+        let p = &report["parameters"][0];
+        let number = |v: &serde_json::Value| v.as_f64().expect("a number");
+        let (low, high) = (number(&p["low"]), number(&p["high"]));
+        let estimate = number(&p["estimate"]);
+        assert_eq!(params.actuator.push_force_n, estimate);
+        // In half boxes (the default box, half to one and a half times the
+        // start: 29 N each side).
+        assert_eq!((low, high), (0.5 * start, 1.5 * start));
+        let shift = (estimate - start) / ((high - low) / 2.0);
+        let (before, after) = (
+            number(&report["before"]["loss"]),
+            number(&report["after"]["loss"]),
+        );
+        if weight == 0.0 {
+            assert_eq!(report["prior"], serde_json::Value::Null, "{report}");
+            // Unpulled, the search moves towards the recorded force.
+            assert!(
+                estimate < start - 3.0 && after < before,
+                "{estimate} N, loss {before} -> {after}"
+            );
+        } else {
+            let prior = &report["prior"];
+            assert_eq!(number(&prior["weight"]), weight, "{report}");
+            assert_eq!(prior["centre"], serde_json::json!([start]), "{report}");
+            // The penalty is the weight times the squared shift…
+            let penalty = number(&prior["penalty"]);
+            assert!(
+                (penalty - weight * shift * shift).abs() <= 1e-9 * penalty.max(1.0),
+                "{penalty} at a shift of {shift} half boxes"
+            );
+            // …and the estimate minimises the loss plus it: no worse than
+            // the start, whose penalty is none (one start a trial, every
+            // trial fitted: the loss after is the one searched). So the
+            // shift is at most √(loss at the start / weight).
+            assert!(
+                after + penalty <= before + 1e-12,
+                "loss {after} + penalty {penalty} above the start's {before}"
+            );
+            assert!(shift.abs() <= (before / weight).sqrt(), "{shift}");
+            assert!(
+                text.contains(&format!(
+                    "# pulled towards the start's values: weight {weight}, penalty "
+                )),
+                "{text}"
+            );
+            let stdout = String::from_utf8_lossy(&output.stdout);
+            assert!(
+                stdout.contains(&format!("prior:      weight {weight}")),
+                "{stdout}"
+            );
+        }
+        shifts.push(shift.abs());
+    }
+    // Heavily pulled, it hardly leaves the start; the recorded force is
+    // 0.38 half boxes below it.
+    let recorded = (start - NOMINAL_PUSH_N) / (start / 2.0);
+    assert!(
+        shifts[2] < 0.05 * recorded && shifts[0] > 0.3 * recorded,
+        "{shifts:?}"
+    );
+}
+
+#[test]
+fn a_prior_weight_below_zero_or_not_finite_is_refused() {
+    let dir = tempfile::tempdir().expect("dir");
+    for weight in [
+        "--prior-weight=-1",
+        "--prior-weight=nan",
+        "--prior-weight=inf",
+    ] {
+        let output = calibrate(dir.path(), "refused", "1", &[weight]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{weight}: {stderr}");
+        assert!(
+            stderr.contains("give a weight of 0 (no pull) or more"),
+            "{weight}: {stderr}"
+        );
+        assert!(!dir.path().join("refused.toml").exists(), "{weight}");
+    }
 }
