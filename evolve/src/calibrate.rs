@@ -1508,30 +1508,22 @@ pub fn calibrate(
         Origin::Start => Ok(base.clone()),
         _ => params_at(base, &plan.knobs, &k.x),
     };
-    if rechecks == 0 {
-        let values = values_at(&best_x);
+    // A candidate at `x` of the boxes, of loss `loss` as searched.
+    let candidate_at = |origin: Origin, x: Vec<f64>, loss: f64| {
+        let values = values_at(&x);
         let at = penalty(&values);
-        candidates.push(Candidate::searched(
-            Origin::Tried(0),
-            best_x,
-            values,
-            best_loss - at,
-            at,
-        ));
+        Candidate::searched(origin, x, values, loss, at)
+    };
+    if rechecks == 0 {
+        // What the search minimised, less the penalty.
+        let loss = best_loss - penalty(&values_at(&best_x));
+        candidates.push(candidate_at(Origin::Tried(0), best_x, loss));
     } else {
         let mut tried = tried.into_inner();
         tried.sort_by(|a, b| a.0.total_cmp(&b.0));
         tried.dedup_by(|a, b| a.2 == b.2);
         for (rank, (_, loss, x)) in tried.into_iter().take(rechecks).enumerate() {
-            let values = values_at(&x);
-            let at = penalty(&values);
-            candidates.push(Candidate::searched(
-                Origin::Tried(rank),
-                x,
-                values,
-                loss,
-                at,
-            ));
+            candidates.push(candidate_at(Origin::Tried(rank), x, loss));
         }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
             Ok(search.disagreement(params, draw)?.loss)
@@ -1540,15 +1532,7 @@ pub fn calibrate(
         for (restart, x) in means.into_iter().enumerate() {
             let loss = loss_of(params_at(base, &plan.knobs, &x)?, Draw::Searched)?;
             evaluations += 1;
-            let values = values_at(&x);
-            let at = penalty(&values);
-            candidates.push(Candidate::searched(
-                Origin::Mean(restart),
-                x,
-                values,
-                loss,
-                at,
-            ));
+            candidates.push(candidate_at(Origin::Mean(restart), x, loss));
         }
         for candidate in &mut candidates {
             candidate.fresh_loss = Some(loss_of(params_of(candidate)?, Draw::Fresh)?);
