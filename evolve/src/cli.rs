@@ -465,7 +465,10 @@ pub struct CalibrateArgs {
     /// default box's middle to its edge, ±50 %) adds W to the loss, by
     /// ±25 % a quarter of W. Against fitting the chaos of a few trials
     /// with many parameters; the losses reported are the trials' alone,
-    /// and the tolerances too. 0 (the default): no pull.
+    /// and the tolerances too. 0 (the default): no pull. On ten hidden
+    /// sets with the masses weighed, 0.3 mended the two worst fits and
+    /// spoilt one: the error on fresh trials fell by 52 % on average with
+    /// it and without (docs/design.md, "The reality gap", finding 14).
     #[arg(long, value_name = "W", default_value_t = 0.0)]
     pub prior_weight: f64,
     /// CMA-ES runs, sharing --evaluations: the first from the record's
