@@ -381,11 +381,16 @@ fn print_report(
     writeln!(out, "before:     {}", line(&c.before))?;
     writeln!(out, "after:      {}", line(&c.after))?;
     if let (Some(before), Some(after)) = (c.before.held_out_error_m, c.after.held_out_error_m) {
+        // No change of none is no share of it.
+        let change = if before > 0.0 {
+            format!("{:+.0} %", 100.0 * (after / before - 1.0))
+        } else {
+            "none before".to_owned()
+        };
         writeln!(
             out,
-            "held out:   {} trials, distance error {before:.4} m -> {after:.4} m ({:+.0} %)",
+            "held out:   {} trials, distance error {before:.4} m -> {after:.4} m ({change})",
             c.held_out_trials,
-            100.0 * (after / before - 1.0)
         )?;
     }
     writeln!(

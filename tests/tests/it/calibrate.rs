@@ -323,3 +323,34 @@ fn a_prior_weight_below_zero_or_not_finite_is_refused() {
         assert!(!dir.path().join("refused.toml").exists(), "{weight}");
     }
 }
+
+#[test]
+fn held_out_trials_the_start_already_fits_exactly_print_no_share_of_no_error() {
+    // The fixture against its own parameters: every trial reproduced, so
+    // the held-out distance error is 0 before and after.
+    let dir = tempfile::tempdir().expect("dir");
+    let output = Command::new(binary("evolve"))
+        .arg("calibrate")
+        .arg(FIXTURE)
+        .arg("-o")
+        .arg(dir.path().join("same.toml"))
+        .args(["--param", "actuator.push_force_n", "--restarts", "1"])
+        .args([
+            "--evaluations",
+            "1",
+            "--replicas",
+            "1",
+            "--holdout-every",
+            "2",
+        ])
+        .args(["--seed", "3", "--threads", "2"])
+        .output()
+        .expect("evolve calibrate runs");
+    succeeded(&output);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("distance error 0.0000 m -> 0.0000 m (none before)"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("NaN"), "{stdout}");
+}
