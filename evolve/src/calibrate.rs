@@ -531,6 +531,15 @@ pub struct Measured {
     pub replaced: f64,
 }
 
+/// The values of `knobs`' parameters in `params`, in their order (NaN for
+/// a key it lacks, which [`calibrate`] refuses before).
+pub fn values_of(knobs: &[Knob], params: &RobotParams) -> Vec<f64> {
+    knobs
+        .iter()
+        .map(|k| params.value_of(&k.key).unwrap_or(f64::NAN))
+        .collect()
+}
+
 /// The default knobs around `params`.
 pub fn default_knobs(params: &RobotParams) -> Vec<Knob> {
     DEFAULT_KEYS
@@ -1489,11 +1498,7 @@ pub fn calibrate(
     });
     let mut candidates: Vec<Candidate> = Vec::new();
     if start_inside {
-        let values: Vec<f64> = plan
-            .knobs
-            .iter()
-            .map(|k| base.value_of(&k.key).unwrap_or(f64::NAN))
-            .collect();
+        let values = values_of(&plan.knobs, base);
         let at = penalty(&values);
         candidates.push(Candidate::searched(
             Origin::Start,
@@ -1620,12 +1625,7 @@ pub fn calibrate(
                 &polished.residuals[..data_rows],
             );
             let rss = sum_of_squares(residuals);
-            let at: Vec<f64> = plan
-                .knobs
-                .iter()
-                .zip(&polished.x)
-                .map(|(knob, &x)| knob.value(x))
-                .collect();
+            let at = values_at(&polished.x);
             let curvature = Covariance::of_curvature(jacobian, rss);
             let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
             // From scaled units to the parameter's own.
@@ -1665,11 +1665,6 @@ pub fn calibrate(
         (params, best_x, vec![(None, None); p], Vec::new())
     };
     let after = all.disagreement(params.clone(), Draw::Searched)?;
-    let estimated: Vec<f64> = plan
-        .knobs
-        .iter()
-        .map(|k| params.value_of(&k.key).unwrap_or(f64::NAN))
-        .collect();
     let estimates = plan
         .knobs
         .iter()
@@ -1695,6 +1690,7 @@ pub fn calibrate(
         combination.restarts = combination.restarts_spread(&restart_values);
     }
     best_known_first(&mut combinations);
+    let estimate_penalty = penalty(&values_of(&plan.knobs, &params));
     Ok(Calibration {
         params,
         estimates,
@@ -1703,7 +1699,7 @@ pub fn calibrate(
         after,
         restart_losses: bests.iter().map(|(loss, _)| *loss).collect(),
         search_loss: chosen_loss,
-        penalty: penalty(&estimated),
+        penalty: estimate_penalty,
         choice,
         polish_steps,
         fitted_trials: fitted,
@@ -1763,12 +1759,6 @@ pub fn bootstrap(
         .filter(|&(i, _)| !held_out(i, plan.holdout_every))
         .map(|(_, t)| t.clone())
         .collect();
-    let knobs_of = |params: &RobotParams| -> Vec<f64> {
-        plan.knobs
-            .iter()
-            .map(|k| params.value_of(&k.key).unwrap_or(f64::NAN))
-            .collect()
-    };
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xb007_5742_u64);
     let mut refits: Vec<Vec<f64>> = Vec::with_capacity(bootstrap.resamples);
     for k in 0..bootstrap.resamples {
@@ -1795,7 +1785,7 @@ pub fn bootstrap(
             ..plan.clone()
         };
         let refit = calibrate(&sample, &calibration.params, &refit_plan, stop, &mut |_| {})?;
-        refits.push(knobs_of(&refit.params));
+        refits.push(values_of(&plan.knobs, &refit.params));
     }
     for (i, estimate) in calibration.estimates.iter_mut().enumerate() {
         estimate.bootstrap = refits.iter().map(|r| r[i]).collect();

@@ -8,7 +8,7 @@ use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
     Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, SEARCH_STEP, bootstrap, calibrate,
-    calibrated_toml, default_knobs, robot_words,
+    calibrated_toml, default_knobs, robot_words, values_of,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -157,10 +157,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     // Towards the start, where there is a pull.
     let prior = (args.prior_weight > 0.0).then(|| Prior {
         weight: args.prior_weight,
-        centre: knobs
-            .iter()
-            .map(|k| base.value_of(&k.key).unwrap_or(f64::NAN))
-            .collect(),
+        centre: values_of(&knobs, &base),
     });
     let plan = CalibrationPlan {
         knobs,

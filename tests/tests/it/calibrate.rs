@@ -19,6 +19,17 @@ const NOMINAL_PUSH_N: f64 = 47.1;
 /// parameter sets, one start a trial, none held out), with `args` after:
 /// its output.
 fn calibrate(dir: &Path, name: &str, sets: &str, args: &[&str]) -> Output {
+    calibrate_holding_out(dir, name, sets, "0", args)
+}
+
+/// [`calibrate`], every `holdout_every`-th trial held out.
+fn calibrate_holding_out(
+    dir: &Path,
+    name: &str,
+    sets: &str,
+    holdout_every: &str,
+    args: &[&str],
+) -> Output {
     Command::new(binary("evolve"))
         .arg("calibrate")
         .arg(FIXTURE)
@@ -27,7 +38,14 @@ fn calibrate(dir: &Path, name: &str, sets: &str, args: &[&str]) -> Output {
         .arg("--report")
         .arg(dir.join(format!("{name}.json")))
         .args(["--restarts", "1", "--evaluations", sets, "--replicas", "1"])
-        .args(["--holdout-every", "0", "--seed", "3", "--threads", "2"])
+        .args([
+            "--holdout-every",
+            holdout_every,
+            "--seed",
+            "3",
+            "--threads",
+            "2",
+        ])
         .args(args)
         .output()
         .expect("evolve calibrate runs")
@@ -329,23 +347,13 @@ fn held_out_trials_the_start_already_fits_exactly_print_no_share_of_no_error() {
     // The fixture against its own parameters: every trial reproduced, so
     // the held-out distance error is 0 before and after.
     let dir = tempfile::tempdir().expect("dir");
-    let output = Command::new(binary("evolve"))
-        .arg("calibrate")
-        .arg(FIXTURE)
-        .arg("-o")
-        .arg(dir.path().join("same.toml"))
-        .args(["--param", "actuator.push_force_n", "--restarts", "1"])
-        .args([
-            "--evaluations",
-            "1",
-            "--replicas",
-            "1",
-            "--holdout-every",
-            "2",
-        ])
-        .args(["--seed", "3", "--threads", "2"])
-        .output()
-        .expect("evolve calibrate runs");
+    let output = calibrate_holding_out(
+        dir.path(),
+        "same",
+        "1",
+        "2",
+        &["--param", "actuator.push_force_n"],
+    );
     succeeded(&output);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
