@@ -116,7 +116,8 @@ pub struct HardwareRobot {
     /// Operator prompts go here (the emulator carries itself back).
     pub on_edge: Option<OperatorPrompt>,
     /// Why the run must stop before the next trial: the last one was
-    /// measured and kept, but the robot could not be put back after it.
+    /// measured and kept, but the robot could not be put back after it;
+    /// or its stream broke and the robot said it is faulted.
     stop_before_next: Option<String>,
     camera_track_hz: Option<f64>,
 }

@@ -147,10 +147,23 @@ impl HardwareRobot {
         let trial_id = self.trials;
         let limit = Duration::from_secs(2);
         match self.wait_until_idle(limit) {
-            // A faulted robot (its loop died, say) finishes nothing more:
-            // the next request hears why.
-            Ok(status) if status.state() != proto::ControllerState::Faulted => {}
-            _ => return broken,
+            // A faulted robot (its loop died, a latched fault) finishes
+            // nothing more: this attempt failed, and the run stops before
+            // the next one (a daemon whose loop died exits within a
+            // second: asked again later, it would be gone, and the
+            // attempts spent on the link without saying why).
+            Ok(status) if status.state() == proto::ControllerState::Faulted => {
+                let why = status
+                    .faults
+                    .last()
+                    .map_or("no fault given", |f| f.detail.as_str());
+                self.stop_before_next = Some(format!(
+                    "the robot is faulted ({why}); it runs no trial until the fault is cleared"
+                ));
+                return broken;
+            }
+            Ok(_) => {}
+            Err(_) => return broken,
         }
         // The daemon keeps a trial's log right after its outcome went out.
         let asked = Instant::now();

@@ -437,10 +437,16 @@ fn a_panic_in_the_control_loop_retracts_ends_the_daemon_non_zero_and_the_run_kee
         .evolve(&record, "1", "3")
         .output()
         .expect("evolve runs");
-    // The host stops at once on the faulted daemon, its record finished.
+    // The host stops at once on the faulted daemon, its record finished:
+    // told by the status it asks for once the stream broke, not by a
+    // second attempt (the daemon exits a second later; under load the
+    // second attempt found it gone and spent the attempts on the link).
     assert_eq!(output.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains("the robot is faulted (the control loop panicked"),
+        "{stderr}"
+    );
     let recording = read(&record);
     assert_complete(&recording, 1);
     assert_eq!(recording.attempts.len(), 1, "{:?}", recording.attempts);
