@@ -517,7 +517,8 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "SETS", default_value_t = 16)]
     pub bootstrap_evaluations: usize,
     /// Hold every Nth trial out of the fit, to measure the calibrated
-    /// model on trials it was not fitted to; 0 holds none out.
+    /// model on trials it was not fitted to; 0 holds none out (once that
+    /// error has been seen, a fit of every trial estimates better).
     #[arg(long, value_name = "N", default_value_t = 4)]
     pub holdout_every: usize,
     /// A robot's trial is simulated from this many starts turned evenly
