@@ -1690,7 +1690,7 @@ pub fn calibrate(
         combination.restarts = combination.restarts_spread(&restart_values);
     }
     best_known_first(&mut combinations);
-    let estimate_penalty = penalty(&values_of(&plan.knobs, &params));
+    let estimate_penalty = penalty(&estimates.iter().map(|e| e.value).collect::<Vec<f64>>());
     Ok(Calibration {
         params,
         estimates,
