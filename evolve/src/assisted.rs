@@ -347,6 +347,12 @@ fn fit_ensemble(
     } else {
         Vec::new()
     };
+    // A first search starts from the record's parameters with the measured
+    // ones set (a refit from a candidate, which holds them already).
+    let start = input
+        .model
+        .measured_robot(&trials.params)
+        .map_err(|err| RunError::Robot(format!("fitting the models: {err}")))?;
     let mut candidates = Vec::with_capacity(count);
     for candidate in 0..count {
         let mut sample = trials.clone();
@@ -355,11 +361,7 @@ fn fit_ensemble(
         }
         let (base, evaluations, step_size) = match previous.get(candidate) {
             Some(params) => (params, input.model.refit_evaluations, REFIT_STEP),
-            None => (
-                &trials.params,
-                input.model.calibration_evaluations,
-                SEARCH_STEP,
-            ),
+            None => (&start, input.model.calibration_evaluations, SEARCH_STEP),
         };
         let plan = CalibrationPlan {
             knobs: input.model.parameters.clone(),

@@ -305,6 +305,19 @@ pub struct ModelArgs {
         requires = "model_assisted"
     )]
     pub model_params: Vec<String>,
+    /// A parameter measured on the robot, KEY=VALUE (a section weighed,
+    /// say), as for `evolve calibrate --measured`: set in every candidate
+    /// model and not fitted, so left out of the default --model-param
+    /// parameters (naming it there too is refused); again for more. On
+    /// ten hidden sets, with the masses weighed a calibration of 16 trials
+    /// brought both forces within 5 % of the truth on seven, three with
+    /// all nine fitted (docs/design.md, "The reality gap", finding 13).
+    #[arg(
+        long = "model-measured",
+        value_name = "KEY=VALUE",
+        requires = "model_assisted"
+    )]
+    pub model_measured: Vec<String>,
     /// Parameter sets each candidate's CMA-ES tries (each simulates every
     /// trial so far).
     #[arg(

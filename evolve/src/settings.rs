@@ -75,6 +75,17 @@ pub struct ModelSettings {
     /// falling linearly to its negative at the last.
     #[serde(default = "default_kappa")]
     pub kappa: f64,
+    /// Robot parameters measured on the robot (a section weighed, say):
+    /// set in every candidate and never fitted.
+    #[serde(default)]
+    pub measured: Vec<MeasuredParam>,
+}
+
+/// A robot parameter measured rather than fitted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeasuredParam {
+    pub key: String,
+    pub value: f64,
 }
 
 fn default_initial_trials() -> u32 {
@@ -107,7 +118,18 @@ impl ModelSettings {
             refit_evaluations: default_refit_evaluations(),
             model_generations: default_model_generations(),
             kappa: default_kappa(),
+            measured: Vec::new(),
         }
+    }
+
+    /// `robot` with the measured parameters set: where the candidates'
+    /// first search starts.
+    pub fn measured_robot(&self, robot: &RobotParams) -> Result<RobotParams, SettingsError> {
+        self.measured.iter().try_fold(robot.clone(), |params, m| {
+            params
+                .with_value(&m.key, m.value)
+                .map_err(|err| SettingsError::Model(format!("measured {}: {err}", m.key)))
+        })
     }
 
     /// Checks them against a budget of `budget` hardware trials and the
@@ -144,6 +166,24 @@ impl ModelSettings {
         if self.parameters.is_empty() {
             return fail("no robot parameter to fit".to_owned());
         }
+        for (i, m) in self.measured.iter().enumerate() {
+            if robot.value_of(&m.key).is_none() {
+                return fail(format!(
+                    "measured {} is not a numeric robot parameter",
+                    m.key
+                ));
+            }
+            if self.measured[..i].iter().any(|other| other.key == m.key) {
+                return fail(format!("measured {} is given twice", m.key));
+            }
+            if self.parameters.iter().any(|k| k.key == m.key) {
+                return fail(format!(
+                    "{} is both measured and fitted: a measured parameter is not fitted",
+                    m.key
+                ));
+            }
+        }
+        self.measured_robot(robot)?;
         for knob in &self.parameters {
             if robot.value_of(&knob.key).is_none() {
                 return fail(format!("{} is not a robot parameter", knob.key));
@@ -176,6 +216,14 @@ impl ModelSettings {
             model_generations: self.model_generations,
             kappa: self.kappa,
             refit_evaluations: self.refit_evaluations,
+            measured: self
+                .measured
+                .iter()
+                .map(|m| proto::ModelParameterValue {
+                    key: m.key.clone(),
+                    value: m.value,
+                })
+                .collect(),
         }
     }
 
@@ -196,6 +244,14 @@ impl ModelSettings {
             refit_evaluations: message.refit_evaluations,
             model_generations: message.model_generations,
             kappa: message.kappa,
+            measured: message
+                .measured
+                .iter()
+                .map(|m| MeasuredParam {
+                    key: m.key.clone(),
+                    value: m.value,
+                })
+                .collect(),
         }
     }
 }
@@ -511,6 +567,74 @@ mod tests {
             let run = settings.run_message(proto::RobotKind::Sim, Mode::Evolve);
             prop_assert_eq!(RunSettings::from_run(&run).expect("from /run"), settings);
         }
+    }
+
+    #[test]
+    fn a_model_s_measured_parameters_are_set_checked_and_kept_on_the_record() {
+        let robot = RobotParams::default();
+        let measured = |key: &str, value: f64| MeasuredParam {
+            key: key.to_owned(),
+            value,
+        };
+        let model = ModelSettings {
+            measured: vec![measured("mass.edge_section_kg", 1.4)],
+            ..ModelSettings::new(vec![Knob::around("actuator.push_force_n", 47.1)])
+        };
+        model.validate(10, &robot).expect("valid");
+        let start = model.measured_robot(&robot).expect("set");
+        assert_eq!(start.value_of("mass.edge_section_kg"), Some(1.4));
+        assert_eq!(
+            start.value_of("actuator.push_force_n"),
+            robot.value_of("actuator.push_force_n")
+        );
+        // On the record, through TOML and JSON.
+        let settings = RunSettings {
+            generations: 10,
+            model: Some(model.clone()),
+            ..RunSettings::default()
+        };
+        let run = settings.run_message(proto::RobotKind::Emulator, Mode::Evolve);
+        let on_record = &run
+            .model_assisted
+            .as_ref()
+            .expect("model-assisted")
+            .measured;
+        assert_eq!(on_record.len(), 1);
+        assert_eq!(
+            (on_record[0].key.as_str(), on_record[0].value),
+            ("mass.edge_section_kg", 1.4)
+        );
+        assert_eq!(RunSettings::from_run(&run).expect("from /run"), settings);
+        let toml = settings.to_toml_string().expect("writes");
+        assert_eq!(RunSettings::from_toml_str(&toml).expect("TOML"), settings);
+        // A record from before the field measured nothing.
+        let mut old = run.clone();
+        old.model_assisted
+            .as_mut()
+            .expect("model-assisted")
+            .measured
+            .clear();
+        let read = RunSettings::from_run(&old).expect("from /run");
+        assert!(read.model.expect("a model").measured.is_empty());
+        // Refused: fitted and measured, twice, not a parameter.
+        let refused = |measured: Vec<MeasuredParam>| {
+            ModelSettings {
+                measured,
+                ..model.clone()
+            }
+            .validate(10, &robot)
+            .expect_err("refused")
+            .to_string()
+        };
+        let both = refused(vec![measured("actuator.push_force_n", 40.0)]);
+        assert!(both.contains("both measured and fitted"), "{both}");
+        let twice = refused(vec![
+            measured("mass.edge_section_kg", 1.4),
+            measured("mass.edge_section_kg", 1.5),
+        ]);
+        assert!(twice.contains("twice"), "{twice}");
+        let unknown = refused(vec![measured("mass.tail_kg", 1.0)]);
+        assert!(unknown.contains("mass.tail_kg"), "{unknown}");
     }
 
     #[test]

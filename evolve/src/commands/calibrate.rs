@@ -56,21 +56,24 @@ pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
     })
 }
 
-/// `KEY=VALUE` of `--measured`: the parameter set to it in `base`.
-fn measure(text: &str, base: &RobotParams) -> anyhow::Result<(RobotParams, Measured)> {
+/// `KEY=VALUE` of `flag` (`--measured`, `--model-measured`): the
+/// parameter set to it in `base`.
+pub(super) fn measure(
+    flag: &str,
+    text: &str,
+    base: &RobotParams,
+) -> anyhow::Result<(RobotParams, Measured)> {
     let Some((key, value)) = text.split_once('=') else {
-        anyhow::bail!("--measured {text}: give KEY=VALUE, the value measured on the robot");
+        anyhow::bail!("{flag} {text}: give KEY=VALUE, the value measured on the robot");
     };
     let key = key.trim();
     let Some(replaced) = base.value_of(key) else {
-        anyhow::bail!(
-            "--measured {key}: not a numeric robot parameter (docs/design.md lists them)"
-        );
+        anyhow::bail!("{flag} {key}: not a numeric robot parameter (docs/design.md lists them)");
     };
-    let value = number(value, || format!("--measured {text}"))?;
+    let value = number(value, || format!("{flag} {text}"))?;
     let params = base
         .with_value(key, value)
-        .with_context(|| format!("--measured {text}"))?;
+        .with_context(|| format!("{flag} {text}"))?;
     let measured = Measured {
         key: key.to_owned(),
         value: params.value_of(key).unwrap_or(value),
@@ -91,7 +94,7 @@ fn search_start(
     };
     let mut measured: Vec<Measured> = Vec::new();
     for text in &args.measured {
-        let (params, m) = measure(text, &base)?;
+        let (params, m) = measure("--measured", text, &base)?;
         if measured.iter().any(|other| other.key == m.key) {
             anyhow::bail!("--measured {}: given twice", m.key);
         }

@@ -1257,9 +1257,9 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
 }
 
 /// A model-assisted run of 8 hardware trials (4 initial) against
-/// `emulator`, recorded to `record`: small models (one parameter, two
-/// candidates of 8 parameter sets each, a GA of 6 for 1 generation) for a
-/// test's time.
+/// `emulator`, recorded to `record`: small models (one parameter, an edge
+/// section weighed at 1.3 kg, two candidates of 8 parameter sets each, a
+/// GA of 6 for 1 generation) for a test's time.
 fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
     let mut command = emulator.host(&emulator.url, record);
     command
@@ -1267,6 +1267,7 @@ fn model_assisted(emulator: &Emulator, record: &Path, arena: &str) -> Command {
         .args(["--pairs", "3", "--shielded", "2", "--threads", "2"])
         .args(["--model-assisted", "--hardware-budget", "8"])
         .args(["--model-param", "actuator.push_force_n", "--ensemble", "2"])
+        .args(["--model-measured", "mass.edge_section_kg=1.3"])
         .args(["--model-evaluations", "8", "--model-refit-evaluations", "8"])
         .args(["--model-generations", "1"]);
     command
@@ -1384,6 +1385,13 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
         assert_eq!(model.hardware_budget, 8);
         assert_eq!(model.refit_evaluations, 8);
         assert_eq!(model.parameters[0].key, "actuator.push_force_n");
+        // The weighed section on the record, so that the resumed run's
+        // models (which read it there) are the straight run's.
+        assert_eq!(model.measured.len(), 1);
+        assert_eq!(
+            (model.measured[0].key.as_str(), model.measured[0].value),
+            ("mass.edge_section_kg", 1.3)
+        );
         // A step before each trial, naming the evaluation it chose.
         let steps = &recording.model_steps;
         assert_eq!(steps.len(), 8, "{steps:#?}");
