@@ -64,6 +64,9 @@ pub struct ModelSteps {
     pub record_parameters: Option<RobotParams>,
     /// The unit of the trials' fitness (`px` from a camera).
     pub fitness_unit: &'static str,
+    /// The parameters measured on the robot (`evolve --model-measured`),
+    /// set in every candidate and not fitted: key and value.
+    pub measured: Vec<(String, f64)>,
     pub rows: Vec<StepRow>,
 }
 
@@ -128,6 +131,11 @@ impl ModelSteps {
                 .evaluations
                 .first()
                 .map_or("px", |e| fitness_unit(e.evaluation.fitness_kind())),
+            measured: settings
+                .measured
+                .iter()
+                .map(|m| (m.key.clone(), m.value))
+                .collect(),
             rows,
         })
     }
@@ -363,6 +371,7 @@ mod tests {
             boxes: vec![(20.0, 70.0), (0.1, 0.3)],
             record_parameters: Some(RobotParams::default()),
             fitness_unit: "px",
+            measured: Vec::new(),
             rows: vec![
                 initial,
                 StepRow {

@@ -32,9 +32,21 @@ pub fn run(args: ModelArgs) -> anyhow::Result<Outcome> {
     let convergence = steps.convergence(truth.as_ref());
     let mut out = output(&args.output)?;
     table::write_table(&steps.table()?, args.format, &mut out)?;
-    if args.format == Format::Table && truth.is_some() {
+    if args.format == Format::Table && !steps.measured.is_empty() {
+        let measured: Vec<String> = steps
+            .measured
+            .iter()
+            .map(|(key, value)| format!("{key} = {value}"))
+            .collect();
+        writeln!(
+            out,
+            "\nmeasured on the robot, set in every candidate and not fitted: {}",
+            measured.join(", ")
+        )?;
+    }
+    if let (Format::Table, Some(truth)) = (args.format, &truth) {
         writeln!(out)?;
-        write_truth(&convergence, &mut out)?;
+        write_truth(&convergence, &steps.measured, truth, &mut out)?;
     }
     out.flush()?;
     if let Some(path) = &args.figure {
@@ -59,8 +71,14 @@ pub fn run(args: ModelArgs) -> anyhow::Result<Outcome> {
 }
 
 /// Each fitted parameter at the last model step beside the truth: the
-/// candidates' mean and spread, the truth, and the mean's error.
-fn write_truth(c: &Convergence, out: &mut dyn Write) -> std::io::Result<()> {
+/// candidates' mean and spread, the truth, and the mean's error; then each
+/// measured one's value beside it.
+fn write_truth(
+    c: &Convergence,
+    measured: &[(String, f64)],
+    truth: &RobotParams,
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
     writeln!(
         out,
         "{:<28} {:>12} {:>10} {:>12} {:>9}  truth within the spread",
@@ -70,11 +88,7 @@ fn write_truth(c: &Convergence, out: &mut dyn Write) -> std::io::Result<()> {
         let (Some((mean, spread)), Some(truth)) = (trace.last(), trace.truth) else {
             continue;
         };
-        let error = if truth != 0.0 {
-            format!("{:+.1} %", (mean - truth) / truth.abs() * 100.0)
-        } else {
-            format!("{:+.4}", mean - truth)
-        };
+        let error = error_words(mean, truth);
         writeln!(
             out,
             "{:<28} {mean:>12.4} {spread:>10.4} {truth:>12.4} {error:>9}  {}",
@@ -86,5 +100,26 @@ fn write_truth(c: &Convergence, out: &mut dyn Write) -> std::io::Result<()> {
             }
         )?;
     }
+    for (key, value) in measured {
+        let Some(truth) = truth.value_of(key) else {
+            continue;
+        };
+        writeln!(
+            out,
+            "{key:<28} {value:>12.4} {:>10} {truth:>12.4} {:>9}  (measured, not fitted)",
+            "measured",
+            error_words(*value, truth)
+        )?;
+    }
     Ok(())
+}
+
+/// How far `value` is from `truth`: a percentage of it, or the difference
+/// where the truth is 0.
+fn error_words(value: f64, truth: f64) -> String {
+    if truth != 0.0 {
+        format!("{:+.1} %", (value - truth) / truth.abs() * 100.0)
+    } else {
+        format!("{:+.4}", value - truth)
+    }
 }

@@ -1546,6 +1546,24 @@ fn assert_model_figure_and_truth(recording: &Recording, record: &Path, hidden: &
             "no"
         };
         assert_eq!(words.last(), Some(&within), "{line}");
+        // The weighed section (1.3 kg) beside the truth the hidden file
+        // leaves at the model's 1.158 kg: 12.3 % heavy.
+        assert!(
+            stdout.contains(
+                "measured on the robot, set in every candidate and not fitted: mass.edge_section_kg = 1.3"
+            ),
+            "{stdout}"
+        );
+        let weighed = stdout
+            .lines()
+            .find(|l| l.starts_with("mass.edge_section_kg"))
+            .unwrap_or_else(|| panic!("no measured line: {stdout}"));
+        let words: Vec<&str> = weighed.split_whitespace().collect();
+        assert_eq!(
+            &words[1..6],
+            ["1.3000", "measured", "1.1580", "+12.3", "%"],
+            "{weighed}"
+        );
         if extension == "png" {
             let image = image::open(&figure).expect("a PNG").to_rgb8();
             assert_eq!(image.dimensions(), (1500, 40 + 340 + 250));
