@@ -58,11 +58,7 @@ pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
 
 /// `KEY=VALUE` of `flag` (`--measured`, `--model-measured`): the
 /// parameter set to it in `base`.
-pub(super) fn measure(
-    flag: &str,
-    text: &str,
-    base: &RobotParams,
-) -> anyhow::Result<(RobotParams, Measured)> {
+fn measure(flag: &str, text: &str, base: &RobotParams) -> anyhow::Result<(RobotParams, Measured)> {
     let Some((key, value)) = text.split_once('=') else {
         anyhow::bail!("{flag} {text}: give KEY=VALUE, the value measured on the robot");
     };
@@ -88,41 +84,62 @@ fn search_start(
     args: &CalibrateArgs,
     source: &RecordedTrials,
 ) -> anyhow::Result<(RobotParams, Vec<Measured>, Vec<Knob>)> {
-    let mut base = match &args.robot.config {
+    let base = match &args.robot.config {
         Some(_) => super::robot_params(&args.robot)?,
         None => source.params.clone(),
     };
-    let mut measured: Vec<Measured> = Vec::new();
-    for text in &args.measured {
-        let (params, m) = measure("--measured", text, &base)?;
-        if measured.iter().any(|other| other.key == m.key) {
-            anyhow::bail!("--measured {}: given twice", m.key);
+    measured_and_fitted(
+        ["--measured", "--param"],
+        &args.measured,
+        &args.params,
+        base,
+    )
+}
+
+/// `base` with the parameters of `measured` (`flags[0]`'s KEY=VALUE) set,
+/// those, and the knobs to fit: `params` (`flags[1]`'s KEY[=LOW:HIGH]), or
+/// the defaults less the measured. A key measured twice, or measured and
+/// fitted, is refused, and so is nothing left to fit.
+pub(super) fn measured_and_fitted(
+    flags: [&str; 2],
+    measured: &[String],
+    params: &[String],
+    mut base: RobotParams,
+) -> anyhow::Result<(RobotParams, Vec<Measured>, Vec<Knob>)> {
+    let [measured_flag, param_flag] = flags;
+    let mut set: Vec<Measured> = Vec::new();
+    for text in measured {
+        let (params, m) = measure(measured_flag, text, &base)?;
+        if set.iter().any(|other| other.key == m.key) {
+            anyhow::bail!("{measured_flag} {}: given twice", m.key);
         }
         base = params;
-        measured.push(m);
+        set.push(m);
     }
-    let is_measured = |key: &str| measured.iter().any(|m| m.key == key);
-    let knobs: Vec<Knob> = if args.params.is_empty() {
+    let is_measured = |key: &str| set.iter().any(|m| m.key == key);
+    let knobs: Vec<Knob> = if params.is_empty() {
         default_knobs(&base)
             .into_iter()
             .filter(|k| !is_measured(&k.key))
             .collect()
     } else {
-        args.params
+        params
             .iter()
             .map(|p| knob(p, &base))
             .collect::<anyhow::Result<_>>()?
     };
     if let Some(k) = knobs.iter().find(|k| is_measured(&k.key)) {
         anyhow::bail!(
-            "{} is both --measured and --param: a measured parameter is not fitted",
+            "{} is both {measured_flag} and {param_flag}: a measured parameter is not fitted",
             k.key
         );
     }
     if knobs.is_empty() {
-        anyhow::bail!("every parameter to fit is --measured: name one to fit with --param");
+        anyhow::bail!(
+            "every parameter to fit is {measured_flag}: name one to fit with {param_flag}"
+        );
     }
-    Ok((base, measured, knobs))
+    Ok((base, set, knobs))
 }
 
 pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {

@@ -153,45 +153,21 @@ fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::R
         );
     }
     let mut settings = plan.settings;
-    // The measured parameters set, as `evolve calibrate --measured` sets
-    // them: the default boxes are around them, and a key twice is refused.
-    let mut measured_robot = settings.robot.clone();
-    let mut measured: Vec<MeasuredParam> = Vec::new();
-    for text in &args.model.model_measured {
-        let (params, m) = super::calibrate::measure("--model-measured", text, &measured_robot)?;
-        if measured.iter().any(|other| other.key == m.key) {
-            anyhow::bail!("--model-measured {}: given twice", m.key);
-        }
-        measured_robot = params;
-        measured.push(MeasuredParam {
+    // As `evolve calibrate --measured` and `--param`: the default boxes
+    // are around the measured values, which are not fitted.
+    let (_, measured, knobs) = super::calibrate::measured_and_fitted(
+        ["--model-measured", "--model-param"],
+        &args.model.model_measured,
+        &args.model.model_params,
+        settings.robot.clone(),
+    )?;
+    let measured = measured
+        .into_iter()
+        .map(|m| MeasuredParam {
             key: m.key,
             value: m.value,
-        });
-    }
-    let is_measured = |key: &str| measured.iter().any(|m| m.key == key);
-    let knobs: Vec<_> = if args.model.model_params.is_empty() {
-        nonaped_evolve::calibrate::default_knobs(&measured_robot)
-            .into_iter()
-            .filter(|k| !is_measured(&k.key))
-            .collect()
-    } else {
-        args.model
-            .model_params
-            .iter()
-            .map(|p| super::calibrate::knob(p, &measured_robot))
-            .collect::<anyhow::Result<_>>()?
-    };
-    if let Some(k) = knobs.iter().find(|k| is_measured(&k.key)) {
-        anyhow::bail!(
-            "{} is both --model-measured and --model-param: a measured parameter is not fitted",
-            k.key
-        );
-    }
-    if knobs.is_empty() {
-        anyhow::bail!(
-            "every parameter the models would fit is --model-measured: name one with --model-param"
-        );
-    }
+        })
+        .collect();
     let m = &args.model;
     settings.generations = m.hardware_budget;
     settings.model = Some(ModelSettings {
