@@ -94,3 +94,17 @@ start_emulator() {
     echo "the emulator did not start: $(cat "$dir/journal.txt")" >&2
     return 1
 }
+
+# The masses of the hidden set in file $2 as arguments of flag $1
+# (--measured, --model-measured), as a lab weighs a robot's sections: the
+# array measured.
+measured_masses() {
+    local flag="$1" hidden="$2" key value
+    measured=()
+    while read -r key value; do
+        measured+=("$flag" "mass.$key=$value")
+    done < <(python3 -c '
+import sys, tomllib
+for key, value in tomllib.load(open(sys.argv[1], "rb"))["mass"].items():
+    print(key, repr(value))' "$hidden")
+}
