@@ -303,12 +303,16 @@ struct Candidate {
     simulations: u64,
 }
 
-/// The parameters each candidate of the latest model step before `step`
-/// had (on the record's parameters), in candidate order; none before the
-/// first model step.
-fn previous_candidates(trials: &RecordedTrials, step: u32) -> Result<Vec<RobotParams>, RunError> {
-    let Some(previous) = trials
-        .model_steps
+/// The parameters each candidate of the latest model step of
+/// `model_steps` before `step` had, in candidate order: its fitted values
+/// (all a step records) over `base`, the parameters its first search
+/// started from; none before the first model step.
+fn previous_candidates(
+    model_steps: &[proto::ModelStep],
+    base: &RobotParams,
+    step: u32,
+) -> Result<Vec<RobotParams>, RunError> {
+    let Some(previous) = model_steps
         .iter()
         .filter(|m| m.step < step && !m.candidates.is_empty())
         .max_by_key(|m| m.step)
@@ -319,7 +323,7 @@ fn previous_candidates(trials: &RecordedTrials, step: u32) -> Result<Vec<RobotPa
         .candidates
         .iter()
         .map(|c| {
-            c.parameters.iter().try_fold(trials.params.clone(), |p, v| {
+            c.parameters.iter().try_fold(base.clone(), |p, v| {
                 p.with_value(&v.key, v.value).map_err(|err| {
                     RunError::Resume(format!(
                         "model step {}: candidate parameter {}: {err}",
@@ -342,17 +346,18 @@ fn fit_ensemble(
     on_progress: &mut dyn FnMut(&ModelProgress),
 ) -> Result<Vec<Candidate>, RunError> {
     let count = input.model.ensemble.max(1) as usize;
-    let previous = if input.model.refit_evaluations > 0 {
-        previous_candidates(trials, input.step)?
-    } else {
-        Vec::new()
-    };
     // A first search starts from the record's parameters with the measured
-    // ones set (a refit from a candidate, which holds them already).
+    // ones set; a refit from a candidate of the step before, rebuilt on
+    // the same (a step records only the fitted values).
     let start = input
         .model
         .measured_robot(&trials.params)
         .map_err(|err| RunError::Robot(format!("fitting the models: {err}")))?;
+    let previous = if input.model.refit_evaluations > 0 {
+        previous_candidates(&trials.model_steps, &start, input.step)?
+    } else {
+        Vec::new()
+    };
     let mut candidates = Vec::with_capacity(count);
     for candidate in 0..count {
         let mut sample = trials.clone();
@@ -554,6 +559,45 @@ mod tests {
         }
         // One model step only: neither explores nor exploits.
         assert_eq!(kappa_at(&model, 5, 4), 0.0);
+    }
+
+    #[test]
+    fn a_refit_starts_from_the_step_before_s_values_over_the_measured_start() {
+        // Step 4 fitted the push force of two candidates; the edge section
+        // was weighed at 1.3 kg, which no step records.
+        let candidate = |push: f64| proto::CandidateModel {
+            parameters: vec![proto::ModelParameterValue {
+                key: "actuator.push_force_n".to_owned(),
+                value: push,
+            }],
+            ..proto::CandidateModel::default()
+        };
+        let steps = [
+            proto::ModelStep {
+                step: 3,
+                ..proto::ModelStep::default()
+            },
+            proto::ModelStep {
+                step: 4,
+                candidates: vec![candidate(40.0), candidate(44.0)],
+                ..proto::ModelStep::default()
+            },
+        ];
+        let start = RobotParams::default()
+            .with_value("mass.edge_section_kg", 1.3)
+            .expect("a mass");
+        let previous = previous_candidates(&steps, &start, 5).expect("candidates");
+        assert_eq!(previous.len(), 2);
+        for (params, push) in previous.iter().zip([40.0, 44.0]) {
+            assert_eq!(params.value_of("actuator.push_force_n"), Some(push));
+            assert_eq!(params.value_of("mass.edge_section_kg"), Some(1.3));
+        }
+        // Before the first model step, and at it, nothing to refine.
+        assert!(
+            previous_candidates(&steps, &start, 4)
+                .expect("none")
+                .is_empty()
+        );
     }
 
     #[test]
