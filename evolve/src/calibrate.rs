@@ -261,6 +261,10 @@ pub struct Estimate {
     /// Its value refitted to each bootstrap resample of the fitted trials
     /// ([`bootstrap`]); empty without.
     pub bootstrap: Vec<f64>,
+    /// How far from the estimate the search tried sets that fit within
+    /// what its two standard errors allow ([`valley`]); `None` where there
+    /// are no standard errors.
+    pub valley: Option<f64>,
 }
 
 impl Estimate {
@@ -277,8 +281,9 @@ impl Estimate {
     /// How far from the estimate the parameter may be, as this
     /// calibration can tell: two standard errors (the whole box where the
     /// data does not constrain it), two by the covariance clustered by
-    /// trial, half the restarts' range, or two standard deviations over the
-    /// bootstrap's refits, whichever is most.
+    /// trial, half the restarts' range, the farthest set the search tried
+    /// within the loss those errors allow (the valley), or two standard
+    /// deviations over the bootstrap's refits, whichever is most.
     pub fn tolerance(&self) -> f64 {
         let width = self.knob.high - self.knob.low;
         let errors = self
@@ -286,7 +291,10 @@ impl Estimate {
             .map_or(width, |e| 2.0 * e)
             .max(self.trial_error.map_or(0.0, |e| 2.0 * e));
         let resampled = standard_deviation(&self.bootstrap).map_or(0.0, |sd| 2.0 * sd);
-        errors.max(self.spread() * width / 2.0).max(resampled)
+        errors
+            .max(self.spread() * width / 2.0)
+            .max(self.valley.unwrap_or(0.0))
+            .max(resampled)
     }
 
     /// The data pins it down: its tolerance is within [`PINNED_SPREAD`] of
@@ -321,6 +329,10 @@ pub struct Combination {
     pub restarts: f64,
     /// Two standard deviations of log Πθⱼ^eⱼ over the bootstrap's refits.
     pub bootstrap: Option<f64>,
+    /// The farthest log Πθⱼ^eⱼ of the sets the search tried within the
+    /// loss its two standard errors allow ([`valley`]), from the
+    /// estimate's; `None` where not computed.
+    pub valley: Option<f64>,
 }
 
 impl Combination {
@@ -336,11 +348,13 @@ impl Combination {
 
     /// How well the calibration knows the product: within a factor of
     /// exp(±tolerance), about ± that share of it. The largest of
-    /// `curvature`, `trials`, `restarts` and `bootstrap` (where there are).
+    /// `curvature`, `trials`, `restarts`, `valley` and `bootstrap` (where
+    /// there are).
     pub fn tolerance(&self) -> f64 {
         self.curvature
             .max(self.trials.unwrap_or(0.0))
             .max(self.restarts)
+            .max(self.valley.unwrap_or(0.0))
             .max(self.bootstrap.unwrap_or(0.0))
     }
 
@@ -1220,6 +1234,7 @@ pub(crate) fn combinations(
                 trials,
                 restarts: 0.0,
                 bootstrap: None,
+                valley: None,
             })
         })
         .collect();
@@ -1519,15 +1534,16 @@ pub fn calibrate(
         let at = penalty(&values);
         Candidate::searched(origin, x, values, loss, at)
     };
+    let tried = tried.into_inner();
     if rechecks == 0 {
         // What the search minimised, less the penalty.
         let loss = best_loss - penalty(&values_at(&best_x));
         candidates.push(candidate_at(Origin::Tried(0), best_x, loss));
     } else {
-        let mut tried = tried.into_inner();
-        tried.sort_by(|a, b| a.0.total_cmp(&b.0));
-        tried.dedup_by(|a, b| a.2 == b.2);
-        for (rank, (_, loss, x)) in tried.into_iter().take(rechecks).enumerate() {
+        let mut ranked = tried.clone();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        ranked.dedup_by(|a, b| a.2 == b.2);
+        for (rank, (_, loss, x)) in ranked.into_iter().take(rechecks).enumerate() {
             candidates.push(candidate_at(Origin::Tried(rank), x, loss));
         }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
@@ -1571,6 +1587,7 @@ pub fn calibrate(
     let data_rows = fitted * RESIDUALS_PER_TRIAL;
     let choice = Choice { candidates, chosen };
     let mut polish_steps = 0;
+    let mut valley_loss = None;
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
         let sets = std::cell::Cell::new(evaluations);
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
@@ -1627,6 +1644,9 @@ pub fn calibrate(
             let rss = sum_of_squares(residuals);
             let at = values_at(&polished.x);
             let curvature = Covariance::of_curvature(jacobian, rss);
+            valley_loss = curvature
+                .as_ref()
+                .map(|c| ValleyLoss::at(rss, data_rows, c.moved.len(), fitted));
             let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
             // From scaled units to the parameter's own.
             let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
@@ -1679,6 +1699,7 @@ pub fn calibrate(
             standard_error: errors[i].0,
             trial_error: errors[i].1,
             bootstrap: Vec::new(),
+            valley: None,
         })
         .collect::<Vec<Estimate>>();
     // A combination's spread over the restarts, as an estimate's.
@@ -1688,6 +1709,28 @@ pub fn calibrate(
     let mut combinations = combinations;
     for combination in &mut combinations {
         combination.restarts = combination.restarts_spread(&restart_values);
+    }
+    let mut estimates = estimates;
+    if let Some(allowed) = valley_loss {
+        // Every set the search tried, in the parameters' own values.
+        let tried: Vec<(f64, Vec<f64>)> = tried
+            .iter()
+            .map(|(_, loss, x)| (*loss, values_at(x)))
+            .collect();
+        let at: Vec<f64> = estimates.iter().map(|e| e.value).collect();
+        for (i, e) in estimates.iter_mut().enumerate() {
+            if let Some(se) = e.standard_error {
+                let within = allowed.within(e.trial_error.map(|t| t / se));
+                e.valley = Some(valley(&tried, within, |v| v[i], at[i]));
+            }
+        }
+        for c in &mut combinations {
+            let within = allowed.within(c.trials.map(|t| t / c.curvature));
+            let log_at = c.value(&at).ln();
+            c.valley = log_at
+                .is_finite()
+                .then(|| valley(&tried, within, |v| c.value(v).ln(), log_at));
+        }
     }
     best_known_first(&mut combinations);
     let estimate_penalty = penalty(&estimates.iter().map(|e| e.value).collect::<Vec<f64>>());
@@ -1707,6 +1750,65 @@ pub fn calibrate(
         evaluations,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The loss a set may have and still fit as well as an estimate's
+/// tolerance allows: the estimate's loss, and what two standard errors
+/// add to it ([`valley`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ValleyLoss {
+    /// The estimate's loss (RSS over the trials fitted).
+    at: f64,
+    /// The rise of the loss over two standard errors of a quadratic fit:
+    /// 4s²/trials, s² = RSS/(m − p).
+    two_errors: f64,
+}
+
+impl ValleyLoss {
+    /// Of a fit whose `rows` residuals, of `trials` trials, square to
+    /// `rss` at the estimate, `p` parameters moving them.
+    fn at(rss: f64, rows: usize, p: usize, trials: usize) -> ValleyLoss {
+        let trials = trials.max(1) as f64;
+        let s2 = rss / rows.saturating_sub(p).max(1) as f64;
+        ValleyLoss {
+            at: rss / trials,
+            two_errors: 4.0 * s2 / trials,
+        }
+    }
+
+    /// The loss allowed for a quantity whose standard error clustered by
+    /// trial is `ratio` times its curvature's (where there is one; at
+    /// least once): its tolerance is two of the larger.
+    fn within(&self, ratio: Option<f64>) -> f64 {
+        let ratio = ratio.filter(|r| r.is_finite()).map_or(1.0, |r| r.max(1.0));
+        self.at + self.two_errors * ratio * ratio
+    }
+}
+
+/// The valley of a quantity (`of` a set of parameter values, `at` its
+/// value at the estimate): how far from `at` it lies over the sets the
+/// search tried (each its loss and values) whose loss is at most `within`;
+/// 0 where none is.
+///
+/// The curvature's two standard errors are the profile of a quadratic
+/// loss: minimised over the other parameters, the RSS rises by
+/// (θⱼ − θ̂ⱼ)²/[(JᵀJ)⁻¹]ⱼⱼ, so by 4s² at two standard errors. A set tried
+/// whose loss is within that lies inside the profile's interval (the
+/// profile there is at most its loss), so on a quadratic loss at its
+/// minimum the valley is within the standard errors. It reaches beyond
+/// them where the loss is not quadratic, as on these chaotic gaits it is
+/// not: a second minimum as deep, a flat floor, a box's edge where the
+/// estimate sits, or an estimate the search left above the minimum
+/// (docs/design.md, "The reality gap", finding 18). It costs no
+/// simulation: the sets are the search's, and it sees only where the
+/// search went.
+fn valley(tried: &[(f64, Vec<f64>)], within: f64, of: impl Fn(&[f64]) -> f64, at: f64) -> f64 {
+    tried
+        .iter()
+        .filter(|(loss, _)| *loss <= within)
+        .map(|(_, values)| (of(values) - at).abs())
+        .filter(|d| d.is_finite())
+        .fold(0.0, f64::max)
 }
 
 /// The (sample) standard deviation of `values`; `None` of fewer than two.
@@ -2120,6 +2222,117 @@ mod tests {
         }
         let trace: f64 = (0..5).map(|i| a[i][i]).sum();
         assert!((values.iter().sum::<f64>() - trace).abs() < 1e-10);
+    }
+
+    #[test]
+    fn the_valley_s_loss_is_the_estimate_s_and_four_variances_a_trial_times_the_ratio_squared() {
+        // RSS 8 over 12 residuals of 4 trials, 2 parameters: s² = 8/10,
+        // the loss 8/4 = 2, two standard errors' rise 4 · 0.8 / 4 = 0.8.
+        let allowed = ValleyLoss::at(8.0, 12, 2, 4);
+        assert!((allowed.at - 2.0).abs() < 1e-12 && (allowed.two_errors - 0.8).abs() < 1e-12);
+        assert!((allowed.within(None) - 2.8).abs() < 1e-12);
+        // Clustered errors 1.5 times the curvature's: 2 + 0.8 · 2.25.
+        assert!((allowed.within(Some(1.5)) - 3.8).abs() < 1e-12);
+        // Narrower ones narrow nothing: the tolerance is the larger.
+        assert!((allowed.within(Some(0.5)) - 2.8).abs() < 1e-12);
+        assert!((allowed.within(Some(f64::NAN)) - 2.8).abs() < 1e-12);
+    }
+
+    #[test]
+    fn on_a_quadratic_loss_the_valley_reaches_two_standard_errors_and_no_further() {
+        // A linear fit of two correlated parameters: r(θ) = Aθ − b, the
+        // minimum θ̂ = (AᵀA)⁻¹Aᵀb. The profile of θⱼ rises in RSS by
+        // (θⱼ − θ̂ⱼ)²/[(AᵀA)⁻¹]ⱼⱼ, so by 4s² exactly at θ̂ⱼ ± 2 SEⱼ: a dense
+        // grid of sets comes up to that and never past it.
+        let a = [
+            [1.0, 0.5],
+            [0.8, 1.0],
+            [0.3, -0.2],
+            [1.0, 1.0],
+            [0.2, 0.9],
+            [-0.4, 0.6],
+        ];
+        let b = [1.1, 0.7, 0.35, 1.3, 0.2, 0.05];
+        let jacobian: Vec<Vec<f64>> = a.iter().map(|row| row.to_vec()).collect();
+        let residuals = |t: &[f64]| -> Vec<f64> {
+            a.iter()
+                .zip(b)
+                .map(|(row, b)| row[0] * t[0] + row[1] * t[1] - b)
+                .collect()
+        };
+        let (_, inverse) = normal_inverse(&jacobian).expect("invertible");
+        let atb: Vec<f64> = (0..2)
+            .map(|j| a.iter().zip(b).map(|(row, b)| row[j] * b).sum())
+            .collect();
+        let minimum: Vec<f64> = (0..2)
+            .map(|i| inverse[i][0] * atb[0] + inverse[i][1] * atb[1])
+            .collect();
+        let rss = sum_of_squares(&residuals(&minimum));
+        // Two trials of three residuals each.
+        let trials = 2;
+        let errors = gauss_newton_errors(&jacobian, rss);
+        let allowed = ValleyLoss::at(rss, 6, 2, trials);
+        let mut tried = Vec::new();
+        let n = 400;
+        for i in 0..=n {
+            for k in 0..=n {
+                let t = [
+                    minimum[0] + 3.0 * (2.0 * i as f64 / n as f64 - 1.0),
+                    minimum[1] + 3.0 * (2.0 * k as f64 / n as f64 - 1.0),
+                ];
+                tried.push((sum_of_squares(&residuals(&t)) / trials as f64, t.to_vec()));
+            }
+        }
+        for j in 0..2 {
+            let two = 2.0 * errors[j].expect("an error");
+            let reached = valley(&tried, allowed.within(None), |v| v[j], minimum[j]);
+            assert!(reached <= two * (1.0 + 1e-9), "{j}: {reached} past {two}");
+            assert!(reached >= 0.97 * two, "{j}: {reached} short of {two}");
+        }
+        // A set outside the loss allowed counts for nothing, however far.
+        let far = vec![(allowed.within(None) + 1e-6, vec![minimum[0] + 50.0, 0.0])];
+        assert_eq!(
+            valley(&far, allowed.within(None), |v| v[0], minimum[0]),
+            0.0
+        );
+    }
+
+    #[test]
+    fn the_valley_reaches_a_second_minimum_as_deep_that_the_curvature_does_not_see() {
+        // Residuals rₖ(θ) = θ² − 1 ± ε over six trials of one residual
+        // each, the sign alternating: RSS 6(θ² − 1)² + 6ε², minima at θ =
+        // ±1, as deep. At θ = 1 the curvature is sharp (∂r/∂θ = 2θ = 2); the
+        // other minimum, 2 away, fits as well, so the valley is 2 and a
+        // little while two standard errors are far less.
+        let eps: f64 = 0.1;
+        let residuals = |t: f64| -> Vec<f64> {
+            (0..6)
+                .map(|k| t * t - 1.0 + if k % 2 == 0 { eps } else { -eps })
+                .collect()
+        };
+        let rss = sum_of_squares(&residuals(1.0));
+        let jacobian: Vec<Vec<f64>> = (0..6).map(|_| vec![2.0]).collect();
+        let two = 2.0 * gauss_newton_errors(&jacobian, rss)[0].expect("an error");
+        let allowed = ValleyLoss::at(rss, 6, 1, 6);
+        // A search that wandered over both.
+        let tried: Vec<(f64, Vec<f64>)> = (0..=200)
+            .map(|i| {
+                let t = -1.5 + 3.0 * i as f64 / 200.0;
+                (sum_of_squares(&residuals(t)) / 6.0, vec![t])
+            })
+            .collect();
+        let reached = valley(&tried, allowed.within(None), |v| v[0], 1.0);
+        assert!(two < 0.1, "{two}");
+        assert!(
+            reached > 2.0 && reached < 2.0 + 2.0 * two,
+            "{reached} (two errors {two})"
+        );
+        // Where the search saw only its own minimum, the valley is within
+        // the standard errors: it sees only where the search went.
+        let near: Vec<(f64, Vec<f64>)> =
+            tried.iter().filter(|(_, v)| v[0] > 0.0).cloned().collect();
+        let reached = valley(&near, allowed.within(None), |v| v[0], 1.0);
+        assert!(reached <= two * 1.01, "{reached} against {two}");
     }
 
     #[test]

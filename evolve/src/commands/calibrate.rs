@@ -340,7 +340,7 @@ fn print_report(
     };
     writeln!(
         out,
-        "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
+        "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range, or the farthest set the search tried within the loss those errors allow{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
     if !c.combinations.is_empty() {
@@ -356,6 +356,9 @@ fn print_report(
             if combination.restarts > 0.0 {
                 parts.push(format!("restarts {:.1} %", 100.0 * combination.restarts));
             }
+            if let Some(v) = combination.valley {
+                parts.push(format!("valley {:.1} %", 100.0 * v));
+            }
             if let Some(b) = combination.bootstrap {
                 parts.push(format!("bootstrap {:.1} %", 100.0 * b));
             }
@@ -370,7 +373,7 @@ fn print_report(
         }
         writeln!(
             out,
-            "(±: two standard errors of the product's logarithm, by the loss's curvature or clustered by trial, or half its restarts' range{}, whichever is most, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            "(±: two standard errors of the product's logarithm, by the loss's curvature or clustered by trial, or half its restarts' range, or the farthest the search's sets took it within the loss those errors allow (valley){}, whichever is most, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
             if resampled > 0 {
                 ", or two standard deviations over the bootstrap refits"
             } else {
@@ -522,6 +525,7 @@ fn report_json(
                 "trial_tolerance": combination.trials,
                 "restarts_tolerance": combination.restarts,
                 "bootstrap_tolerance": combination.bootstrap,
+                "valley_tolerance": combination.valley,
                 "pinned": combination.pinned(),
             })
         }).collect::<Vec<_>>(),
@@ -546,6 +550,7 @@ fn report_json(
             "standard_error": e.standard_error,
             "trial_standard_error": e.trial_error,
             "spread": e.spread(),
+            "valley": e.valley,
             "tolerance": e.tolerance(),
             "pinned": e.pinned(),
         })).collect::<Vec<_>>(),
