@@ -26,7 +26,9 @@
 //! ([`polish`]; none by default), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
 //! Jacobian by finite differences; by the loss's curvature and clustered
-//! by trial, [`Covariance`]) and of the restarts' spread. Where no
+//! by trial, [`Covariance`]), of the restarts' spread and of the sets the
+//! search tried that fit within the loss those errors allow ([`valley`]).
+//! Where no
 //! parameter is pinned down alone, a product of powers of them may be
 //! (forces over masses): [`combinations`], the principal axes of the
 //! estimates' covariance in logarithms. Every fourth trial (by

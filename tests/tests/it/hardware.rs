@@ -1160,6 +1160,24 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
             <= 1e-9 * bootstrap_tolerance.max(1e-9),
         "{report}"
     );
+    // The valley: the farthest the search's sets took the force within
+    // the loss its errors allow, inside the box and within the tolerance.
+    // The product's is over the same sets (its errors are the parameter's
+    // over θ), so the logarithm's, ln θ being monotone, lies between
+    // ln(1 + v/θ) and −ln(1 − v/θ).
+    let valley = error("valley");
+    let (low, high) = (error("low"), error("high"));
+    assert!(
+        valley >= 0.0 && valley <= (high - low) && tolerance >= valley * (1.0 - 1e-9),
+        "{report}"
+    );
+    let log_valley = only["valley_tolerance"].as_f64().expect("valley");
+    let v = valley / estimate;
+    assert!(
+        (1.0 + v).ln() <= log_valley * (1.0 + 1e-9) + 1e-12
+            && log_valley <= -(1.0 - v).ln() * (1.0 + 1e-9) + 1e-12,
+        "{report}"
+    );
     rechecked_choice(&report);
     report
 }
