@@ -508,6 +508,9 @@ pub struct CalibrationProgress {
     pub polish_round: Option<usize>,
     /// The candidates are being rechecked ([`Choice`]).
     pub rechecking: bool,
+    /// The loss is being probed along each parameter's profile
+    /// ([`profile_probes`]), once the standard errors are known.
+    pub probing: bool,
     pub evaluations: usize,
     pub budget: usize,
     pub best_loss: f64,
@@ -1414,7 +1417,12 @@ pub fn calibrate(
     } else {
         0
     };
-    let budget = per_restart * restarts + recheck_budget + polish_budget;
+    let probe_budget = if plan.uncertainty {
+        2 * PROBE_REACH.len() * p
+    } else {
+        0
+    };
+    let budget = per_restart * restarts + recheck_budget + polish_budget + probe_budget;
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
     let mut evaluations = 0usize;
     let mut best_overall = f64::INFINITY;
@@ -1470,6 +1478,7 @@ pub fn calibrate(
                 restarts,
                 polish_round: None,
                 rechecking: false,
+                probing: false,
                 evaluations,
                 budget,
                 best_loss: best_overall,
@@ -1566,6 +1575,7 @@ pub fn calibrate(
                 restarts,
                 polish_round: None,
                 rechecking: true,
+                probing: false,
                 evaluations,
                 budget,
                 best_loss: best_overall,
@@ -1590,6 +1600,8 @@ pub fn calibrate(
     let choice = Choice { candidates, chosen };
     let mut polish_steps = 0;
     let mut valley_loss = None;
+    // The sets probed along the profiles, as the search's: (loss, x).
+    let mut probed: Vec<(f64, Vec<f64>)> = Vec::new();
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
         let sets = std::cell::Cell::new(evaluations);
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
@@ -1616,6 +1628,7 @@ pub fn calibrate(
                 restarts,
                 polish_round: Some(round),
                 rechecking: false,
+                probing: false,
                 evaluations: sets.get(),
                 budget,
                 best_loss: best_overall.min(best_loss),
@@ -1650,6 +1663,43 @@ pub fn calibrate(
                 .as_ref()
                 .map(|c| ValleyLoss::at(rss, data_rows, c.moved.len(), fitted));
             let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
+            if let (Some(c), Some(allowed)) = (&curvature, valley_loss) {
+                let by_curvature = c.errors(p);
+                let by_trial = trials.as_ref().map_or(vec![None; p], |t| t.errors(p));
+                let reach: Vec<Option<f64>> = by_curvature
+                    .iter()
+                    .zip(&by_trial)
+                    .map(|(e, t)| e.map(|e| 2.0 * e.max(t.unwrap_or(0.0))))
+                    .collect();
+                let within: Vec<f64> = by_curvature
+                    .iter()
+                    .zip(&by_trial)
+                    .map(|(e, t)| allowed.within(e.zip(*t).map(|(e, t)| t / e)))
+                    .collect();
+                let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
+                    sets.set(sets.get() + 1);
+                    on_progress(&CalibrationProgress {
+                        restart: restarts - 1,
+                        restarts,
+                        polish_round: None,
+                        rechecking: false,
+                        probing: true,
+                        evaluations: sets.get(),
+                        budget,
+                        best_loss: best_overall.min(best_loss),
+                    });
+                    if stop.requested() {
+                        return Err(RunError::Interrupted {
+                            evaluations: sets.get() as u64,
+                        }
+                        .into());
+                    }
+                    let params = params_at(base, &plan.knobs, u)?;
+                    Ok(search.disagreement(params, Draw::Searched)?.loss)
+                };
+                probed = profile_probes(&mut loss, &polished.x, c, &reach, &within)?;
+                evaluations = sets.get();
+            }
             // From scaled units to the parameter's own.
             let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
                 c.as_ref()
@@ -1714,10 +1764,13 @@ pub fn calibrate(
     }
     let mut estimates = estimates;
     if let Some(allowed) = valley_loss {
-        // Every set the search tried, in the parameters' own values.
+        // Every set the search tried and the probes, in the parameters'
+        // own values.
         let tried: Vec<(f64, Vec<f64>)> = tried
             .iter()
-            .map(|(_, loss, x)| (*loss, values_at(x)))
+            .map(|(_, loss, x)| (*loss, x))
+            .chain(probed.iter().map(|(loss, x)| (*loss, x)))
+            .map(|(loss, x)| (loss, values_at(x)))
             .collect();
         let at: Vec<f64> = estimates.iter().map(|e| e.value).collect();
         for (i, e) in estimates.iter_mut().enumerate() {
@@ -1811,6 +1864,71 @@ fn valley(tried: &[(f64, Vec<f64>)], within: f64, of: impl Fn(&[f64]) -> f64, at
         .map(|(_, values)| (of(values) - at).abs())
         .filter(|d| d.is_finite())
         .fold(0.0, f64::max)
+}
+
+/// How far along a parameter's profile [`profile_probes`] looks: these
+/// multiples of its tolerance by the standard errors, each way.
+const PROBE_REACH: [f64; 4] = [1.0, 2.0, 4.0, 8.0];
+
+/// Sets along each parameter's profile from the estimate `x` (scaled
+/// units), as (loss, x): parameter j moved by t and the others as the
+/// `curvature` covariance C regresses them on it (by t·Cᵢⱼ/Cⱼⱼ, the line on
+/// which a quadratic loss rises least for the move: its profile), at
+/// [`PROBE_REACH`] times `reach[j]` each way, until one's `loss` exceeds
+/// `within[j]` or the probe reaches the box's edge (the last probe then
+/// at the edge; none that way from an estimate at it). A parameter of no
+/// `reach` is not probed. The search's CMA-ES narrows about its best sets
+/// and seldom tries far along a flat valley, least of all from a box's
+/// edge, where it starts the valve delay: on finding 17's records the
+/// truth, 18–28 ms of delay from an estimate at 0, fitted within the loss
+/// the standard errors allow (docs/design.md, "The reality gap", finding
+/// 18). 2–8 sets a parameter; past eight times the tolerance it does
+/// not look.
+fn profile_probes(
+    loss: &mut dyn FnMut(&[f64]) -> Result<f64, CalibrationError>,
+    x: &[f64],
+    curvature: &Covariance,
+    reach: &[Option<f64>],
+    within: &[f64],
+) -> Result<Vec<(f64, Vec<f64>)>, CalibrationError> {
+    let mut probes = Vec::new();
+    for (k, &j) in curvature.moved.iter().enumerate() {
+        let (Some(reach), c_jj) = (reach[j], curvature.matrix[k][k]) else {
+            continue;
+        };
+        if !(reach > 0.0 && c_jj > 0.0 && reach.is_finite()) {
+            continue;
+        }
+        let mut direction = vec![0.0; x.len()];
+        for (m, &i) in curvature.moved.iter().enumerate() {
+            direction[i] = curvature.matrix[m][k] / c_jj;
+        }
+        direction[j] = 1.0;
+        for sign in [1.0, -1.0] {
+            let edge: f64 = sign;
+            for multiple in PROBE_REACH {
+                let mut t = sign * multiple * reach;
+                let at_edge = (x[j] + t - edge) * sign >= 0.0;
+                if at_edge {
+                    t = edge - x[j];
+                }
+                if t * sign <= 0.0 {
+                    break;
+                }
+                let u: Vec<f64> = x
+                    .iter()
+                    .zip(&direction)
+                    .map(|(xi, d)| (xi + t * d).clamp(-1.0, 1.0))
+                    .collect();
+                let l = loss(&u)?;
+                probes.push((l, u));
+                if l > within[j] || at_edge {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(probes)
 }
 
 /// The (sample) standard deviation of `values`; `None` of fewer than two.
@@ -2335,6 +2453,151 @@ mod tests {
             tried.iter().filter(|(_, v)| v[0] > 0.0).cloned().collect();
         let reached = valley(&near, allowed.within(None), |v| v[0], 1.0);
         assert!(reached <= two * 1.01, "{reached} against {two}");
+    }
+
+    #[test]
+    fn a_profile_probe_of_a_quadratic_loss_lands_on_its_two_standard_errors_where_the_others_fit_best()
+     {
+        // The linear fit of the valley test above: from its minimum, each
+        // parameter's first probe, at two standard errors, is the
+        // profile's point there: its loss exactly the loss allowed (RSS up
+        // by 4s²), the other parameter where the loss is least for it (the
+        // derivative along it 0). The next, at four, fits worse, and the
+        // probing of that way stops.
+        let a = [
+            [1.0, 0.5],
+            [0.8, 1.0],
+            [0.3, -0.2],
+            [1.0, 1.0],
+            [0.2, 0.9],
+            [-0.4, 0.6],
+        ];
+        let b = [1.1, 0.7, 0.35, 1.3, 0.2, 0.05];
+        let jacobian: Vec<Vec<f64>> = a.iter().map(|row| row.to_vec()).collect();
+        let (_, inverse) = normal_inverse(&jacobian).expect("invertible");
+        let atb: Vec<f64> = (0..2)
+            .map(|j| a.iter().zip(b).map(|(row, b)| row[j] * b).sum())
+            .collect();
+        let fitted: Vec<f64> = (0..2)
+            .map(|i| inverse[i][0] * atb[0] + inverse[i][1] * atb[1])
+            .collect();
+        // In coordinates from the minimum, its residuals (orthogonal to
+        // A's columns) a quarter as large, so that the box [−1, 1] holds
+        // the probes: RSS(u) = |Au + e/4|².
+        let e: Vec<f64> = a
+            .iter()
+            .zip(b)
+            .map(|(row, b)| row[0] * fitted[0] + row[1] * fitted[1] - b)
+            .collect();
+        let rss_at = |u: &[f64]| -> f64 {
+            a.iter()
+                .zip(&e)
+                .map(|(row, e)| (row[0] * u[0] + row[1] * u[1] + e / 4.0).powi(2))
+                .sum()
+        };
+        let minimum = [0.0, 0.0];
+        let rss = rss_at(&minimum);
+        let trials = 2;
+        let curvature = Covariance::of_curvature(&jacobian, rss).expect("a covariance");
+        let errors = curvature.errors(2);
+        let allowed = ValleyLoss::at(rss, 6, 2, trials);
+        let reach: Vec<Option<f64>> = errors.iter().map(|e| e.map(|e| 2.0 * e)).collect();
+        // A hair over what is allowed, so that the first probes, on the
+        // boundary, count as within whichever way their rounding goes.
+        let within = vec![allowed.within(None) * (1.0 + 1e-12); 2];
+        let mut calls = 0;
+        let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
+            calls += 1;
+            Ok(rss_at(u) / trials as f64)
+        };
+        assert!(
+            reach.iter().all(|r| r.is_some_and(|r| 4.0 * r < 1.0)),
+            "{reach:?}"
+        );
+        let probes =
+            profile_probes(&mut loss, &minimum, &curvature, &reach, &within).expect("probes");
+        // Two a way: at two standard errors (within), at four (not).
+        assert_eq!(probes.len(), 8, "{probes:?}");
+        assert_eq!(calls, 8);
+        for (n, (l, u)) in probes.iter().enumerate() {
+            let (j, sign, multiple) =
+                (n / 4, if n % 4 < 2 { 1.0 } else { -1.0 }, [1.0, 2.0][n % 2]);
+            let two = reach[j].expect("a reach");
+            assert!(
+                (u[j] - minimum[j] - sign * multiple * two).abs() < 1e-12,
+                "{n}: {u:?}"
+            );
+            if multiple == 1.0 {
+                assert!(
+                    (l - within[j]).abs() < 1e-9 * within[j],
+                    "{n}: {l} against {}",
+                    within[j]
+                );
+                // The other parameter fits best there: d loss / d uᵢ = 0.
+                let i = 1 - j;
+                let h = 1e-6;
+                let mut up = u.clone();
+                up[i] += h;
+                let mut down = u.clone();
+                down[i] -= h;
+                let slope = (rss_at(&up) - rss_at(&down)) / (2.0 * h);
+                assert!(slope.abs() < 1e-6, "{n}: slope {slope}");
+            } else {
+                assert!(*l > within[j], "{n}: {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn probes_walk_a_flat_floor_from_a_box_s_edge_and_stop_at_the_other_edge() {
+        // A loss flat over u ≤ 0.2 and rising past it, the estimate at the
+        // box's edge −1 (as the valve delay's often is), a reach of 0.1:
+        // nothing that way; inward 0.1, 0.2, 0.4 and 0.8 along the floor,
+        // all within, so the valley is 0.8 where the standard errors said
+        // 0.1.
+        let curvature = Covariance {
+            moved: vec![0],
+            matrix: vec![vec![0.0025]],
+        };
+        let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
+            Ok(1.0 + 100.0 * (u[0] - 0.2).max(0.0).powi(2))
+        };
+        let probes =
+            profile_probes(&mut loss, &[-1.0], &curvature, &[Some(0.1)], &[1.05]).expect("probes");
+        let at: Vec<f64> = probes.iter().map(|(_, u)| u[0]).collect();
+        let expected = [-0.9, -0.8, -0.6, -0.2];
+        assert_eq!(at.len(), 4, "{at:?}");
+        assert!(
+            at.iter().zip(expected).all(|(a, e)| (a - e).abs() < 1e-12),
+            "{at:?}"
+        );
+        assert!((valley(&probes, 1.05, |v| v[0], -1.0) - 0.8).abs() < 1e-12);
+        // From 0.5 with a reach of 0.2 on a floor everywhere: out to 0.7,
+        // 0.9, then the edge at 1.0 (not 1.3), and the other way to 0.3,
+        // 0.1, −0.3, then −1.0 (for −1.1).
+        let mut flat = |_: &[f64]| -> Result<f64, CalibrationError> { Ok(1.0) };
+        let probes =
+            profile_probes(&mut flat, &[0.5], &curvature, &[Some(0.2)], &[1.05]).expect("probes");
+        let at: Vec<f64> = probes.iter().map(|(_, u)| u[0]).collect();
+        let expected = [0.7, 0.9, 1.0, 0.3, 0.1, -0.3, -1.0];
+        assert_eq!(at.len(), expected.len(), "{at:?}");
+        assert!(
+            at.iter().zip(expected).all(|(a, e)| (a - e).abs() < 1e-12),
+            "{at:?}"
+        );
+        // A parameter of no reach is not probed; an error stops it.
+        let mut never = |_: &[f64]| -> Result<f64, CalibrationError> { panic!("probed") };
+        assert!(
+            profile_probes(&mut never, &[0.0], &curvature, &[None], &[1.0])
+                .expect("none")
+                .is_empty()
+        );
+        let mut failing =
+            |_: &[f64]| -> Result<f64, CalibrationError> { Err(CalibrationError::TooFew(1)) };
+        assert!(matches!(
+            profile_probes(&mut failing, &[0.0], &curvature, &[Some(0.1)], &[1.0]),
+            Err(CalibrationError::TooFew(1))
+        ));
     }
 
     #[test]

@@ -223,6 +223,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             Some(_) if plan.polish_rounds == 0 => "standard errors".to_owned(),
             Some(round) => format!("polish round {}/{}", round + 1, plan.polish_rounds),
             None if p.rechecking => "rechecking the best".to_owned(),
+            None if p.probing => "probing the valleys".to_owned(),
             None => format!("restart {}/{}", p.restart + 1, p.restarts),
         };
         progress.set(
