@@ -404,10 +404,22 @@ pub struct Calibration {
     pub choice: Choice,
     /// The polish's steps kept (rounds that moved the estimate).
     pub polish_steps: usize,
+    /// The sets probed along the parameters' profiles ([`profile_probes`]),
+    /// in probing order: each its values (the knobs' order) and its loss.
+    /// Empty without the standard errors.
+    pub probes: Vec<Probe>,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     pub evaluations: usize,
     pub seconds: f64,
+}
+
+/// A set probed along a parameter's profile.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Probe {
+    pub values: Vec<f64>,
+    /// The trials' loss, on the search's draw.
+    pub loss: f64,
 }
 
 /// Where a candidate for the estimate comes from.
@@ -1800,6 +1812,13 @@ pub fn calibrate(
         penalty: estimate_penalty,
         choice,
         polish_steps,
+        probes: probed
+            .iter()
+            .map(|(loss, x)| Probe {
+                values: values_at(x),
+                loss: *loss,
+            })
+            .collect(),
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         evaluations,

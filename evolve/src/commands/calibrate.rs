@@ -444,7 +444,21 @@ fn print_report(
         out,
         "polish:     {} Levenberg–Marquardt steps kept, loss {:.4} -> {:.4}",
         c.polish_steps, c.search_loss, c.after.loss
-    )
+    )?;
+    if let Some(best) = c.probes.iter().min_by(|a, b| a.loss.total_cmp(&b.loss)) {
+        writeln!(
+            out,
+            "probes:     {} sets along the parameters' profiles, the best at loss {:.4}{}",
+            c.probes.len(),
+            best.loss,
+            if best.loss < c.after.loss {
+                " (below the estimate's: the search stopped short of the minimum; the valley holds it)"
+            } else {
+                ""
+            }
+        )?;
+    }
+    Ok(())
 }
 
 /// `push_force_n^1.00 · center_section_kg^-0.93`: the exponents of 0.1 or
@@ -508,6 +522,10 @@ fn report_json(
             }).collect::<Vec<_>>(),
         },
         "polish_steps": c.polish_steps,
+        "probes": c.probes.iter().map(|probe| json!({
+            "values": probe.values,
+            "loss": probe.loss,
+        })).collect::<Vec<_>>(),
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
         "combinations": c.combinations.iter().map(|combination| {
