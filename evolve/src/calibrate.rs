@@ -300,9 +300,20 @@ impl Estimate {
     }
 
     /// The data pins it down: its tolerance is within [`PINNED_SPREAD`] of
-    /// its box.
+    /// its box, and it is not at the box's edge (there the bound holds it,
+    /// not the data).
     pub fn pinned(&self) -> bool {
-        self.tolerance() <= PINNED_SPREAD * (self.knob.high - self.knob.low)
+        !self.at_edge() && self.tolerance() <= PINNED_SPREAD * (self.knob.high - self.knob.low)
+    }
+
+    /// The estimate is at its box's edge: the fit pressed against the
+    /// bound, and its standard errors, a quadratic's as if there were
+    /// none, do not say how far inside the truth may be (of finding 17's
+    /// eleven such estimates, mostly the valve delay at 0, the tolerance
+    /// held the truth on three; docs/design.md, "The reality gap", finding
+    /// 18).
+    pub fn at_edge(&self) -> bool {
+        self.value <= self.knob.low || self.value >= self.knob.high
     }
 }
 
@@ -2361,6 +2372,31 @@ mod tests {
         }
         let trace: f64 = (0..5).map(|i| a[i][i]).sum();
         assert!((values.iter().sum::<f64>() - trace).abs() < 1e-10);
+    }
+
+    #[test]
+    fn an_estimate_at_its_box_s_edge_is_never_pinned_down_however_narrow_its_errors() {
+        let at = |value: f64| Estimate {
+            knob: Knob {
+                key: "actuator.valve_delay_s".to_owned(),
+                low: 0.0,
+                high: 0.05,
+            },
+            nominal: 0.0,
+            value,
+            restarts: vec![value],
+            // Two of them 1 % of the box.
+            standard_error: Some(0.00025),
+            trial_error: Some(0.0002),
+            bootstrap: Vec::new(),
+            valley: Some(0.0),
+        };
+        for (value, edge) in [(0.0, true), (0.05, true), (0.02, false), (1e-9, false)] {
+            let e = at(value);
+            assert!((e.tolerance() - 0.0005).abs() < 1e-15, "{value}");
+            assert_eq!(e.at_edge(), edge, "{value}");
+            assert_eq!(e.pinned(), !edge, "{value}");
+        }
     }
 
     #[test]

@@ -6,9 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
-    BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement, Knob,
-    Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, SEARCH_STEP, bootstrap, calibrate,
-    calibrated_toml, default_knobs, robot_words, values_of,
+    BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement,
+    Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, SEARCH_STEP,
+    bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
 };
 use nonaped_evolve::replay::RecordedTrials;
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -322,7 +322,13 @@ fn print_report(
             e.tolerance(),
             change,
             100.0 * e.spread(),
-            if e.pinned() { "*" } else { " " },
+            if e.pinned() {
+                "*"
+            } else if e.at_edge() {
+                "|"
+            } else {
+                " "
+            },
             restarts.join(" ")
         )?;
     }
@@ -344,6 +350,12 @@ fn print_report(
         "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range, or the farthest set the search tried within the loss those errors allow{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
+    if c.estimates.iter().any(Estimate::at_edge) {
+        writeln!(
+            out,
+            "(| at its box's edge: the fit pressed against the bound, and its ± does not say how far inside the truth may be; widen the box if the bound is not physical, else suspect a parameter it trades off against)"
+        )?;
+    }
     if !c.combinations.is_empty() {
         writeln!(
             out,
@@ -570,6 +582,7 @@ fn report_json(
             "trial_standard_error": e.trial_error,
             "spread": e.spread(),
             "valley": e.valley,
+            "at_edge": e.at_edge(),
             "tolerance": e.tolerance(),
             "pinned": e.pinned(),
         })).collect::<Vec<_>>(),
