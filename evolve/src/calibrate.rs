@@ -26,9 +26,7 @@
 //! ([`polish`]; none by default), and the estimate is where they end. Which parameters the data pins down
 //! comes of their standard errors there (Gauss–Newton, the residuals'
 //! Jacobian by finite differences; by the loss's curvature and clustered
-//! by trial, [`Covariance`]), of the restarts' spread and of the sets the
-//! search tried that fit within the loss those errors allow ([`valley`]).
-//! Where no
+//! by trial, [`Covariance`]) and of the restarts' spread. Where no
 //! parameter is pinned down alone, a product of powers of them may be
 //! (forces over masses): [`combinations`], the principal axes of the
 //! estimates' covariance in logarithms. Every fourth trial (by
@@ -263,10 +261,6 @@ pub struct Estimate {
     /// Its value refitted to each bootstrap resample of the fitted trials
     /// ([`bootstrap`]); empty without.
     pub bootstrap: Vec<f64>,
-    /// How far from the estimate the search tried sets that fit within
-    /// what its two standard errors allow ([`valley`]); `None` where there
-    /// are no standard errors.
-    pub valley: Option<f64>,
 }
 
 impl Estimate {
@@ -283,9 +277,8 @@ impl Estimate {
     /// How far from the estimate the parameter may be, as this
     /// calibration can tell: two standard errors (the whole box where the
     /// data does not constrain it), two by the covariance clustered by
-    /// trial, half the restarts' range, the farthest set the search tried
-    /// within the loss those errors allow (the valley), or two standard
-    /// deviations over the bootstrap's refits, whichever is most.
+    /// trial, half the restarts' range, or two standard deviations over the
+    /// bootstrap's refits, whichever is most.
     pub fn tolerance(&self) -> f64 {
         let width = self.knob.high - self.knob.low;
         let errors = self
@@ -293,10 +286,7 @@ impl Estimate {
             .map_or(width, |e| 2.0 * e)
             .max(self.trial_error.map_or(0.0, |e| 2.0 * e));
         let resampled = standard_deviation(&self.bootstrap).map_or(0.0, |sd| 2.0 * sd);
-        errors
-            .max(self.spread() * width / 2.0)
-            .max(self.valley.unwrap_or(0.0))
-            .max(resampled)
+        errors.max(self.spread() * width / 2.0).max(resampled)
     }
 
     /// The data pins it down: its tolerance is within [`PINNED_SPREAD`] of
@@ -308,10 +298,10 @@ impl Estimate {
 
     /// The estimate is at its box's edge: the fit pressed against the
     /// bound, and its standard errors, a quadratic's as if there were
-    /// none, do not say how far inside the truth may be (of finding 17's
-    /// eleven such estimates, mostly the valve delay at 0, the tolerance
-    /// held the truth on three; docs/design.md, "The reality gap", finding
-    /// 18).
+    /// none, do not say how far inside the truth may be (of the eleven
+    /// such estimates of findings 15 and 17, mostly the valve delay at 0,
+    /// the tolerance held the truth on three; docs/design.md, "The reality
+    /// gap", finding 18).
     pub fn at_edge(&self) -> bool {
         self.value <= self.knob.low || self.value >= self.knob.high
     }
@@ -342,10 +332,6 @@ pub struct Combination {
     pub restarts: f64,
     /// Two standard deviations of log Πθⱼ^eⱼ over the bootstrap's refits.
     pub bootstrap: Option<f64>,
-    /// The farthest log Πθⱼ^eⱼ of the sets the search tried within the
-    /// loss its two standard errors allow ([`valley`]), from the
-    /// estimate's; `None` where not computed.
-    pub valley: Option<f64>,
 }
 
 impl Combination {
@@ -361,13 +347,11 @@ impl Combination {
 
     /// How well the calibration knows the product: within a factor of
     /// exp(±tolerance), about ± that share of it. The largest of
-    /// `curvature`, `trials`, `restarts`, `valley` and `bootstrap` (where
-    /// there are).
+    /// `curvature`, `trials`, `restarts` and `bootstrap` (where there are).
     pub fn tolerance(&self) -> f64 {
         self.curvature
             .max(self.trials.unwrap_or(0.0))
             .max(self.restarts)
-            .max(self.valley.unwrap_or(0.0))
             .max(self.bootstrap.unwrap_or(0.0))
     }
 
@@ -415,22 +399,10 @@ pub struct Calibration {
     pub choice: Choice,
     /// The polish's steps kept (rounds that moved the estimate).
     pub polish_steps: usize,
-    /// The sets probed along the parameters' profiles ([`profile_probes`]),
-    /// in probing order: each its values (the knobs' order) and its loss.
-    /// Empty without the standard errors.
-    pub probes: Vec<Probe>,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     pub evaluations: usize,
     pub seconds: f64,
-}
-
-/// A set probed along a parameter's profile.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Probe {
-    pub values: Vec<f64>,
-    /// The trials' loss, on the search's draw.
-    pub loss: f64,
 }
 
 /// Where a candidate for the estimate comes from.
@@ -531,9 +503,6 @@ pub struct CalibrationProgress {
     pub polish_round: Option<usize>,
     /// The candidates are being rechecked ([`Choice`]).
     pub rechecking: bool,
-    /// The loss is being probed along each parameter's profile
-    /// ([`profile_probes`]), once the standard errors are known.
-    pub probing: bool,
     pub evaluations: usize,
     pub budget: usize,
     pub best_loss: f64,
@@ -1262,7 +1231,6 @@ pub(crate) fn combinations(
                 trials,
                 restarts: 0.0,
                 bootstrap: None,
-                valley: None,
             })
         })
         .collect();
@@ -1440,12 +1408,7 @@ pub fn calibrate(
     } else {
         0
     };
-    let probe_budget = if plan.uncertainty {
-        2 * PROBE_REACH.len() * p
-    } else {
-        0
-    };
-    let budget = per_restart * restarts + recheck_budget + polish_budget + probe_budget;
+    let budget = per_restart * restarts + recheck_budget + polish_budget;
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed);
     let mut evaluations = 0usize;
     let mut best_overall = f64::INFINITY;
@@ -1501,7 +1464,6 @@ pub fn calibrate(
                 restarts,
                 polish_round: None,
                 rechecking: false,
-                probing: false,
                 evaluations,
                 budget,
                 best_loss: best_overall,
@@ -1568,16 +1530,15 @@ pub fn calibrate(
         let at = penalty(&values);
         Candidate::searched(origin, x, values, loss, at)
     };
-    let tried = tried.into_inner();
     if rechecks == 0 {
         // What the search minimised, less the penalty.
         let loss = best_loss - penalty(&values_at(&best_x));
         candidates.push(candidate_at(Origin::Tried(0), best_x, loss));
     } else {
-        let mut ranked = tried.clone();
-        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        ranked.dedup_by(|a, b| a.2 == b.2);
-        for (rank, (_, loss, x)) in ranked.into_iter().take(rechecks).enumerate() {
+        let mut tried = tried.into_inner();
+        tried.sort_by(|a, b| a.0.total_cmp(&b.0));
+        tried.dedup_by(|a, b| a.2 == b.2);
+        for (rank, (_, loss, x)) in tried.into_iter().take(rechecks).enumerate() {
             candidates.push(candidate_at(Origin::Tried(rank), x, loss));
         }
         let loss_of = |params: RobotParams, draw: Draw| -> Result<f64, CalibrationError> {
@@ -1598,7 +1559,6 @@ pub fn calibrate(
                 restarts,
                 polish_round: None,
                 rechecking: true,
-                probing: false,
                 evaluations,
                 budget,
                 best_loss: best_overall,
@@ -1622,9 +1582,6 @@ pub fn calibrate(
     let data_rows = fitted * RESIDUALS_PER_TRIAL;
     let choice = Choice { candidates, chosen };
     let mut polish_steps = 0;
-    let mut valley_loss = None;
-    // The sets probed along the profiles, as the search's: (loss, x).
-    let mut probed: Vec<(f64, Vec<f64>)> = Vec::new();
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
         let sets = std::cell::Cell::new(evaluations);
         let mut residuals = |x: &[f64]| -> Result<Vec<f64>, CalibrationError> {
@@ -1651,7 +1608,6 @@ pub fn calibrate(
                 restarts,
                 polish_round: Some(round),
                 rechecking: false,
-                probing: false,
                 evaluations: sets.get(),
                 budget,
                 best_loss: best_overall.min(best_loss),
@@ -1682,47 +1638,7 @@ pub fn calibrate(
             let rss = sum_of_squares(residuals);
             let at = values_at(&polished.x);
             let curvature = Covariance::of_curvature(jacobian, rss);
-            valley_loss = curvature
-                .as_ref()
-                .map(|c| ValleyLoss::at(rss, data_rows, c.moved.len(), fitted));
             let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
-            if let (Some(c), Some(allowed)) = (&curvature, valley_loss) {
-                let by_curvature = c.errors(p);
-                let by_trial = trials.as_ref().map_or(vec![None; p], |t| t.errors(p));
-                let reach: Vec<Option<f64>> = by_curvature
-                    .iter()
-                    .zip(&by_trial)
-                    .map(|(e, t)| e.map(|e| 2.0 * e.max(t.unwrap_or(0.0))))
-                    .collect();
-                let within: Vec<f64> = by_curvature
-                    .iter()
-                    .zip(&by_trial)
-                    .map(|(e, t)| allowed.within(e.zip(*t).map(|(e, t)| t / e)))
-                    .collect();
-                let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
-                    sets.set(sets.get() + 1);
-                    on_progress(&CalibrationProgress {
-                        restart: restarts - 1,
-                        restarts,
-                        polish_round: None,
-                        rechecking: false,
-                        probing: true,
-                        evaluations: sets.get(),
-                        budget,
-                        best_loss: best_overall.min(best_loss),
-                    });
-                    if stop.requested() {
-                        return Err(RunError::Interrupted {
-                            evaluations: sets.get() as u64,
-                        }
-                        .into());
-                    }
-                    let params = params_at(base, &plan.knobs, u)?;
-                    Ok(search.disagreement(params, Draw::Searched)?.loss)
-                };
-                probed = profile_probes(&mut loss, &polished.x, c, &reach, &within)?;
-                evaluations = sets.get();
-            }
             // From scaled units to the parameter's own.
             let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
                 c.as_ref()
@@ -1774,7 +1690,6 @@ pub fn calibrate(
             standard_error: errors[i].0,
             trial_error: errors[i].1,
             bootstrap: Vec::new(),
-            valley: None,
         })
         .collect::<Vec<Estimate>>();
     // A combination's spread over the restarts, as an estimate's.
@@ -1784,31 +1699,6 @@ pub fn calibrate(
     let mut combinations = combinations;
     for combination in &mut combinations {
         combination.restarts = combination.restarts_spread(&restart_values);
-    }
-    let mut estimates = estimates;
-    if let Some(allowed) = valley_loss {
-        // Every set the search tried and the probes, in the parameters'
-        // own values.
-        let tried: Vec<(f64, Vec<f64>)> = tried
-            .iter()
-            .map(|(_, loss, x)| (*loss, x))
-            .chain(probed.iter().map(|(loss, x)| (*loss, x)))
-            .map(|(loss, x)| (loss, values_at(x)))
-            .collect();
-        let at: Vec<f64> = estimates.iter().map(|e| e.value).collect();
-        for (i, e) in estimates.iter_mut().enumerate() {
-            if let Some(se) = e.standard_error {
-                let within = allowed.within(e.trial_error.map(|t| t / se));
-                e.valley = Some(valley(&tried, within, |v| v[i], at[i]));
-            }
-        }
-        for c in &mut combinations {
-            let within = allowed.within(c.trials.map(|t| t / c.curvature));
-            let log_at = c.value(&at).ln();
-            c.valley = log_at
-                .is_finite()
-                .then(|| valley(&tried, within, |v| c.value(v).ln(), log_at));
-        }
     }
     best_known_first(&mut combinations);
     let estimate_penalty = penalty(&estimates.iter().map(|e| e.value).collect::<Vec<f64>>());
@@ -1823,142 +1713,11 @@ pub fn calibrate(
         penalty: estimate_penalty,
         choice,
         polish_steps,
-        probes: probed
-            .iter()
-            .map(|(loss, x)| Probe {
-                values: values_at(x),
-                loss: *loss,
-            })
-            .collect(),
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         evaluations,
         seconds: started.elapsed().as_secs_f64(),
     })
-}
-
-/// The loss a set may have and still fit as well as an estimate's
-/// tolerance allows: the estimate's loss, and what two standard errors
-/// add to it ([`valley`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct ValleyLoss {
-    /// The estimate's loss (RSS over the trials fitted).
-    at: f64,
-    /// The rise of the loss over two standard errors of a quadratic fit:
-    /// 4s²/trials, s² = RSS/(m − p).
-    two_errors: f64,
-}
-
-impl ValleyLoss {
-    /// Of a fit whose `rows` residuals, of `trials` trials, square to
-    /// `rss` at the estimate, `p` parameters moving them.
-    fn at(rss: f64, rows: usize, p: usize, trials: usize) -> ValleyLoss {
-        let trials = trials.max(1) as f64;
-        let s2 = rss / rows.saturating_sub(p).max(1) as f64;
-        ValleyLoss {
-            at: rss / trials,
-            two_errors: 4.0 * s2 / trials,
-        }
-    }
-
-    /// The loss allowed for a quantity whose standard error clustered by
-    /// trial is `ratio` times its curvature's (where there is one; at
-    /// least once): its tolerance is two of the larger.
-    fn within(&self, ratio: Option<f64>) -> f64 {
-        let ratio = ratio.filter(|r| r.is_finite()).map_or(1.0, |r| r.max(1.0));
-        self.at + self.two_errors * ratio * ratio
-    }
-}
-
-/// The valley of a quantity (`of` a set of parameter values, `at` its
-/// value at the estimate): how far from `at` it lies over the sets the
-/// search tried (each its loss and values) whose loss is at most `within`;
-/// 0 where none is.
-///
-/// The curvature's two standard errors are the profile of a quadratic
-/// loss: minimised over the other parameters, the RSS rises by
-/// (θⱼ − θ̂ⱼ)²/[(JᵀJ)⁻¹]ⱼⱼ, so by 4s² at two standard errors. A set tried
-/// whose loss is within that lies inside the profile's interval (the
-/// profile there is at most its loss), so on a quadratic loss at its
-/// minimum the valley is within the standard errors. It reaches beyond
-/// them where the loss is not quadratic, as on these chaotic gaits it is
-/// not: a second minimum as deep, a flat floor, a box's edge where the
-/// estimate sits, or an estimate the search left above the minimum
-/// (docs/design.md, "The reality gap", finding 18). It costs no
-/// simulation: the sets are the search's, and it sees only where the
-/// search went.
-fn valley(tried: &[(f64, Vec<f64>)], within: f64, of: impl Fn(&[f64]) -> f64, at: f64) -> f64 {
-    tried
-        .iter()
-        .filter(|(loss, _)| *loss <= within)
-        .map(|(_, values)| (of(values) - at).abs())
-        .filter(|d| d.is_finite())
-        .fold(0.0, f64::max)
-}
-
-/// How far along a parameter's profile [`profile_probes`] looks: these
-/// multiples of its tolerance by the standard errors, each way.
-const PROBE_REACH: [f64; 4] = [1.0, 2.0, 4.0, 8.0];
-
-/// Sets along each parameter's profile from the estimate `x` (scaled
-/// units), as (loss, x): parameter j moved by t and the others as the
-/// `curvature` covariance C regresses them on it (by t·Cᵢⱼ/Cⱼⱼ, the line on
-/// which a quadratic loss rises least for the move: its profile), at
-/// [`PROBE_REACH`] times `reach[j]` each way, until one's `loss` exceeds
-/// `within[j]` or the probe reaches the box's edge (the last probe then
-/// at the edge; none that way from an estimate at it). A parameter of no
-/// `reach` is not probed. The search's CMA-ES narrows about its best sets
-/// and seldom tries far along a flat valley, least of all from a box's
-/// edge, where it starts the valve delay: on finding 17's records the
-/// truth, 18–28 ms of delay from an estimate at 0, fitted within the loss
-/// the standard errors allow (docs/design.md, "The reality gap", finding
-/// 18). 2–8 sets a parameter; past eight times the tolerance it does
-/// not look.
-fn profile_probes(
-    loss: &mut dyn FnMut(&[f64]) -> Result<f64, CalibrationError>,
-    x: &[f64],
-    curvature: &Covariance,
-    reach: &[Option<f64>],
-    within: &[f64],
-) -> Result<Vec<(f64, Vec<f64>)>, CalibrationError> {
-    let mut probes = Vec::new();
-    for (k, &j) in curvature.moved.iter().enumerate() {
-        let (Some(reach), c_jj) = (reach[j], curvature.matrix[k][k]) else {
-            continue;
-        };
-        if !(reach > 0.0 && c_jj > 0.0 && reach.is_finite()) {
-            continue;
-        }
-        let mut direction = vec![0.0; x.len()];
-        for (m, &i) in curvature.moved.iter().enumerate() {
-            direction[i] = curvature.matrix[m][k] / c_jj;
-        }
-        direction[j] = 1.0;
-        for sign in [1.0, -1.0] {
-            let edge: f64 = sign;
-            for multiple in PROBE_REACH {
-                let mut t = sign * multiple * reach;
-                let at_edge = (x[j] + t - edge) * sign >= 0.0;
-                if at_edge {
-                    t = edge - x[j];
-                }
-                if t * sign <= 0.0 {
-                    break;
-                }
-                let u: Vec<f64> = x
-                    .iter()
-                    .zip(&direction)
-                    .map(|(xi, d)| (xi + t * d).clamp(-1.0, 1.0))
-                    .collect();
-                let l = loss(&u)?;
-                probes.push((l, u));
-                if l > within[j] || at_edge {
-                    break;
-                }
-            }
-        }
-    }
-    Ok(probes)
 }
 
 /// The (sample) standard deviation of `values`; `None` of fewer than two.
@@ -2389,7 +2148,6 @@ mod tests {
             standard_error: Some(0.00025),
             trial_error: Some(0.0002),
             bootstrap: Vec::new(),
-            valley: Some(0.0),
         };
         for (value, edge) in [(0.0, true), (0.05, true), (0.02, false), (1e-9, false)] {
             let e = at(value);
@@ -2397,262 +2155,6 @@ mod tests {
             assert_eq!(e.at_edge(), edge, "{value}");
             assert_eq!(e.pinned(), !edge, "{value}");
         }
-    }
-
-    #[test]
-    fn the_valley_s_loss_is_the_estimate_s_and_four_variances_a_trial_times_the_ratio_squared() {
-        // RSS 8 over 12 residuals of 4 trials, 2 parameters: s² = 8/10,
-        // the loss 8/4 = 2, two standard errors' rise 4 · 0.8 / 4 = 0.8.
-        let allowed = ValleyLoss::at(8.0, 12, 2, 4);
-        assert!((allowed.at - 2.0).abs() < 1e-12 && (allowed.two_errors - 0.8).abs() < 1e-12);
-        assert!((allowed.within(None) - 2.8).abs() < 1e-12);
-        // Clustered errors 1.5 times the curvature's: 2 + 0.8 · 2.25.
-        assert!((allowed.within(Some(1.5)) - 3.8).abs() < 1e-12);
-        // Narrower ones narrow nothing: the tolerance is the larger.
-        assert!((allowed.within(Some(0.5)) - 2.8).abs() < 1e-12);
-        assert!((allowed.within(Some(f64::NAN)) - 2.8).abs() < 1e-12);
-    }
-
-    #[test]
-    fn on_a_quadratic_loss_the_valley_reaches_two_standard_errors_and_no_further() {
-        // A linear fit of two correlated parameters: r(θ) = Aθ − b, the
-        // minimum θ̂ = (AᵀA)⁻¹Aᵀb. The profile of θⱼ rises in RSS by
-        // (θⱼ − θ̂ⱼ)²/[(AᵀA)⁻¹]ⱼⱼ, so by 4s² exactly at θ̂ⱼ ± 2 SEⱼ: a dense
-        // grid of sets comes up to that and never past it.
-        let a = [
-            [1.0, 0.5],
-            [0.8, 1.0],
-            [0.3, -0.2],
-            [1.0, 1.0],
-            [0.2, 0.9],
-            [-0.4, 0.6],
-        ];
-        let b = [1.1, 0.7, 0.35, 1.3, 0.2, 0.05];
-        let jacobian: Vec<Vec<f64>> = a.iter().map(|row| row.to_vec()).collect();
-        let residuals = |t: &[f64]| -> Vec<f64> {
-            a.iter()
-                .zip(b)
-                .map(|(row, b)| row[0] * t[0] + row[1] * t[1] - b)
-                .collect()
-        };
-        let (_, inverse) = normal_inverse(&jacobian).expect("invertible");
-        let atb: Vec<f64> = (0..2)
-            .map(|j| a.iter().zip(b).map(|(row, b)| row[j] * b).sum())
-            .collect();
-        let minimum: Vec<f64> = (0..2)
-            .map(|i| inverse[i][0] * atb[0] + inverse[i][1] * atb[1])
-            .collect();
-        let rss = sum_of_squares(&residuals(&minimum));
-        // Two trials of three residuals each.
-        let trials = 2;
-        let errors = gauss_newton_errors(&jacobian, rss);
-        let allowed = ValleyLoss::at(rss, 6, 2, trials);
-        let mut tried = Vec::new();
-        let n = 400;
-        for i in 0..=n {
-            for k in 0..=n {
-                let t = [
-                    minimum[0] + 3.0 * (2.0 * i as f64 / n as f64 - 1.0),
-                    minimum[1] + 3.0 * (2.0 * k as f64 / n as f64 - 1.0),
-                ];
-                tried.push((sum_of_squares(&residuals(&t)) / trials as f64, t.to_vec()));
-            }
-        }
-        for j in 0..2 {
-            let two = 2.0 * errors[j].expect("an error");
-            let reached = valley(&tried, allowed.within(None), |v| v[j], minimum[j]);
-            assert!(reached <= two * (1.0 + 1e-9), "{j}: {reached} past {two}");
-            assert!(reached >= 0.97 * two, "{j}: {reached} short of {two}");
-        }
-        // A set outside the loss allowed counts for nothing, however far.
-        let far = vec![(allowed.within(None) + 1e-6, vec![minimum[0] + 50.0, 0.0])];
-        assert_eq!(
-            valley(&far, allowed.within(None), |v| v[0], minimum[0]),
-            0.0
-        );
-    }
-
-    #[test]
-    fn the_valley_reaches_a_second_minimum_as_deep_that_the_curvature_does_not_see() {
-        // Residuals rₖ(θ) = θ² − 1 ± ε over six trials of one residual
-        // each, the sign alternating: RSS 6(θ² − 1)² + 6ε², minima at θ =
-        // ±1, as deep. At θ = 1 the curvature is sharp (∂r/∂θ = 2θ = 2); the
-        // other minimum, 2 away, fits as well, so the valley is 2 and a
-        // little while two standard errors are far less.
-        let eps: f64 = 0.1;
-        let residuals = |t: f64| -> Vec<f64> {
-            (0..6)
-                .map(|k| t * t - 1.0 + if k % 2 == 0 { eps } else { -eps })
-                .collect()
-        };
-        let rss = sum_of_squares(&residuals(1.0));
-        let jacobian: Vec<Vec<f64>> = (0..6).map(|_| vec![2.0]).collect();
-        let two = 2.0 * gauss_newton_errors(&jacobian, rss)[0].expect("an error");
-        let allowed = ValleyLoss::at(rss, 6, 1, 6);
-        // A search that wandered over both.
-        let tried: Vec<(f64, Vec<f64>)> = (0..=200)
-            .map(|i| {
-                let t = -1.5 + 3.0 * i as f64 / 200.0;
-                (sum_of_squares(&residuals(t)) / 6.0, vec![t])
-            })
-            .collect();
-        let reached = valley(&tried, allowed.within(None), |v| v[0], 1.0);
-        assert!(two < 0.1, "{two}");
-        assert!(
-            reached > 2.0 && reached < 2.0 + 2.0 * two,
-            "{reached} (two errors {two})"
-        );
-        // Where the search saw only its own minimum, the valley is within
-        // the standard errors: it sees only where the search went.
-        let near: Vec<(f64, Vec<f64>)> =
-            tried.iter().filter(|(_, v)| v[0] > 0.0).cloned().collect();
-        let reached = valley(&near, allowed.within(None), |v| v[0], 1.0);
-        assert!(reached <= two * 1.01, "{reached} against {two}");
-    }
-
-    #[test]
-    fn a_profile_probe_of_a_quadratic_loss_lands_on_its_two_standard_errors_where_the_others_fit_best()
-     {
-        // The linear fit of the valley test above: from its minimum, each
-        // parameter's first probe, at two standard errors, is the
-        // profile's point there: its loss exactly the loss allowed (RSS up
-        // by 4s²), the other parameter where the loss is least for it (the
-        // derivative along it 0). The next, at four, fits worse, and the
-        // probing of that way stops.
-        let a = [
-            [1.0, 0.5],
-            [0.8, 1.0],
-            [0.3, -0.2],
-            [1.0, 1.0],
-            [0.2, 0.9],
-            [-0.4, 0.6],
-        ];
-        let b = [1.1, 0.7, 0.35, 1.3, 0.2, 0.05];
-        let jacobian: Vec<Vec<f64>> = a.iter().map(|row| row.to_vec()).collect();
-        let (_, inverse) = normal_inverse(&jacobian).expect("invertible");
-        let atb: Vec<f64> = (0..2)
-            .map(|j| a.iter().zip(b).map(|(row, b)| row[j] * b).sum())
-            .collect();
-        let fitted: Vec<f64> = (0..2)
-            .map(|i| inverse[i][0] * atb[0] + inverse[i][1] * atb[1])
-            .collect();
-        // In coordinates from the minimum, its residuals (orthogonal to
-        // A's columns) a quarter as large, so that the box [−1, 1] holds
-        // the probes: RSS(u) = |Au + e/4|².
-        let e: Vec<f64> = a
-            .iter()
-            .zip(b)
-            .map(|(row, b)| row[0] * fitted[0] + row[1] * fitted[1] - b)
-            .collect();
-        let rss_at = |u: &[f64]| -> f64 {
-            a.iter()
-                .zip(&e)
-                .map(|(row, e)| (row[0] * u[0] + row[1] * u[1] + e / 4.0).powi(2))
-                .sum()
-        };
-        let minimum = [0.0, 0.0];
-        let rss = rss_at(&minimum);
-        let trials = 2;
-        let curvature = Covariance::of_curvature(&jacobian, rss).expect("a covariance");
-        let errors = curvature.errors(2);
-        let allowed = ValleyLoss::at(rss, 6, 2, trials);
-        let reach: Vec<Option<f64>> = errors.iter().map(|e| e.map(|e| 2.0 * e)).collect();
-        // A hair over what is allowed, so that the first probes, on the
-        // boundary, count as within whichever way their rounding goes.
-        let within = vec![allowed.within(None) * (1.0 + 1e-12); 2];
-        let mut calls = 0;
-        let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
-            calls += 1;
-            Ok(rss_at(u) / trials as f64)
-        };
-        assert!(
-            reach.iter().all(|r| r.is_some_and(|r| 4.0 * r < 1.0)),
-            "{reach:?}"
-        );
-        let probes =
-            profile_probes(&mut loss, &minimum, &curvature, &reach, &within).expect("probes");
-        // Two a way: at two standard errors (within), at four (not).
-        assert_eq!(probes.len(), 8, "{probes:?}");
-        assert_eq!(calls, 8);
-        for (n, (l, u)) in probes.iter().enumerate() {
-            let (j, sign, multiple) =
-                (n / 4, if n % 4 < 2 { 1.0 } else { -1.0 }, [1.0, 2.0][n % 2]);
-            let two = reach[j].expect("a reach");
-            assert!(
-                (u[j] - minimum[j] - sign * multiple * two).abs() < 1e-12,
-                "{n}: {u:?}"
-            );
-            if multiple == 1.0 {
-                assert!(
-                    (l - within[j]).abs() < 1e-9 * within[j],
-                    "{n}: {l} against {}",
-                    within[j]
-                );
-                // The other parameter fits best there: d loss / d uᵢ = 0.
-                let i = 1 - j;
-                let h = 1e-6;
-                let mut up = u.clone();
-                up[i] += h;
-                let mut down = u.clone();
-                down[i] -= h;
-                let slope = (rss_at(&up) - rss_at(&down)) / (2.0 * h);
-                assert!(slope.abs() < 1e-6, "{n}: slope {slope}");
-            } else {
-                assert!(*l > within[j], "{n}: {l}");
-            }
-        }
-    }
-
-    #[test]
-    fn probes_walk_a_flat_floor_from_a_box_s_edge_and_stop_at_the_other_edge() {
-        // A loss flat over u ≤ 0.2 and rising past it, the estimate at the
-        // box's edge −1 (as the valve delay's often is), a reach of 0.1:
-        // nothing that way; inward 0.1, 0.2, 0.4 and 0.8 along the floor,
-        // all within, so the valley is 0.8 where the standard errors said
-        // 0.1.
-        let curvature = Covariance {
-            moved: vec![0],
-            matrix: vec![vec![0.0025]],
-        };
-        let mut loss = |u: &[f64]| -> Result<f64, CalibrationError> {
-            Ok(1.0 + 100.0 * (u[0] - 0.2).max(0.0).powi(2))
-        };
-        let probes =
-            profile_probes(&mut loss, &[-1.0], &curvature, &[Some(0.1)], &[1.05]).expect("probes");
-        let at: Vec<f64> = probes.iter().map(|(_, u)| u[0]).collect();
-        let expected = [-0.9, -0.8, -0.6, -0.2];
-        assert_eq!(at.len(), 4, "{at:?}");
-        assert!(
-            at.iter().zip(expected).all(|(a, e)| (a - e).abs() < 1e-12),
-            "{at:?}"
-        );
-        assert!((valley(&probes, 1.05, |v| v[0], -1.0) - 0.8).abs() < 1e-12);
-        // From 0.5 with a reach of 0.2 on a floor everywhere: out to 0.7,
-        // 0.9, then the edge at 1.0 (not 1.3), and the other way to 0.3,
-        // 0.1, −0.3, then −1.0 (for −1.1).
-        let mut flat = |_: &[f64]| -> Result<f64, CalibrationError> { Ok(1.0) };
-        let probes =
-            profile_probes(&mut flat, &[0.5], &curvature, &[Some(0.2)], &[1.05]).expect("probes");
-        let at: Vec<f64> = probes.iter().map(|(_, u)| u[0]).collect();
-        let expected = [0.7, 0.9, 1.0, 0.3, 0.1, -0.3, -1.0];
-        assert_eq!(at.len(), expected.len(), "{at:?}");
-        assert!(
-            at.iter().zip(expected).all(|(a, e)| (a - e).abs() < 1e-12),
-            "{at:?}"
-        );
-        // A parameter of no reach is not probed; an error stops it.
-        let mut never = |_: &[f64]| -> Result<f64, CalibrationError> { panic!("probed") };
-        assert!(
-            profile_probes(&mut never, &[0.0], &curvature, &[None], &[1.0])
-                .expect("none")
-                .is_empty()
-        );
-        let mut failing =
-            |_: &[f64]| -> Result<f64, CalibrationError> { Err(CalibrationError::TooFew(1)) };
-        assert!(matches!(
-            profile_probes(&mut failing, &[0.0], &curvature, &[Some(0.1)], &[1.0]),
-            Err(CalibrationError::TooFew(1))
-        ));
     }
 
     #[test]

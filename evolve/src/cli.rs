@@ -44,9 +44,8 @@ pub enum Command {
     /// record's robot did, best reproduces the distance the marker moved
     /// and the feet's contacts. CMA-ES over a box around each parameter,
     /// restarted; reports each estimate with its tolerance (two standard
-    /// errors, by the loss's curvature or clustered by trial, the
-    /// restarts' spread, or the farthest set the search tried within the
-    /// loss those errors allow: which parameters the data pins down), the
+    /// errors, by the loss's curvature or clustered by trial, or the
+    /// restarts' spread: which parameters the data pins down), the
     /// products of powers of them the data knows best (a force over a
     /// mass, say), the disagreement before and after, and the error on
     /// trials held out of the fit. Writes a parameter file that --config

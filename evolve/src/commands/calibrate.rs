@@ -223,7 +223,6 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             Some(_) if plan.polish_rounds == 0 => "standard errors".to_owned(),
             Some(round) => format!("polish round {}/{}", round + 1, plan.polish_rounds),
             None if p.rechecking => "rechecking the best".to_owned(),
-            None if p.probing => "probing the valleys".to_owned(),
             None => format!("restart {}/{}", p.restart + 1, p.restarts),
         };
         progress.set(
@@ -347,7 +346,7 @@ fn print_report(
     };
     writeln!(
         out,
-        "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range, or the farthest set the search tried within the loss those errors allow{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
+        "(±: two standard errors, by the loss's curvature or clustered by trial, or half the restarts' range{bootstrap_words}, whichever is most; * pinned down: ± within {:.0} % of its box)",
         100.0 * PINNED_SPREAD
     )?;
     if c.estimates.iter().any(Estimate::at_edge) {
@@ -369,9 +368,6 @@ fn print_report(
             if combination.restarts > 0.0 {
                 parts.push(format!("restarts {:.1} %", 100.0 * combination.restarts));
             }
-            if let Some(v) = combination.valley {
-                parts.push(format!("valley {:.1} %", 100.0 * v));
-            }
             if let Some(b) = combination.bootstrap {
                 parts.push(format!("bootstrap {:.1} %", 100.0 * b));
             }
@@ -386,7 +382,7 @@ fn print_report(
         }
         writeln!(
             out,
-            "(±: two standard errors of the product's logarithm, by the loss's curvature or clustered by trial, or half its restarts' range, or the farthest the search's sets took it within the loss those errors allow (valley){}, whichever is most, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
+            "(±: two standard errors of the product's logarithm, by the loss's curvature or clustered by trial, or half its restarts' range{}, whichever is most, about that share of it; exponents under 0.1 not shown; * pinned down: within {:.0} %)",
             if resampled > 0 {
                 ", or two standard deviations over the bootstrap refits"
             } else {
@@ -456,21 +452,7 @@ fn print_report(
         out,
         "polish:     {} Levenberg–Marquardt steps kept, loss {:.4} -> {:.4}",
         c.polish_steps, c.search_loss, c.after.loss
-    )?;
-    if let Some(best) = c.probes.iter().min_by(|a, b| a.loss.total_cmp(&b.loss)) {
-        writeln!(
-            out,
-            "probes:     {} sets along the parameters' profiles, the best at loss {:.4}{}",
-            c.probes.len(),
-            best.loss,
-            if best.loss < c.after.loss {
-                " (below the estimate's: the search stopped short of the minimum; the valley holds it)"
-            } else {
-                ""
-            }
-        )?;
-    }
-    Ok(())
+    )
 }
 
 /// `push_force_n^1.00 · center_section_kg^-0.93`: the exponents of 0.1 or
@@ -534,10 +516,6 @@ fn report_json(
             }).collect::<Vec<_>>(),
         },
         "polish_steps": c.polish_steps,
-        "probes": c.probes.iter().map(|probe| json!({
-            "values": probe.values,
-            "loss": probe.loss,
-        })).collect::<Vec<_>>(),
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
         "combinations": c.combinations.iter().map(|combination| {
@@ -556,7 +534,6 @@ fn report_json(
                 "trial_tolerance": combination.trials,
                 "restarts_tolerance": combination.restarts,
                 "bootstrap_tolerance": combination.bootstrap,
-                "valley_tolerance": combination.valley,
                 "pinned": combination.pinned(),
             })
         }).collect::<Vec<_>>(),
@@ -581,7 +558,6 @@ fn report_json(
             "standard_error": e.standard_error,
             "trial_standard_error": e.trial_error,
             "spread": e.spread(),
-            "valley": e.valley,
             "at_edge": e.at_edge(),
             "tolerance": e.tolerance(),
             "pinned": e.pinned(),

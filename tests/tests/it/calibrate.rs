@@ -362,3 +362,43 @@ fn held_out_trials_the_start_already_fits_exactly_print_no_share_of_no_error() {
     );
     assert!(!stdout.contains("NaN"), "{stdout}");
 }
+
+#[test]
+fn an_estimate_left_at_its_box_s_edge_is_marked_and_never_pinned_down() {
+    // The fixture fits its own parameters exactly, the valve delay 0 the
+    // lower edge of its box (0 to 50 ms): no set tried fits better than
+    // the start, so the estimate stays there, at the edge.
+    let dir = tempfile::tempdir().expect("dir");
+    let output = calibrate(
+        dir.path(),
+        "edge",
+        "6",
+        &["--param", "actuator.valve_delay_s"],
+    );
+    succeeded(&output);
+    let (report, params, _) = results(dir.path(), "edge");
+    assert_eq!(params.actuator.valve_delay_s, 0.0);
+    let delay = &report["parameters"][0];
+    assert_eq!(delay["key"], "actuator.valve_delay_s");
+    assert_eq!(delay["estimate"], serde_json::json!(0.0), "{report}");
+    assert_eq!(delay["at_edge"], serde_json::json!(true), "{report}");
+    assert_eq!(delay["pinned"], serde_json::json!(false), "{report}");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let row = stdout
+        .lines()
+        .find(|l| l.starts_with("actuator.valve_delay_s"))
+        .unwrap_or_else(|| panic!("no row: {stdout}"));
+    assert!(row.contains("%|"), "{row}");
+    assert!(stdout.contains("(| at its box's edge:"), "{stdout}");
+    // A fit inside its box says nothing of edges.
+    let output = calibrate(
+        dir.path(),
+        "inside",
+        "6",
+        &["--param", "actuator.push_force_n"],
+    );
+    succeeded(&output);
+    let (report, _, _) = results(dir.path(), "inside");
+    assert_eq!(report["parameters"][0]["at_edge"], serde_json::json!(false));
+    assert!(!String::from_utf8_lossy(&output.stdout).contains("at its box's edge"));
+}

@@ -1086,6 +1086,9 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     let found = &report["parameters"][0];
     let estimate = found["estimate"].as_f64().expect("estimate");
     assert_eq!(params.actuator.push_force_n, estimate);
+    // Inside its box (half to one and a half of 47.1 N), so not at its
+    // edge.
+    assert_eq!(found["at_edge"], serde_json::json!(false), "{report}");
     // One parameter: one combination, the parameter itself, known to
     // within two standard errors of it (its tolerance is those, or the
     // restarts' spread if more).
@@ -1158,46 +1161,6 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     assert!(
         (bootstrap_tolerance - 2.0 * sample_sd(&logs)).abs()
             <= 1e-9 * bootstrap_tolerance.max(1e-9),
-        "{report}"
-    );
-    // The valley: the farthest the search's sets took the force within
-    // the loss its errors allow, inside the box and within the tolerance.
-    // The product's is over the same sets (its errors are the parameter's
-    // over θ), so the logarithm's, ln θ being monotone, lies between
-    // ln(1 + v/θ) and −ln(1 − v/θ).
-    let valley = error("valley");
-    let (low, high) = (error("low"), error("high"));
-    assert!(
-        valley >= 0.0 && valley <= (high - low) && tolerance >= valley * (1.0 - 1e-9),
-        "{report}"
-    );
-    // Probed along its profile: one to eight sets, each within the box;
-    // the valley reaches at least as far as those that fit within the
-    // loss allowed: the estimate's L plus 4s²/G times the larger error's
-    // square over the curvature's, s² = L·G/(m − p), G = 12 trials fitted,
-    // m = 36 residuals, p = 1.
-    let probes = report["probes"].as_array().expect("probes");
-    assert!((1..=8).contains(&probes.len()), "{report}");
-    let after = report["after"]["loss"].as_f64().expect("loss");
-    let ratio = (by_trial / curvature).max(1.0);
-    // (Less 2 % of L: an estimate at the record's own parameters is
-    // simulated from their point in the box for the errors, which a
-    // chaotic gait may carry a little elsewhere.)
-    let allowed = after * (1.0 + 4.0 / 35.0 * ratio * ratio) - 0.02 * after;
-    let mut farthest: f64 = 0.0;
-    for probe in probes {
-        let value = probe["values"][0].as_f64().expect("a value");
-        assert!((low..=high).contains(&value), "{probe}");
-        if probe["loss"].as_f64().expect("a loss") <= allowed {
-            farthest = farthest.max((value - estimate).abs());
-        }
-    }
-    assert!(valley >= farthest * (1.0 - 1e-9), "{report}");
-    let log_valley = only["valley_tolerance"].as_f64().expect("valley");
-    let v = valley / estimate;
-    assert!(
-        (1.0 + v).ln() <= log_valley * (1.0 + 1e-9) + 1e-12
-            && log_valley <= -(1.0 - v).ln() * (1.0 + 1e-9) + 1e-12,
         "{report}"
     );
     rechecked_choice(&report);
