@@ -1072,15 +1072,22 @@ impl Covariance {
         })
     }
 
-    /// Clustered by trial: (JᵀJ)⁻¹ (Σₜ gₜgₜᵀ) (JᵀJ)⁻¹ · G/(G − 1) · (m −
-    /// 1)/(m − p), gₜ = Jₜᵀrₜ over trial t's `per_trial` residuals (rows
-    /// in trial order), G trials (the sandwich estimator with its usual
-    /// small-sample factor). A trial's residuals come from one chaotic
-    /// run, so they err together: the curvature counts them as three
-    /// errors where there is about one, and is then too narrow; this one
-    /// asks only that the trials err independently, of variances of their
-    /// own. `None` as [`Covariance::of_curvature`], or for fewer than two
-    /// trials.
+    /// Clustered by trial, with Bell and McCaffrey's small-sample
+    /// adjustment (CR2): (JᵀJ)⁻¹ (Σₜ gₜgₜᵀ) (JᵀJ)⁻¹, gₜ = Jₜᵀ (I −
+    /// Hₜₜ)^−½ rₜ over trial t's `per_trial` residuals (rows in trial
+    /// order), Hₜₜ = Jₜ (JᵀJ)⁻¹ Jₜᵀ the trial's block of the hat matrix. A
+    /// trial's residuals come from one chaotic run, so they err together:
+    /// the curvature counts them as three errors where there is about
+    /// one, and is then too narrow; this one asks only that the trials err
+    /// independently, of variances of their own. A fit of a few trials
+    /// leans on each: a trial that alone moves a parameter pulls the fit
+    /// to itself, and its residuals shrink by (I − Hₜₜ), so that the plain
+    /// sandwich is too narrow (with 7 parameters and 16 trials the mean
+    /// leverage is 7/16). Undoing that shrinkage makes the covariance
+    /// exact in expectation where the residuals are independent and of one
+    /// variance (the pseudo-inverse where a trial alone fixes a direction,
+    /// its residual there 0). `None` as [`Covariance::of_curvature`], or
+    /// for fewer than two trials.
     fn of_trials(jacobian: &[Vec<f64>], residuals: &[f64], per_trial: usize) -> Option<Covariance> {
         let (m, per_trial) = (jacobian.len(), per_trial.max(1));
         let trials = m / per_trial;
@@ -1091,9 +1098,28 @@ impl Covariance {
         let k = moved.len();
         let mut meat = vec![vec![0.0; k]; k];
         for (rows, r) in jacobian.chunks(per_trial).zip(residuals.chunks(per_trial)) {
-            let g: Vec<f64> = moved
+            // The trial's rows over the moved columns, and its leverage.
+            let rows: Vec<Vec<f64>> = rows
                 .iter()
-                .map(|&j| rows.iter().zip(r).map(|(row, r)| row[j] * r).sum())
+                .map(|row| moved.iter().map(|&j| row[j]).collect())
+                .collect();
+            let through = product(&rows, &inverse);
+            let unshrunk: Vec<Vec<f64>> = through
+                .iter()
+                .enumerate()
+                .map(|(a, through)| {
+                    rows.iter()
+                        .enumerate()
+                        .map(|(b, row)| {
+                            let hat: f64 = through.iter().zip(row).map(|(x, y)| x * y).sum();
+                            f64::from(u8::from(a == b)) - hat
+                        })
+                        .collect()
+                })
+                .collect();
+            let adjusted = times(&inverse_root(unshrunk), r);
+            let g: Vec<f64> = (0..k)
+                .map(|c| rows.iter().zip(&adjusted).map(|(row, r)| row[c] * r).sum())
                 .collect();
             for a in 0..k {
                 for b in 0..k {
@@ -1101,11 +1127,8 @@ impl Covariance {
                 }
             }
         }
-        let factor = trials as f64 / (trials - 1) as f64 * (m - 1) as f64
-            / (m.saturating_sub(k).max(1)) as f64;
-        let sandwich = product(&product(&inverse, &meat), &inverse);
         Some(Covariance {
-            matrix: scaled(&sandwich, factor),
+            matrix: product(&product(&inverse, &meat), &inverse),
             moved,
         })
     }
@@ -1150,6 +1173,54 @@ fn product(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<Vec<f64>> {
         .map(|row| {
             (0..columns)
                 .map(|j| row.iter().zip(b).map(|(x, b_row)| x * b_row[j]).sum())
+                .collect()
+        })
+        .collect()
+}
+
+/// The transpose of a.
+#[cfg(test)]
+fn transposed(a: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let columns = a.first().map_or(0, Vec::len);
+    (0..columns)
+        .map(|j| a.iter().map(|row| row[j]).collect())
+        .collect()
+}
+
+/// The matrix a times the vector v.
+fn times(a: &[Vec<f64>], v: &[f64]) -> Vec<f64> {
+    a.iter()
+        .map(|row| row.iter().zip(v).map(|(x, y)| x * y).sum())
+        .collect()
+}
+
+/// A^−½ of a symmetric positive semidefinite matrix, by its eigenvalues:
+/// the pseudo-inverse's root, 0 along an eigenvalue within 1e-10 of 0
+/// (relative to the largest, or to 1).
+fn inverse_root(a: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
+    let n = a.len();
+    let (values, vectors) = symmetric_eigen(a);
+    let largest = values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    let roots: Vec<f64> = values
+        .iter()
+        .map(|&v| {
+            if v > 1e-10 * largest {
+                v.sqrt().recip()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    vectors
+                        .iter()
+                        .zip(&roots)
+                        .map(|(v, root)| v[i] * v[j] * root)
+                        .sum()
+                })
                 .collect()
         })
         .collect()
@@ -2034,9 +2105,11 @@ mod tests {
         // it by 1 (J a column of twelve 1s); the residuals (1, 1, 1), (−1,
         // −1, −1), (1, 1, 1), (−1, −1, −1). JᵀJ = 12, RSS = 12, s² = 12 /
         // (12 − 1): the curvature's variance s²/12 = 1/11. By trial: each
-        // gₜ = ±3, Σ gₜ² = 36, (JᵀJ)⁻¹ 36 (JᵀJ)⁻¹ = 1/4, times 4/3 · 11/11:
-        // 1/3, three times the curvature's (11/33), as three residuals
-        // that err together are one error, not three.
+        // trial's leverage Hₜₜ is 1/12 in every entry, of eigenvalue 1/4
+        // along (1, 1, 1)/√3 and 0 across it, so (I − Hₜₜ)^−½ stretches
+        // (1, 1, 1) by 2/√3: gₜ = ±3 · 2/√3, gₜ² = 12, Σ gₜ² = 48, and
+        // (JᵀJ)⁻¹ 48 (JᵀJ)⁻¹ = 1/3, three times the curvature's (11/33), as
+        // three residuals that err together are one error, not three.
         let jacobian = vec![vec![1.0]; 12];
         let residuals: Vec<f64> = [1.0, -1.0, 1.0, -1.0]
             .iter()
@@ -2048,8 +2121,10 @@ mod tests {
         assert!((curvature.errors(1)[0].unwrap() - (1.0f64 / 11.0).sqrt()).abs() < 1e-12);
         assert!((trials.errors(1)[0].unwrap() - (1.0f64 / 3.0).sqrt()).abs() < 1e-12);
         // Residuals that alternate within each trial, (1, −1, 1) and (−1,
-        // 1, −1): gₜ = ±1, Σ gₜ² = 4, 4/144 · 4/3 = 1/27, narrower than
-        // the curvature's 1/11.
+        // 1, −1): their part along (1, 1, 1)/√3 is ±1/√3, stretched to
+        // ±2/3, and Jₜ sees only that part: gₜ = ±√3 · 2/3, Σ gₜ² = 16/3,
+        // 16/3/144 = 1/27, narrower than the curvature's 1/11. (Every
+        // trial alike, the adjustment is the usual G/(G − 1), here 4/3.)
         let alternating: Vec<f64> = [1.0, -1.0, 1.0, -1.0]
             .iter()
             .flat_map(|&r| [r, -r, r])
@@ -2085,6 +2160,71 @@ mod tests {
         assert!((combination.tolerance() - 1.25).abs() < 1e-12);
         // A restart at 0 has no logarithm, and one alone no range.
         assert_eq!(combination.restarts_spread(&[vec![0.0], vec![2.0]]), 0.0);
+    }
+
+    #[test]
+    fn the_trial_clustered_covariance_is_exact_in_expectation_however_unequal_the_trials_leverage()
+    {
+        // Bell and McCaffrey's theorem: with residuals r = (I − H)ε of
+        // independent errors ε of variance 1, E[r rᵀ] = I − H, and the CR2
+        // sandwich, a quadratic form in r, has E = (JᵀJ)⁻¹ exactly. The
+        // expectation of a quadratic form Σ over the columns cᵢ of I − H
+        // of the form at cᵢ, since Σᵢ cᵢcᵢᵀ = (I − H)(I − H)ᵀ = I − H. Five
+        // trials of three residuals, two parameters; the fifth trial moves
+        // the second far more than the others do, so that it leans on it.
+        let jacobian: Vec<Vec<f64>> = (0..15)
+            .map(|i| {
+                let x = f64::from(i);
+                let lean = if i >= 12 { 6.0 } else { 1.0 };
+                vec![1.0 + (0.7 * x).sin(), lean * (0.3 + (1.3 * x).cos())]
+            })
+            .collect();
+        let (_, inverse) = normal_inverse(&jacobian).expect("not singular");
+        let hat = product(&product(&jacobian, &inverse), &transposed(&jacobian));
+        let columns: Vec<Vec<f64>> = (0..15)
+            .map(|i| {
+                (0..15)
+                    .map(|k| f64::from(u8::from(i == k)) - hat[k][i])
+                    .collect()
+            })
+            .collect();
+        let mut expected = vec![vec![0.0; 2]; 2];
+        // The same without the adjustment (and its usual factor G/(G − 1)
+        // · (m − 1)/(m − p)), which the leaning trial makes too narrow.
+        let mut plain = vec![vec![0.0; 2]; 2];
+        for c in &columns {
+            let cr2 = Covariance::of_trials(&jacobian, c, 3).expect("five trials");
+            let mut meat = vec![vec![0.0; 2]; 2];
+            for (rows, r) in jacobian.chunks(3).zip(c.chunks(3)) {
+                let g: Vec<f64> = (0..2)
+                    .map(|j| rows.iter().zip(r).map(|(row, r)| row[j] * r).sum())
+                    .collect();
+                for a in 0..2 {
+                    for b in 0..2 {
+                        meat[a][b] += g[a] * g[b];
+                    }
+                }
+            }
+            let sandwich = product(&product(&inverse, &meat), &inverse);
+            for a in 0..2 {
+                for b in 0..2 {
+                    expected[a][b] += cr2.matrix[a][b];
+                    plain[a][b] += sandwich[a][b] * 5.0 / 4.0 * 14.0 / 13.0;
+                }
+            }
+        }
+        for a in 0..2 {
+            for b in 0..2 {
+                assert!(
+                    (expected[a][b] - inverse[a][b]).abs() < 1e-9 * inverse[a][a].abs(),
+                    "E[V] {expected:?} against (JᵀJ)⁻¹ {inverse:?}"
+                );
+            }
+        }
+        assert!(
+            plain[1][1] < 0.9 * inverse[1][1],
+            "the plain sandwich {plain:?} against (JᵀJ)⁻¹ {inverse:?}"
+        );
     }
 
     #[test]

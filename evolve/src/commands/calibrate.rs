@@ -518,6 +518,7 @@ fn report_json(
         "polish_steps": c.polish_steps,
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
+        "trial_adjustment": "CR2",
         "combinations": c.combinations.iter().map(|combination| {
             let exponents: serde_json::Map<String, serde_json::Value> = c
                 .estimates

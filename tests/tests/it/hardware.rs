@@ -1086,6 +1086,8 @@ fn calibrated_push_force(record: &Path) -> serde_json::Value {
     let found = &report["parameters"][0];
     let estimate = found["estimate"].as_f64().expect("estimate");
     assert_eq!(params.actuator.push_force_n, estimate);
+    // The clustered errors say how they are adjusted.
+    assert_eq!(report["trial_adjustment"], serde_json::json!("CR2"));
     // Inside its box (half to one and a half of 47.1 N), so not at its
     // edge.
     assert_eq!(found["at_edge"], serde_json::json!(false), "{report}");
