@@ -311,7 +311,10 @@ pub struct ModelArgs {
     /// parameters (naming it there too is refused); again for more. On
     /// ten hidden sets, with the masses weighed a calibration of 16 trials
     /// brought both forces within 5 % of the truth on seven, three with
-    /// all nine fitted (docs/design.md, "The reality gap", finding 13).
+    /// all nine fitted (docs/design.md, "The reality gap", finding 13);
+    /// on five, runs of 25 trials passed the plain GA's 750-trial best on
+    /// four with the masses weighed, three without (docs/design.md,
+    /// "Estimation–exploration").
     #[arg(
         long = "model-measured",
         value_name = "KEY=VALUE",
