@@ -1103,24 +1103,19 @@ impl Covariance {
                 .iter()
                 .map(|row| moved.iter().map(|&j| row[j]).collect())
                 .collect();
-            let through = product(&rows, &inverse);
-            let unshrunk: Vec<Vec<f64>> = through
+            let columns = transposed(&rows);
+            let hat = product(&product(&rows, &inverse), &columns);
+            let unshrunk: Vec<Vec<f64>> = hat
                 .iter()
                 .enumerate()
-                .map(|(a, through)| {
-                    rows.iter()
+                .map(|(a, row)| {
+                    row.iter()
                         .enumerate()
-                        .map(|(b, row)| {
-                            let hat: f64 = through.iter().zip(row).map(|(x, y)| x * y).sum();
-                            f64::from(u8::from(a == b)) - hat
-                        })
+                        .map(|(b, h)| f64::from(u8::from(a == b)) - h)
                         .collect()
                 })
                 .collect();
-            let adjusted = times(&inverse_root(unshrunk), r);
-            let g: Vec<f64> = (0..k)
-                .map(|c| rows.iter().zip(&adjusted).map(|(row, r)| row[c] * r).sum())
-                .collect();
+            let g = times(&columns, &times(&inverse_root(unshrunk), r));
             for a in 0..k {
                 for b in 0..k {
                     meat[a][b] += g[a] * g[b];
@@ -1179,7 +1174,6 @@ fn product(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<Vec<f64>> {
 }
 
 /// The transpose of a.
-#[cfg(test)]
 fn transposed(a: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let columns = a.first().map_or(0, Vec::len);
     (0..columns)
