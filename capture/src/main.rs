@@ -361,10 +361,9 @@ mod emulate {
                 faults: link_faults,
             },
         );
-        let trials = {
-            let service = service.clone();
-            Arc::new(move || service.trials_requested())
-        };
+        // The world is the loop's I/O: it must not hold the service (and
+        // through it the controller), only the count.
+        let trials: Arc<dyn Fn() -> u64 + Send + Sync> = Arc::new(service.trial_counter());
         world
             .lock()
             .map_err(|_| anyhow::anyhow!("the emulated robot's world is poisoned"))?

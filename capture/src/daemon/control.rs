@@ -386,6 +386,20 @@ impl Controller {
     /// Stops the loop (retracting everything, aborting a running trial at
     /// its next step) and waits for it.
     pub fn shutdown(&mut self) {
+        let on_the_loop = self
+            .thread
+            .as_ref()
+            .is_some_and(|thread| thread.thread().id() == std::thread::current().id());
+        if on_the_loop {
+            // Dropped by the loop's own thread as it ends (its I/O held the
+            // last of the controller): the loop has retracted and is ending,
+            // and to wait for it here would be to wait on itself. Both
+            // threads end on their own.
+            let _ = self.commands.try_send(Command::Shutdown);
+            self.thread = None;
+            self.reports = None;
+            return;
+        }
         let _ = self.commands.send(Command::Shutdown);
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();

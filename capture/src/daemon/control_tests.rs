@@ -619,3 +619,64 @@ fn lateness_percentiles_come_from_the_buckets() {
     assert_eq!(timing.p99_lateness_ns, 990_000);
     assert_eq!(timing.max_lateness_ns, 999_500);
 }
+
+/// I/O that holds the controller running on it, as the emulator's world
+/// once held the service (and through it the controller).
+struct Holding {
+    io: FakeIo,
+    _held: Arc<Mutex<Option<Controller>>>,
+}
+
+impl RobotIo for Holding {
+    fn apply(&mut self, valves: u32) -> Result<(), crate::daemon::io::IoError> {
+        self.io.apply(valves)
+    }
+
+    fn contacts(&mut self) -> Result<u16, crate::daemon::io::IoError> {
+        self.io.contacts()
+    }
+
+    fn estop(&mut self) -> Result<bool, crate::daemon::io::IoError> {
+        self.io.estop()
+    }
+}
+
+#[test]
+fn a_controller_held_by_its_own_loop_ends_with_the_loop_retracted_never_waiting_on_itself() {
+    let clock = VirtualClock::new();
+    let io = FakeIo::new(clock.reader());
+    let held = Arc::new(Mutex::new(None));
+    let controller = Controller::spawn(
+        Holding {
+            io: io.clone(),
+            _held: Arc::clone(&held),
+        },
+        clock,
+        patient(),
+    )
+    .expect("the loop starts");
+    let shared = Arc::clone(&controller.shared);
+    let commands = controller.commands.clone();
+    *held.lock().expect("held") = Some(controller);
+    // The loop's I/O now holds the only controller: the loop's thread drops
+    // it as it ends.
+    drop(held);
+    commands.send(Command::Shutdown).expect("the loop takes it");
+    drop(commands);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while Arc::strong_count(&shared) > 1 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the loop's thread never ended"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert_eq!(
+        shared.died(),
+        None,
+        "the loop's thread panicked as it ended"
+    );
+    let applied = io.applied();
+    let last = applied.last().expect("the loop applied valves");
+    assert!(retracts_all(last.valves), "{last:?}");
+}

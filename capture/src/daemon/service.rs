@@ -66,7 +66,9 @@ struct Shared {
     lease: Mutex<Option<Lease>>,
     /// Every report of the last trial, for a host that lost them.
     last_trial: Mutex<Vec<proto::TrialDownlink>>,
-    requests: AtomicU64,
+    /// Trials asked for, shared with [`RobotService::trial_counter`]'s
+    /// readers without the rest.
+    requests: Arc<AtomicU64>,
     sessions: AtomicU64,
 }
 
@@ -95,7 +97,7 @@ impl RobotService {
                 config,
                 lease: Mutex::new(None),
                 last_trial: Mutex::new(Vec::new()),
-                requests: AtomicU64::new(0),
+                requests: Arc::new(AtomicU64::new(0)),
                 sessions: AtomicU64::new(0),
             }),
         }
@@ -199,6 +201,17 @@ impl RobotService {
     /// Trials asked for since the daemon started (refused ones included).
     pub fn trials_requested(&self) -> u64 {
         self.shared.requests.load(Ordering::SeqCst)
+    }
+
+    /// [`RobotService::trials_requested`] for what the control loop's own
+    /// I/O holds (the emulated world counts its trials by it): it reads the
+    /// count alone and keeps nothing else of the service alive. A service
+    /// kept by the loop's I/O would form a cycle through the controller,
+    /// and once the loop ended, its thread would drop the controller and
+    /// wait on itself.
+    pub fn trial_counter(&self) -> impl Fn() -> u64 + Send + Sync + 'static {
+        let requests = Arc::clone(&self.shared.requests);
+        move || requests.load(Ordering::SeqCst)
     }
 
     fn status(&self) -> proto::ControllerStatus {

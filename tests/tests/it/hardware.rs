@@ -228,7 +228,7 @@ fn assert_complete(recording: &Recording, evaluations: usize) {
 
 #[test]
 fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
-    let emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
+    let mut emulator = Emulator::start(&["--speed", "max"], RELAXED_LINK);
     let dir = tempfile::tempdir().expect("dir");
     let record = dir.path().join("hw.mcap");
     succeeded(
@@ -398,6 +398,16 @@ fn a_ga_run_on_the_emulator_over_grpc_is_recorded_analysed_and_played_back() {
     assert_eq!(refused.status.code(), Some(1));
     let said = String::from_utf8_lossy(&refused.stderr);
     assert!(said.contains("has no poses to draw"), "{said}");
+    // Stopped after its runs, idle, the daemon ends cleanly: nothing of it
+    // panics on the way out.
+    emulator.signal("TERM");
+    let status = emulator
+        .exits_within(Duration::from_secs(10))
+        .expect("the daemon exits");
+    assert!(status.success(), "{status:?}");
+    let journal = emulator.journal();
+    assert!(journal.contains("SIGTERM: stopping"), "{journal}");
+    assert!(!journal.contains("panicked"), "{journal}");
 }
 
 impl Emulator {
@@ -496,6 +506,9 @@ fn sigterm_sighup_and_sigquit_mid_trial_retract_at_once_and_the_daemon_exits_wit
             )),
             "{journal}"
         );
+        // Nothing of the daemon panicked on the way out (its loop's thread
+        // once dropped the last of the controller and waited on itself).
+        assert!(!journal.contains("panicked"), "SIG{signal}: {journal}");
         // The trial was cut short by the stop, not run to its end.
         let line = emulator.journal_line("trial 1 ");
         assert!(
