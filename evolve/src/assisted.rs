@@ -188,9 +188,15 @@ pub fn choose(
         .iter()
         .filter_map(|t| Genome::from_proto(&t.genome).ok())
         .collect();
+    let carried = if input.model.carry_population {
+        previous_population(&trials.model_steps, input.step)?
+    } else {
+        Vec::new()
+    };
     let explored = explore(
         input,
         &trials.trials,
+        &carried,
         &models,
         &observation,
         kappa,
@@ -277,6 +283,7 @@ pub fn choose(
         simulations: candidates.iter().map(|c| c.simulations).sum::<u64>() + explored.simulations,
         seconds: started.elapsed().as_secs_f64(),
         best_fitness: best_fitness(&trials.trials),
+        population: explored.population.iter().map(Genome::to_proto).collect(),
     };
     on_progress(&ModelProgress::Chosen(Box::new(message.clone())));
     Ok(Choice {
@@ -427,7 +434,78 @@ struct Scored {
 
 struct Explored {
     scored: Vec<Scored>,
+    /// The last generation, best scored first.
+    population: Vec<Genome>,
     simulations: u64,
+}
+
+/// The last generation of the GA in the models of the latest model step of
+/// `model_steps` before `step` that recorded one; none before the first.
+fn previous_population(
+    model_steps: &[proto::ModelStep],
+    step: u32,
+) -> Result<Vec<Genome>, RunError> {
+    let Some(previous) = model_steps
+        .iter()
+        .filter(|m| m.step < step && !m.population.is_empty())
+        .max_by_key(|m| m.step)
+    else {
+        return Ok(Vec::new());
+    };
+    previous
+        .population
+        .iter()
+        .map(|g| {
+            Genome::from_proto(g).map_err(|err| {
+                RunError::Resume(format!(
+                    "model step {}: a genome of its population: {err}",
+                    previous.step
+                ))
+            })
+        })
+        .collect()
+}
+
+/// The first generation of a step's GA in the models, of `size` genomes:
+/// the genomes `tried` on the robot (fittest first), up to half of it; then
+/// the step before's last generation, `carried`, in its order; then random
+/// ones. Each genome once.
+fn first_generation(
+    tried: &[&RecordedTrial],
+    carried: &[Genome],
+    size: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Slot> {
+    let mut fittest: Vec<&RecordedTrial> = tried.to_vec();
+    fittest.sort_by(|a, b| b.evaluation.fitness.total_cmp(&a.evaluation.fitness));
+    let mut slots: Vec<Slot> = Vec::with_capacity(size);
+    let add = |slots: &mut Vec<Slot>, genome: Genome, origin: proto::GenomeOrigin| {
+        if !slots.iter().any(|s| s.genome == genome) {
+            slots.push(Slot::new(genome, origin));
+        }
+    };
+    for genome in fittest
+        .iter()
+        .filter_map(|t| Genome::from_proto(&t.genome).ok())
+    {
+        if slots.len() >= size / 2 {
+            break;
+        }
+        add(&mut slots, genome, proto::GenomeOrigin::Given);
+    }
+    for genome in carried {
+        if slots.len() >= size {
+            break;
+        }
+        add(&mut slots, genome.clone(), proto::GenomeOrigin::Model);
+    }
+    while slots.len() < size {
+        slots.push(Slot::new(
+            ga::random_genome(rng),
+            proto::GenomeOrigin::Random,
+        ));
+    }
+    slots
 }
 
 /// Each model's predicted distance for `genome` (0 where its simulation
@@ -457,13 +535,15 @@ fn mean_and_spread(values: &[f64]) -> (f64, f64) {
 }
 
 /// The GA in the models: a population of the run's size seeded with the
-/// genomes tried (fittest first, up to half of it) and random ones, bred
-/// by the run's operators on mean + κ · spread for `model_generations`
-/// generations; every genome it evaluated, scored.
+/// genomes tried (fittest first, up to half of it), the step before's last
+/// generation (`carried`) and random ones ([`first_generation`]), bred by
+/// the run's operators on mean + κ · spread for `model_generations`
+/// generations; every genome it evaluated, scored, and its last generation.
 #[allow(clippy::too_many_arguments)]
 fn explore(
     input: &StepInput<'_>,
     trials: &[RecordedTrial],
+    carried: &[Genome],
     models: &[SimRobot],
     observation: &Observation,
     kappa: f64,
@@ -472,20 +552,8 @@ fn explore(
     on_progress: &mut dyn FnMut(&ModelProgress),
 ) -> Result<Explored, RunError> {
     let config = &input.settings.ga;
-    let mut fittest: Vec<&RecordedTrial> = trials.iter().collect();
-    fittest.sort_by(|a, b| b.evaluation.fitness.total_cmp(&a.evaluation.fitness));
-    let mut slots: Vec<Slot> = fittest
-        .iter()
-        .filter_map(|t| Genome::from_proto(&t.genome).ok())
-        .take(config.population_size / 2)
-        .map(|g| Slot::new(g, proto::GenomeOrigin::Given))
-        .collect();
-    while slots.len() < config.population_size {
-        slots.push(Slot::new(
-            ga::random_genome(rng),
-            proto::GenomeOrigin::Random,
-        ));
-    }
+    let tried: Vec<&RecordedTrial> = trials.iter().collect();
+    let mut slots = first_generation(&tried, carried, config.population_size, rng);
     let generations = input.model.model_generations;
     let mut scored: Vec<Scored> = Vec::new();
     let mut simulations = 0u64;
@@ -529,8 +597,20 @@ fn explore(
             ga::breed(&mut slots, config, rng);
         }
     }
+    let mut last: Vec<(f64, Genome)> = slots
+        .into_iter()
+        .map(|s| {
+            (
+                s.evaluation.map_or(f64::NEG_INFINITY, |e| e.fitness),
+                s.genome,
+            )
+        })
+        .collect();
+    // Stable: equal scores keep their slots' order.
+    last.sort_by(|a, b| b.0.total_cmp(&a.0));
     Ok(Explored {
         scored,
+        population: last.into_iter().map(|(_, g)| g).collect(),
         simulations,
     })
 }
@@ -545,6 +625,69 @@ mod tests {
             initial_trials: initial,
             kappa,
             ..ModelSettings::new(vec![Knob::around("actuator.push_force_n", 47.1)])
+        }
+    }
+
+    #[test]
+    fn a_step_s_ga_starts_from_the_fittest_tried_then_the_step_before_s_last_generation_then_random()
+     {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let g: Vec<Genome> = (0..8).map(|_| ga::random_genome(&mut rng)).collect();
+        let trial = |genome: &Genome, fitness: f64| RecordedTrial {
+            genome: genome.to_proto(),
+            schedule: genome.expand(),
+            evaluation: proto::Evaluation {
+                fitness,
+                ..Default::default()
+            },
+            contacts: Vec::new(),
+            track: Vec::new(),
+        };
+        let tried = [
+            trial(&g[0], 10.0),
+            trial(&g[1], 30.0),
+            trial(&g[2], 20.0),
+            trial(&g[3], 5.0),
+        ];
+        let tried: Vec<&RecordedTrial> = tried.iter().collect();
+        // The step before's last generation holds g1, tried already.
+        let carried = [
+            g[4].clone(),
+            g[1].clone(),
+            g[5].clone(),
+            g[6].clone(),
+            g[7].clone(),
+        ];
+        let genomes =
+            |slots: &[Slot]| -> Vec<Genome> { slots.iter().map(|s| s.genome.clone()).collect() };
+        let origins = |slots: &[Slot]| -> Vec<proto::GenomeOrigin> {
+            slots.iter().map(|s| s.origin).collect()
+        };
+        use proto::GenomeOrigin::{Given, Model, Random};
+        // Of 6: three tried (half), fittest first, then the carried in
+        // their order, g1 once, no room for g7.
+        let six = first_generation(&tried, &carried, 6, &mut rng);
+        let expected: Vec<Genome> = [1, 2, 0, 4, 5, 6].iter().map(|&i| g[i].clone()).collect();
+        assert_eq!(genomes(&six), expected);
+        assert_eq!(origins(&six), [Given, Given, Given, Model, Model, Model]);
+        // Of 12: all four tried, the four carried not tried, four random.
+        let twelve = first_generation(&tried, &carried, 12, &mut rng);
+        let expected: Vec<Genome> = [1, 2, 0, 3, 4, 5, 6, 7]
+            .iter()
+            .map(|&i| g[i].clone())
+            .collect();
+        assert_eq!(genomes(&twelve)[..8], expected[..]);
+        assert_eq!(origins(&twelve)[8..], [Random; 4]);
+        // Nothing carried (the first model step, or a fresh GA): the tried
+        // and random ones.
+        let fresh = first_generation(&tried, &[], 6, &mut rng);
+        assert_eq!(
+            genomes(&fresh)[..3],
+            [g[1].clone(), g[2].clone(), g[0].clone()]
+        );
+        assert_eq!(origins(&fresh)[3..], [Random; 3]);
+        for slots in [&six, &twelve, &fresh] {
+            assert!(slots.iter().all(|s| s.evaluation.is_none()));
         }
     }
 

@@ -350,6 +350,13 @@ pub struct ModelArgs {
         default_value_t = 10
     )]
     pub model_generations: u32,
+    /// Start each step's GA in the models afresh, from the genomes tried
+    /// and random ones, as runs recorded before this option did. By default it starts from the step
+    /// before's last generation as well as from the genomes tried, so that
+    /// the search in the models goes on over the steps (--model-generations
+    /// at each) instead of beginning again at each.
+    #[arg(long, requires = "model_assisted")]
+    pub model_fresh_ga: bool,
     /// The weight of the models' disagreement at the first model step.
     #[arg(long, requires = "model_assisted", default_value_t = 1.0)]
     pub kappa: f64,

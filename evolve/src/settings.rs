@@ -79,6 +79,13 @@ pub struct ModelSettings {
     /// set in every candidate and never fitted.
     #[serde(default)]
     pub measured: Vec<MeasuredParam>,
+    /// Each step's GA in the models starts from the step before's last
+    /// generation (on the record, `ModelStep.population`) as well as from
+    /// the genomes tried, so that the search goes on from step to step;
+    /// false: each step's GA starts afresh from the genomes tried and
+    /// random ones (records from before the setting read as false).
+    #[serde(default = "default_carry_population")]
+    pub carry_population: bool,
 }
 
 /// A robot parameter measured rather than fitted.
@@ -106,6 +113,9 @@ fn default_model_generations() -> u32 {
 fn default_kappa() -> f64 {
     1.0
 }
+fn default_carry_population() -> bool {
+    true
+}
 
 impl ModelSettings {
     /// The defaults, fitting `parameters`.
@@ -119,6 +129,7 @@ impl ModelSettings {
             model_generations: default_model_generations(),
             kappa: default_kappa(),
             measured: Vec::new(),
+            carry_population: default_carry_population(),
         }
     }
 
@@ -224,6 +235,7 @@ impl ModelSettings {
                     value: m.value,
                 })
                 .collect(),
+            carry_population: self.carry_population,
         }
     }
 
@@ -252,6 +264,7 @@ impl ModelSettings {
                     value: m.value,
                 })
                 .collect(),
+            carry_population: message.carry_population,
         }
     }
 }

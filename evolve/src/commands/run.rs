@@ -179,6 +179,7 @@ fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::R
         model_generations: m.model_generations,
         kappa: m.kappa,
         measured,
+        carry_population: !m.model_fresh_ga,
     });
     settings.validate()?;
     Ok(RunPlan {

@@ -1420,6 +1420,15 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
         for step in &steps[..4] {
             assert_eq!(step.choice(), proto::ModelChoice::Initial);
             assert!(step.candidates.is_empty());
+            assert!(step.population.is_empty());
+        }
+        // Each step's GA goes on from the step before's last generation,
+        // which each model step records, the run's population of 6 (so the
+        // resumed run's step 5 started from the record's step 4, and the
+        // two runs' steps agree below).
+        assert!(model.carry_population);
+        for step in &steps[4..] {
+            assert_eq!(step.population.len(), 6, "step {}", step.step);
         }
         // κ by hand: +1 at the first model step (4) to −1 at the last (7).
         let kappas = [1.0, 1.0 / 3.0, -1.0 / 3.0, -1.0];
