@@ -310,6 +310,19 @@ struct Candidate {
     simulations: u64,
 }
 
+/// The latest of `model_steps` before `step` that `holds` what is asked
+/// for.
+fn latest_before(
+    model_steps: &[proto::ModelStep],
+    step: u32,
+    holds: impl Fn(&proto::ModelStep) -> bool,
+) -> Option<&proto::ModelStep> {
+    model_steps
+        .iter()
+        .filter(|m| m.step < step && holds(m))
+        .max_by_key(|m| m.step)
+}
+
 /// The parameters each candidate of the latest model step of
 /// `model_steps` before `step` had, in candidate order: its fitted values
 /// (all a step records) over `base`, the parameters its first search
@@ -319,11 +332,7 @@ fn previous_candidates(
     base: &RobotParams,
     step: u32,
 ) -> Result<Vec<RobotParams>, RunError> {
-    let Some(previous) = model_steps
-        .iter()
-        .filter(|m| m.step < step && !m.candidates.is_empty())
-        .max_by_key(|m| m.step)
-    else {
+    let Some(previous) = latest_before(model_steps, step, |m| !m.candidates.is_empty()) else {
         return Ok(Vec::new());
     };
     previous
@@ -445,11 +454,7 @@ fn previous_population(
     model_steps: &[proto::ModelStep],
     step: u32,
 ) -> Result<Vec<Genome>, RunError> {
-    let Some(previous) = model_steps
-        .iter()
-        .filter(|m| m.step < step && !m.population.is_empty())
-        .max_by_key(|m| m.step)
-    else {
+    let Some(previous) = latest_before(model_steps, step, |m| !m.population.is_empty()) else {
         return Ok(Vec::new());
     };
     previous
