@@ -476,12 +476,12 @@ fn previous_population(
 /// the step before's last generation, `carried`, in its order; then random
 /// ones. Each genome once.
 fn first_generation(
-    tried: &[&RecordedTrial],
+    tried: &[RecordedTrial],
     carried: &[Genome],
     size: usize,
     rng: &mut ChaCha8Rng,
 ) -> Vec<Slot> {
-    let mut fittest: Vec<&RecordedTrial> = tried.to_vec();
+    let mut fittest: Vec<&RecordedTrial> = tried.iter().collect();
     fittest.sort_by(|a, b| b.evaluation.fitness.total_cmp(&a.evaluation.fitness));
     let mut slots: Vec<Slot> = Vec::with_capacity(size);
     let add = |slots: &mut Vec<Slot>, genome: Genome, origin: proto::GenomeOrigin| {
@@ -557,8 +557,7 @@ fn explore(
     on_progress: &mut dyn FnMut(&ModelProgress),
 ) -> Result<Explored, RunError> {
     let config = &input.settings.ga;
-    let tried: Vec<&RecordedTrial> = trials.iter().collect();
-    let mut slots = first_generation(&tried, carried, config.population_size, rng);
+    let mut slots = first_generation(trials, carried, config.population_size, rng);
     let generations = input.model.model_generations;
     let mut scored: Vec<Scored> = Vec::new();
     let mut simulations = 0u64;
@@ -654,7 +653,6 @@ mod tests {
             trial(&g[2], 20.0),
             trial(&g[3], 5.0),
         ];
-        let tried: Vec<&RecordedTrial> = tried.iter().collect();
         // The step before's last generation holds g1, tried already.
         let carried = [
             g[4].clone(),
