@@ -399,6 +399,9 @@ pub struct Calibration {
     pub choice: Choice,
     /// The polish's steps kept (rounds that moved the estimate).
     pub polish_steps: usize,
+    /// How the bootstrap refitted its resamples ([`Refit::name`]); `None`
+    /// without one.
+    pub bootstrap_refit: Option<&'static str>,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     pub evaluations: usize,
@@ -1778,6 +1781,7 @@ pub fn calibrate(
         penalty: estimate_penalty,
         choice,
         polish_steps,
+        bootstrap_refit: None,
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         evaluations,
@@ -1800,14 +1804,43 @@ fn standard_deviation(values: &[f64]) -> Option<f64> {
 pub const REFIT_STEP: f64 = SEARCH_STEP / 3.0;
 
 /// How a calibration's tolerances are checked by resampling.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct BootstrapPlan {
     /// Resamples of the fitted trials (drawn with replacement, as many as
     /// they are), each refitted.
     pub resamples: usize,
-    /// Parameter sets each refit's CMA-ES tries, from the estimate with
-    /// [`REFIT_STEP`].
-    pub evaluations: usize,
+    /// How each resample is refitted.
+    pub refit: Refit,
+}
+
+/// How a bootstrap resample is refitted.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Refit {
+    /// From the estimate: this many parameter sets of CMA-ES with
+    /// [`REFIT_STEP`]. Cheap, but a refit that starts at the estimate
+    /// moves little from it, so its spread is too narrow (docs/design.md,
+    /// "The reality gap", finding 8).
+    Local { evaluations: usize },
+    /// The calibration's own search again from its own start, `start`
+    /// (its restarts, parameter sets, step and rechecks; no polish): each
+    /// refit as long as the calibration, and their spread that of the
+    /// minimum itself as the trials vary.
+    Search { start: Box<RobotParams> },
+}
+
+impl Refit {
+    /// [`Refit::Local`]'s name in a report.
+    pub const LOCAL: &'static str = "local";
+    /// [`Refit::Search`]'s.
+    pub const SEARCH: &'static str = "search";
+
+    /// Its name in a report: [`Refit::LOCAL`] or [`Refit::SEARCH`].
+    pub fn name(&self) -> &'static str {
+        match self {
+            Refit::Local { .. } => Refit::LOCAL,
+            Refit::Search { .. } => Refit::SEARCH,
+        }
+    }
 }
 
 /// Refits `calibration`'s estimate to resamples of the trials it was
@@ -1818,15 +1851,16 @@ pub struct BootstrapPlan {
 /// curvature's: on chaotic gaits and a search that stops short of the
 /// minimum they are too narrow (docs/design.md, "The reality gap", finding
 /// 8), while a resample moves the minimum as other trials would.
-/// `on_progress` hears (resample, resamples) before each refit; a stop
-/// request ends it between them.
+/// `on_progress` hears (resample from 0, resamples, the refit's progress)
+/// as each refit goes; a stop request ends it within one, the error
+/// counting the parameter sets of every refit so far.
 pub fn bootstrap(
     calibration: &mut Calibration,
     source: &RecordedTrials,
     plan: &CalibrationPlan,
     bootstrap: &BootstrapPlan,
     stop: &Stop,
-    on_progress: &mut dyn FnMut(usize, usize),
+    on_progress: &mut dyn FnMut(usize, usize, &CalibrationProgress),
 ) -> Result<(), CalibrationError> {
     let fitted: Vec<RecordedTrial> = source
         .trials
@@ -1837,32 +1871,54 @@ pub fn bootstrap(
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xb007_5742_u64);
     let mut refits: Vec<Vec<f64>> = Vec::with_capacity(bootstrap.resamples);
+    let mut sets_before = 0u64;
     for k in 0..bootstrap.resamples {
-        on_progress(k, bootstrap.resamples);
-        if stop.requested() {
-            return Err(RunError::Interrupted {
-                evaluations: k as u64,
-            }
-            .into());
-        }
         let mut sample = source.clone();
         sample.trials = resample(&fitted, &mut rng);
-        let refit_plan = CalibrationPlan {
-            restarts: 1,
-            evaluations: bootstrap.evaluations,
-            holdout_every: 0,
-            seed: rng.next_u64(),
-            uncertainty: false,
-            step_size: REFIT_STEP,
-            polish_rounds: 0,
-            // A refit of a few sets each: a recheck would cost half as
-            // much again.
-            rechecks: 0,
-            ..plan.clone()
+        let seed = rng.next_u64();
+        let (start, refit_plan) = match &bootstrap.refit {
+            Refit::Local { evaluations } => (
+                &calibration.params,
+                CalibrationPlan {
+                    restarts: 1,
+                    evaluations: *evaluations,
+                    holdout_every: 0,
+                    seed,
+                    uncertainty: false,
+                    step_size: REFIT_STEP,
+                    polish_rounds: 0,
+                    // A refit of a few sets each: a recheck would cost
+                    // half as much again.
+                    rechecks: 0,
+                    ..plan.clone()
+                },
+            ),
+            Refit::Search { start } => (
+                &**start,
+                CalibrationPlan {
+                    holdout_every: 0,
+                    seed,
+                    uncertainty: false,
+                    polish_rounds: 0,
+                    ..plan.clone()
+                },
+            ),
         };
-        let refit = calibrate(&sample, &calibration.params, &refit_plan, stop, &mut |_| {})?;
+        let refit = calibrate(&sample, start, &refit_plan, stop, &mut |p| {
+            on_progress(k, bootstrap.resamples, p)
+        })
+        .map_err(|err| match err {
+            CalibrationError::Run(RunError::Interrupted { evaluations }) => {
+                CalibrationError::Run(RunError::Interrupted {
+                    evaluations: sets_before + evaluations,
+                })
+            }
+            other => other,
+        })?;
+        sets_before += refit.evaluations as u64;
         refits.push(values_of(&plan.knobs, &refit.params));
     }
+    calibration.bootstrap_refit = Some(bootstrap.refit.name());
     for (i, estimate) in calibration.estimates.iter_mut().enumerate() {
         estimate.bootstrap = refits.iter().map(|r| r[i]).collect();
     }

@@ -539,6 +539,14 @@ pub struct CalibrateArgs {
     /// Parameter sets each bootstrap refit tries, from the estimate.
     #[arg(long, value_name = "SETS", default_value_t = 16)]
     pub bootstrap_evaluations: usize,
+    /// Refit each bootstrap resample by the calibration's own search from
+    /// its own start (its --restarts, --evaluations and --rechecks), not
+    /// from the estimate: --bootstrap N takes N times the search's time,
+    /// and the refits spread as far as the minimum moves with the trials.
+    /// A refit from the estimate moves little from it, so its spread is
+    /// too narrow (docs/design.md, "The reality gap", finding 8).
+    #[arg(long, conflicts_with = "bootstrap_evaluations")]
+    pub bootstrap_search: bool,
     /// Hold every Nth trial out of the fit, to measure the calibrated
     /// model on trials it was not fitted to; 0 holds none out (once that
     /// error has been seen, a fit of every trial estimates better).

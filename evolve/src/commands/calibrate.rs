@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement,
-    Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, SEARCH_STEP,
+    Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, Refit, SEARCH_STEP,
     bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
 };
 use nonaped_evolve::replay::RecordedTrials;
@@ -156,6 +156,11 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             args.prior_weight
         );
     }
+    if args.bootstrap_search && args.bootstrap == 0 {
+        anyhow::bail!(
+            "--bootstrap-search refits the bootstrap's resamples: give --bootstrap N (2 or more)"
+        );
+    }
     if args.bootstrap > 0 && args.bootstrap_evaluations == 0 {
         anyhow::bail!("--bootstrap-evaluations must be at least 1");
     }
@@ -236,15 +241,28 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         }
         let plan_b = BootstrapPlan {
             resamples: args.bootstrap,
-            evaluations: args.bootstrap_evaluations,
+            refit: if args.bootstrap_search {
+                Refit::Search {
+                    start: Box::new(base.clone()),
+                }
+            } else {
+                Refit::Local {
+                    evaluations: args.bootstrap_evaluations,
+                }
+            },
         };
         let searched = c.evaluations as u64;
-        let per_refit = plan_b.evaluations as u64 + 2;
-        progress.set_total(searched + plan_b.resamples as u64 * per_refit);
-        bootstrap(&mut c, &source, &plan, &plan_b, &stop, &mut |k, n| {
+        // Every refit has the same budget, its plan's.
+        bootstrap(&mut c, &source, &plan, &plan_b, &stop, &mut |k, n, p| {
+            let per_refit = p.budget as u64;
+            progress.set_total(searched + n as u64 * per_refit);
             progress.set(
-                searched + k as u64 * per_refit,
-                &format!("bootstrap refit {}/{n}", k + 1),
+                searched + k as u64 * per_refit + p.evaluations as u64,
+                &format!(
+                    "bootstrap refit {}/{n}, best loss {:.4}",
+                    k + 1,
+                    p.best_loss
+                ),
             );
         })
         .map(|()| c)
@@ -252,7 +270,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             // Counted in parameter sets, as the search's.
             CalibrationError::Run(RunError::Interrupted { evaluations }) => {
                 CalibrationError::Run(RunError::Interrupted {
-                    evaluations: searched + evaluations * per_refit,
+                    evaluations: searched + evaluations,
                 })
             }
             other => other,
@@ -340,7 +358,14 @@ fn print_report(
     }
     let resampled = c.estimates.first().map_or(0, |e| e.bootstrap.len());
     let bootstrap_words = if resampled > 0 {
-        format!(", or two standard deviations over {resampled} bootstrap refits")
+        format!(
+            ", or two standard deviations over {resampled} bootstrap refits{}",
+            if c.bootstrap_refit == Some(Refit::SEARCH) {
+                " (each the whole search again)"
+            } else {
+                ""
+            }
+        )
     } else {
         String::new()
     };
@@ -516,6 +541,7 @@ fn report_json(
             }).collect::<Vec<_>>(),
         },
         "polish_steps": c.polish_steps,
+        "bootstrap_refit": c.bootstrap_refit,
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
         "trial_adjustment": "CR2",

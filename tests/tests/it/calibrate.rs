@@ -1,5 +1,6 @@
 //! `evolve calibrate --measured`: a parameter measured on the robot is set,
-//! not fitted; `--prior-weight`: the estimates pulled towards the start.
+//! not fitted; `--prior-weight`: the estimates pulled towards the start;
+//! `--bootstrap-search`: each resample refitted by the whole search.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -401,4 +402,74 @@ fn an_estimate_left_at_its_box_s_edge_is_marked_and_never_pinned_down() {
     let (report, _, _) = results(dir.path(), "inside");
     assert_eq!(report["parameters"][0]["at_edge"], serde_json::json!(false));
     assert!(!String::from_utf8_lossy(&output.stdout).contains("at its box's edge"));
+}
+
+#[test]
+fn a_bootstrap_that_searches_again_refits_from_the_calibration_s_start_not_its_estimate() {
+    let dir = tempfile::tempdir().expect("dir");
+    // A start 7.1 N below the force the fixture was recorded with, so that
+    // six sets leave the search short of it and a polish round moves it.
+    let config = dir.path().join("start.toml");
+    std::fs::write(&config, "[actuator]\npush_force_n = 40.0\n").expect("config");
+    let config = config.to_str().expect("utf-8");
+    let run = |name: &str, polish: &str, refit: &[&str]| {
+        let args = [
+            &["--param", "actuator.push_force_n", "--config", config][..],
+            &["--polish-rounds", polish, "--bootstrap", "2"][..],
+            refit,
+        ]
+        .concat();
+        succeeded(&calibrate(dir.path(), name, "6", &args));
+        let (report, _, _) = results(dir.path(), name);
+        let found = &report["parameters"][0];
+        let refits: Vec<f64> = found["bootstrap"]
+            .as_array()
+            .unwrap_or_else(|| panic!("refits: {report}"))
+            .iter()
+            .map(|v| v.as_f64().expect("a value"))
+            .collect();
+        (
+            report.clone(),
+            found["estimate"].as_f64().expect("an estimate"),
+            refits,
+        )
+    };
+    let search = ["--bootstrap-search"];
+    let local = ["--bootstrap-evaluations", "6"];
+    let (searched, searched_estimate, searched_refits) = run("search", "0", &search);
+    let (polished, polished_estimate, polished_refits) = run("search-polished", "1", &search);
+    let (_, _, local_refits) = run("local", "0", &local);
+    let (_, _, local_polished_refits) = run("local-polished", "1", &local);
+    assert_eq!(searched["bootstrap_refit"], serde_json::json!("search"));
+    assert_eq!(polished["bootstrap_refit"], serde_json::json!("search"));
+    // The polish moved the estimate…
+    assert_ne!(
+        searched_estimate, polished_estimate,
+        "{searched}\n{polished}"
+    );
+    // …and refits that search from the start (the same resamples, seeds
+    // and search) did not follow it, where refits from the estimate did.
+    assert_eq!(searched_refits.len(), 2);
+    assert_eq!(searched_refits, polished_refits);
+    assert_ne!(local_refits, local_polished_refits);
+    // Refused: a refit without resamples, or one given both ways.
+    for (args, says) in [
+        (&["--bootstrap-search"][..], "give --bootstrap N"),
+        (
+            &[
+                "--bootstrap",
+                "2",
+                "--bootstrap-search",
+                "--bootstrap-evaluations",
+                "6",
+            ][..],
+            "cannot be used with",
+        ),
+    ] {
+        let output = calibrate(dir.path(), "refused", "1", args);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_ne!(output.status.code(), Some(0), "{args:?}: {stderr}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert!(!dir.path().join("refused.toml").exists(), "{args:?}");
+    }
 }
