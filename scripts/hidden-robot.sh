@@ -6,17 +6,25 @@
 # Makes the folder $out (and sets $out to its absolute path) for the
 # measurement named $1 of settings $2, with a token and a square arena of
 # $3 metres (4 if not given) at 200 px/m, the camera's image the arena and
-# 20 px around it. A folder that holds runs of other settings is refused:
-# a run there is kept and the next run of the script does only what is
-# missing.
+# 20 px around it, the robot carried back to the middle when the marker
+# ends within $4 metres of a wall (0.6 if not given). A folder that holds
+# runs of other settings is refused: a run there is kept and the next run
+# of the script does only what is missing.
 prepare_out() {
-    local name="$1" settings="$2" arena_m="${3:-4}"
+    local name="$1" settings="$2" arena_m="${3:-4}" margin_m="${4:-0.6}"
     if ! [[ "$arena_m" =~ ^[0-9]+$ ]] || [ "$arena_m" -lt 3 ] || [ "$arena_m" -gt 12 ]; then
         echo "the arena is $arena_m m; give whole metres, 3 to 12" >&2
         exit 2
     fi
-    # A 4 m arena says nothing of itself, so that earlier folders stay valid.
+    if ! python3 -c 'import sys; m, a = float(sys.argv[1]), float(sys.argv[2]); sys.exit(not 0 <= m < a / 2)' \
+        "$margin_m" "$arena_m" 2>/dev/null; then
+        echo "the edge margin is $margin_m m; give metres from 0 to under half the arena's $arena_m" >&2
+        exit 2
+    fi
+    # A 4 m arena and a 0.6 m margin say nothing of themselves, so that
+    # earlier folders stay valid.
     [ "$arena_m" != 4 ] && settings="$settings, arena $arena_m m"
+    [ "$margin_m" != 0.6 ] && settings="$settings, edge margin $margin_m m"
     mkdir -p "$out"
     out="$(cd "$out" && pwd)"
     if [ -e "$out/settings" ] && [ "$(cat "$out/settings")" != "$settings" ]; then
@@ -29,10 +37,10 @@ prepare_out() {
     cat > "$out/arena.toml" <<ARENA
 cage_px = [20.0, 20.0, $far_px.0, $far_px.0]
 cage_m = [$arena_m.0, $arena_m.0]
-# Carried back to the middle when the marker ends within 0.6 m of a wall:
+# Carried back to the middle when the marker ends within $margin_m m of a wall:
 # a gait that walks 2 m a trial otherwise ends against one, and every
 # trial after it is blocked there.
-edge_margin_m = 0.6
+edge_margin_m = $margin_m
 ARENA
 }
 

@@ -49,8 +49,9 @@ impl RobotError {
     }
 }
 
-/// A robot that runs trials: the rapier3d simulation now, the hardware
-/// client and the emulator later, all through this one interface.
+/// A robot that runs trials: the rapier3d simulation, and a robot's daemon
+/// (the physical robot's or the emulator's) through the host's client,
+/// all through this one interface.
 pub trait Robot: Send {
     /// What kind of robot this is, for the record.
     fn kind(&self) -> proto::RobotKind;
@@ -65,6 +66,12 @@ pub trait Robot: Send {
     /// observes everything): the record keeps it, so that a simulation of
     /// its trials observes them the same way.
     fn observation(&self) -> Option<Observation> {
+        None
+    }
+
+    /// The cage it runs in, where a camera's calibration gives one (a
+    /// robot's), for `/run`: the walls a trial may have met.
+    fn cage(&self) -> Option<proto::Cage> {
         None
     }
 

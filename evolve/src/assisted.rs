@@ -646,6 +646,7 @@ mod tests {
             },
             contacts: Vec::new(),
             track: Vec::new(),
+            nearest_wall_m: None,
         };
         let tried = [
             trial(&g[0], 10.0),

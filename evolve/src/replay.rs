@@ -11,7 +11,10 @@ use std::path::Path;
 
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
-use nonaped_schemas::contract::{Genome, Observation, TrialResult, ValveSchedule, camera_track};
+use nonaped_schemas::contract::{
+    Genome, Observation, TrialResult, ValveSchedule, camera_track, nearest_wall_m,
+    reach_from_marker_m,
+};
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{
     Completion, EvaluationEntry, RecorderStats, Recording, StreamOptions, proto,
@@ -35,6 +38,9 @@ pub struct RecordedTrial {
     /// The marker the camera followed during the trial (`--camera-track`):
     /// time after step 0's deadline (ns) and cage position (m).
     pub track: Vec<(u64, glam::DVec2)>,
+    /// How near the marker came to the cage's walls, metres, where the
+    /// record has a cage (`/run`'s `cage`) and the camera found the marker.
+    pub nearest_wall_m: Option<f64>,
 }
 
 /// The trials of a record, in record order, with what it says of its
@@ -95,6 +101,11 @@ impl RecordedTrials {
                     .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
                     .collect(),
                 track: camera_track(&record.markers),
+                nearest_wall_m: recording
+                    .run
+                    .cage
+                    .as_ref()
+                    .and_then(|cage| nearest_wall_m(&record.markers, cage)),
             });
         }
         Ok(RecordedTrials {
@@ -109,6 +120,25 @@ impl RecordedTrials {
         })
     }
 
+    /// The trials whose marker came within the robot's reach of its
+    /// cage's walls (where a wall may have stopped it, and the distance is
+    /// then the wall's doing, not the robot's): `None` for a record
+    /// without a cage (a simulation's, or one from before `/run`'s `cage`)
+    /// or a robot description to reach from.
+    pub fn near_walls(&self) -> Option<NearWalls> {
+        self.run.cage.as_ref()?;
+        let reach_m = reach_from_marker_m(self.robot.as_ref()?)?;
+        let trials = self
+            .trials
+            .iter()
+            .filter_map(|t| {
+                let near = t.nearest_wall_m?;
+                (near < reach_m).then_some((t.evaluation.id, near))
+            })
+            .collect();
+        Some(NearWalls { reach_m, trials })
+    }
+
     /// The simulated robot with `params`, its trials observed as this
     /// record's robot observed them.
     pub fn simulated(&self, params: RobotParams) -> Result<SimRobot, RunError> {
@@ -118,6 +148,17 @@ impl RecordedTrials {
             None => robot,
         })
     }
+}
+
+/// A record's trials that may have met a wall ([`RecordedTrials::near_walls`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NearWalls {
+    /// How far the robot reaches from its marker in the ground plane
+    /// (`contract::reach_from_marker_m`).
+    pub reach_m: f64,
+    /// (evaluation id, the marker's least distance from a wall) of each
+    /// trial whose marker came within the reach, in record order.
+    pub trials: Vec<(u64, f64)>,
 }
 
 /// What a replay of a record came to.

@@ -159,6 +159,7 @@ pub fn record_run(
             if let Some(observation) = robot.observation() {
                 observation.write_to(&mut run);
             }
+            run.cage = robot.cage();
             let mut metadata = run_metadata(&run, &options.command);
             metadata.extend(plan.metadata);
             create_record(&options.path, options.overwrite, &run, metadata)?

@@ -477,9 +477,10 @@ impl RunSettings {
             valve_count: VALVE_COUNT as u32,
             actuator_count: ACTUATOR_COUNT as u32,
             pose_grid_bits: self.record.pose_grid_bits,
-            // A robot's observation, which the session adds.
+            // A robot's observation and cage, which the session adds.
             settle_ns: 0,
             contact_threshold_m: 0.0,
+            cage: None,
             model_assisted: self.model.as_ref().map(|m| m.to_proto(self.generations)),
         }
     }

@@ -682,6 +682,15 @@ impl Robot for HardwareRobot {
         )
     }
 
+    fn cage(&self) -> Option<proto::Cage> {
+        let [length_m, width_m] = self.camera_config.cage_m;
+        Some(proto::Cage {
+            length_m,
+            width_m,
+            edge_margin_m: self.camera_config.edge_margin_m,
+        })
+    }
+
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {
         if let Some(why) = self.stop_before_next.take() {
             return Err(RobotError::Stopped(why));

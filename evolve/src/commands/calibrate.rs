@@ -10,7 +10,7 @@ use nonaped_evolve::calibrate::{
     Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, Refit, SEARCH_STEP,
     bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
 };
-use nonaped_evolve::replay::RecordedTrials;
+use nonaped_evolve::replay::{NearWalls, RecordedTrials};
 use nonaped_evolve::run_loop::{RunError, Stop};
 use nonaped_evolve::signals;
 use nonaped_schemas::Completion;
@@ -178,6 +178,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             source.completion
         );
     }
+    let walls = source.near_walls();
+    if let Some(walls) = walls.as_ref().filter(|w| !w.trials.is_empty()) {
+        eprintln!("warning: {}", walls_words(walls, source.trials.len()));
+    }
     let (base, measured, knobs) = search_start(&args, &source)?;
     // Towards the start, where there is a pull.
     let prior = (args.prior_weight > 0.0).then(|| Prior {
@@ -297,19 +301,48 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     .with_context(|| format!("cannot write {}", args.output.display()))?;
     let mut out = std::io::stdout().lock();
     print_report(&calibration, &measured, plan.prior.as_ref(), &mut out)?;
+    if let Some(walls) = &walls {
+        writeln!(
+            out,
+            "walls:      {}",
+            walls_words(walls, source.trials.len())
+        )?;
+    }
     writeln!(out, "wrote:      {}", args.output.display())?;
     if let Some(path) = &args.report {
-        let text = serde_json::to_string_pretty(&report_json(
-            &calibration,
-            &measured,
-            plan.prior.as_ref(),
-            &source_name,
-        ))?;
+        let mut report = report_json(&calibration, &measured, plan.prior.as_ref(), &source_name);
+        report["walls"] = walls.as_ref().map_or(serde_json::Value::Null, |w| {
+            json!({
+                "reach_m": w.reach_m,
+                "trials": w.trials.iter().map(|&(id, near)| json!({
+                    "evaluation_id": id,
+                    "nearest_wall_m": near,
+                })).collect::<Vec<_>>(),
+            })
+        });
+        let text = serde_json::to_string_pretty(&report)?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
         writeln!(out, "report:     {}", path.display())?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What a record's trials near its cage's walls are, in words.
+fn walls_words(walls: &NearWalls, trials: usize) -> String {
+    if walls.trials.is_empty() {
+        return format!(
+            "no trial's marker came within the robot's reach ({:.2} m) of the cage's walls",
+            walls.reach_m
+        );
+    }
+    let ids: Vec<String> = walls.trials.iter().map(|(id, _)| id.to_string()).collect();
+    format!(
+        "{} of the {trials} trials came within the robot's reach ({:.2} m) of the cage's walls (evaluations {}): where a wall stopped the robot, the distance is the wall's, and the model, simulated without walls, is fitted to it all the same",
+        walls.trials.len(),
+        walls.reach_m,
+        ids.join(", ")
+    )
 }
 
 fn print_report(

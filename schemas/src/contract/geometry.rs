@@ -207,6 +207,51 @@ fn place(poses: &[Option<Pose>], (body, p): Fixed) -> Option<DVec3> {
     Some(poses.get(body).copied().flatten()?.apply(p))
 }
 
+/// Every body of `robot` at rest, as built.
+fn rest_poses(robot: &proto::RobotDescription) -> Vec<Option<Pose>> {
+    robot
+        .bodies
+        .iter()
+        .map(|b| {
+            let rotation = b.rest_rotation.as_ref().map_or(glam::DQuat::IDENTITY, |q| {
+                glam::DQuat::from_xyzw(q.x, q.y, q.z, q.w)
+            });
+            Some(Pose {
+                translation_m: dvec3(b.rest_position_m.as_ref()),
+                rotation,
+            })
+        })
+        .collect()
+}
+
+/// How far `robot` reaches from its marker in the ground plane: the
+/// farthest foot from the marker at rest (its centre's distance plus its
+/// radius), and a stroke more for each joint between the sections in a
+/// row (a Stewart platform extended at most a stroke). With the marker
+/// within this distance of a wall, the robot may have touched it. `None`
+/// for a description without a marker or feet.
+pub fn reach_from_marker_m(robot: &proto::RobotDescription) -> Option<f64> {
+    let geometry = RobotGeometry::new(robot);
+    let poses = rest_poses(robot);
+    let marker = geometry.marker(&poses)?.truncate();
+    let farthest = robot
+        .feet
+        .iter()
+        .enumerate()
+        .filter_map(|(i, foot)| {
+            let at = geometry.foot(&poses, i)?.truncate();
+            Some(at.distance(marker) + foot.radius_m.max(0.0))
+        })
+        .reduce(f64::max)?;
+    let stroke = robot
+        .actuators
+        .iter()
+        .map(|a| a.stroke_m.max(0.0))
+        .fold(0.0, f64::max);
+    let joints = geometry.sections().len().saturating_sub(1) as f64;
+    Some(farthest + joints * stroke)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -283,5 +328,73 @@ mod tests {
         assert_eq!(geometry.touching_feet_xy(&poses, 0b10).len(), 0);
         assert_eq!(geometry.foot(&poses[..0], 0), None);
         assert_eq!(geometry.foot(&[None, poses[1]], 0), None);
+    }
+
+    #[test]
+    fn the_reach_from_the_marker_is_the_farthest_foot_at_rest_and_a_stroke_a_joint() {
+        let v = |x, y, z| Some(proto::Vector3 { x, y, z });
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let section = |name: &str, x: f64, turned: bool| proto::Body {
+            name: name.into(),
+            kind: proto::BodyKind::Section as i32,
+            rest_position_m: v(x, 0.0, 0.0),
+            // A quarter turn about z: the body's +x is the world's +y.
+            rest_rotation: Some(if turned {
+                proto::Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: h,
+                    w: h,
+                }
+            } else {
+                proto::Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                }
+            }),
+            ..Default::default()
+        };
+        let foot = |body_index, x, radius_m| proto::Foot {
+            body_index,
+            position_m: v(x, 0.0, 0.0),
+            radius_m,
+            ..Default::default()
+        };
+        let robot = proto::RobotDescription {
+            bodies: vec![section("front", 1.0, false), section("back", -1.0, true)],
+            // The marker above the front section's origin, (1, 0) on the
+            // ground; the back section's foot 0.5 along its x, the world's
+            // y: (−1, 0.5), √(4 + 0.25) m from the marker, and its 0.05 m.
+            feet: vec![foot(0, 0.3, 0.02), foot(1, 0.5, 0.05)],
+            actuators: vec![
+                proto::Actuator {
+                    stroke_m: 0.1,
+                    ..Default::default()
+                },
+                proto::Actuator {
+                    stroke_m: 0.08,
+                    ..Default::default()
+                },
+            ],
+            marker: Some(proto::Marker {
+                body_index: 0,
+                position_m: v(0.0, 0.0, 0.4),
+                radius_m: 0.03,
+            }),
+            ..Default::default()
+        };
+        let reach = reach_from_marker_m(&robot).expect("a reach");
+        // Two sections: one joint, the longest stroke.
+        assert!(
+            (reach - (4.25f64.sqrt() + 0.05 + 0.1)).abs() < 1e-12,
+            "{reach}"
+        );
+        let without_marker = proto::RobotDescription {
+            marker: None,
+            ..robot
+        };
+        assert_eq!(reach_from_marker_m(&without_marker), None);
     }
 }

@@ -30,14 +30,14 @@ mod valves;
 
 pub use ga_config::{GaConfig, GaConfigError};
 pub use genome::{Genome, GenomeError, GenomeJson, MAX_CYCLE_PERIOD, MIN_CYCLE_PERIOD};
-pub use geometry::RobotGeometry;
+pub use geometry::{RobotGeometry, reach_from_marker_m};
 pub use grid::{DEFAULT_POSE_GRID_BITS, POSE_GRID_BITS, PoseGrid};
 pub use observation::Observation;
 pub(crate) use sample::decode_poses;
 pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
     TrialEvidence, TrialFailure, TrialResult, camera_track, contact_bits, evaluation_message,
-    marker_displacement_xy, timestamp, track_distance_error_m, transforms_message,
+    marker_displacement_xy, nearest_wall_m, timestamp, track_distance_error_m, transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

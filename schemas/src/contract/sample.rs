@@ -489,6 +489,21 @@ pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
         .collect()
 }
 
+/// How near the marker came to the walls of `cage` in an evaluation, from
+/// its detections: the least distance, metres (negative outside the
+/// cage), over those that found it in the attempt that gave the
+/// evaluation (the last: a failed attempt's images are on the record under
+/// the same id), before, during and after the trial. `None` where none
+/// found it.
+pub fn nearest_wall_m(markers: &[proto::MarkerDetection], cage: &proto::Cage) -> Option<f64> {
+    let last = markers.iter().map(|m| m.attempt).max()?;
+    markers
+        .iter()
+        .filter(|m| m.attempt == last && m.found)
+        .map(|m| (cage.length_m / 2.0 - m.x_m.abs()).min(cage.width_m / 2.0 - m.y_m.abs()))
+        .reduce(f64::min)
+}
+
 /// How far a tracked marker's path is from a simulated one, metres: the
 /// root mean square, over the track's points, of the difference between
 /// the two distances from where each started (a robot's heading is not
@@ -707,5 +722,46 @@ pub(crate) mod tests {
             StepSample::from_message(&message),
             Err(ContractError::FootContacts { step: 4, count: 6 })
         );
+    }
+
+    #[test]
+    fn the_nearest_wall_is_of_the_scoring_attempt_s_found_markers_before_during_and_after() {
+        let cage = proto::Cage {
+            length_m: 4.0,
+            width_m: 2.0,
+            edge_margin_m: 0.25,
+        };
+        let seen = |attempt, phase: proto::CameraPhase, found, x_m, y_m| proto::MarkerDetection {
+            attempt,
+            phase: phase as i32,
+            found,
+            x_m,
+            y_m,
+            ..Default::default()
+        };
+        use proto::CameraPhase::{After, Before, During};
+        let markers = [
+            // A failed first attempt that ended on the far wall.
+            seen(1, Before, true, 0.0, 0.0),
+            seen(1, After, true, 1.95, 0.0),
+            // The second: 1.5 m from the ends and 0.6 m from a side
+            // (1 − 0.4) before; during, 2 − 1.7 = 0.3 m from an end; after,
+            // not found where it says 0.1 m.
+            seen(2, Before, true, 0.5, -0.4),
+            seen(2, During, true, -1.7, 0.2),
+            seen(2, After, false, 1.9, 0.0),
+        ];
+        let near = nearest_wall_m(&markers, &cage).expect("found");
+        assert!((near - 0.3).abs() < 1e-12, "{near}");
+        // Outside the cage: negative.
+        let outside = [seen(1, After, true, 0.0, -1.2)];
+        let near = nearest_wall_m(&outside, &cage).expect("found");
+        assert!((near + 0.2).abs() < 1e-12, "{near}");
+        // None found, or none at all.
+        assert_eq!(
+            nearest_wall_m(&[seen(1, After, false, 0.0, 0.0)], &cage),
+            None
+        );
+        assert_eq!(nearest_wall_m(&[], &cage), None);
     }
 }

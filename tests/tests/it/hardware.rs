@@ -1251,10 +1251,21 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
         succeeded(&output);
         let recording = read(&record);
         assert_complete(&recording, 16);
-        // The record keeps how the daemon observed its trials.
+        // The record keeps how the daemon observed its trials, and the
+        // cage its camera saw them in (the arena's, the default margin).
         assert_eq!(recording.run.settle_ns, 500_000_000);
         assert_eq!(recording.run.contact_threshold_m, 0.006);
+        assert_eq!(
+            recording.run.cage,
+            Some(proto::Cage {
+                length_m: 4.0,
+                width_m: 4.0,
+                edge_margin_m: 0.25,
+            })
+        );
         let report = calibrated_push_force(&record);
+        let cage = recording.run.cage.expect("a cage");
+        assert_near_walls(&report, &recording, &cage);
         let found = &report["parameters"][0];
         let estimate = found["estimate"].as_f64().expect("estimate");
         let tolerance = found["tolerance"].as_f64().expect("tolerance");
@@ -1272,6 +1283,123 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
         let loss = |when: &str| report[when]["loss"].as_f64().expect("loss");
         assert!(loss("after") <= loss("before"), "{report}");
     }
+}
+
+#[test]
+fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall() {
+    let dir = tempfile::tempdir().expect("dir");
+    // A 2.8 m arena: the marker starts 0.34 m ahead of the middle, 1.06 m
+    // from the wall ahead, so that trials that end a little forward come
+    // within the robot's reach of it and the others do not.
+    let arena = dir.path().join("arena.toml");
+    std::fs::write(
+        &arena,
+        "cage_px = [20.0, 20.0, 580.0, 580.0]\ncage_m = [2.8, 2.8]\n",
+    )
+    .expect("toml");
+    let arena = arena.to_str().expect("utf-8");
+    let emulator = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "8")
+        .args(["--camera-config", arena])
+        .output()
+        .expect("evolve runs");
+    succeeded(&output);
+    let recording = read(&record);
+    assert_complete(&recording, 8);
+    let cage = recording.run.cage.expect("a cage on the record");
+    assert_eq!((cage.length_m, cage.width_m), (2.8, 2.8));
+    let report_path = dir.path().join("report.json");
+    let output = Command::new(binary("evolve"))
+        .arg("calibrate")
+        .arg(&record)
+        .arg("-o")
+        .arg(dir.path().join("calibrated.toml"))
+        .args(["--param", "actuator.push_force_n", "--evaluations", "1"])
+        .args(["--restarts", "1", "--replicas", "1", "--threads", "2"])
+        .arg("--report")
+        .arg(&report_path)
+        .output()
+        .expect("evolve calibrate runs");
+    succeeded(&output);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).expect("the report"))
+            .expect("JSON");
+    let listed = assert_near_walls(&report, &recording, &cage);
+    // Some trials, not all: the test tells the near from the far.
+    assert!(
+        !listed.is_empty() && listed.len() < 8,
+        "{listed:?}: {}",
+        report["walls"]
+    );
+    // The warning names them.
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let ids: Vec<String> = listed.iter().map(|(id, _)| id.to_string()).collect();
+    assert!(
+        stderr.contains(&format!(
+            "warning: {} of the 8 trials came within the robot's reach (0.98 m) of the cage's walls (evaluations {})",
+            listed.len(),
+            ids.join(", ")
+        )),
+        "{stderr}"
+    );
+}
+
+/// The robot's reach from its marker in the ground plane, by the design's
+/// numbers (docs/design.md, "The robot"): the marker above the front
+/// section's upper foot, at x = +342 mm, y = 0; the farthest feet the back
+/// section's lower ones, at x = −342 mm and y = ±342 mm (the 724 mm
+/// frames' corners, less the feet's 20 mm radius), 20 mm in radius; and a
+/// 100 mm stroke more for each of the two Stewart platforms.
+fn nominal_reach_m() -> f64 {
+    0.684f64.hypot(0.342) + 0.020 + 2.0 * 0.100
+}
+
+/// A calibration report's `walls` against the record: the trials whose
+/// marker, in any image of the attempt that scored them (or on their
+/// track), was within the robot's reach of `cage`'s walls. Returns them
+/// (evaluation id, least distance).
+fn assert_near_walls(
+    report: &serde_json::Value,
+    recording: &Recording,
+    cage: &proto::Cage,
+) -> Vec<(u64, f64)> {
+    let walls = &report["walls"];
+    let reach = walls["reach_m"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{walls}"));
+    assert!((reach - nominal_reach_m()).abs() < 1e-9, "{reach}");
+    let mut expected = Vec::new();
+    for e in &recording.evaluations {
+        let scored = e.markers.iter().map(|m| m.attempt).max().expect("markers");
+        let nearest = e
+            .markers
+            .iter()
+            .filter(|m| m.found && m.attempt == scored)
+            .map(|m| (cage.length_m / 2.0 - m.x_m.abs()).min(cage.width_m / 2.0 - m.y_m.abs()))
+            .fold(f64::INFINITY, f64::min);
+        if nearest < reach {
+            expected.push((e.evaluation.id, nearest));
+        }
+    }
+    let listed: Vec<(u64, f64)> = walls["trials"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{walls}"))
+        .iter()
+        .map(|t| {
+            (
+                t["evaluation_id"].as_u64().expect("an id"),
+                t["nearest_wall_m"].as_f64().expect("a distance"),
+            )
+        })
+        .collect();
+    assert_eq!(listed.len(), expected.len(), "{listed:?} {expected:?}");
+    for ((id, near), (want_id, want)) in listed.iter().zip(&expected) {
+        assert_eq!(id, want_id, "{listed:?} {expected:?}");
+        assert!((near - want).abs() < 1e-12, "{listed:?} {expected:?}");
+    }
+    listed
 }
 
 /// A model-assisted run of 8 hardware trials (4 initial) against
