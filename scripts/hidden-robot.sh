@@ -5,13 +5,14 @@
 
 # Makes the folder $out (and sets $out to its absolute path) for the
 # measurement named $1 of settings $2, with a token and a square arena of
-# $3 metres (4 if not given) at 200 px/m, the camera's image the arena and
-# 20 px around it, the robot carried back to the middle when the marker
-# ends within $4 metres of a wall (0.6 if not given). A folder that holds
+# $3 metres (4 if not given) at $5 px/m (200 if not given), the camera's
+# image the arena and 20 px around it, the robot carried back to the
+# middle when the marker ends within $4 metres of a wall (0.6 if not
+# given). A folder that holds
 # runs of other settings is refused: a run there is kept and the next run
 # of the script does only what is missing.
 prepare_out() {
-    local name="$1" settings="$2" arena_m="${3:-4}" margin_m="${4:-0.6}"
+    local name="$1" settings="$2" arena_m="${3:-4}" margin_m="${4:-0.6}" px_per_m="${5:-200}"
     if ! [[ "$arena_m" =~ ^[0-9]+$ ]] || [ "$arena_m" -lt 3 ] || [ "$arena_m" -gt 12 ]; then
         echo "the arena is $arena_m m; give whole metres, 3 to 12" >&2
         exit 2
@@ -21,10 +22,15 @@ prepare_out() {
         echo "the edge margin is $margin_m m; give metres from 0 to under half the arena's $arena_m" >&2
         exit 2
     fi
-    # A 4 m arena and a 0.6 m margin say nothing of themselves, so that
-    # earlier folders stay valid.
+    if ! [[ "$px_per_m" =~ ^[0-9]+$ ]] || [ "$px_per_m" -lt 50 ] || [ "$px_per_m" -gt 400 ]; then
+        echo "the camera sees $px_per_m px/m; give whole pixels a metre, 50 to 400" >&2
+        exit 2
+    fi
+    # A 4 m arena, a 0.6 m margin and 200 px/m say nothing of themselves,
+    # so that earlier folders stay valid.
     [ "$arena_m" != 4 ] && settings="$settings, arena $arena_m m"
     [ "$margin_m" != 0.6 ] && settings="$settings, edge margin $margin_m m"
+    [ "$px_per_m" != 200 ] && settings="$settings, $px_per_m px/m"
     mkdir -p "$out"
     out="$(cd "$out" && pwd)"
     if [ -e "$out/settings" ] && [ "$(cat "$out/settings")" != "$settings" ]; then
@@ -33,7 +39,7 @@ prepare_out() {
     fi
     echo "$settings" > "$out/settings"
     (umask 077; echo "$name" > "$out/token")
-    local far_px=$((20 + 200 * arena_m))
+    local far_px=$((20 + px_per_m * arena_m))
     cat > "$out/arena.toml" <<ARENA
 cage_px = [20.0, 20.0, $far_px.0, $far_px.0]
 cage_m = [$arena_m.0, $arena_m.0]

@@ -71,6 +71,11 @@ pub enum LinkError {
     Camera(String),
 }
 
+/// The largest frame the emulator's camera may send: its PNG of a 12 m
+/// arena at 200 px/m (2440 px square) is 11 MB, past gRPC's default limit
+/// of 4 MiB.
+const CAMERA_FRAME_LIMIT_BYTES: usize = 64 << 20;
+
 enum Camera {
     Emulator(OverheadCameraClient<Channel>),
     Dir(DirCamera),
@@ -234,7 +239,10 @@ fn open_camera(
                     options.url
                 )));
             }
-            Camera::Emulator(OverheadCameraClient::new(channel.clone()))
+            Camera::Emulator(
+                OverheadCameraClient::new(channel.clone())
+                    .max_decoding_message_size(CAMERA_FRAME_LIMIT_BYTES),
+            )
         }
         CameraSpec::Dir(dir) => Camera::Dir(DirCamera {
             dir: dir.clone(),

@@ -1286,6 +1286,34 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
 }
 
 #[test]
+fn the_emulator_s_camera_sends_frames_of_a_12_m_arena_larger_than_grpc_s_default_limit() {
+    let dir = tempfile::tempdir().expect("dir");
+    // 2440 px square: its PNG is about 11 MB, past gRPC's 4 MiB default.
+    let arena = dir.path().join("arena.toml");
+    std::fs::write(
+        &arena,
+        "cage_px = [20.0, 20.0, 2420.0, 2420.0]\ncage_m = [12.0, 12.0]\n",
+    )
+    .expect("toml");
+    let arena = arena.to_str().expect("utf-8");
+    let emulator = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
+    let record = dir.path().join("hw.mcap");
+    let output = emulator
+        .evolve(&record, "1", "2")
+        .args(["--camera-config", arena])
+        .output()
+        .expect("evolve runs");
+    succeeded(&output);
+    let recording = read(&record);
+    assert_complete(&recording, 2);
+    // Each trial scored from its two images, found in the big frames.
+    for e in &recording.evaluations {
+        let found: Vec<bool> = e.markers.iter().map(|m| m.found).collect();
+        assert_eq!(found, [true, true], "evaluation {}", e.evaluation.id);
+    }
+}
+
+#[test]
 fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall() {
     let dir = tempfile::tempdir().expect("dir");
     // A 2.8 m arena: the marker starts 0.34 m ahead of the middle, 1.06 m
