@@ -8,7 +8,9 @@ use nonaped_schemas::proto;
 /// A trial that could not be completed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RobotError {
-    #[error("the simulation diverged at step {step} (non-finite state)")]
+    #[error(
+        "the simulation diverged at step {step} (a non-finite state, or an actuator through its end stop)"
+    )]
     Diverged { step: u32 },
     #[error("robot failure: {0}")]
     Failure(String),

@@ -136,8 +136,9 @@ impl SimRobot {
         for _ in 0..observation.settle_steps() {
             world.step();
         }
-        let settled = world.sample(TRIAL_STEPS).marker_m;
-        if !settled.is_finite() {
+        let at_rest = world.sample(TRIAL_STEPS);
+        let settled = at_rest.marker_m;
+        if !world::is_finite(&at_rest) || !world.joints_hold(&at_rest) {
             return Err(RobotError::Diverged { step: TRIAL_STEPS });
         }
         let mut fitness = gait_fitness(&samples)?;
@@ -153,7 +154,8 @@ impl SimRobot {
 
 /// Drives `world` through `schedule`, a control step a word, and samples
 /// the end of each step (`sensed` sees each sample first); a step whose
-/// state is not finite is the divergence it is.
+/// state is not finite, or has an actuator through its end stop, is the
+/// divergence it is.
 fn run_schedule(
     world: &mut SimWorld,
     schedule: &ValveSchedule,
@@ -165,7 +167,7 @@ fn run_schedule(
         world.set_valves(valves);
         world.step();
         let mut sample = world.sample(step);
-        if !world::is_finite(&sample) {
+        if !world::is_finite(&sample) || !world.joints_hold(&sample) {
             return Err(RobotError::Diverged { step });
         }
         sensed(&mut sample);
@@ -401,6 +403,47 @@ mod tests {
             })
             .collect();
         ValveSchedule::new(words).expect("210 words")
+    }
+
+    #[test]
+    fn a_trial_whose_actuators_go_through_their_end_stops_is_a_divergence_not_a_walk() {
+        // A model step's candidate of a model-assisted run (a light centre
+        // section, a fast pull) and the gait its GA sent: in that
+        // candidate the rods passed their stops by 69 mm at step 32, and
+        // from step 110 on the robot flew, 55 m up and 109 m forward,
+        // every value finite. Its GA took that for a walk of 135 m.
+        let params = RobotParams::from_toml_str(
+            "[contact]\nground_friction = 0.5477263772788931\n\
+             [actuator]\npush_force_n = 50.208963179388995\n\
+             pull_force_n = 31.116274443933506\n\
+             max_speed_m_per_s = 0.9667419926813948\n\
+             pull_speed_m_per_s = 1.483943863519271\n\
+             valve_delay_s = 0.012548164022042375\n\
+             passive_friction_n = 4.411346106474653\n\
+             [mass]\ncenter_section_kg = 4.29581\nedge_section_kg = 1.134115\n",
+        )
+        .expect("parameters");
+        let genome = nonaped_schemas::contract::Genome::from_json_str(
+            r#"{"init": [1, 1, 1, 0, 1, 0, 0, 1, 0, 1, 0, 1, 0, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 0],
+                "switch_a": [14, 8, 2, 3, 8, 11, 12, 10, 13, 8, 1, 9, 1, 8, 8, 11, 1, 7, 8, 4, 11, 1, 11, 4],
+                "switch_b": [1, 7, 13, 12, 7, 4, 3, 5, 2, 7, 14, 6, 14, 7, 7, 4, 14, 8, 7, 11, 4, 14, 4, 11]}"#,
+        )
+        .expect("genome");
+        let mut robot = SimRobot::new(params).expect("valid");
+        let schedule = genome.expand();
+        match robot.run_trial(&schedule) {
+            Err(RobotError::Diverged { step }) => assert!(step <= 110, "at step {step}"),
+            other => panic!("not a divergence: {:?}", other.map(|t| t.fitness.value)),
+        }
+        let observed = robot.simulate_observed(&schedule, &Observation::DEFAULT, Start::REST);
+        assert!(
+            matches!(observed, Err(RobotError::Diverged { .. })),
+            "{:?}",
+            observed.map(|t| t.fitness.settled_marker_displacement_m)
+        );
+        // The nominal robot walks the same gait within its strokes.
+        let walked = self::robot().run_trial(&schedule).expect("a walk");
+        assert!(walked.fitness.value.abs() < 3.0, "{}", walked.fitness.value);
     }
 
     #[test]

@@ -322,6 +322,27 @@ impl SimWorld {
     }
 }
 
+/// How far past either end of its stroke, as a share of the stroke, an
+/// actuator may be before its joint is taken as broken. The solver lets an
+/// end stop be passed by millimetres (2.4 mm at most over the committed
+/// fixture's 1,260 samples); rods that have gone a quarter of the stroke
+/// through their stop are no longer physics, and such a state goes on to
+/// throw the robot tens of metres (docs/design.md, "The simulation").
+const STROKE_OVERRUN: f64 = 0.25;
+
+impl SimWorld {
+    /// Every actuator within its stroke, give or take [`STROKE_OVERRUN`]:
+    /// its joint held.
+    pub(super) fn joints_hold(&self, sample: &StepSample) -> bool {
+        let stroke = self.model.params.actuator.stroke_m;
+        let slack = STROKE_OVERRUN * stroke;
+        sample
+            .actuator_extension_m
+            .iter()
+            .all(|&e| (-slack..=stroke + slack).contains(&e))
+    }
+}
+
 /// No NaN or infinity anywhere in the sample: the physics held.
 pub(super) fn is_finite(sample: &StepSample) -> bool {
     sample.center_of_mass_m.is_finite()
