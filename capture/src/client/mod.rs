@@ -71,9 +71,9 @@ pub enum LinkError {
     Camera(String),
 }
 
-/// The largest frame the emulator's camera may send: its PNG of a 12 m
-/// arena at 200 px/m (2440 px square) is 11 MB, past gRPC's default limit
-/// of 4 MiB.
+/// The largest frame the emulator's camera may send: its PNG of a 9 m
+/// arena at 200 px/m (1820 px square) is about 6 MB, of a 12 m one 11 MB,
+/// past gRPC's default limit of 4 MiB.
 const CAMERA_FRAME_LIMIT_BYTES: usize = 64 << 20;
 
 enum Camera {

@@ -1285,27 +1285,36 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
     }
 }
 
-#[test]
-fn the_emulator_s_camera_sends_frames_of_a_12_m_arena_larger_than_grpc_s_default_limit() {
-    let dir = tempfile::tempdir().expect("dir");
-    // 2440 px square: its PNG is about 11 MB, past gRPC's 4 MiB default.
-    let arena = dir.path().join("arena.toml");
+/// One generation of `trials` random genomes on the nominal emulator in a
+/// square arena of `side_m` at 200 px/m, recorded in `dir`: the record and
+/// what it holds, every trial complete.
+fn evolved_in_arena(dir: &Path, side_m: f64, trials: usize) -> (PathBuf, Recording) {
+    let arena = dir.join("arena.toml");
+    let far_px = 20.0 + 200.0 * side_m;
     std::fs::write(
         &arena,
-        "cage_px = [20.0, 20.0, 2420.0, 2420.0]\ncage_m = [12.0, 12.0]\n",
+        format!("cage_px = [20.0, 20.0, {far_px:.1}, {far_px:.1}]\ncage_m = [{side_m:.1}, {side_m:.1}]\n"),
     )
     .expect("toml");
     let arena = arena.to_str().expect("utf-8");
     let emulator = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
-    let record = dir.path().join("hw.mcap");
+    let record = dir.join("hw.mcap");
     let output = emulator
-        .evolve(&record, "1", "2")
+        .evolve(&record, "1", &trials.to_string())
         .args(["--camera-config", arena])
         .output()
         .expect("evolve runs");
     succeeded(&output);
     let recording = read(&record);
-    assert_complete(&recording, 2);
+    assert_complete(&recording, trials);
+    (record, recording)
+}
+
+#[test]
+fn the_emulator_s_camera_sends_frames_of_a_large_arena_past_grpc_s_default_limit() {
+    let dir = tempfile::tempdir().expect("dir");
+    // 1820 px square: its PNG is about 6 MB, past gRPC's 4 MiB default.
+    let (_, recording) = evolved_in_arena(dir.path(), 9.0, 2);
     // Each trial scored from its two images, found in the big frames.
     for e in &recording.evaluations {
         let found: Vec<bool> = e.markers.iter().map(|m| m.found).collect();
@@ -1319,23 +1328,7 @@ fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall()
     // A 2.8 m arena: the marker starts 0.34 m ahead of the middle, 1.06 m
     // from the wall ahead, so that trials that end a little forward come
     // within the robot's reach of it and the others do not.
-    let arena = dir.path().join("arena.toml");
-    std::fs::write(
-        &arena,
-        "cage_px = [20.0, 20.0, 580.0, 580.0]\ncage_m = [2.8, 2.8]\n",
-    )
-    .expect("toml");
-    let arena = arena.to_str().expect("utf-8");
-    let emulator = Emulator::start(&["--speed", "max", "--camera-config", arena], RELAXED_LINK);
-    let record = dir.path().join("hw.mcap");
-    let output = emulator
-        .evolve(&record, "1", "8")
-        .args(["--camera-config", arena])
-        .output()
-        .expect("evolve runs");
-    succeeded(&output);
-    let recording = read(&record);
-    assert_complete(&recording, 8);
+    let (record, recording) = evolved_in_arena(dir.path(), 2.8, 8);
     let cage = recording.run.cage.expect("a cage on the record");
     assert_eq!((cage.length_m, cage.width_m), (2.8, 2.8));
     let report_path = dir.path().join("report.json");
