@@ -138,7 +138,7 @@ impl SimRobot {
         }
         let at_rest = world.sample(TRIAL_STEPS);
         let settled = at_rest.marker_m;
-        if !world::is_finite(&at_rest) || !world.joints_hold(&at_rest) {
+        if !world.physics_held(&at_rest) {
             return Err(RobotError::Diverged { step: TRIAL_STEPS });
         }
         let mut fitness = gait_fitness(&samples)?;
@@ -167,7 +167,7 @@ fn run_schedule(
         world.set_valves(valves);
         world.step();
         let mut sample = world.sample(step);
-        if !world::is_finite(&sample) || !world.joints_hold(&sample) {
+        if !world.physics_held(&sample) {
             return Err(RobotError::Diverged { step });
         }
         sensed(&mut sample);

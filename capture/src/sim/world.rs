@@ -331,25 +331,21 @@ impl SimWorld {
 const STROKE_OVERRUN: f64 = 0.25;
 
 impl SimWorld {
-    /// Every actuator within its stroke, give or take [`STROKE_OVERRUN`]:
-    /// its joint held.
-    pub(super) fn joints_hold(&self, sample: &StepSample) -> bool {
+    /// The physics held in `sample`: no NaN or infinity anywhere, and every
+    /// actuator within its stroke, give or take [`STROKE_OVERRUN`] (its
+    /// joint held).
+    pub(super) fn physics_held(&self, sample: &StepSample) -> bool {
         let stroke = self.model.params.actuator.stroke_m;
         let slack = STROKE_OVERRUN * stroke;
-        sample
-            .actuator_extension_m
-            .iter()
-            .all(|&e| (-slack..=stroke + slack).contains(&e))
+        sample.center_of_mass_m.is_finite()
+            && sample
+                .actuator_extension_m
+                .iter()
+                .all(|&e| (-slack..=stroke + slack).contains(&e))
+            && sample
+                .body_poses
+                .iter()
+                .flatten()
+                .all(|p| p.translation_m.is_finite() && p.rotation.is_finite())
     }
-}
-
-/// No NaN or infinity anywhere in the sample: the physics held.
-pub(super) fn is_finite(sample: &StepSample) -> bool {
-    sample.center_of_mass_m.is_finite()
-        && sample.actuator_extension_m.iter().all(|v| v.is_finite())
-        && sample
-            .body_poses
-            .iter()
-            .flatten()
-            .all(|p| p.translation_m.is_finite() && p.rotation.is_finite())
 }
