@@ -10,6 +10,7 @@ pub mod tracker;
 #[cfg(target_os = "linux")]
 pub mod v4l2;
 
+use nonaped_schemas::proto;
 use serde::{Deserialize, Serialize};
 
 /// The paper's cage: 3.05 m by 1.22 m.
@@ -154,10 +155,19 @@ impl CameraConfig {
         ((u_px - (l + r) / 2.0) / sx, ((t + b) / 2.0 - v_px) / sy)
     }
 
+    /// The cage, as a record keeps it (`/run`'s `cage`).
+    pub fn cage(&self) -> proto::Cage {
+        let [length_m, width_m] = self.cage_m;
+        proto::Cage {
+            length_m,
+            width_m,
+            edge_margin_m: self.edge_margin_m,
+        }
+    }
+
     /// Whether a point of the cage is within the edge margin of a wall.
     pub fn near_edge(&self, x_m: f64, y_m: f64) -> bool {
-        let margin = self.edge_margin_m;
-        x_m.abs() > self.cage_m[0] / 2.0 - margin || y_m.abs() > self.cage_m[1] / 2.0 - margin
+        self.cage().wall_distance_m(x_m, y_m) < self.edge_margin_m
     }
 }
 

@@ -691,12 +691,7 @@ impl Robot for HardwareRobot {
     }
 
     fn cage(&self) -> Option<proto::Cage> {
-        let [length_m, width_m] = self.camera_config.cage_m;
-        Some(proto::Cage {
-            length_m,
-            width_m,
-            edge_margin_m: self.camera_config.edge_margin_m,
-        })
+        Some(self.camera_config.cage())
     }
 
     fn run_trial(&mut self, schedule: &ValveSchedule) -> Result<Trial, RobotError> {

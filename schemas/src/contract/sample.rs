@@ -500,8 +500,16 @@ pub fn nearest_wall_m(markers: &[proto::MarkerDetection], cage: &proto::Cage) ->
     markers
         .iter()
         .filter(|m| m.attempt == last && m.found)
-        .map(|m| (cage.length_m / 2.0 - m.x_m.abs()).min(cage.width_m / 2.0 - m.y_m.abs()))
+        .map(|m| cage.wall_distance_m(m.x_m, m.y_m))
         .reduce(f64::min)
+}
+
+impl proto::Cage {
+    /// How far a point of the cage (metres from its centre, x along its
+    /// length) is from the nearest wall; negative outside.
+    pub fn wall_distance_m(&self, x_m: f64, y_m: f64) -> f64 {
+        (self.length_m / 2.0 - x_m.abs()).min(self.width_m / 2.0 - y_m.abs())
+    }
 }
 
 /// How far a tracked marker's path is from a simulated one, metres: the
