@@ -32,6 +32,12 @@
 //! estimates' covariance in logarithms. Every fourth trial (by
 //! default) is held out of the fit and only measured, before and after.
 //!
+//! A trial whose marker came within the robot's reach of its cage's walls
+//! is censored ([`WallTrials`]): the simulation has no walls, so its
+//! distance is a lower bound, the first term `min(0, |d_sim| − |d_robot|)`,
+//! and its contacts and track count up to where its track first came
+//! within the reach.
+//!
 //! A [`Prior`] may pull the estimate towards values believed beforehand
 //! (the start's): the search then minimises the loss plus its penalty,
 //! and every loss reported is the trials' alone.
@@ -42,7 +48,7 @@ use cmaes::{CMAESOptions, DVector};
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
-    FOOT_COUNT, INIT_STEPS, Observation, contact_bits, marker_displacement_xy,
+    CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, contact_bits, marker_displacement_xy,
     track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
@@ -154,6 +160,26 @@ pub struct CalibrationPlan {
     pub rechecks: usize,
     /// A pull towards values believed beforehand; `None` for none.
     pub prior: Option<Prior>,
+    /// What is made of the trials that came within the robot's reach of
+    /// its cage's walls.
+    pub walls: WallTrials,
+}
+
+/// What a calibration makes of a trial whose marker came within the
+/// robot's reach of its cage's walls ([`RecordedTrials::near_walls`]),
+/// where a wall may have stopped or turned the robot, which the simulation
+/// has none of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum WallTrials {
+    /// Fitted as censored: its distance a lower bound (a simulation that
+    /// goes as far or further agrees with it; one that falls short is off
+    /// by as much), its contacts and track kept up to the first tracked
+    /// point within the reach (all dropped where the camera did not track
+    /// it, or the reach was met before it did).
+    #[default]
+    Censor,
+    /// Fitted as every other trial, as if the walls were not there.
+    Fit,
 }
 
 /// A pull of the estimate towards values believed beforehand (as a rule
@@ -225,6 +251,10 @@ struct Target {
     held_out: bool,
     /// The camera's track of the marker, where it followed it.
     track: Vec<(u64, glam::DVec2)>,
+    /// The distance a lower bound: a censored trial near a wall
+    /// ([`WallTrials::Censor`]; its contacts and track cut where it came
+    /// near).
+    censored: bool,
 }
 
 /// How far a parameter set is from the record's trials.
@@ -404,6 +434,9 @@ pub struct Calibration {
     pub bootstrap_refit: Option<&'static str>,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
+    /// Of the trials fitted and held out, those censored near the walls
+    /// ([`WallTrials::Censor`]).
+    pub censored_trials: usize,
     pub evaluations: usize,
     pub seconds: f64,
 }
@@ -562,9 +595,20 @@ pub fn default_knobs(params: &RobotParams) -> Vec<Knob> {
         .collect()
 }
 
-/// The record's trials as targets: distance, contacts, held out or not.
-fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>, CalibrationError> {
+/// The record's trials as targets: distance, contacts, held out or not,
+/// censored or not (`walls`).
+fn targets(
+    source: &RecordedTrials,
+    holdout_every: usize,
+    walls: WallTrials,
+) -> Result<Vec<Target>, CalibrationError> {
     let settled = source.observation.is_some();
+    // Where the walls are censored, the reach and the cage to measure the
+    // track against.
+    let near = match walls {
+        WallTrials::Censor => source.near_walls().zip(source.run.cage.as_ref()),
+        WallTrials::Fit => None,
+    };
     source
         .trials
         .iter()
@@ -573,7 +617,7 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
             let e = &trial.evaluation;
             let d =
                 marker_displacement_xy(e, settled).ok_or(CalibrationError::NoDisplacement(e.id))?;
-            Ok(Target {
+            let mut target = Target {
                 evaluation_id: e.id,
                 schedule: trial.schedule.clone(),
                 distance_m: d.length(),
@@ -583,9 +627,44 @@ fn targets(source: &RecordedTrials, holdout_every: usize) -> Result<Vec<Target>,
                     .map_or((1 << FOOT_COUNT) - 1, |o| o.sensed_feet),
                 held_out: held_out(i, holdout_every),
                 track: trial.track.clone(),
-            })
+                censored: false,
+            };
+            if let Some((walls, cage)) = &near
+                && walls.trials.iter().any(|&(id, _)| id == e.id)
+            {
+                target.censor(walls.reach_m, cage);
+            }
+            Ok(target)
         })
         .collect()
+}
+
+impl Target {
+    /// Censors a trial that came within `reach_m` of `cage`'s walls: its
+    /// distance a lower bound, its contacts and track kept only from
+    /// before the first tracked point within the reach (none where there
+    /// is no such point: the reach was met where the camera did not
+    /// track, before or after).
+    fn censor(&mut self, reach_m: f64, cage: &proto::Cage) {
+        self.censored = true;
+        let met = self
+            .track
+            .iter()
+            .find(|(_, p)| cage.wall_distance_m(p.x, p.y) < reach_m)
+            .map(|&(t_ns, _)| t_ns);
+        let Some(met_ns) = met.filter(|&t| t > 0) else {
+            self.track.clear();
+            self.contacts.clear();
+            return;
+        };
+        self.track.retain(|&(t, _)| t < met_ns);
+        // Sample i is read at the end of step i, (i + 1) steps after step
+        // 0's deadline (`track_distance_error_m`): those read before the
+        // reach was met are kept.
+        let read_before = met_ns.div_ceil(CONTROL_STEP_NS).saturating_sub(1) as usize;
+        self.contacts
+            .truncate(read_before.saturating_sub(INIT_STEPS as usize));
+    }
 }
 
 /// Whether the trial at `index` (from 0) of a record is held out of a fit
@@ -740,8 +819,15 @@ impl TrialFit {
             return TrialFit::FAILED;
         };
         let n = runs.len() as f64;
+        let error_m = runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m;
         TrialFit {
-            error_m: runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m,
+            // A censored trial's distance a lower bound: only falling
+            // short of it is an error.
+            error_m: if target.censored {
+                error_m.min(0.0)
+            } else {
+                error_m
+            },
             agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
             track_error_m: mean_of(runs.iter().filter_map(|r| r.2)),
         }
@@ -1419,7 +1505,7 @@ pub fn calibrate(
     {
         return Err(CalibrationError::BadPrior);
     }
-    let targets = targets(source, plan.holdout_every)?;
+    let targets = targets(source, plan.holdout_every, plan.walls)?;
     let fitted = targets.iter().filter(|t| !t.held_out).count();
     if fitted < 2 {
         return Err(CalibrationError::TooFew(source.trials.len()));
@@ -1784,6 +1870,7 @@ pub fn calibrate(
         bootstrap_refit: None,
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
+        censored_trials: targets.iter().filter(|t| t.censored).count(),
         evaluations,
         seconds: started.elapsed().as_secs_f64(),
     })
@@ -1983,6 +2070,110 @@ pub fn robot_words(run: &proto::Run) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A record of three trials in a 4 m by 4 m cage: one that kept 1.5 m
+    /// from the walls, one tracked that came within 0.8 m of one at 0.8 s,
+    /// one untracked that came within 0.5 m.
+    fn caged_trials() -> RecordedTrials {
+        let robot = SimRobot::new(RobotParams::default()).expect("the nominal robot");
+        let trial = |id: u64, track: Vec<(u64, glam::DVec2)>, nearest: f64| RecordedTrial {
+            genome: proto::Genome::default(),
+            schedule: nonaped_schemas::contract::ValveSchedule::constant(0)
+                .expect("all valves closed"),
+            evaluation: proto::Evaluation {
+                id,
+                marker_displacement_m: Some(proto::Vector3 {
+                    x: 0.3,
+                    y: 0.4,
+                    z: 0.0,
+                }),
+                ..Default::default()
+            },
+            contacts: (0..INIT_STEPS as usize + 100)
+                .map(|i| (i % 7 != 3).then_some(i as u16 & 0x1ff))
+                .collect(),
+            track,
+            nearest_wall_m: Some(nearest),
+        };
+        let at = |ms: u64, x: f64| (ms * 1_000_000, glam::DVec2::new(x, 0.0));
+        RecordedTrials {
+            run: proto::Run {
+                cage: Some(proto::Cage {
+                    length_m: 4.0,
+                    width_m: 4.0,
+                    edge_margin_m: 0.6,
+                }),
+                ..Default::default()
+            },
+            robot: Some(robot.description()),
+            params: RobotParams::default(),
+            observation: None,
+            trials: vec![
+                trial(1, vec![at(0, 0.0), at(400, 0.5)], 1.5),
+                trial(
+                    2,
+                    vec![at(0, 0.0), at(400, 0.5), at(800, 1.2), at(1200, 1.5)],
+                    0.5,
+                ),
+                trial(3, Vec::new(), 0.5),
+            ],
+            failed: 0,
+            completion: nonaped_schemas::Completion::Finished,
+            model_steps: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_trial_near_a_wall_is_censored_from_the_first_tracked_point_within_the_reach() {
+        let source = caged_trials();
+        let reach = source.near_walls().expect("a cage and a robot").reach_m;
+        // The nominal robot's reach, 0.98 m: the 0.8 m point within it,
+        // the 1.5 m ones outside.
+        assert!((0.9..1.1).contains(&reach), "reach {reach}");
+        let censored = targets(&source, 0, WallTrials::Censor).unwrap();
+        let fitted = targets(&source, 0, WallTrials::Fit).unwrap();
+        assert_eq!(
+            censored.iter().map(|t| t.censored).collect::<Vec<_>>(),
+            [false, true, true]
+        );
+        assert!(fitted.iter().all(|t| !t.censored));
+        // The far trial, and every trial fitted as the others, whole: 100
+        // gait steps' contacts and its track.
+        for t in [&censored[0], &fitted[1], &fitted[2]] {
+            assert_eq!(t.contacts.len(), 100);
+        }
+        assert_eq!(fitted[1].track.len(), 4);
+        // Met at 800 ms: the samples read before it are those of steps 0
+        // to 30 (step i read at (i + 1) × 25 ms), 31 of them, of which the
+        // first 10 are the init steps: 21 gait steps kept, the first 21.
+        assert_eq!(censored[1].contacts, fitted[1].contacts[..21]);
+        assert_eq!(
+            censored[1].track.iter().map(|p| p.0).collect::<Vec<_>>(),
+            [0, 400_000_000]
+        );
+        // Untracked: where it came near is not known, so nothing but its
+        // distance is kept.
+        assert!(censored[2].contacts.is_empty() && censored[2].track.is_empty());
+        assert_eq!(censored[2].distance_m, 0.5);
+    }
+
+    #[test]
+    fn a_censored_trial_s_distance_is_a_lower_bound() {
+        let source = caged_trials();
+        let targets = targets(&source, 0, WallTrials::Censor).unwrap();
+        let (free, walled) = (&targets[0], &targets[1]);
+        // Recorded 0.5 m: a simulation 0.2 m further is off by that on a
+        // free trial, not at all on a censored one; 0.2 m short, off by
+        // -0.2 m on both.
+        let further = [Some((0.6, 1.0, None)), Some((0.8, 1.0, None))];
+        let short = [Some((0.2, 1.0, None)), Some((0.4, 1.0, None))];
+        let error = |t: &Target, runs: &[Option<Run>]| TrialFit::of_runs(t, runs).error_m;
+        assert!((error(free, &further) - 0.2).abs() < 1e-12);
+        assert_eq!(error(walled, &further), 0.0);
+        assert!((error(free, &short) + 0.2).abs() < 1e-12);
+        assert!((error(walled, &short) + 0.2).abs() < 1e-12);
+        assert_eq!(TrialFit::of_runs(walled, &further).loss(), 0.0);
+    }
 
     #[test]
     fn a_prior_s_penalty_counts_each_shift_in_half_boxes() {

@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 use nonaped_schemas::contract::DEFAULT_POSE_GRID_BITS;
 
+use nonaped_evolve::calibrate::WallTrials;
+
 /// Evolve rhythmic open-loop gaits for the Nonaped and record every valve
 /// command, sensor sample and fitness to an MCAP file.
 ///
@@ -357,6 +359,19 @@ pub struct ModelArgs {
     /// at each) instead of beginning again at each.
     #[arg(long, requires = "model_assisted")]
     pub model_fresh_ga: bool,
+    /// What the candidate models make of the trials whose marker came
+    /// within the robot's reach of the cage's walls, as `evolve calibrate
+    /// --near-walls`: censor (its distance a lower bound, its contacts only
+    /// up to the first tracked point within the reach) or fit (as any other
+    /// trial, as runs recorded before this option did).
+    #[arg(
+        long,
+        value_enum,
+        value_name = "HOW",
+        requires = "model_assisted",
+        default_value_t = WallTrials::Censor
+    )]
+    pub model_near_walls: WallTrials,
     /// The weight of the models' disagreement at the first model step.
     #[arg(long, requires = "model_assisted", default_value_t = 1.0)]
     pub kappa: f64,
@@ -552,6 +567,16 @@ pub struct CalibrateArgs {
     /// error has been seen, a fit of every trial estimates better).
     #[arg(long, value_name = "N", default_value_t = 4)]
     pub holdout_every: usize,
+    /// What to make of the trials whose marker came within the robot's
+    /// reach of its cage's walls (on a robot's record that keeps its cage),
+    /// where a wall may have stopped or turned the robot and the
+    /// simulation has no walls. censor: its distance is a lower bound (a
+    /// simulation that goes further is not wrong), and its contacts and
+    /// track count only up to the first tracked point within the reach
+    /// (none untracked, --camera-track keeps them); fit: as any other
+    /// trial.
+    #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
+    pub near_walls: WallTrials,
     /// A robot's trial is simulated from this many starts turned evenly
     /// about the vertical (where it faced is not recorded, and the gaits
     /// are chaotic), and the mean compared.

@@ -86,6 +86,11 @@ pub struct ModelSettings {
     /// random ones (records from before the setting read as false).
     #[serde(default = "default_carry_population")]
     pub carry_population: bool,
+    /// Fit the trials that came within the robot's reach of the cage's
+    /// walls as censored ([`crate::calibrate::WallTrials::Censor`]); false:
+    /// as the others (records from before the setting read as false).
+    #[serde(default = "default_censor_near_walls")]
+    pub censor_near_walls: bool,
 }
 
 /// A robot parameter measured rather than fitted.
@@ -116,6 +121,9 @@ fn default_kappa() -> f64 {
 fn default_carry_population() -> bool {
     true
 }
+fn default_censor_near_walls() -> bool {
+    true
+}
 
 impl ModelSettings {
     /// The defaults, fitting `parameters`.
@@ -130,6 +138,7 @@ impl ModelSettings {
             kappa: default_kappa(),
             measured: Vec::new(),
             carry_population: default_carry_population(),
+            censor_near_walls: default_censor_near_walls(),
         }
     }
 
@@ -236,6 +245,7 @@ impl ModelSettings {
                 })
                 .collect(),
             carry_population: self.carry_population,
+            censor_near_walls: self.censor_near_walls,
         }
     }
 
@@ -265,6 +275,7 @@ impl ModelSettings {
                 })
                 .collect(),
             carry_population: message.carry_population,
+            censor_near_walls: message.censor_near_walls,
         }
     }
 }

@@ -8,7 +8,7 @@ use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement,
     Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, Refit, SEARCH_STEP,
-    bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
+    WallTrials, bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
 };
 use nonaped_evolve::replay::{NearWalls, RecordedTrials};
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -180,7 +180,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     }
     let walls = source.near_walls();
     if let Some(walls) = walls.as_ref().filter(|w| !w.trials.is_empty()) {
-        eprintln!("warning: {}", walls_words(walls, source.trials.len()));
+        eprintln!(
+            "warning: {}",
+            walls_words(walls, source.trials.len(), args.near_walls)
+        );
     }
     let (base, measured, knobs) = search_start(&args, &source)?;
     // Towards the start, where there is a pull.
@@ -201,6 +204,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         polish_rounds: args.polish_rounds,
         rechecks: args.rechecks,
         prior,
+        walls: args.near_walls,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets{}",
@@ -305,7 +309,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         writeln!(
             out,
             "walls:      {}",
-            walls_words(walls, source.trials.len())
+            walls_words(walls, source.trials.len(), args.near_walls)
         )?;
     }
     writeln!(out, "wrote:      {}", args.output.display())?;
@@ -314,6 +318,10 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         report["walls"] = walls.as_ref().map_or(serde_json::Value::Null, |w| {
             json!({
                 "reach_m": w.reach_m,
+                "near_walls": match args.near_walls {
+                    WallTrials::Censor => "censor",
+                    WallTrials::Fit => "fit",
+                },
                 "trials": w.trials.iter().map(|&(id, near)| json!({
                     "evaluation_id": id,
                     "nearest_wall_m": near,
@@ -328,8 +336,9 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// What a record's trials near its cage's walls are, in words.
-fn walls_words(walls: &NearWalls, trials: usize) -> String {
+/// What a record's trials near its cage's walls are, and what the fit
+/// makes of them, in words.
+fn walls_words(walls: &NearWalls, trials: usize, how: WallTrials) -> String {
     if walls.trials.is_empty() {
         return format!(
             "no trial's marker came within the robot's reach ({:.2} m) of the cage's walls",
@@ -338,10 +347,16 @@ fn walls_words(walls: &NearWalls, trials: usize) -> String {
     }
     let ids: Vec<String> = walls.trials.iter().map(|(id, _)| id.to_string()).collect();
     format!(
-        "{} of the {trials} trials came within the robot's reach ({:.2} m) of the cage's walls (evaluations {}): where a wall stopped the robot, the distance is the wall's, and the model, simulated without walls, is fitted to it all the same",
+        "{} of the {trials} trials came within the robot's reach ({:.2} m) of the cage's walls (evaluations {}): where a wall stopped the robot, the distance is the wall's; {}",
         walls.trials.len(),
         walls.reach_m,
-        ids.join(", ")
+        ids.join(", "),
+        match how {
+            WallTrials::Censor =>
+                "censored (--near-walls censor): each distance a lower bound, contacts and track only from before the first tracked point within the reach",
+            WallTrials::Fit =>
+                "fitted as the others all the same (--near-walls fit), by a model simulated without walls",
+        }
     )
 }
 
@@ -548,6 +563,7 @@ fn report_json(
         "record": source,
         "fitted_trials": c.fitted_trials,
         "held_out_trials": c.held_out_trials,
+        "censored_trials": c.censored_trials,
         "evaluations": c.evaluations,
         "seconds": c.seconds,
         "before": disagreement(&c.before),

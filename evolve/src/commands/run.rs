@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use nonaped_capture::client::OperatorPrompt;
 use nonaped_capture::robot::Robot;
+use nonaped_evolve::calibrate::WallTrials;
 use nonaped_evolve::resume::ResumeOptions;
 use nonaped_evolve::robots::{RobotOptions, connect};
 use nonaped_evolve::run_loop::{RunControl, RunError, Stop};
@@ -180,6 +181,7 @@ fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::R
         kappa: m.kappa,
         measured,
         carry_population: !m.model_fresh_ga,
+        censor_near_walls: m.model_near_walls == WallTrials::Censor,
     });
     settings.validate()?;
     Ok(RunPlan {

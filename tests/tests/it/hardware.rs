@@ -1354,6 +1354,9 @@ fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall()
         "{listed:?}: {}",
         report["walls"]
     );
+    // And the fit censored each of them, by default.
+    assert_eq!(report["walls"]["near_walls"], "censor");
+    assert_eq!(report["censored_trials"], listed.len());
     // The warning names them.
     let stderr = String::from_utf8_lossy(&output.stderr);
     let ids: Vec<String> = listed.iter().map(|(id, _)| id.to_string()).collect();
@@ -1576,6 +1579,8 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
         // resumed run's step 5 started from the record's step 4, and the
         // two runs' steps agree below).
         assert!(model.carry_population);
+        // Trials near the walls censored, by default.
+        assert!(model.censor_near_walls);
         for step in &steps[4..] {
             assert_eq!(step.population.len(), 6, "step {}", step.step);
         }
