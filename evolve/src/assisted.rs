@@ -652,7 +652,7 @@ mod tests {
             },
             contacts: Vec::new(),
             track: Vec::new(),
-            nearest_wall_m: None,
+            markers: Vec::new(),
         };
         let tried = [
             trial(&g[0], 10.0),

@@ -266,7 +266,8 @@ pub struct Disagreement {
     pub fit_error_m: f64,
     /// The same over the held-out trials, where there are any.
     pub held_out_error_m: Option<f64>,
-    /// The mean contact agreement over the trials fitted.
+    /// The mean contact agreement over the trials fitted that have
+    /// contacts read (1 where none has).
     pub contact_agreement: f64,
     /// The mean track error over the trials fitted that were tracked,
     /// metres.
@@ -928,7 +929,16 @@ fn disagreement(targets: &[Target], fits: &[TrialFit]) -> Disagreement {
         loss: mean(false, TrialFit::loss).unwrap_or(0.0),
         fit_error_m: mean(false, |f| f.error_m.abs()).unwrap_or(0.0),
         held_out_error_m: mean(true, |f| f.error_m.abs()),
-        contact_agreement: mean(false, |f| f.agreement).unwrap_or(1.0),
+        // Of the trials with contacts to agree with (a censored trial may
+        // have none left): a FAILED one's none agree.
+        contact_agreement: mean_of(
+            targets
+                .iter()
+                .zip(fits)
+                .filter(|(t, _)| !t.held_out && t.contacts.iter().any(Option::is_some))
+                .map(|(_, f)| f.agreement),
+        )
+        .unwrap_or(1.0),
         track_error_m: mean_of(of(false).filter_map(|f| f.track_error_m)),
     }
 }
@@ -2072,11 +2082,21 @@ mod tests {
     use super::*;
 
     /// A record of three trials in a 4 m by 4 m cage: one that kept 1.5 m
-    /// from the walls, one tracked that came within 0.8 m of one at 0.8 s,
-    /// one untracked that came within 0.5 m.
+    /// from the walls, one tracked that came within 0.8 m of one at 0.8 s
+    /// and within 0.5 m at its end, one untracked that ended 0.5 m from
+    /// one.
     fn caged_trials() -> RecordedTrials {
+        use proto::CameraPhase::{After, Before, During};
         let robot = SimRobot::new(RobotParams::default()).expect("the nominal robot");
-        let trial = |id: u64, track: Vec<(u64, glam::DVec2)>, nearest: f64| RecordedTrial {
+        let seen = |phase: proto::CameraPhase, ms: u64, x_m: f64| proto::MarkerDetection {
+            attempt: 1,
+            phase: phase as i32,
+            found: true,
+            trial_time_ns: ms * 1_000_000,
+            x_m,
+            ..Default::default()
+        };
+        let trial = |id: u64, markers: Vec<proto::MarkerDetection>| RecordedTrial {
             genome: proto::Genome::default(),
             schedule: nonaped_schemas::contract::ValveSchedule::constant(0)
                 .expect("all valves closed"),
@@ -2092,10 +2112,9 @@ mod tests {
             contacts: (0..INIT_STEPS as usize + 100)
                 .map(|i| (i % 7 != 3).then_some(i as u16 & 0x1ff))
                 .collect(),
-            track,
-            nearest_wall_m: Some(nearest),
+            track: nonaped_schemas::contract::camera_track(&markers),
+            markers,
         };
-        let at = |ms: u64, x: f64| (ms * 1_000_000, glam::DVec2::new(x, 0.0));
         RecordedTrials {
             run: proto::Run {
                 cage: Some(proto::Cage {
@@ -2109,13 +2128,27 @@ mod tests {
             params: RobotParams::default(),
             observation: None,
             trials: vec![
-                trial(1, vec![at(0, 0.0), at(400, 0.5)], 1.5),
+                trial(
+                    1,
+                    vec![
+                        seen(Before, 0, 0.0),
+                        seen(During, 0, 0.0),
+                        seen(During, 400, 0.5),
+                        seen(After, 0, 0.5),
+                    ],
+                ),
                 trial(
                     2,
-                    vec![at(0, 0.0), at(400, 0.5), at(800, 1.2), at(1200, 1.5)],
-                    0.5,
+                    vec![
+                        seen(Before, 0, 0.0),
+                        seen(During, 0, 0.0),
+                        seen(During, 400, 0.5),
+                        seen(During, 800, 1.2),
+                        seen(During, 1200, 1.5),
+                        seen(After, 0, 1.5),
+                    ],
                 ),
-                trial(3, Vec::new(), 0.5),
+                trial(3, vec![seen(Before, 0, 0.0), seen(After, 0, 1.5)]),
             ],
             failed: 0,
             completion: nonaped_schemas::Completion::Finished,
@@ -2126,7 +2159,9 @@ mod tests {
     #[test]
     fn a_trial_near_a_wall_is_censored_from_the_first_tracked_point_within_the_reach() {
         let source = caged_trials();
-        let reach = source.near_walls().expect("a cage and a robot").reach_m;
+        let near = source.near_walls().expect("a cage and a robot");
+        assert_eq!(near.trials, [(2, 0.5), (3, 0.5)]);
+        let reach = near.reach_m;
         // The nominal robot's reach, 0.98 m: the 0.8 m point within it,
         // the 1.5 m ones outside.
         assert!((0.9..1.1).contains(&reach), "reach {reach}");

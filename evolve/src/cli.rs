@@ -577,6 +577,12 @@ pub struct CalibrateArgs {
     /// trial.
     #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
     pub near_walls: WallTrials,
+    /// The cage the record's trials were run in, LENGTH:WIDTH in metres
+    /// (the camera configuration's cage_m), for a record from before
+    /// `/run` kept it: which trials came near the walls is then measured
+    /// against it. Refused for a record that keeps its cage.
+    #[arg(long, value_name = "LENGTH:WIDTH")]
+    pub cage_m: Option<String>,
     /// A robot's trial is simulated from this many starts turned evenly
     /// about the vertical (where it faced is not recorded, and the gaits
     /// are chaotic), and the mean compared.

@@ -38,9 +38,9 @@ pub struct RecordedTrial {
     /// The marker the camera followed during the trial (`--camera-track`):
     /// time after step 0's deadline (ns) and cage position (m).
     pub track: Vec<(u64, glam::DVec2)>,
-    /// How near the marker came to the cage's walls, metres, where the
-    /// record has a cage (`/run`'s `cage`) and the camera found the marker.
-    pub nearest_wall_m: Option<f64>,
+    /// The camera's detections of the marker in the trial's evaluation
+    /// (every attempt's; before, during and after).
+    pub markers: Vec<proto::MarkerDetection>,
 }
 
 /// The trials of a record, in record order, with what it says of its
@@ -101,11 +101,7 @@ impl RecordedTrials {
                     .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
                     .collect(),
                 track: camera_track(&record.markers),
-                nearest_wall_m: recording
-                    .run
-                    .cage
-                    .as_ref()
-                    .and_then(|cage| nearest_wall_m(&record.markers, cage)),
+                markers: record.markers,
             });
         }
         Ok(RecordedTrials {
@@ -126,13 +122,13 @@ impl RecordedTrials {
     /// without a cage (a simulation's, or one from before `/run`'s `cage`)
     /// or a robot description to reach from.
     pub fn near_walls(&self) -> Option<NearWalls> {
-        self.run.cage.as_ref()?;
+        let cage = self.run.cage.as_ref()?;
         let reach_m = reach_from_marker_m(self.robot.as_ref()?)?;
         let trials = self
             .trials
             .iter()
             .filter_map(|t| {
-                let near = t.nearest_wall_m?;
+                let near = nearest_wall_m(&t.markers, cage)?;
                 (near < reach_m).then_some((t.evaluation.id, near))
             })
             .collect();

@@ -15,6 +15,7 @@ use nonaped_evolve::run_loop::{RunError, Stop};
 use nonaped_evolve::signals;
 use nonaped_schemas::Completion;
 use nonaped_schemas::params::RobotParams;
+use nonaped_schemas::proto;
 use serde_json::json;
 
 use super::report::WorkProgress;
@@ -53,6 +54,24 @@ pub(super) fn knob(text: &str, base: &RobotParams) -> anyhow::Result<Knob> {
         key: key.to_owned(),
         low,
         high,
+    })
+}
+
+/// `--cage-m LENGTH:WIDTH`: a cage of those sides, metres, both positive
+/// (its carry-back margin not known: 0).
+fn cage(text: &str) -> anyhow::Result<proto::Cage> {
+    let (length, width) = text
+        .split_once(':')
+        .with_context(|| format!("--cage-m {text}: the cage is LENGTH:WIDTH, in metres"))?;
+    let parse = |s: &str| number(s, || format!("--cage-m {text}"));
+    let (length_m, width_m) = (parse(length)?, parse(width)?);
+    if length_m <= 0.0 || width_m <= 0.0 {
+        anyhow::bail!("--cage-m {text}: both sides must be more than 0");
+    }
+    Ok(proto::Cage {
+        length_m,
+        width_m,
+        edge_margin_m: 0.0,
     })
 }
 
@@ -170,7 +189,19 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             args.output.display()
         );
     }
-    let source = RecordedTrials::read(&args.record)?;
+    let given_cage = args.cage_m.as_deref().map(cage).transpose()?;
+    let mut source = RecordedTrials::read(&args.record)?;
+    if let Some(given) = given_cage {
+        if let Some(kept) = &source.run.cage {
+            anyhow::bail!(
+                "{} keeps its cage ({} m by {} m): --cage-m is for records from before /run's cage",
+                args.record.display(),
+                kept.length_m,
+                kept.width_m
+            );
+        }
+        source.run.cage = Some(given);
+    }
     if !matches!(source.completion, Completion::Finished) {
         eprintln!(
             "warning: {} is not whole ({}); fitting the trials it holds",

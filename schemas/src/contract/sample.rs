@@ -480,11 +480,16 @@ pub fn marker_displacement_xy(evaluation: &proto::Evaluation, at_rest: bool) -> 
 
 /// The marker the camera followed during a trial (`--camera-track`), from
 /// an evaluation's detections: (time after step 0's deadline in ns, cage
-/// position in m) of each `CAMERA_PHASE_DURING` one that found it.
+/// position in m) of each `CAMERA_PHASE_DURING` one that found it in the
+/// attempt that gave the evaluation (the last: a failed attempt's track is
+/// on the record under the same id, another trial's).
 pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
+    let Some(last) = markers.iter().map(|m| m.attempt).max() else {
+        return Vec::new();
+    };
     markers
         .iter()
-        .filter(|m| m.phase() == proto::CameraPhase::During && m.found)
+        .filter(|m| m.attempt == last && m.phase() == proto::CameraPhase::During && m.found)
         .map(|m| (m.trial_time_ns, DVec2::new(m.x_m, m.y_m)))
         .collect()
 }
@@ -730,6 +735,42 @@ pub(crate) mod tests {
             StepSample::from_message(&message),
             Err(ContractError::FootContacts { step: 4, count: 6 })
         );
+    }
+
+    #[test]
+    fn the_track_is_the_scoring_attempt_s_found_markers_during_the_trial() {
+        let seen =
+            |attempt, phase: proto::CameraPhase, found, t_ms: u64, x_m| proto::MarkerDetection {
+                attempt,
+                phase: phase as i32,
+                found,
+                trial_time_ns: t_ms * 1_000_000,
+                x_m,
+                y_m: -x_m,
+                ..Default::default()
+            };
+        use proto::CameraPhase::{After, Before, During};
+        let markers = [
+            // A first attempt, failed after its track.
+            seen(1, Before, true, 0, 0.0),
+            seen(1, During, true, 0, 0.0),
+            seen(1, During, true, 100, 0.7),
+            // The second, which scored: its track's points that found the
+            // marker, in order.
+            seen(2, Before, true, 0, 0.1),
+            seen(2, During, true, 0, 0.1),
+            seen(2, During, false, 100, 9.0),
+            seen(2, During, true, 200, 0.3),
+            seen(2, After, true, 0, 0.4),
+        ];
+        assert_eq!(
+            camera_track(&markers),
+            [
+                (0, DVec2::new(0.1, -0.1)),
+                (200_000_000, DVec2::new(0.3, -0.3))
+            ]
+        );
+        assert!(camera_track(&[]).is_empty());
     }
 
     #[test]
