@@ -433,6 +433,10 @@ pub struct Calibration {
     /// How the bootstrap refitted its resamples ([`Refit::name`]); `None`
     /// without one.
     pub bootstrap_refit: Option<&'static str>,
+    /// The parameter sets the bootstrap's refits tried, and their time
+    /// (not in `evaluations` and `seconds`, the search's); 0 without one.
+    pub bootstrap_evaluations: usize,
+    pub bootstrap_seconds: f64,
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     /// Of the trials fitted and held out, those censored near the walls
@@ -1878,6 +1882,8 @@ pub fn calibrate(
         choice,
         polish_steps,
         bootstrap_refit: None,
+        bootstrap_evaluations: 0,
+        bootstrap_seconds: 0.0,
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         censored_trials: targets.iter().filter(|t| t.censored).count(),
@@ -1966,6 +1972,7 @@ pub fn bootstrap(
         .filter(|&(i, _)| !held_out(i, plan.holdout_every))
         .map(|(_, t)| t.clone())
         .collect();
+    let started = Instant::now();
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xb007_5742_u64);
     let mut refits: Vec<Vec<f64>> = Vec::with_capacity(bootstrap.resamples);
     let mut sets_before = 0u64;
@@ -2016,6 +2023,8 @@ pub fn bootstrap(
         refits.push(values_of(&plan.knobs, &refit.params));
     }
     calibration.bootstrap_refit = Some(bootstrap.refit.name());
+    calibration.bootstrap_evaluations = sets_before as usize;
+    calibration.bootstrap_seconds = started.elapsed().as_secs_f64();
     for (i, estimate) in calibration.estimates.iter_mut().enumerate() {
         estimate.bootstrap = refits.iter().map(|r| r[i]).collect();
     }

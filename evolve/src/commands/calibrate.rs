@@ -538,6 +538,15 @@ fn print_report(
             .collect::<Vec<_>>()
             .join(" ")
     )?;
+    if c.bootstrap_refit.is_some() {
+        writeln!(
+            out,
+            "bootstrap:  {} refits, {} parameter sets in {:.0} s",
+            c.estimates.first().map_or(0, |e| e.bootstrap.len()),
+            c.bootstrap_evaluations,
+            c.bootstrap_seconds
+        )?;
+    }
     let rechecked = c
         .choice
         .candidates
@@ -622,6 +631,8 @@ fn report_json(
         },
         "polish_steps": c.polish_steps,
         "bootstrap_refit": c.bootstrap_refit,
+        "bootstrap_evaluations": c.bootstrap_evaluations,
+        "bootstrap_seconds": c.bootstrap_seconds,
         "pinned_spread": PINNED_SPREAD,
         "pinned_combination": PINNED_COMBINATION,
         "trial_adjustment": "CR2",

@@ -438,10 +438,18 @@ fn a_bootstrap_that_searches_again_refits_from_the_calibration_s_start_not_its_e
     let local = ["--bootstrap-evaluations", "6"];
     let (searched, searched_estimate, searched_refits) = run("search", "0", &search);
     let (polished, polished_estimate, polished_refits) = run("search-polished", "1", &search);
-    let (_, _, local_refits) = run("local", "0", &local);
+    let (local_report, _, local_refits) = run("local", "0", &local);
     let (_, _, local_polished_refits) = run("local-polished", "1", &local);
     assert_eq!(searched["bootstrap_refit"], serde_json::json!("search"));
     assert_eq!(polished["bootstrap_refit"], serde_json::json!("search"));
+    // The refits' sets counted apart from the search's (its 8, a
+    // restart's least, and 3 for the standard errors): two refits from the
+    // estimate of 8 sets each (6 asked, 8 the least), and two searches
+    // from the start of the calibration's own restart of 8 and no
+    // standard errors.
+    assert_eq!(searched["evaluations"], 11, "{searched}");
+    assert_eq!(local_report["bootstrap_evaluations"], 16, "{local_report}");
+    assert_eq!(searched["bootstrap_evaluations"], 16, "{searched}");
     // The polish moved the estimate…
     assert_ne!(
         searched_estimate, polished_estimate,
