@@ -568,13 +568,16 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "N", default_value_t = 4)]
     pub holdout_every: usize,
     /// What to make of the trials whose marker came within the robot's
-    /// reach of its cage's walls (on a robot's record that keeps its cage),
-    /// where a wall may have stopped or turned the robot and the
-    /// simulation has no walls. censor: its distance is a lower bound (a
-    /// simulation that goes further is not wrong), and its contacts and
-    /// track count only up to the first tracked point within the reach
-    /// (none untracked, --camera-track keeps them); fit: as any other
-    /// trial.
+    /// reach of its cage's walls (on a robot's record that keeps its cage,
+    /// or is given one by --cage-m), where a wall may have stopped or
+    /// turned the robot and the simulation has no walls. censor: its
+    /// distance is a lower bound (a simulation that goes further is not
+    /// wrong), and its contacts and track count only up to the first
+    /// tracked point within the reach (none untracked, --camera-track
+    /// keeps them); fit: as any other trial. On two model-assisted records
+    /// of 25 trials, 21 near the walls, censoring brought the push and
+    /// pull forces within 13 % of the truth, where fitting left them 13–31
+    /// % off (docs/design.md, "Walls").
     #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
     pub near_walls: WallTrials,
     /// The cage the record's trials were run in, LENGTH:WIDTH in metres
