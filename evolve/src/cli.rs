@@ -577,7 +577,7 @@ pub struct CalibrateArgs {
     /// keeps them); fit: as any other trial. On two model-assisted records
     /// of 25 trials, 21 near the walls, censoring brought the push and
     /// pull forces within 13 % of the truth, where fitting left them 13–31
-    /// % off (docs/design.md, "Walls").
+    /// % off (docs/design.md, "The reality gap", Walls).
     #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
     pub near_walls: WallTrials,
     /// The cage the record's trials were run in, LENGTH:WIDTH in metres
