@@ -484,14 +484,22 @@ pub fn marker_displacement_xy(evaluation: &proto::Evaluation, at_rest: bool) -> 
 /// attempt that gave the evaluation (the last: a failed attempt's track is
 /// on the record under the same id, another trial's).
 pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
-    let Some(last) = markers.iter().map(|m| m.attempt).max() else {
-        return Vec::new();
-    };
-    markers
-        .iter()
-        .filter(|m| m.attempt == last && m.phase() == proto::CameraPhase::During && m.found)
+    scoring_attempt_found(markers)
+        .filter(|m| m.phase() == proto::CameraPhase::During)
         .map(|m| (m.trial_time_ns, DVec2::new(m.x_m, m.y_m)))
         .collect()
+}
+
+/// Of an evaluation's detections, those that found the marker in the
+/// attempt that gave the evaluation: the last, since a failed attempt's
+/// images are on the record under the same id.
+fn scoring_attempt_found(
+    markers: &[proto::MarkerDetection],
+) -> impl Iterator<Item = &proto::MarkerDetection> {
+    let last = markers.iter().map(|m| m.attempt).max();
+    markers
+        .iter()
+        .filter(move |m| Some(m.attempt) == last && m.found)
 }
 
 /// How near the marker came to the walls of `cage` in an evaluation, from
@@ -501,10 +509,7 @@ pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
 /// the same id), before, during and after the trial. `None` where none
 /// found it.
 pub fn nearest_wall_m(markers: &[proto::MarkerDetection], cage: &proto::Cage) -> Option<f64> {
-    let last = markers.iter().map(|m| m.attempt).max()?;
-    markers
-        .iter()
-        .filter(|m| m.attempt == last && m.found)
+    scoring_attempt_found(markers)
         .map(|m| cage.wall_distance_m(m.x_m, m.y_m))
         .reduce(f64::min)
 }
