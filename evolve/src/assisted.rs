@@ -651,7 +651,6 @@ mod tests {
                 ..Default::default()
             },
             contacts: Vec::new(),
-            track: Vec::new(),
             markers: Vec::new(),
         };
         let tried = [

@@ -48,8 +48,8 @@ use cmaes::{CMAESOptions, DVector};
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
-    CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, contact_bits, marker_displacement_xy,
-    track_distance_error_m,
+    CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_track, contact_bits,
+    marker_displacement_xy, track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -631,7 +631,7 @@ fn targets(
                     .observation
                     .map_or((1 << FOOT_COUNT) - 1, |o| o.sensed_feet),
                 held_out: held_out(i, holdout_every),
-                track: trial.track.clone(),
+                track: camera_track(&trial.markers),
                 censored: false,
             };
             if let Some((walls, cage)) = &near
@@ -2121,7 +2121,6 @@ mod tests {
             contacts: (0..INIT_STEPS as usize + 100)
                 .map(|i| (i % 7 != 3).then_some(i as u16 & 0x1ff))
                 .collect(),
-            track: nonaped_schemas::contract::camera_track(&markers),
             markers,
         };
         RecordedTrials {

@@ -12,8 +12,7 @@ use std::path::Path;
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::SimRobot;
 use nonaped_schemas::contract::{
-    Genome, Observation, TrialResult, ValveSchedule, camera_track, nearest_wall_m,
-    reach_from_marker_m,
+    Genome, Observation, TrialResult, ValveSchedule, nearest_wall_m, reach_from_marker_m,
 };
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::{
@@ -35,11 +34,9 @@ pub struct RecordedTrial {
     /// Per step, the contacts the robot read (bit i: foot i), of its
     /// sensed feet; `None` where it read none.
     pub contacts: Vec<Option<u16>>,
-    /// The marker the camera followed during the trial (`--camera-track`):
-    /// time after step 0's deadline (ns) and cage position (m).
-    pub track: Vec<(u64, glam::DVec2)>,
     /// The camera's detections of the marker in the trial's evaluation
-    /// (every attempt's; before, during and after).
+    /// (every attempt's; before, during and after): its track
+    /// (`--camera-track`) is `contract::camera_track` of them.
     pub markers: Vec<proto::MarkerDetection>,
 }
 
@@ -100,7 +97,6 @@ impl RecordedTrials {
                     .iter()
                     .map(|s| (!s.sample.contacts_missing).then(|| s.sample.contact_bits()))
                     .collect(),
-                track: camera_track(&record.markers),
                 markers: record.markers,
             });
         }
