@@ -47,8 +47,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::calibrate::{
-    CalibrationError, CalibrationPlan, REFIT_STEP, SEARCH_STEP, WallTrials, calibrate, distinct,
-    resample,
+    CalibrationError, CalibrationPlan, REFIT_STEP, SEARCH_STEP, calibrate, distinct, resample,
 };
 use crate::ga::{self, Slot, SlotEvaluation};
 use crate::replay::{RecordedTrial, RecordedTrials};
@@ -400,11 +399,7 @@ fn fit_ensemble(
             // few sets a step: its recheck would cost as much as its refit.
             rechecks: 0,
             prior: None,
-            walls: if input.model.censor_near_walls {
-                WallTrials::Censor
-            } else {
-                WallTrials::Fit
-            },
+            walls: input.model.near_walls(),
         };
         let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {

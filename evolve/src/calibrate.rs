@@ -36,7 +36,9 @@
 //! is censored ([`WallTrials`]): the simulation has no walls, so its
 //! distance is a lower bound, the first term `min(0, |d_sim| − |d_robot|)`,
 //! and its contacts and track count up to where its track first came
-//! within the reach.
+//! within the reach. Or it is simulated with the cage's walls, from where
+//! it started and turned to head where it went ([`InCage`]), and fitted
+//! as the others.
 //!
 //! A [`Prior`] may pull the estimate towards values believed beforehand
 //! (the start's): the search then minimises the loss plus its penalty,
@@ -48,7 +50,7 @@ use cmaes::{CMAESOptions, DVector};
 use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
-    CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_track, contact_bits,
+    CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_image, camera_track, contact_bits,
     marker_displacement_xy, track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
@@ -180,6 +182,23 @@ pub enum WallTrials {
     Censor,
     /// Fitted as every other trial, as if the walls were not there.
     Fit,
+    /// Simulated with the cage's walls, the robot placed with its marker
+    /// where the before image saw it, turned so that, free, its marker
+    /// would head where the robot's went (towards the first tracked point
+    /// within the reach, or the after image's), and fitted as every other
+    /// trial ([`InCage`]).
+    Simulate,
+}
+
+impl WallTrials {
+    /// Its name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            WallTrials::Censor => "censor",
+            WallTrials::Fit => "fit",
+            WallTrials::Simulate => "simulate",
+        }
+    }
 }
 
 /// A pull of the estimate towards values believed beforehand (as a rule
@@ -255,6 +274,62 @@ struct Target {
     /// ([`WallTrials::Censor`]; its contacts and track cut where it came
     /// near).
     censored: bool,
+    /// Simulated in its cage: a trial near a wall
+    /// ([`WallTrials::Simulate`]).
+    in_cage: Option<InCage>,
+}
+
+/// How a trial near a wall is simulated in its cage
+/// ([`WallTrials::Simulate`]). A robot's heading is not measured, but
+/// where its marker went is: each start's heading is turned by the angle
+/// between where its marker goes in a simulation without walls and where
+/// the robot's went, then the trial simulated again with the walls. A
+/// gait's way relative to the robot is the model's; the turn is one
+/// simulation's, so a chaotic gait's way is met only roughly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct InCage {
+    /// The cage, length along x and width along y, metres.
+    cage_m: [f64; 2],
+    /// The marker where the before image saw it, cage metres.
+    start_m: glam::DVec2,
+    /// Where the robot's marker went from there: the first tracked point
+    /// [`HEADING_MIN_M`] or more from the start that is within the reach
+    /// (time after step 0's deadline, ns; and the way, metres), or else the
+    /// after image's (no time: at rest after the trial); `None` where it
+    /// moved too little to tell.
+    went: Option<(Option<u64>, glam::DVec2)>,
+}
+
+/// The least way the marker must have gone to tell a heading by, metres.
+const HEADING_MIN_M: f64 = 0.05;
+
+impl InCage {
+    /// A trial's, from its track and images: `None` without a before image.
+    fn of(
+        trial: &RecordedTrial,
+        displacement: glam::DVec2,
+        reach_m: f64,
+        cage: &proto::Cage,
+    ) -> Option<InCage> {
+        let start_m = camera_image(&trial.markers, proto::CameraPhase::Before)?;
+        let track = camera_track(&trial.markers);
+        let tracked = track.first().and_then(|&(_, first)| {
+            track
+                .iter()
+                .find(|(_, p)| {
+                    (*p - first).length() >= HEADING_MIN_M
+                        && cage.wall_distance_m(p.x, p.y) < reach_m
+                })
+                .map(|&(t, p)| (Some(t), p - first))
+        });
+        let went = tracked
+            .or_else(|| (displacement.length() >= HEADING_MIN_M).then_some((None, displacement)));
+        Some(InCage {
+            cage_m: [cage.length_m, cage.width_m],
+            start_m,
+            went,
+        })
+    }
 }
 
 /// How far a parameter set is from the record's trials.
@@ -440,8 +515,14 @@ pub struct Calibration {
     pub fitted_trials: usize,
     pub held_out_trials: usize,
     /// Of the trials fitted and held out, those censored near the walls
-    /// ([`WallTrials::Censor`]).
+    /// ([`WallTrials::Censor`], or [`WallTrials::Simulate`] without a before
+    /// image).
     pub censored_trials: usize,
+    /// Of the trials fitted and held out, those simulated in their cage
+    /// ([`WallTrials::Simulate`]).
+    pub caged_trials: usize,
+    /// Each trial, fitted and held out, in record order.
+    pub trials: Vec<TrialOutcome>,
     pub evaluations: usize,
     pub seconds: f64,
 }
@@ -608,10 +689,12 @@ fn targets(
     walls: WallTrials,
 ) -> Result<Vec<Target>, CalibrationError> {
     let settled = source.observation.is_some();
-    // Where the walls are censored, the reach and the cage to measure the
-    // track against.
+    // Where the walls are censored or simulated, the reach and the cage
+    // to measure the track against.
     let near = match walls {
-        WallTrials::Censor => source.near_walls().zip(source.run.cage.as_ref()),
+        WallTrials::Censor | WallTrials::Simulate => {
+            source.near_walls().zip(source.run.cage.as_ref())
+        }
         WallTrials::Fit => None,
     };
     source
@@ -633,11 +716,25 @@ fn targets(
                 held_out: held_out(i, holdout_every),
                 track: camera_track(&trial.markers),
                 censored: false,
+                in_cage: None,
             };
-            if let Some((walls, cage)) = &near
-                && walls.trials.iter().any(|&(id, _)| id == e.id)
+            if let Some((near, cage)) = &near
+                && near.trials.iter().any(|&(id, _)| id == e.id)
             {
-                target.censor(walls.reach_m, cage);
+                match walls {
+                    WallTrials::Censor => target.censor(near.reach_m, cage),
+                    WallTrials::Simulate => {
+                        // A robot's trial (a simulation's record has no
+                        // cage) with a before image: else where it started
+                        // is not known, and it is censored.
+                        target.in_cage =
+                            InCage::of(trial, d, near.reach_m, cage).filter(|_| settled);
+                        if target.in_cage.is_none() {
+                            target.censor(near.reach_m, cage);
+                        }
+                    }
+                    WallTrials::Fit => {}
+                }
             }
             Ok(target)
         })
@@ -709,7 +806,64 @@ fn simulated(
         None => robot.clone().run_trial(&target.schedule),
     }
     .ok()?;
-    let d = if observation.is_some() {
+    scored(&trial, target, observation.is_some())
+}
+
+/// One simulation of a robot's trial near a wall in its cage ([`InCage`])
+/// from the start turned by `yaw_rad`; `rest_marker_m` is the marker's
+/// place in the rest pose ([`SimRobot::rest_marker_m`]).
+fn simulated_in_cage(
+    robot: &SimRobot,
+    target: &Target,
+    observation: &Observation,
+    in_cage: &InCage,
+    yaw_rad: f64,
+    rest_marker_m: glam::DVec2,
+) -> Option<Run> {
+    let schedule = &target.schedule;
+    let turn = match in_cage.went {
+        None => 0.0,
+        Some((when, went)) => {
+            let free = robot
+                .simulate_observed(schedule, observation, Start::turned(yaw_rad))
+                .ok()?;
+            let way = match when {
+                Some(t_ns) => {
+                    let from = glam::DVec2::from_angle(yaw_rad).rotate(rest_marker_m);
+                    marker_at(&free.samples, t_ns)? - from
+                }
+                None => free.fitness.settled_marker_displacement_m?.truncate(),
+            };
+            if way.length() > 0.0 {
+                way.angle_to(went)
+            } else {
+                0.0
+            }
+        }
+    };
+    let start = Start::marker_at(yaw_rad + turn, rest_marker_m, in_cage.start_m);
+    let trial = robot
+        .simulate_observed_in_cage(schedule, observation, start, in_cage.cage_m)
+        .ok()?;
+    scored(&trial, target, true)
+}
+
+/// The marker of a simulation's `samples` (each at the end of its step)
+/// `t_ns` after step 0's deadline, linear between steps, in the ground
+/// plane (as [`track_distance_error_m`] takes it); `None` of no samples.
+fn marker_at(samples: &[nonaped_schemas::contract::StepSample], t_ns: u64) -> Option<glam::DVec2> {
+    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
+    let last = samples.len().checked_sub(1)?;
+    let i = (x.max(0.0).floor() as usize).min(last.saturating_sub(1));
+    let (a, b) = (samples[i].marker_m, samples[(i + 1).min(last)].marker_m);
+    Some(a.lerp(b, (x - i as f64).clamp(0.0, 1.0)).truncate())
+}
+
+/// How a simulated trial met `target`: its distance (over the gait, or at
+/// rest to at rest where `at_rest`, as a robot's camera measures), contact
+/// agreement and track error.
+fn scored(trial: &nonaped_schemas::contract::Trial, target: &Target, at_rest: bool) -> Option<Run> {
+    let d = if at_rest {
         trial.fitness.settled_marker_displacement_m
     } else {
         trial.fitness.marker_displacement_m
@@ -738,13 +892,30 @@ fn simulated(
 
 /// How one trial's simulation met the record.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct TrialFit {
-    /// The simulated distance less the recorded one, metres.
-    error_m: f64,
+pub struct TrialFit {
+    /// The simulated distance (the mean over the starts) less the recorded
+    /// one, metres; a censored trial's no more than 0.
+    pub error_m: f64,
     /// The share of contact readings that agree.
-    agreement: f64,
+    pub agreement: f64,
     /// The track error, metres, where the trial was tracked.
-    track_error_m: Option<f64>,
+    pub track_error_m: Option<f64>,
+}
+
+/// One trial of a calibration, and how the model met it before and
+/// after.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialOutcome {
+    pub evaluation_id: u64,
+    /// The marker's recorded distance, metres.
+    pub distance_m: f64,
+    pub held_out: bool,
+    /// Fitted as censored near a wall.
+    pub censored: bool,
+    /// Simulated in its cage.
+    pub caged: bool,
+    pub before: TrialFit,
+    pub after: TrialFit,
 }
 
 impl TrialFit {
@@ -872,12 +1043,20 @@ impl Simulation<'_> {
         // record: the two cores 96–98 % busy, 94–97 % with a trial's
         // starts as one task).
         let starts = starts_of(observation, replicas);
+        let caged = observation.filter(|_| targets.iter().any(|t| t.in_cage.is_some()));
+        let rest_marker_m = caged.map(|_| robot.rest_marker_m());
         let runs: Vec<Option<Run>> = self.pool.install(|| {
             (0..first.len() * starts)
                 .into_par_iter()
                 .map(|n| {
-                    let start = Start::turned(start_yaw(n % starts, starts, draw));
-                    simulated(&robot, &targets[first[n / starts]], observation, start)
+                    let target = &targets[first[n / starts]];
+                    let yaw = start_yaw(n % starts, starts, draw);
+                    match (target.in_cage.as_ref(), caged.zip(rest_marker_m)) {
+                        (Some(in_cage), Some((observation, rest))) => {
+                            simulated_in_cage(&robot, target, observation, in_cage, yaw, rest)
+                        }
+                        _ => simulated(&robot, target, observation, Start::turned(yaw)),
+                    }
                 })
                 .collect()
         });
@@ -1534,7 +1713,8 @@ pub fn calibrate(
         replicas: plan.replicas,
         pool: &pool,
     };
-    let before = all.disagreement(base.clone(), Draw::Searched)?;
+    let before_fits = all.fits(base.clone(), Draw::Searched)?;
+    let before = disagreement(&targets, &before_fits);
     // The search sees the fitted trials only: the held-out ones are
     // simulated before and after, not for every parameter set tried.
     let fitted_targets: Vec<Target> = targets.iter().filter(|t| !t.held_out).cloned().collect();
@@ -1843,7 +2023,21 @@ pub fn calibrate(
     } else {
         (params, best_x, vec![(None, None); p], Vec::new())
     };
-    let after = all.disagreement(params.clone(), Draw::Searched)?;
+    let after_fits = all.fits(params.clone(), Draw::Searched)?;
+    let after = disagreement(&targets, &after_fits);
+    let trials = targets
+        .iter()
+        .zip(before_fits.iter().zip(&after_fits))
+        .map(|(t, (&before, &after))| TrialOutcome {
+            evaluation_id: t.evaluation_id,
+            distance_m: t.distance_m,
+            held_out: t.held_out,
+            censored: t.censored,
+            caged: t.in_cage.is_some(),
+            before,
+            after,
+        })
+        .collect();
     let estimates = plan
         .knobs
         .iter()
@@ -1887,6 +2081,8 @@ pub fn calibrate(
         fitted_trials: fitted,
         held_out_trials: targets.len() - fitted,
         censored_trials: targets.iter().filter(|t| t.censored).count(),
+        caged_trials: targets.iter().filter(|t| t.in_cage.is_some()).count(),
+        trials,
         evaluations,
         seconds: started.elapsed().as_secs_f64(),
     })
@@ -2198,6 +2394,52 @@ mod tests {
         // distance is kept.
         assert!(censored[2].contacts.is_empty() && censored[2].track.is_empty());
         assert_eq!(censored[2].distance_m, 0.5);
+    }
+
+    #[test]
+    fn a_trial_near_a_wall_is_simulated_in_its_cage_from_its_before_image_towards_where_it_went() {
+        let mut source = caged_trials();
+        source.observation = Some(Observation::DEFAULT);
+        // Started 0.2 m off the middle; the untracked trial's way the after
+        // image's.
+        for trial in &mut source.trials {
+            for m in &mut trial.markers {
+                m.y_m = 0.2;
+            }
+            trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
+        }
+        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        assert_eq!(targets[0].in_cage, None, "far from the walls");
+        let cage_m = [4.0, 4.0];
+        let start_m = glam::DVec2::new(0.0, 0.2);
+        // Tracked: the first point 5 cm or more from the first that is
+        // within the reach (0.98 m) of a wall, at 1.2 m of 2 from the
+        // middle, 800 ms in.
+        assert_eq!(
+            targets[1].in_cage,
+            Some(InCage {
+                cage_m,
+                start_m,
+                went: Some((Some(800_000_000), glam::DVec2::new(1.2, 0.0))),
+            })
+        );
+        assert_eq!(
+            targets[2].in_cage,
+            Some(InCage {
+                cage_m,
+                start_m,
+                went: Some((None, glam::DVec2::new(0.3, 0.4))),
+            })
+        );
+        // Fitted whole, not censored.
+        assert!(targets.iter().all(|t| !t.censored));
+        assert_eq!(targets[1].contacts.len(), 100);
+        assert_eq!(targets[1].track.len(), 4);
+        // Without a before image it is not known where it started:
+        // censored.
+        source.trials[2].markers.remove(0);
+        let targets = self::targets(&source, 0, WallTrials::Simulate).unwrap();
+        assert!(targets[2].censored && targets[2].in_cage.is_none());
     }
 
     #[test]

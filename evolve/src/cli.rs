@@ -362,8 +362,9 @@ pub struct ModelArgs {
     /// What the candidate models make of the trials whose marker came
     /// within the robot's reach of the cage's walls, as `evolve calibrate
     /// --near-walls`: censor (its distance a lower bound, its contacts only
-    /// up to the first tracked point within the reach) or fit (as any other
-    /// trial, as runs recorded before this option did).
+    /// up to the first tracked point within the reach), fit (as any other
+    /// trial, as runs recorded before this option did) or simulate (with
+    /// the cage's walls, from where it started, then as any other trial).
     #[arg(
         long,
         value_enum,
@@ -574,10 +575,14 @@ pub struct CalibrateArgs {
     /// distance is a lower bound (a simulation that goes further is not
     /// wrong), and its contacts and track count only up to the first
     /// tracked point within the reach (none untracked, --camera-track
-    /// keeps them); fit: as any other trial. On two model-assisted records
-    /// of 25 trials, 21 near the walls, censoring brought the push and
-    /// pull forces within 13 % of the truth, where fitting left them 13–31
-    /// % off (docs/design.md, "The reality gap", Walls).
+    /// keeps them); fit: as any other trial; simulate: simulated with the
+    /// cage's walls, the robot placed where the before image saw its
+    /// marker and turned so that, free, it would head where the robot's
+    /// marker went, then fitted as any other trial (each trial's starts
+    /// simulated twice, free and caged). On two model-assisted records of
+    /// 25 trials, 21 near the walls, censoring brought the push and pull
+    /// forces within 13 % of the truth, where fitting left them 13–31 %
+    /// off (docs/design.md, "The reality gap", Walls).
     #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
     pub near_walls: WallTrials,
     /// The cage the record's trials were run in, LENGTH:WIDTH in metres

@@ -91,6 +91,11 @@ pub struct ModelSettings {
     /// as the others (records from before the setting read as false).
     #[serde(default = "default_censor_near_walls")]
     pub censor_near_walls: bool,
+    /// Simulate them with the cage's walls instead
+    /// ([`crate::calibrate::WallTrials::Simulate`]; records from before the
+    /// setting read as false).
+    #[serde(default)]
+    pub simulate_near_walls: bool,
 }
 
 /// A robot parameter measured rather than fitted.
@@ -126,6 +131,16 @@ fn default_censor_near_walls() -> bool {
 }
 
 impl ModelSettings {
+    /// What the models make of the trials near the walls.
+    pub fn near_walls(&self) -> crate::calibrate::WallTrials {
+        use crate::calibrate::WallTrials;
+        match (self.simulate_near_walls, self.censor_near_walls) {
+            (true, _) => WallTrials::Simulate,
+            (false, true) => WallTrials::Censor,
+            (false, false) => WallTrials::Fit,
+        }
+    }
+
     /// The defaults, fitting `parameters`.
     pub fn new(parameters: Vec<Knob>) -> ModelSettings {
         ModelSettings {
@@ -139,6 +154,7 @@ impl ModelSettings {
             measured: Vec::new(),
             carry_population: default_carry_population(),
             censor_near_walls: default_censor_near_walls(),
+            simulate_near_walls: false,
         }
     }
 
@@ -246,6 +262,7 @@ impl ModelSettings {
                 .collect(),
             carry_population: self.carry_population,
             censor_near_walls: self.censor_near_walls,
+            simulate_near_walls: self.simulate_near_walls,
         }
     }
 
@@ -276,6 +293,7 @@ impl ModelSettings {
                 .collect(),
             carry_population: message.carry_population,
             censor_near_walls: message.censor_near_walls,
+            simulate_near_walls: message.simulate_near_walls,
         }
     }
 }

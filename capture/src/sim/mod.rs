@@ -120,8 +120,42 @@ impl SimRobot {
         observation: &Observation,
         start: Start,
     ) -> Result<Trial, RobotError> {
+        self.observed_in(schedule, observation, start, None)
+    }
+
+    /// [`SimRobot::simulate_observed`] in a cage of `cage_m` (length along
+    /// x, width along y, metres, centred on the world's origin, the
+    /// emulator's walls): a trial of a robot that may have met its cage's
+    /// walls, simulated with them, `start` placing it where it started
+    /// ([`Start::marker_at`]).
+    pub fn simulate_observed_in_cage(
+        &self,
+        schedule: &ValveSchedule,
+        observation: &Observation,
+        start: Start,
+        cage_m: [f64; 2],
+    ) -> Result<Trial, RobotError> {
+        self.observed_in(schedule, observation, start, Some(cage_m))
+    }
+
+    /// Where the marker is in the rest pose as built, in the ground plane,
+    /// metres.
+    pub fn rest_marker_m(&self) -> glam::DVec2 {
+        SimWorld::build(&self.model, None)
+            .sample(0)
+            .marker_m
+            .truncate()
+    }
+
+    fn observed_in(
+        &self,
+        schedule: &ValveSchedule,
+        observation: &Observation,
+        start: Start,
+        cage_m: Option<[f64; 2]>,
+    ) -> Result<Trial, RobotError> {
         let sensors = FootSensors::new(&self.model);
-        let mut world = SimWorld::build(&self.model, None);
+        let mut world = SimWorld::build(&self.model, cage_m);
         if start != Start::REST {
             world.place(start.yaw_rad, start.shift_m);
         }
@@ -206,6 +240,17 @@ impl Start {
         Start {
             yaw_rad,
             shift_m: [0.0, 0.0],
+        }
+    }
+
+    /// Turned by `yaw_rad` and moved so that the marker, at `rest_marker_m`
+    /// in the rest pose ([`SimRobot::rest_marker_m`]), is at `marker_m`.
+    pub fn marker_at(yaw_rad: f64, rest_marker_m: glam::DVec2, marker_m: glam::DVec2) -> Start {
+        let turned = glam::DVec2::from_angle(yaw_rad).rotate(rest_marker_m);
+        let shift = marker_m - turned;
+        Start {
+            yaw_rad,
+            shift_m: [shift.x, shift.y],
         }
     }
 }
@@ -813,6 +858,77 @@ mod tests {
             worst * 1e3
         );
         assert!(worst < 5e-3, "overrun {worst} m");
+    }
+
+    #[test]
+    fn a_trial_started_facing_a_near_wall_of_its_cage_ends_at_the_wall() {
+        // The gait of four that walks furthest without walls, then turned
+        // to head for the cage's +x wall, its marker 0.8 m from it.
+        let robot = robot();
+        let observation = Observation::DEFAULT;
+        let walked = |seed| {
+            let schedule = gait(seed);
+            let trial = robot
+                .simulate_observed(&schedule, &observation, Start::REST)
+                .expect("a trial");
+            let moved = trial
+                .fitness
+                .settled_marker_displacement_m
+                .expect("measured")
+                .truncate();
+            (schedule, moved)
+        };
+        let (schedule, moved) = (0..4)
+            .map(walked)
+            .max_by(|a, b| a.1.length().total_cmp(&b.1.length()))
+            .expect("four gaits");
+        assert!(moved.length() > 0.7, "the furthest walks {moved}");
+        let cage_m = [3.0, 3.0];
+        let start_m = glam::DVec2::new(0.7, 0.0);
+        let yaw = -moved.y.atan2(moved.x);
+        let rest = robot.rest_marker_m();
+        let start = Start::marker_at(yaw, rest, start_m);
+        // Free, the turned gait goes most of the way there (the robot's
+        // front feet reach past its marker, so it would meet the wall).
+        let free = robot
+            .simulate_observed(&schedule, &observation, start)
+            .expect("a trial");
+        let free_moved = free
+            .fitness
+            .settled_marker_displacement_m
+            .expect("measured");
+        assert!(free_moved.x > 0.6, "{free_moved}");
+        let caged = robot
+            .simulate_observed_in_cage(&schedule, &observation, start, cage_m)
+            .expect("a trial");
+        // Placed where asked: held retracted, its marker stays there.
+        let held = robot
+            .simulate_observed_in_cage(&constant(all(ValvePair::Pull)), &observation, start, cage_m)
+            .expect("a trial");
+        for sample in [&held.samples[0], held.samples.last().expect("samples")] {
+            let at = sample.marker_m.truncate();
+            assert!(
+                (at - start_m).length() < 0.005,
+                "step {}: {at}",
+                sample.step
+            );
+        }
+        // The wall holds it: its marker ends inside the cage, 20 cm or
+        // more short of where it would have gone.
+        let caged_moved = caged
+            .fitness
+            .settled_marker_displacement_m
+            .expect("measured");
+        let end_x = start_m.x + caged_moved.x;
+        assert!(end_x < cage_m[0] / 2.0, "the marker ends at x = {end_x}");
+        assert!(
+            caged_moved.x < free_moved.x - 0.2,
+            "{caged_moved} against {free_moved}"
+        );
+        for sample in &caged.samples {
+            let x = sample.marker_m.x;
+            assert!(x < cage_m[0] / 2.0, "step {}: x = {x}", sample.step);
+        }
     }
 
     #[test]

@@ -8,7 +8,8 @@ use anyhow::Context;
 use nonaped_evolve::calibrate::{
     BootstrapPlan, Calibration, CalibrationError, CalibrationPlan, Combination, Disagreement,
     Estimate, Knob, Measured, Origin, PINNED_COMBINATION, PINNED_SPREAD, Prior, Refit, SEARCH_STEP,
-    WallTrials, bootstrap, calibrate, calibrated_toml, default_knobs, robot_words, values_of,
+    TrialFit, WallTrials, bootstrap, calibrate, calibrated_toml, default_knobs, robot_words,
+    values_of,
 };
 use nonaped_evolve::replay::{NearWalls, RecordedTrials};
 use nonaped_evolve::run_loop::{RunError, Stop};
@@ -349,10 +350,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         report["walls"] = walls.as_ref().map_or(serde_json::Value::Null, |w| {
             json!({
                 "reach_m": w.reach_m,
-                "near_walls": match args.near_walls {
-                    WallTrials::Censor => "censor",
-                    WallTrials::Fit => "fit",
-                },
+                "near_walls": args.near_walls.name(),
                 "trials": w.trials.iter().map(|&(id, near)| json!({
                     "evaluation_id": id,
                     "nearest_wall_m": near,
@@ -387,6 +385,8 @@ fn walls_words(walls: &NearWalls, trials: usize, how: WallTrials) -> String {
                 "censored (--near-walls censor): each distance a lower bound, contacts and track only from before the first tracked point within the reach",
             WallTrials::Fit =>
                 "fitted as the others all the same (--near-walls fit), by a model simulated without walls",
+            WallTrials::Simulate =>
+                "simulated with the cage's walls (--near-walls simulate), from where the before image saw the marker, turned to head where it went, and fitted as the others",
         }
     )
 }
@@ -604,6 +604,23 @@ fn report_json(
         "fitted_trials": c.fitted_trials,
         "held_out_trials": c.held_out_trials,
         "censored_trials": c.censored_trials,
+        "caged_trials": c.caged_trials,
+        "trials": c.trials.iter().map(|t| {
+            let fit = |f: &TrialFit| json!({
+                "distance_error_m": f.error_m,
+                "contact_agreement": f.agreement,
+                "track_error_m": f.track_error_m,
+            });
+            json!({
+                "evaluation_id": t.evaluation_id,
+                "distance_m": t.distance_m,
+                "held_out": t.held_out,
+                "censored": t.censored,
+                "caged": t.caged,
+                "before": fit(&t.before),
+                "after": fit(&t.after),
+            })
+        }).collect::<Vec<_>>(),
         "evaluations": c.evaluations,
         "seconds": c.seconds,
         "before": disagreement(&c.before),

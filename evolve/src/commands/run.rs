@@ -182,6 +182,7 @@ fn model_assisted(args: &RunArgs, plan: RunPlan, robot: &dyn Robot) -> anyhow::R
         measured,
         carry_population: !m.model_fresh_ga,
         censor_near_walls: m.model_near_walls == WallTrials::Censor,
+        simulate_near_walls: m.model_near_walls == WallTrials::Simulate,
     });
     settings.validate()?;
     Ok(RunPlan {

@@ -490,6 +490,18 @@ pub fn camera_track(markers: &[proto::MarkerDetection]) -> Vec<(u64, DVec2)> {
         .collect()
 }
 
+/// Where the camera saw the marker in the image of `phase` (before or
+/// after the trial) of the attempt that gave the evaluation, cage metres;
+/// `None` where that image did not find it.
+pub fn camera_image(
+    markers: &[proto::MarkerDetection],
+    phase: proto::CameraPhase,
+) -> Option<DVec2> {
+    scoring_attempt_found(markers)
+        .find(|m| m.phase() == phase)
+        .map(|m| DVec2::new(m.x_m, m.y_m))
+}
+
 /// Of an evaluation's detections, those that found the marker in the
 /// attempt that gave the evaluation: the last, since a failed attempt's
 /// images are on the record under the same id.

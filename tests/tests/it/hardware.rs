@@ -1288,7 +1288,12 @@ fn calibration_finds_a_hidden_push_force_and_leaves_the_nominal_one_where_it_is(
 /// One generation of `trials` random genomes on the nominal emulator in a
 /// square arena of `side_m` at 200 px/m, recorded in `dir`: the record and
 /// what it holds, every trial complete.
-fn evolved_in_arena(dir: &Path, side_m: f64, trials: usize) -> (PathBuf, Recording) {
+fn evolved_in_arena(
+    dir: &Path,
+    side_m: f64,
+    trials: usize,
+    extra: &[&str],
+) -> (PathBuf, Recording) {
     let arena = dir.join("arena.toml");
     let far_px = 20.0 + 200.0 * side_m;
     std::fs::write(
@@ -1302,6 +1307,7 @@ fn evolved_in_arena(dir: &Path, side_m: f64, trials: usize) -> (PathBuf, Recordi
     let output = emulator
         .evolve(&record, "1", &trials.to_string())
         .args(["--camera-config", arena])
+        .args(extra)
         .output()
         .expect("evolve runs");
     succeeded(&output);
@@ -1314,7 +1320,7 @@ fn evolved_in_arena(dir: &Path, side_m: f64, trials: usize) -> (PathBuf, Recordi
 fn the_emulator_s_camera_sends_frames_of_a_large_arena_past_grpc_s_default_limit() {
     let dir = tempfile::tempdir().expect("dir");
     // 1820 px square: its PNG is about 6 MB, past gRPC's 4 MiB default.
-    let (_, recording) = evolved_in_arena(dir.path(), 9.0, 2);
+    let (_, recording) = evolved_in_arena(dir.path(), 9.0, 2, &[]);
     // Each trial scored from its two images, found in the big frames.
     for e in &recording.evaluations {
         let found: Vec<bool> = e.markers.iter().map(|m| m.found).collect();
@@ -1328,7 +1334,7 @@ fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall()
     // A 2.8 m arena: the marker starts 0.34 m ahead of the middle, 1.06 m
     // from the wall ahead, so that trials that end a little forward come
     // within the robot's reach of it and the others do not.
-    let (record, recording) = evolved_in_arena(dir.path(), 2.8, 8);
+    let (record, recording) = evolved_in_arena(dir.path(), 2.8, 8, &[]);
     let cage = recording.run.cage.expect("a cage on the record");
     assert_eq!((cage.length_m, cage.width_m), (2.8, 2.8));
     let report_path = dir.path().join("report.json");
@@ -1367,6 +1373,84 @@ fn a_calibration_lists_the_trials_that_came_within_the_robot_s_reach_of_a_wall()
             ids.join(", ")
         )),
         "{stderr}"
+    );
+}
+
+#[test]
+fn a_calibration_simulates_the_trials_near_the_walls_in_their_cage_and_the_walls_explain_them() {
+    let dir = tempfile::tempdir().expect("dir");
+    // A 1.6 m arena: the robot starts 0.44–0.46 m from each wall, so that
+    // every trial is within its reach of one and the gaits that walk meet
+    // them. Every trial starts in the middle, facing +x: the emulator
+    // carries the robot back whenever its marker ends within 0.6 m of a
+    // wall. The camera tracks the marker, so that where it went before
+    // it could touch a wall tells the model's heading.
+    let trials = 8;
+    let (record, recording) = evolved_in_arena(dir.path(), 1.6, trials, &["--camera-track", "10"]);
+    let cage = recording.run.cage.expect("a cage on the record");
+    // At the truth (the emulator hides nothing), fitted as the others and
+    // simulated in the cage, three starts a trial.
+    let calibrated = |how: &str| -> serde_json::Value {
+        let report = dir.path().join(format!("{how}.json"));
+        let output = Command::new(binary("evolve"))
+            .arg("calibrate")
+            .arg(&record)
+            .arg("-o")
+            .arg(dir.path().join(format!("{how}.toml")))
+            .args(["--param", "actuator.push_force_n", "--evaluations", "1"])
+            .args(["--restarts", "1", "--replicas", "3", "--threads", "2"])
+            .args(["--holdout-every", "0", "--near-walls", how])
+            .arg("--report")
+            .arg(&report)
+            .output()
+            .expect("evolve calibrate runs");
+        succeeded(&output);
+        serde_json::from_str(&std::fs::read_to_string(&report).expect("the report")).expect("JSON")
+    };
+    let (fitted, caged) = (calibrated("fit"), calibrated("simulate"));
+    let listed = assert_near_walls(&caged, &recording, &cage);
+    assert_eq!(listed.len(), trials, "every trial near a wall");
+    assert_eq!(caged["walls"]["near_walls"], "simulate");
+    assert_eq!(caged["caged_trials"], trials);
+    assert_eq!(caged["censored_trials"], 0);
+    let outcomes = |report: &serde_json::Value| -> Vec<(u64, bool, f64)> {
+        report["trials"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{report}"))
+            .iter()
+            .map(|t| {
+                (
+                    t["evaluation_id"].as_u64().expect("an id"),
+                    t["caged"].as_bool().expect("caged or not"),
+                    t["before"]["distance_error_m"].as_f64().expect("an error"),
+                )
+            })
+            .collect()
+    };
+    let (free, walled) = (outcomes(&fitted), outcomes(&caged));
+    assert_eq!(free.len(), trials);
+    eprintln!("without walls {free:?}\nwith them {walled:?}");
+    let (mut stopped, mut free_error, mut walled_error) = (0, 0.0, 0.0);
+    for (&(id, in_cage, f), &(walled_id, caged_here, w)) in free.iter().zip(&walled) {
+        assert_eq!(id, walled_id);
+        assert!(!in_cage && caged_here, "evaluation {id}");
+        free_error += f.abs();
+        walled_error += w.abs();
+        // Where the model without walls is 10 cm or more off, a wall
+        // stopped or turned the robot (a chaotic gait's three starts
+        // spread less): the walls explain the trial better.
+        if f.abs() > 0.1 {
+            stopped += 1;
+            assert!(
+                w.abs() < f.abs(),
+                "evaluation {id}: {w} m with walls against {f} m without"
+            );
+        }
+    }
+    assert!(stopped >= 1, "no trial the walls stopped: {free:?}");
+    assert!(
+        walled_error < 0.5 * free_error,
+        "|error| {walled_error} m with walls against {free_error} m without"
     );
 }
 
