@@ -95,6 +95,9 @@ for (t, k), v in checks.items():
 start_emulator() {
     local dir="$1" seed="$2"
     shift 2
+    # Made here, so that the wait below reads a file that is there before
+    # the emulator's shell has opened it.
+    : > "$dir/emulator.out"
     "$bin/capture" emulate --speed max --token-file "$out/token" --listen 127.0.0.1:0 \
         --camera-config "$out/arena.toml" --true-params "$dir/hidden.toml" --seed "$seed" \
         "$@" > "$dir/emulator.out" 2> "$dir/journal.txt" &

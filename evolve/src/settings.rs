@@ -681,6 +681,50 @@ mod tests {
     }
 
     #[test]
+    fn what_the_models_make_of_the_trials_near_the_walls_is_kept_on_the_record() {
+        use crate::calibrate::WallTrials;
+        let model = ModelSettings::new(vec![Knob::around("actuator.push_force_n", 47.1)]);
+        assert_eq!(model.near_walls(), WallTrials::Censor, "by default");
+        for (censor, simulate, how) in [
+            (true, false, WallTrials::Censor),
+            (false, false, WallTrials::Fit),
+            (false, true, WallTrials::Simulate),
+        ] {
+            let settings = RunSettings {
+                generations: 10,
+                model: Some(ModelSettings {
+                    censor_near_walls: censor,
+                    simulate_near_walls: simulate,
+                    ..model.clone()
+                }),
+                ..RunSettings::default()
+            };
+            let run = settings.run_message(proto::RobotKind::Emulator, Mode::Evolve);
+            let message = run.model_assisted.as_ref().expect("model-assisted");
+            assert_eq!(
+                (message.censor_near_walls, message.simulate_near_walls),
+                (censor, simulate)
+            );
+            let read = RunSettings::from_run(&run).expect("from /run");
+            assert_eq!(read.model.expect("a model").near_walls(), how);
+            let toml = settings.to_toml_string().expect("writes");
+            assert_eq!(RunSettings::from_toml_str(&toml).expect("TOML"), settings);
+        }
+        // A record from before either field fitted them as the others.
+        let mut old = RunSettings {
+            generations: 10,
+            model: Some(model),
+            ..RunSettings::default()
+        }
+        .run_message(proto::RobotKind::Emulator, Mode::Evolve);
+        let message = old.model_assisted.as_mut().expect("model-assisted");
+        message.censor_near_walls = false;
+        message.simulate_near_walls = false;
+        let read = RunSettings::from_run(&old).expect("from /run");
+        assert_eq!(read.model.expect("a model").near_walls(), WallTrials::Fit);
+    }
+
+    #[test]
     fn a_file_names_what_it_sets_and_defaults_the_rest() {
         let settings = RunSettings::from_toml_str(
             "seed = 9\n[ga]\npopulation_size = 12\n[robot.contact]\nground_friction = 0.5\n",

@@ -1664,7 +1664,7 @@ fn a_model_assisted_run_records_its_8_trials_and_model_steps_and_resumes_after_a
         // two runs' steps agree below).
         assert!(model.carry_population);
         // Trials near the walls censored, by default.
-        assert!(model.censor_near_walls);
+        assert!(model.censor_near_walls && !model.simulate_near_walls);
         for step in &steps[4..] {
             assert_eq!(step.population.len(), 6, "step {}", step.step);
         }
