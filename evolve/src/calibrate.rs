@@ -277,6 +277,10 @@ struct Target {
     /// Simulated in its cage: a trial near a wall
     /// ([`WallTrials::Simulate`]).
     in_cage: Option<InCage>,
+    /// The same trial censored, for a start whose simulation in the cage
+    /// broke (pressed against a wall, an actuator through its end stop:
+    /// [`simulated_in_cage`]).
+    fallback: Option<Box<Target>>,
 }
 
 /// How a trial near a wall is simulated in its cage
@@ -717,6 +721,7 @@ fn targets(
                 track: camera_track(&trial.markers),
                 censored: false,
                 in_cage: None,
+                fallback: None,
             };
             if let Some((near, cage)) = &near
                 && near.trials.iter().any(|&(id, _)| id == e.id)
@@ -727,10 +732,14 @@ fn targets(
                         // A robot's trial (a simulation's record has no
                         // cage) with a before image: else where it started
                         // is not known, and it is censored.
-                        target.in_cage =
-                            InCage::of(trial, d, near.reach_m, cage).filter(|_| settled);
-                        if target.in_cage.is_none() {
-                            target.censor(near.reach_m, cage);
+                        let in_cage = InCage::of(trial, d, near.reach_m, cage).filter(|_| settled);
+                        let mut censored = target.clone();
+                        censored.censor(near.reach_m, cage);
+                        if in_cage.is_some() {
+                            target.in_cage = in_cage;
+                            target.fallback = Some(Box::new(censored));
+                        } else {
+                            target = censored;
                         }
                     }
                     WallTrials::Fit => {}
@@ -811,7 +820,13 @@ fn simulated(
 
 /// One simulation of a robot's trial near a wall in its cage ([`InCage`])
 /// from the start turned by `yaw_rad`; `rest_marker_m` is the marker's
-/// place in the rest pose ([`SimRobot::rest_marker_m`]).
+/// place in the rest pose ([`SimRobot::rest_marker_m`]). Where the caged
+/// simulation breaks (a robot pressed against a wall can push an actuator
+/// through its end stop in the solver, which a robot's trial never does),
+/// the free one is scored as the trial censored (its `fallback`: the
+/// distance a lower bound, so the run's distance counts as no more than
+/// the recorded one), so that a parameter set is not judged by where the
+/// solver gives way.
 fn simulated_in_cage(
     robot: &SimRobot,
     target: &Target,
@@ -821,12 +836,12 @@ fn simulated_in_cage(
     rest_marker_m: glam::DVec2,
 ) -> Option<Run> {
     let schedule = &target.schedule;
+    let free = || robot.simulate_observed(schedule, observation, Start::turned(yaw_rad));
+    let mut first = None;
     let turn = match in_cage.went {
         None => 0.0,
         Some((when, went)) => {
-            let free = robot
-                .simulate_observed(schedule, observation, Start::turned(yaw_rad))
-                .ok()?;
+            let free = first.insert(free().ok()?);
             let way = match when {
                 Some(t_ns) => {
                     let from = glam::DVec2::from_angle(yaw_rad).rotate(rest_marker_m);
@@ -842,10 +857,18 @@ fn simulated_in_cage(
         }
     };
     let start = Start::marker_at(yaw_rad + turn, rest_marker_m, in_cage.start_m);
-    let trial = robot
-        .simulate_observed_in_cage(schedule, observation, start, in_cage.cage_m)
-        .ok()?;
-    scored(&trial, target, true)
+    match robot.simulate_observed_in_cage(schedule, observation, start, in_cage.cage_m) {
+        Ok(trial) => scored(&trial, target, true),
+        Err(_) => {
+            let censored = target.fallback.as_deref()?;
+            let free = match first {
+                Some(trial) => trial,
+                None => free().ok()?,
+            };
+            let (d, agreement, track) = scored(&free, censored, true)?;
+            Some((d.min(censored.distance_m), agreement, track))
+        }
+    }
 }
 
 /// The marker of a simulation's `samples` (each at the end of its step)
@@ -2440,6 +2463,47 @@ mod tests {
         source.trials[2].markers.remove(0);
         let targets = self::targets(&source, 0, WallTrials::Simulate).unwrap();
         assert!(targets[2].censored && targets[2].in_cage.is_none());
+    }
+
+    #[test]
+    fn a_start_whose_caged_simulation_breaks_is_scored_free_as_the_trial_censored() {
+        use nonaped_schemas::contract::{ValvePair, ValveSchedule};
+        let mut source = caged_trials();
+        source.observation = Some(Observation::DEFAULT);
+        let pushing = ValveSchedule::constant(ValvePair::Push.everywhere()).expect("valid");
+        for trial in &mut source.trials {
+            trial.schedule = pushing.clone();
+            trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
+        }
+        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        let target = &targets[1];
+        let fallback = target.fallback.as_deref().expect("a censored fallback");
+        assert!(fallback.censored && fallback.in_cage.is_none());
+        assert_eq!(fallback.contacts.len(), 21, "cut where it came near");
+        let robot = SimRobot::new(RobotParams::default()).expect("the nominal robot");
+        let observation = Observation::DEFAULT;
+        let rest = robot.rest_marker_m();
+        // Placed facing away from a wall 0.2 m behind its marker, the
+        // robot half through it: the solver throws it out, through its
+        // end stops.
+        let yaw = std::f64::consts::PI;
+        let mut in_wall = target.in_cage.expect("caged");
+        in_wall.start_m = glam::DVec2::new(1.8, 0.0);
+        in_wall.went = None;
+        let start = Start::marker_at(yaw, rest, in_wall.start_m);
+        assert!(
+            robot
+                .simulate_observed_in_cage(&pushing, &observation, start, in_wall.cage_m)
+                .is_err(),
+            "the caged simulation breaks"
+        );
+        let run = simulated_in_cage(&robot, target, &observation, &in_wall, yaw, rest)
+            .expect("scored free");
+        let free = robot
+            .simulate_observed(&pushing, &observation, Start::turned(yaw))
+            .expect("a free trial");
+        let (d, agreement, track) = scored(&free, fallback, true).expect("scored");
+        assert_eq!(run, (d.min(fallback.distance_m), agreement, track));
     }
 
     #[test]
