@@ -591,6 +591,11 @@ pub struct CalibrateArgs {
     /// against it. Refused for a record that keeps its cage.
     #[arg(long, value_name = "LENGTH:WIDTH")]
     pub cage_m: Option<String>,
+    /// Fit only the last N completed trials of the record (a long run's
+    /// latest gaits, say: a calibration's time grows with its trials);
+    /// every one by default. Held-out trials are counted among these.
+    #[arg(long, value_name = "N")]
+    pub last: Option<usize>,
     /// A robot's trial is simulated from this many starts turned evenly
     /// about the vertical (where it faced is not recorded, and the gaits
     /// are chaotic), and the mean compared.

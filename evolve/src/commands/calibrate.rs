@@ -190,8 +190,21 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             args.output.display()
         );
     }
+    if args.last.is_some_and(|n| n < 2) {
+        anyhow::bail!("--last N fits the last N trials: give 2 or more");
+    }
     let given_cage = args.cage_m.as_deref().map(cage).transpose()?;
     let mut source = RecordedTrials::read(&args.record)?;
+    if let Some(n) = args.last {
+        let all = source.trials.len();
+        if n < all {
+            source.trials.drain(..all - n);
+            eprintln!(
+                "fitting the last {n} of the {all} trials of {} (--last)",
+                args.record.display()
+            );
+        }
+    }
     if let Some(given) = given_cage {
         if let Some(kept) = &source.run.cage {
             anyhow::bail!(

@@ -481,3 +481,36 @@ fn a_bootstrap_that_searches_again_refits_from_the_calibration_s_start_not_its_e
         assert!(!dir.path().join("refused.toml").exists(), "{args:?}");
     }
 }
+
+#[test]
+fn last_n_fits_the_record_s_last_n_trials_and_refuses_fewer_than_two() {
+    let dir = tempfile::tempdir().expect("dir");
+    succeeded(&calibrate(dir.path(), "all", "1", &[]));
+    succeeded(&calibrate(dir.path(), "last", "1", &["--last", "4"]));
+    let (all, _, _) = results(dir.path(), "all");
+    let (last, _, _) = results(dir.path(), "last");
+    let trials = |report: &serde_json::Value| -> Vec<(u64, f64)> {
+        report["trials"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{report}"))
+            .iter()
+            .map(|t| {
+                (
+                    t["evaluation_id"].as_u64().expect("an id"),
+                    t["distance_m"].as_f64().expect("a distance"),
+                )
+            })
+            .collect()
+    };
+    let (every, kept) = (trials(&all), trials(&last));
+    assert!(every.len() > 4, "{every:?}");
+    assert_eq!(kept, every[every.len() - 4..], "the last four, in order");
+    assert_eq!(last["fitted_trials"], 4);
+    let refused = calibrate(dir.path(), "one", "1", &["--last", "1"]);
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("--last N fits the last N trials"),
+        "{stderr}"
+    );
+}
