@@ -51,7 +51,7 @@ use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
     CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_image, camera_track, contact_bits,
-    marker_displacement_xy, track_distance_error_m,
+    marker_displacement_xy, path_at, track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -845,7 +845,8 @@ fn simulated_in_cage(
             let way = match when {
                 Some(t_ns) => {
                     let from = glam::DVec2::from_angle(yaw_rad).rotate(rest_marker_m);
-                    marker_at(&free.samples, t_ns)? - from
+                    let path: Vec<glam::DVec3> = free.samples.iter().map(|s| s.marker_m).collect();
+                    path_at(&path, t_ns)? - from
                 }
                 None => free.fitness.settled_marker_displacement_m?.truncate(),
             };
@@ -869,17 +870,6 @@ fn simulated_in_cage(
             Some((d.min(censored.distance_m), agreement, track))
         }
     }
-}
-
-/// The marker of a simulation's `samples` (each at the end of its step)
-/// `t_ns` after step 0's deadline, linear between steps, in the ground
-/// plane (as [`track_distance_error_m`] takes it); `None` of no samples.
-fn marker_at(samples: &[nonaped_schemas::contract::StepSample], t_ns: u64) -> Option<glam::DVec2> {
-    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
-    let last = samples.len().checked_sub(1)?;
-    let i = (x.max(0.0).floor() as usize).min(last.saturating_sub(1));
-    let (a, b) = (samples[i].marker_m, samples[(i + 1).min(last)].marker_m);
-    Some(a.lerp(b, (x - i as f64).clamp(0.0, 1.0)).truncate())
 }
 
 /// How a simulated trial met `target`: its distance (over the gait, or at

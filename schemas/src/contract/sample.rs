@@ -544,19 +544,10 @@ impl proto::Cage {
 /// taken where step 0 left it), linear between steps. `None` for an empty
 /// track or path.
 pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<f64> {
-    let (&(_, start), first) = (track.first()?, path.first()?);
-    let step_ns = CONTROL_STEP_NS as f64;
-    let at = |t_ns: u64| -> DVec2 {
-        let x = t_ns as f64 / step_ns - 1.0;
-        if x <= 0.0 || path.len() == 1 {
-            return first.truncate();
-        }
-        let i = (x.floor() as usize).min(path.len() - 2);
-        path[i]
-            .lerp(path[i + 1], (x - i as f64).min(1.0))
-            .truncate()
-    };
-    let sim_start = at(track[0].0);
+    let (&(t0, start), _) = (track.first()?, path.first()?);
+    // The path is not empty (above): every time has a place.
+    let at = |t_ns: u64| path_at(path, t_ns).unwrap_or_default();
+    let sim_start = at(t0);
     let squares: f64 = track
         .iter()
         .map(|&(t, p)| {
@@ -565,6 +556,24 @@ pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<
         })
         .sum();
     Some((squares / track.len() as f64).sqrt())
+}
+
+/// Where a simulation's marker `path` (its position at the end of each
+/// step: step i ends at (i + 1) · 25 ms) is `t_ns` after step 0's deadline,
+/// in the ground plane: linear between steps, and where step 0 left it
+/// before step 0 ends. `None` for an empty path.
+pub fn path_at(path: &[DVec3], t_ns: u64) -> Option<DVec2> {
+    let first = path.first()?;
+    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
+    if x <= 0.0 || path.len() == 1 {
+        return Some(first.truncate());
+    }
+    let i = (x.floor() as usize).min(path.len() - 2);
+    Some(
+        path[i]
+            .lerp(path[i + 1], (x - i as f64).min(1.0))
+            .truncate(),
+    )
 }
 
 #[cfg(test)]
