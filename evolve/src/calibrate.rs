@@ -308,15 +308,16 @@ struct InCage {
 const HEADING_MIN_M: f64 = 0.05;
 
 impl InCage {
-    /// A trial's, from its track and images: `None` without a before image.
+    /// A trial's, from its before image, its `track` and its
+    /// `displacement`: `None` without a before image.
     fn of(
         trial: &RecordedTrial,
+        track: &[(u64, glam::DVec2)],
         displacement: glam::DVec2,
         reach_m: f64,
         cage: &proto::Cage,
     ) -> Option<InCage> {
         let start_m = camera_image(&trial.markers, proto::CameraPhase::Before)?;
-        let track = camera_track(&trial.markers);
         let tracked = track.first().and_then(|&(_, first)| {
             track
                 .iter()
@@ -732,7 +733,8 @@ fn targets(
                         // A robot's trial (a simulation's record has no
                         // cage) with a before image: else where it started
                         // is not known, and it is censored.
-                        let in_cage = InCage::of(trial, d, near.reach_m, cage).filter(|_| settled);
+                        let in_cage = InCage::of(trial, &target.track, d, near.reach_m, cage)
+                            .filter(|_| settled);
                         let mut censored = target.clone();
                         censored.censor(near.reach_m, cage);
                         if in_cage.is_some() {
@@ -1056,16 +1058,19 @@ impl Simulation<'_> {
         // record: the two cores 96–98 % busy, 94–97 % with a trial's
         // starts as one task).
         let starts = starts_of(observation, replicas);
-        let caged = observation.filter(|_| targets.iter().any(|t| t.in_cage.is_some()));
-        let rest_marker_m = caged.map(|_| robot.rest_marker_m());
+        // Only a robot's trials are caged ([`targets`]).
+        let rest_marker_m = targets
+            .iter()
+            .any(|t| t.in_cage.is_some())
+            .then(|| robot.rest_marker_m());
         let runs: Vec<Option<Run>> = self.pool.install(|| {
             (0..first.len() * starts)
                 .into_par_iter()
                 .map(|n| {
                     let target = &targets[first[n / starts]];
                     let yaw = start_yaw(n % starts, starts, draw);
-                    match (target.in_cage.as_ref(), caged.zip(rest_marker_m)) {
-                        (Some(in_cage), Some((observation, rest))) => {
+                    match (target.in_cage.as_ref(), observation, rest_marker_m) {
+                        (Some(in_cage), Some(observation), Some(rest)) => {
                             simulated_in_cage(&robot, target, observation, in_cage, yaw, rest)
                         }
                         _ => simulated(&robot, target, observation, Start::turned(yaw)),
