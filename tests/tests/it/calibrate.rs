@@ -8,7 +8,7 @@ use std::process::{Command, Output};
 use nonaped_schemas::params::RobotParams;
 
 use crate::fixture::FIXTURE;
-use crate::support::{binary, succeeded};
+use crate::support::{binary, report_trials, succeeded};
 
 /// The model's centre section, kg (docs/design.md), which the fixture was
 /// recorded with.
@@ -490,17 +490,12 @@ fn last_n_fits_the_record_s_last_n_trials_and_refuses_fewer_than_two() {
     let (all, _, _) = results(dir.path(), "all");
     let (last, _, _) = results(dir.path(), "last");
     let trials = |report: &serde_json::Value| -> Vec<(u64, f64)> {
-        report["trials"]
-            .as_array()
-            .unwrap_or_else(|| panic!("{report}"))
-            .iter()
-            .map(|t| {
-                (
-                    t["evaluation_id"].as_u64().expect("an id"),
-                    t["distance_m"].as_f64().expect("a distance"),
-                )
-            })
-            .collect()
+        report_trials(report, |t| {
+            (
+                t["evaluation_id"].as_u64().expect("an id"),
+                t["distance_m"].as_f64().expect("a distance"),
+            )
+        })
     };
     let (every, kept) = (trials(&all), trials(&last));
     assert!(every.len() > 4, "{every:?}");

@@ -11,7 +11,7 @@ use std::time::Duration;
 use nonaped_schemas::contract::LOWER_FEET;
 use nonaped_schemas::{Completion, Recording, StreamOptions, proto};
 
-use crate::support::{binary, succeeded};
+use crate::support::{binary, report_trials, succeeded};
 
 mod realtime;
 
@@ -1414,18 +1414,13 @@ fn a_calibration_simulates_the_trials_near_the_walls_in_their_cage_and_the_walls
     assert_eq!(caged["caged_trials"], trials);
     assert_eq!(caged["censored_trials"], 0);
     let outcomes = |report: &serde_json::Value| -> Vec<(u64, bool, f64)> {
-        report["trials"]
-            .as_array()
-            .unwrap_or_else(|| panic!("{report}"))
-            .iter()
-            .map(|t| {
-                (
-                    t["evaluation_id"].as_u64().expect("an id"),
-                    t["caged"].as_bool().expect("caged or not"),
-                    t["before"]["distance_error_m"].as_f64().expect("an error"),
-                )
-            })
-            .collect()
+        report_trials(report, |t| {
+            (
+                t["evaluation_id"].as_u64().expect("an id"),
+                t["caged"].as_bool().expect("caged or not"),
+                t["before"]["distance_error_m"].as_f64().expect("an error"),
+            )
+        })
     };
     let (free, walled) = (outcomes(&fitted), outcomes(&caged));
     assert_eq!(free.len(), trials);

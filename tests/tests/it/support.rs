@@ -136,6 +136,20 @@ pub fn python() -> String {
 }
 
 /// Asserts that a command succeeded, showing its output if not.
+/// Each trial of a calibration report's `trials[]` (`evolve calibrate
+/// --report`), as `pick` reads it.
+pub fn report_trials<T>(
+    report: &serde_json::Value,
+    pick: impl Fn(&serde_json::Value) -> T,
+) -> Vec<T> {
+    report["trials"]
+        .as_array()
+        .unwrap_or_else(|| panic!("a report without trials: {report}"))
+        .iter()
+        .map(pick)
+        .collect()
+}
+
 pub fn succeeded(output: &std::process::Output) {
     assert!(
         output.status.success(),
