@@ -34,6 +34,9 @@ pub struct EmulatedRobot {
     threshold_m: f64,
     varying: Option<Varying>,
     path: MarkerPath,
+    /// Where the hidden world's physics broke, if it has since the robot
+    /// was last carried back: what the journal told.
+    broke: Option<String>,
 }
 
 /// The marker's path over the current trial, for the camera's track: where
@@ -139,6 +142,7 @@ impl EmulatedRobot {
             threshold_m: contact_threshold_m,
             varying: None,
             path: MarkerPath::default(),
+            broke: None,
         }
     }
 
@@ -211,6 +215,10 @@ impl EmulatedRobot {
         let yaw_deg = within(v.yaw_deg);
         let shift = [within(v.shift_m), within(v.shift_m)];
         let friction = varying.nominal_friction * (1.0 + within(v.friction));
+        if self.broke.is_some() {
+            // Drawn all the same, so that later trials' draws stay theirs.
+            return;
+        }
         self.world.nudge(yaw_deg.to_radians(), shift);
         self.world.set_ground_friction(friction);
         self.last = self.world.sample();
@@ -221,14 +229,62 @@ impl EmulatedRobot {
         );
     }
 
-    /// The marker's position now, world metres.
-    pub fn marker_m(&self) -> glam::DVec3 {
-        self.last.marker_m
+    /// The marker's position now, world metres; none while the robot is
+    /// broken (out of the cage until it is carried back).
+    pub fn marker_m(&self) -> Option<glam::DVec3> {
+        self.broke.is_none().then_some(self.last.marker_m)
     }
 
+    /// Back at rest in the middle of the cage, whole again.
     pub fn return_to_start(&mut self) {
         self.world.return_to_start();
         self.last = self.world.sample();
+        self.broke = None;
+    }
+
+    /// One control step of the hidden world's physics, the marker's path
+    /// kept. A step the physics does not hold (an actuator through its end
+    /// stop, a state not finite: where the solver gives way, as against a
+    /// wall it may) breaks the robot: a physical robot's rods do not pass
+    /// their stops, so nothing after it is a measurement. The journal
+    /// (stderr) tells it; the robot is then out of the cage, its world not
+    /// stepped, its feet touching nothing and the camera seeing no marker,
+    /// so that the trial is a failed attempt, until it is carried back.
+    fn step(&mut self) {
+        if self.broke.is_some() {
+            return;
+        }
+        self.world.step();
+        let sample = self.world.sample();
+        if !self.world.physics_held(&sample) {
+            let when = match &self.path.trials {
+                Some(_) if !self.path.points.is_empty() => format!(
+                    "in trial {} after {} of its steps",
+                    self.path.trial,
+                    self.path.points.len() - 1
+                ),
+                _ => format!("at its step {}", sample.step),
+            };
+            let why = format!(
+                "the hidden world's physics broke {when}: an actuator through its end stop or a state not finite; the robot is out of the cage until carried back"
+            );
+            eprintln!("physics: {why}");
+            self.broke = Some(why);
+            return;
+        }
+        self.last = sample;
+        let path = &mut self.path.points;
+        if !path.is_empty() && path.len() <= TRIAL_STEPS as usize {
+            path.push(self.last.marker_m);
+        }
+    }
+
+    /// The contact sensors now: none while the robot is broken.
+    fn feet(&self) -> u16 {
+        if self.broke.is_some() {
+            return 0;
+        }
+        self.world.feet_within(&self.last, self.threshold_m) & LOWER_FEET
     }
 }
 
@@ -262,15 +318,8 @@ impl RobotIo for SimIo {
 
     fn contacts(&mut self) -> Result<u16, IoError> {
         let mut robot = self.robot()?;
-        robot.world.step();
-        robot.last = robot.world.sample();
-        let marker = robot.last.marker_m;
-        let path = &mut robot.path.points;
-        if !path.is_empty() && path.len() <= TRIAL_STEPS as usize {
-            path.push(marker);
-        }
-        let threshold = robot.threshold_m;
-        Ok(robot.world.feet_within(&robot.last, threshold) & LOWER_FEET)
+        robot.step();
+        Ok(robot.feet())
     }
 
     fn estop(&mut self) -> Result<bool, IoError> {
@@ -516,7 +565,8 @@ impl EmulatedCamera {
             .robot
             .lock()
             .map_err(|_| "the emulated robot's world is poisoned".to_owned())?
-            .marker_m();
+            .marker_m()
+            .filter(|m| m.is_finite());
         let started = (self.trials)();
         let hidden = self.hide.fires(started);
         if self.stalled.fires(started) {
@@ -527,7 +577,9 @@ impl EmulatedCamera {
                 .map_or(0, |(_, ms)| *ms);
             std::thread::sleep(std::time::Duration::from_millis(ms));
         }
-        let at = (!hidden && marker.is_finite()).then(|| self.config.to_pixel(marker.x, marker.y));
+        let at = marker
+            .filter(|_| !hidden)
+            .map(|m| self.config.to_pixel(m.x, m.y));
         let mut rng = self
             .rng
             .lock()
@@ -686,14 +738,76 @@ mod tests {
             })
             .expect("an outcome");
         assert!(outcome.completed, "{outcome:?}");
-        let at_outcome = robot.lock().expect("world").marker_m();
+        let at_outcome = robot.lock().expect("world").marker_m().expect("whole");
         controller.shutdown();
         let mut io = SimIo::new(Arc::clone(&robot));
         for _ in 0..80 {
             io.contacts().expect("a step");
         }
-        let at_rest = robot.lock().expect("world").marker_m();
+        let at_rest = robot.lock().expect("world").marker_m().expect("whole");
         (at_outcome, at_rest)
+    }
+
+    #[test]
+    fn a_robot_whose_hidden_physics_breaks_is_out_of_the_cage_until_carried_back() {
+        use nonaped_schemas::contract::ValvePair;
+        let sim = SimRobot::new(nonaped_schemas::params::RobotParams::default()).expect("robot");
+        let robot = Arc::new(Mutex::new(EmulatedRobot::new(&sim, 0.006, [4.0, 4.0])));
+        let rest = robot.lock().expect("world").marker_m().expect("whole");
+        let camera = EmulatedCamera::new(
+            Arc::clone(&robot),
+            CameraConfig {
+                cage_px: [20.0, 20.0, 420.0, 420.0],
+                cage_m: [4.0, 4.0],
+                ..CameraConfig::default()
+            },
+            1,
+            &[],
+            Arc::new(|| 1),
+            Arc::new(|_| true),
+        );
+        let sees_marker = |camera: &EmulatedCamera| {
+            let png = camera.take_image().expect("an image");
+            let image = image::load_from_memory(&png).expect("a PNG").to_rgb8();
+            crate::camera::tracker::find_marker(&image, &camera.config)
+                .position_px
+                .is_some()
+        };
+        assert!(sees_marker(&camera), "the camera sees the whole robot");
+        // Turned to face away from the wall 2 m out and moved so that its
+        // marker is 0.2 m from it: its hind half is through the wall, and
+        // pushing, the solver throws it out through its end stops (as
+        // the calibration's caged simulation of the same start breaks).
+        robot
+            .lock()
+            .expect("world")
+            .world
+            .nudge(std::f64::consts::PI, [1.8 + rest.x, rest.y]);
+        let mut io = SimIo::new(Arc::clone(&robot));
+        io.apply(ValvePair::Push.everywhere()).expect("valves");
+        let mut feet = Vec::new();
+        for _ in 0..TRIAL_STEPS {
+            feet.push(io.contacts().expect("a step"));
+        }
+        let broke = robot.lock().expect("world").broke.clone();
+        let why = broke.expect("the physics broke");
+        assert!(why.contains("end stop"), "{why}");
+        let at = feet.iter().position(|&f| f == 0).expect("the feet lifted");
+        assert!(
+            feet[at..].iter().all(|&f| f == 0),
+            "no foot touches once broken"
+        );
+        assert_eq!(robot.lock().expect("world").marker_m(), None);
+        assert!(!sees_marker(&camera), "no marker on the image");
+        robot.lock().expect("world").return_to_start();
+        let back = robot
+            .lock()
+            .expect("world")
+            .marker_m()
+            .expect("whole again");
+        assert!((back - rest).length() < 1e-9, "{back} against {rest}");
+        assert!(sees_marker(&camera));
+        assert_ne!(io.contacts().expect("a step"), 0, "standing again");
     }
 
     #[test]
@@ -742,14 +856,14 @@ mod tests {
                 Arc::new(move || count.load(Ordering::SeqCst)),
             );
             let mut io = SimIo::new(Arc::clone(&robot));
-            let rest = robot.lock().expect("world").marker_m();
+            let rest = robot.lock().expect("world").marker_m().expect("whole");
             io.apply(0).expect("applied");
-            let same_trial = robot.lock().expect("world").marker_m();
+            let same_trial = robot.lock().expect("world").marker_m().expect("whole");
             trials.store(1, Ordering::SeqCst);
             io.apply(0).expect("applied");
-            let first = robot.lock().expect("world").marker_m();
+            let first = robot.lock().expect("world").marker_m().expect("whole");
             io.apply(0).expect("applied");
-            let again = robot.lock().expect("world").marker_m();
+            let again = robot.lock().expect("world").marker_m().expect("whole");
             (rest, same_trial, first, again)
         };
         let (rest, same_trial, first, again) = started(3);

@@ -355,6 +355,13 @@ impl LiveWorld {
         self.world.sample(self.steps as u32)
     }
 
+    /// The physics held in `sample`, as a simulated trial's is checked
+    /// after each step: the state finite and every actuator within its
+    /// stroke, give or take the solver's slack.
+    pub fn physics_held(&self, sample: &StepSample) -> bool {
+        self.world.physics_held(sample)
+    }
+
     /// Bit i set when foot i's lowest point is within `threshold_m` of the
     /// ground, as the robot's optical proximity sensors read (section 3).
     pub fn feet_within(&self, sample: &StepSample, threshold_m: f64) -> u16 {
