@@ -51,6 +51,12 @@ enum Command {
     Serve(ServeArgs),
     /// Run the same daemon on the simulated robot, with an overhead camera
     /// and faults, to test the whole hardware path without hardware.
+    ///
+    /// A step whose physics the simulation does not hold (an actuator
+    /// through its end stop, a state not finite) breaks the emulated robot:
+    /// the journal says so, its feet touch nothing and the camera sees no
+    /// marker until the host carries it back, so that the trial is a failed
+    /// attempt.
     #[cfg(feature = "sim")]
     Emulate(EmulateArgs),
     /// Bring-up: open each valve in turn and print the contact inputs live.
