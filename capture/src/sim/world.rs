@@ -330,13 +330,20 @@ impl SimWorld {
 /// throw the robot tens of metres (docs/design.md, "The simulation").
 const STROKE_OVERRUN: f64 = 0.25;
 
+/// The least overrun taken as broken, whatever the stroke: the solver's
+/// millimetres past a stop do not shrink with a shorter stroke (a robot
+/// whose pistons have a stroke of 1 mm is not broken by them). The
+/// nominal stroke's quarter, so that a robot of the nominal stroke or a
+/// longer one is checked as before.
+const MIN_OVERRUN_M: f64 = 0.025;
+
 impl SimWorld {
     /// The physics held in `sample`: no NaN or infinity anywhere, and every
-    /// actuator within its stroke, give or take [`STROKE_OVERRUN`] (its
-    /// joint held).
+    /// actuator within its stroke, give or take [`STROKE_OVERRUN`] of it
+    /// and at least [`MIN_OVERRUN_M`] (its joint held).
     pub(super) fn physics_held(&self, sample: &StepSample) -> bool {
         let stroke = self.model.params.actuator.stroke_m;
-        let slack = STROKE_OVERRUN * stroke;
+        let slack = (STROKE_OVERRUN * stroke).max(MIN_OVERRUN_M);
         sample.center_of_mass_m.is_finite()
             && sample
                 .actuator_extension_m
