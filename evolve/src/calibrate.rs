@@ -51,7 +51,7 @@ use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
     CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_image, camera_track, contact_bits,
-    marker_displacement_xy, path_at, track_distance_error_m,
+    marker_displacement_xy, path_at, path_samples_read, track_distance_error_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -828,7 +828,9 @@ fn simulated(
 /// the free one is scored as the trial censored (its `fallback`: the
 /// distance a lower bound, so the run's distance counts as no more than
 /// the recorded one), so that a parameter set is not judged by where the
-/// solver gives way.
+/// solver gives way. Where the heading is told from a tracked point, the
+/// free simulation stops there, and what it would have done after (a
+/// divergence too) does not count.
 fn simulated_in_cage(
     robot: &SimRobot,
     target: &Target,
@@ -838,19 +840,30 @@ fn simulated_in_cage(
     rest_marker_m: glam::DVec2,
 ) -> Option<Run> {
     let schedule = &target.schedule;
-    let free = || robot.simulate_observed(schedule, observation, Start::turned(yaw_rad));
+    let free_start = Start::turned(yaw_rad);
+    let free = || robot.simulate_observed(schedule, observation, free_start);
+    // The free trial simulated whole, where the heading was told from its
+    // end.
     let mut first = None;
     let turn = match in_cage.went {
         None => 0.0,
         Some((when, went)) => {
-            let free = first.insert(free().ok()?);
             let way = match when {
+                // Only as far as the track's point: the steps after it do
+                // not move the marker there (a fifth of the trial on the
+                // records of scripts/measure-walls).
                 Some(t_ns) => {
                     let from = glam::DVec2::from_angle(yaw_rad).rotate(rest_marker_m);
-                    let path: Vec<glam::DVec3> = free.samples.iter().map(|s| s.marker_m).collect();
+                    let path = robot
+                        .marker_path(schedule, free_start, path_samples_read(t_ns))
+                        .ok()?;
                     path_at(&path, t_ns)? - from
                 }
-                None => free.fitness.settled_marker_displacement_m?.truncate(),
+                None => first
+                    .insert(free().ok()?)
+                    .fitness
+                    .settled_marker_displacement_m?
+                    .truncate(),
             };
             if way.length() > 0.0 {
                 way.angle_to(went)
@@ -2458,6 +2471,58 @@ mod tests {
         source.trials[2].markers.remove(0);
         let targets = self::targets(&source, 0, WallTrials::Simulate).unwrap();
         assert!(targets[2].censored && targets[2].in_cage.is_none());
+    }
+
+    #[test]
+    fn a_caged_start_is_turned_by_where_its_free_trial_was_at_the_tracked_point() {
+        // A gait the nominal robot walks (capture's sim tests).
+        let schedule = nonaped_schemas::contract::Genome::from_json_str(
+            r#"{"init": [1, 1, 1, 0, 1, 0, 0, 1, 0, 1, 0, 1, 0, 1, 1, 0, 1, 0, 1, 1, 1, 1, 1, 0],
+                "switch_a": [14, 8, 2, 3, 8, 11, 12, 10, 13, 8, 1, 9, 1, 8, 8, 11, 1, 7, 8, 4, 11, 1, 11, 4],
+                "switch_b": [1, 7, 13, 12, 7, 4, 3, 5, 2, 7, 14, 6, 14, 7, 7, 4, 14, 8, 7, 11, 4, 14, 4, 11]}"#,
+        )
+        .expect("genome")
+        .expand();
+        let mut source = caged_trials();
+        let observation = Observation::DEFAULT;
+        source.observation = Some(observation);
+        for trial in &mut source.trials {
+            trial.schedule = schedule.clone();
+            trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
+        }
+        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        let target = &targets[1];
+        let mut in_cage = target.in_cage.expect("caged");
+        let Some((Some(800_000_000), went)) = in_cage.went else {
+            panic!("told from the track's point 800 ms in: {:?}", in_cage.went);
+        };
+        // Seen 12.5 ms later, half-way through step 32.
+        in_cage.went = Some((Some(812_500_000), went));
+        let robot = SimRobot::new(RobotParams::default()).expect("the nominal robot");
+        let rest = robot.rest_marker_m();
+        let yaw = 0.7;
+        // By hand, from the whole free trial: half-way between the samples
+        // of steps 31 and 32 (step i ends (i + 1) · 25 ms after step 0's
+        // deadline).
+        let free = robot
+            .simulate_observed(&schedule, &observation, Start::turned(yaw))
+            .expect("a free trial");
+        let at = |i: usize| free.samples[i].marker_m.truncate();
+        let way = (at(31) + at(32)) / 2.0 - glam::DVec2::from_angle(yaw).rotate(rest);
+        let turn = way.angle_to(went);
+        assert!(turn.abs() > 0.01, "a turn to tell: {turn}");
+        let caged = robot
+            .simulate_observed_in_cage(
+                &schedule,
+                &observation,
+                Start::marker_at(yaw + turn, rest, in_cage.start_m),
+                in_cage.cage_m,
+            )
+            .expect("a caged trial");
+        assert_eq!(
+            simulated_in_cage(&robot, target, &observation, &in_cage, yaw, rest),
+            scored(&caged, target, true)
+        );
     }
 
     #[test]

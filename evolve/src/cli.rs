@@ -579,7 +579,8 @@ pub struct CalibrateArgs {
     /// cage's walls, the robot placed where the before image saw its
     /// marker and turned so that, free, it would head where the robot's
     /// marker went, then fitted as any other trial (each trial's starts
-    /// simulated twice, free and caged). On two model-assisted records of
+    /// simulated twice: free, only as far as the tracked point the way is
+    /// told from, then caged). On two model-assisted records of
     /// 25 trials, 21 near the walls, censoring brought the push and pull
     /// forces within 13 % of the truth, where fitting left them 13–31 %
     /// off (docs/design.md, "The reality gap", Walls).

@@ -138,6 +138,28 @@ impl SimRobot {
         self.observed_in(schedule, observation, start, Some(cage_m))
     }
 
+    /// The marker's positions at the end of each of the first `steps`
+    /// control steps of a trial from `start` without walls: the same as the
+    /// samples' of [`SimRobot::simulate_observed`]'s trial from `start`
+    /// (sensing moves nothing), for the cost of those steps alone (where a
+    /// trial's gait began to take it, [`path_at`](nonaped_schemas::contract::path_at)).
+    /// A step the physics does not hold is the divergence it is; what the
+    /// steps after these would do is not simulated.
+    pub fn marker_path(
+        &self,
+        schedule: &ValveSchedule,
+        start: Start,
+        steps: usize,
+    ) -> Result<Vec<glam::DVec3>, RobotError> {
+        let mut world = SimWorld::build(&self.model, None);
+        if start != Start::REST {
+            world.place(start.yaw_rad, start.shift_m);
+        }
+        let words = &schedule.steps()[..steps.min(schedule.steps().len())];
+        let samples = run_steps(&mut world, words, |_| {})?;
+        Ok(samples.into_iter().map(|s| s.marker_m).collect())
+    }
+
     /// Where the marker is in the rest pose as built, in the ground plane,
     /// metres.
     pub fn rest_marker_m(&self) -> glam::DVec2 {
@@ -193,10 +215,19 @@ impl SimRobot {
 fn run_schedule(
     world: &mut SimWorld,
     schedule: &ValveSchedule,
+    sensed: impl FnMut(&mut StepSample),
+) -> Result<Vec<StepSample>, RobotError> {
+    run_steps(world, schedule.steps(), sensed)
+}
+
+/// [`run_schedule`] over `words`, a schedule's first steps.
+fn run_steps(
+    world: &mut SimWorld,
+    words: &[u32],
     mut sensed: impl FnMut(&mut StepSample),
 ) -> Result<Vec<StepSample>, RobotError> {
-    let mut samples = Vec::with_capacity(TRIAL_STEPS as usize);
-    for (step, &valves) in schedule.steps().iter().enumerate() {
+    let mut samples = Vec::with_capacity(words.len());
+    for (step, &valves) in words.iter().enumerate() {
         let step = step as u32;
         world.set_valves(valves);
         world.step();
@@ -496,6 +527,32 @@ mod tests {
         // The nominal robot walks the same gait within its strokes.
         let walked = self::robot().run_trial(&schedule).expect("a walk");
         assert!(walked.fitness.value.abs() < 3.0, "{}", walked.fitness.value);
+    }
+
+    #[test]
+    fn a_marker_path_is_the_start_of_the_observed_trials_to_the_bit() {
+        // What a caged calibration's heading is told from: the first steps
+        // of the trial without walls, not simulated past them.
+        let robot = robot();
+        let start = Start::turned(2.1);
+        let schedule = gait(4);
+        let trial = robot
+            .simulate_observed(&schedule, &Observation::DEFAULT, start)
+            .expect("a walk");
+        let full: Vec<glam::DVec3> = trial.samples.iter().map(|s| s.marker_m).collect();
+        for steps in [0, 1, 7, 60, full.len(), full.len() + 5] {
+            let path = robot.marker_path(&schedule, start, steps).expect("a path");
+            assert_eq!(path.len(), steps.min(full.len()));
+            for (k, (a, b)) in path.iter().zip(&full).enumerate() {
+                assert_eq!(
+                    a.to_array().map(f64::to_bits),
+                    b.to_array().map(f64::to_bits),
+                    "step {k}"
+                );
+            }
+        }
+        // It moved: the comparison is of a gait, not of a robot at rest.
+        assert!((full[full.len() - 1] - full[0]).truncate().length() > 0.01);
     }
 
     #[test]

@@ -576,6 +576,13 @@ pub fn path_at(path: &[DVec3], t_ns: u64) -> Option<DVec2> {
     )
 }
 
+/// How many of a path's first samples [`path_at`] reads at `t_ns`: the
+/// path cut to them is at the same place then as the whole.
+pub fn path_samples_read(t_ns: u64) -> usize {
+    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
+    if x <= 0.0 { 1 } else { x.floor() as usize + 2 }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -650,7 +657,29 @@ pub(crate) mod tests {
             )
     }
 
+    #[test]
+    fn the_samples_a_place_on_the_path_is_read_from_by_hand() {
+        let step = CONTROL_STEP_NS;
+        // Before and at step 0's end: step 0's sample alone.
+        assert_eq!(path_samples_read(0), 1);
+        assert_eq!(path_samples_read(step), 1);
+        // Half-way through step 1: between samples 0 and 1.
+        assert_eq!(path_samples_read(step * 3 / 2), 2);
+        // At step 3's end: sample 3, weighted wholly (and sample 4 at 0).
+        assert_eq!(path_samples_read(4 * step), 5);
+    }
+
     proptest! {
+        #[test]
+        fn a_path_cut_to_the_samples_read_is_where_the_whole_is(
+            xs in proptest::collection::vec(-5.0f64..5.0, 1..40),
+            t_ns in 0u64..(45 * CONTROL_STEP_NS),
+        ) {
+            let path: Vec<DVec3> = xs.iter().enumerate().map(|(i, &x)| DVec3::new(x, i as f64, 0.0)).collect();
+            let cut = &path[..path_samples_read(t_ns).min(path.len())];
+            prop_assert_eq!(path_at(cut, t_ns), path_at(&path, t_ns));
+        }
+
         #[test]
         fn a_sample_comes_back_from_its_sensors_and_tf_messages(
             sample in arb_sample(27),
