@@ -151,10 +151,7 @@ impl SimRobot {
         start: Start,
         steps: usize,
     ) -> Result<Vec<glam::DVec3>, RobotError> {
-        let mut world = SimWorld::build(&self.model, None);
-        if start != Start::REST {
-            world.place(start.yaw_rad, start.shift_m);
-        }
+        let mut world = self.world_at(start, None);
         let words = &schedule.steps()[..steps.min(schedule.steps().len())];
         let samples = run_steps(&mut world, words, |_| {})?;
         Ok(samples.into_iter().map(|s| s.marker_m).collect())
@@ -169,6 +166,16 @@ impl SimRobot {
             .truncate()
     }
 
+    /// A fresh world, in a cage of `cage_m` if given, the robot at rest
+    /// as built placed as `start` says.
+    fn world_at(&self, start: Start, cage_m: Option<[f64; 2]>) -> SimWorld {
+        let mut world = SimWorld::build(&self.model, cage_m);
+        if start != Start::REST {
+            world.place(start.yaw_rad, start.shift_m);
+        }
+        world
+    }
+
     fn observed_in(
         &self,
         schedule: &ValveSchedule,
@@ -177,10 +184,7 @@ impl SimRobot {
         cage_m: Option<[f64; 2]>,
     ) -> Result<Trial, RobotError> {
         let sensors = FootSensors::new(&self.model);
-        let mut world = SimWorld::build(&self.model, cage_m);
-        if start != Start::REST {
-            world.place(start.yaw_rad, start.shift_m);
-        }
+        let mut world = self.world_at(start, cage_m);
         let rest = world.sample(0).marker_m;
         let samples = run_schedule(&mut world, schedule, |sample| {
             let read =
