@@ -564,7 +564,7 @@ pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<
 /// before step 0 ends. `None` for an empty path.
 pub fn path_at(path: &[DVec3], t_ns: u64) -> Option<DVec2> {
     let first = path.first()?;
-    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
+    let x = path_position(t_ns);
     if x <= 0.0 || path.len() == 1 {
         return Some(first.truncate());
     }
@@ -579,8 +579,14 @@ pub fn path_at(path: &[DVec3], t_ns: u64) -> Option<DVec2> {
 /// How many of a path's first samples [`path_at`] reads at `t_ns`: the
 /// path cut to them is at the same place then as the whole.
 pub fn path_samples_read(t_ns: u64) -> usize {
-    let x = t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0;
+    let x = path_position(t_ns);
     if x <= 0.0 { 1 } else { x.floor() as usize + 2 }
+}
+
+/// Where on a path `t_ns` after step 0's deadline falls, in samples from
+/// step 0's (sample i is at (i + 1) · 25 ms).
+fn path_position(t_ns: u64) -> f64 {
+    t_ns as f64 / CONTROL_STEP_NS as f64 - 1.0
 }
 
 #[cfg(test)]
