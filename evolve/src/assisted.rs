@@ -400,6 +400,9 @@ fn fit_ensemble(
             rechecks: 0,
             prior: None,
             walls: input.model.near_walls(),
+            // The whole track, its root mean square one residual, as
+            // `evolve calibrate` by default.
+            track_window_ns: None,
         };
         let distinct_trials = distinct_evaluations(&sample.trials);
         let calibration = calibrate(&sample, base, &plan, input.stop, &mut |p| {

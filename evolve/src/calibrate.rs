@@ -51,7 +51,7 @@ use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
     CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_image, camera_track, contact_bits,
-    marker_displacement_xy, path_at, path_samples_read, track_distance_error_m,
+    marker_displacement_xy, path_at, path_samples_read, track_distance_errors_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -165,6 +165,14 @@ pub struct CalibrationPlan {
     /// What is made of the trials that came within the robot's reach of
     /// its cage's walls.
     pub walls: WallTrials,
+    /// Fit a tracked trial's points only up to this long after step 0's
+    /// deadline, nanoseconds, each a residual of its own
+    /// ([`TrialFit::residuals`]); `None`: every point, their root mean
+    /// square one residual. A chaotic gait's two starts part after about a
+    /// hundred steps, where a parameter's change still moves the marker
+    /// several times as far early in the trial (docs/design.md, "The
+    /// reality gap", finding 18).
+    pub track_window_ns: Option<u64>,
 }
 
 /// What a calibration makes of a trial whose marker came within the
@@ -692,6 +700,7 @@ fn targets(
     source: &RecordedTrials,
     holdout_every: usize,
     walls: WallTrials,
+    track_window_ns: Option<u64>,
 ) -> Result<Vec<Target>, CalibrationError> {
     let settled = source.observation.is_some();
     // Where the walls are censored or simulated, the reach and the cage
@@ -747,12 +756,25 @@ fn targets(
                     WallTrials::Fit => {}
                 }
             }
+            // After the heading was told from the whole track.
+            if let Some(window) = track_window_ns {
+                target.cut_track(window);
+            }
             Ok(target)
         })
         .collect()
 }
 
 impl Target {
+    /// Keeps the track's points up to `window_ns` after step 0's deadline,
+    /// and its fallback's.
+    fn cut_track(&mut self, window_ns: u64) {
+        self.track.retain(|&(t, _)| t <= window_ns);
+        if let Some(fallback) = &mut self.fallback {
+            fallback.cut_track(window_ns);
+        }
+    }
+
     /// Censors a trial that came within `reach_m` of `cage`'s walls: its
     /// distance a lower bound, its contacts and track kept only from
     /// before the first tracked point within the reach (none where there
@@ -881,8 +903,11 @@ fn simulated_in_cage(
                 Some(trial) => trial,
                 None => free().ok()?,
             };
-            let (d, agreement, track) = scored(&free, censored, true)?;
-            Some((d.min(censored.distance_m), agreement, track))
+            let run = scored(&free, censored, true)?;
+            Some(Run {
+                distance_m: run.distance_m.min(censored.distance_m),
+                ..run
+            })
         }
     }
 }
@@ -914,20 +939,29 @@ fn scored(trial: &nonaped_schemas::contract::Trial, target: &Target, at_rest: bo
         1.0
     };
     let path: Vec<glam::DVec3> = trial.samples.iter().map(|s| s.marker_m).collect();
-    let track = track_distance_error_m(&target.track, &path);
-    Some((d.x.hypot(d.y), agreement, track))
+    Some(Run {
+        distance_m: d.x.hypot(d.y),
+        agreement,
+        track_errors_m: track_distance_errors_m(&target.track, &path).unwrap_or_default(),
+    })
 }
 
 /// How one trial's simulation met the record.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TrialFit {
     /// The simulated distance (the mean over the starts) less the recorded
     /// one, metres; a censored trial's no more than 0.
     pub error_m: f64,
     /// The share of contact readings that agree.
     pub agreement: f64,
-    /// The track error, metres, where the trial was tracked.
+    /// The track error, metres, where the trial was tracked: the mean over
+    /// the starts of each one's ([`track_distance_error_m`]), or, point by
+    /// point, the root mean square of `track_points_m`.
     pub track_error_m: Option<f64>,
+    /// Point by point ([`CalibrationPlan::track_window_ns`]), each track
+    /// point's error, metres: the camera's distance from the start less
+    /// the starts' mean; empty otherwise.
+    pub track_points_m: Vec<f64>,
 }
 
 /// One trial of a calibration, and how the model met it before and
@@ -953,26 +987,49 @@ impl TrialFit {
         error_m: 10.0 * DISTANCE_SCALE_M,
         agreement: 0.0,
         track_error_m: None,
+        track_points_m: Vec::new(),
     };
 
-    /// The three residuals whose squares add up to its loss (the track's 0
-    /// where it was not tracked).
-    fn residuals(&self) -> [f64; 3] {
-        [
+    /// The residuals whose squares add up to its loss, `2 + track_rows` of
+    /// them: the distance's, the contacts' and the track's, its root mean
+    /// square (0 where it was not tracked), or point by point each point's
+    /// error over 5 cm · √(its points), so that their squares add up to
+    /// the same; the rest 0.
+    fn residuals(&self, track_rows: usize) -> Vec<f64> {
+        let mut residuals = vec![
             self.error_m / DISTANCE_SCALE_M,
             (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
-            self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M,
-        ]
+        ];
+        if self.track_points_m.is_empty() {
+            residuals.push(self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M);
+        } else {
+            let scale = DISTANCE_SCALE_M * (self.track_points_m.len() as f64).sqrt();
+            residuals.extend(self.track_points_m.iter().map(|e| e / scale));
+        }
+        residuals.resize(2 + track_rows.max(1), 0.0);
+        residuals
     }
 
     fn loss(&self) -> f64 {
-        sum_of_squares(&self.residuals())
+        sum_of_squares(&[
+            self.error_m / DISTANCE_SCALE_M,
+            (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
+            self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M,
+        ])
     }
 }
 
-/// What one simulation of a trial gives: the distance, the contact
-/// agreement and the track error ([`simulated`]).
-type Run = (f64, f64, Option<f64>);
+/// What one simulation of a trial gives ([`simulated`]).
+#[derive(Debug, Clone, PartialEq)]
+struct Run {
+    /// How far the marker went, metres.
+    distance_m: f64,
+    /// The share of contact readings that agree.
+    agreement: f64,
+    /// Each track point's error ([`track_distance_errors_m`]); empty where
+    /// the trial was not tracked.
+    track_errors_m: Vec<f64>,
+}
 
 /// How many starts a trial is simulated from: a robot's trial from
 /// `replicas` starts turned evenly about the vertical (where it started
@@ -1017,13 +1074,26 @@ fn start_yaw(k: usize, starts: usize, draw: Draw) -> f64 {
 impl TrialFit {
     /// A trial's fit from its simulations from each start, in the starts'
     /// order: their mean against `target`, [`TrialFit::FAILED`] if any
-    /// failed.
-    fn of_runs(target: &Target, runs: &[Option<Run>]) -> TrialFit {
-        let Some(runs) = runs.iter().copied().collect::<Option<Vec<Run>>>() else {
+    /// failed; the track point by point where `pointwise`.
+    fn of_runs(target: &Target, runs: &[Option<Run>], pointwise: bool) -> TrialFit {
+        let Some(runs) = runs.iter().cloned().collect::<Option<Vec<Run>>>() else {
             return TrialFit::FAILED;
         };
         let n = runs.len() as f64;
-        let error_m = runs.iter().map(|r| r.0).sum::<f64>() / n - target.distance_m;
+        let error_m = runs.iter().map(|r| r.distance_m).sum::<f64>() / n - target.distance_m;
+        let track_points_m = if pointwise {
+            track_point_means(&runs)
+        } else {
+            Vec::new()
+        };
+        let track_error_m = if pointwise {
+            root_mean_square(&track_points_m)
+        } else {
+            mean_of(
+                runs.iter()
+                    .filter_map(|r| root_mean_square(&r.track_errors_m)),
+            )
+        };
         TrialFit {
             // A censored trial's distance a lower bound: only falling
             // short of it is an error.
@@ -1032,10 +1102,35 @@ impl TrialFit {
             } else {
                 error_m
             },
-            agreement: runs.iter().map(|r| r.1).sum::<f64>() / n,
-            track_error_m: mean_of(runs.iter().filter_map(|r| r.2)),
+            agreement: runs.iter().map(|r| r.agreement).sum::<f64>() / n,
+            track_error_m,
+            track_points_m,
         }
     }
+}
+
+/// The root mean square of `values` ([`track_distance_error_m`]'s of a
+/// track's errors); `None` for none.
+fn root_mean_square(values: &[f64]) -> Option<f64> {
+    (!values.is_empty())
+        .then(|| (values.iter().map(|e| e * e).sum::<f64>() / values.len() as f64).sqrt())
+}
+
+/// Each track point's error over the starts: the mean of the runs that
+/// reach it (a start scored from its free simulation as the trial censored
+/// has the track's points before the reach alone: [`simulated_in_cage`]);
+/// as many points as the longest run's.
+fn track_point_means(runs: &[Run]) -> Vec<f64> {
+    let points = runs
+        .iter()
+        .map(|r| r.track_errors_m.len())
+        .max()
+        .unwrap_or(0);
+    (0..points)
+        .map(|k| {
+            mean_of(runs.iter().filter_map(|r| r.track_errors_m.get(k).copied())).unwrap_or(0.0)
+        })
+        .collect()
 }
 
 /// The parameter set at `x` (scaled knobs) over `base`.
@@ -1054,6 +1149,8 @@ struct Simulation<'a> {
     source: &'a RecordedTrials,
     targets: &'a [Target],
     replicas: usize,
+    /// The track fitted point by point ([`CalibrationPlan::track_window_ns`]).
+    pointwise: bool,
     pool: &'a rayon::ThreadPool,
 }
 
@@ -1094,9 +1191,9 @@ impl Simulation<'_> {
         let simulated: Vec<TrialFit> = first
             .iter()
             .zip(runs.chunks(starts))
-            .map(|(&i, runs)| TrialFit::of_runs(&targets[i], runs))
+            .map(|(&i, runs)| TrialFit::of_runs(&targets[i], runs, self.pointwise))
             .collect();
-        Ok(of_target.iter().map(|&k| simulated[k]).collect())
+        Ok(of_target.iter().map(|&k| simulated[k].clone()).collect())
     }
 
     /// The targets' disagreement with `params` from `draw`'s starts.
@@ -1355,8 +1452,21 @@ fn normal_matrix(jacobian: &[Vec<f64>], moved: &[usize]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// The residuals of one trial ([`TrialFit::residuals`]).
-const RESIDUALS_PER_TRIAL: usize = 3;
+/// The track's residuals a trial has ([`TrialFit::residuals`]): one, its
+/// root mean square, or point by point as many as the most points of a
+/// trial of `targets`' (at least one).
+fn track_rows(targets: &[Target], pointwise: bool) -> usize {
+    if pointwise {
+        targets
+            .iter()
+            .map(|t| t.track.len())
+            .max()
+            .unwrap_or(0)
+            .max(1)
+    } else {
+        1
+    }
+}
 
 /// The estimates' covariance in scaled units, by a linearisation at the
 /// estimate: over the columns of the residuals' Jacobian some residual
@@ -1729,7 +1839,7 @@ pub fn calibrate(
     {
         return Err(CalibrationError::BadPrior);
     }
-    let targets = targets(source, plan.holdout_every, plan.walls)?;
+    let targets = targets(source, plan.holdout_every, plan.walls, plan.track_window_ns)?;
     let fitted = targets.iter().filter(|t| !t.held_out).count();
     if fitted < 2 {
         return Err(CalibrationError::TooFew(source.trials.len()));
@@ -1742,6 +1852,7 @@ pub fn calibrate(
         source,
         targets: &targets,
         replicas: plan.replicas,
+        pointwise: plan.track_window_ns.is_some(),
         pool: &pool,
     };
     let before_fits = all.fits(base.clone(), Draw::Searched)?;
@@ -1958,7 +2069,9 @@ pub fn calibrate(
     let (params, best_x, chosen_loss) = (params_of(pick)?, pick.x.clone(), pick.searched_loss);
     let chosen_penalty = pick.penalty;
     // The residuals the polish minimises: the trials', then the prior's.
-    let data_rows = fitted * RESIDUALS_PER_TRIAL;
+    let track_rows = track_rows(&fitted_targets, plan.track_window_ns.is_some());
+    let per_trial = 2 + track_rows;
+    let data_rows = fitted * per_trial;
     let choice = Choice { candidates, chosen };
     let mut polish_steps = 0;
     let (params, best_x, errors, combinations) = if plan.uncertainty || plan.polish_rounds > 0 {
@@ -1969,7 +2082,7 @@ pub fn calibrate(
             let mut r: Vec<f64> = search
                 .fits(params, Draw::Searched)?
                 .iter()
-                .flat_map(TrialFit::residuals)
+                .flat_map(|fit| fit.residuals(track_rows))
                 .collect();
             if let Some(prior) = &plan.prior {
                 r.extend(prior.residuals(&plan.knobs, &values_at(x), fitted));
@@ -2017,7 +2130,7 @@ pub fn calibrate(
             let rss = sum_of_squares(residuals);
             let at = values_at(&polished.x);
             let curvature = Covariance::of_curvature(jacobian, rss);
-            let trials = Covariance::of_trials(jacobian, residuals, RESIDUALS_PER_TRIAL);
+            let trials = Covariance::of_trials(jacobian, residuals, per_trial);
             // From scaled units to the parameter's own.
             let own = |c: &Option<Covariance>| -> Vec<Option<f64>> {
                 c.as_ref()
@@ -2058,8 +2171,8 @@ pub fn calibrate(
     let after = disagreement(&targets, &after_fits);
     let trials = targets
         .iter()
-        .zip(before_fits.iter().zip(&after_fits))
-        .map(|(t, (&before, &after))| TrialOutcome {
+        .zip(before_fits.into_iter().zip(after_fits))
+        .map(|(t, (before, after))| TrialOutcome {
             evaluation_id: t.evaluation_id,
             distance_m: t.distance_m,
             held_out: t.held_out,
@@ -2400,8 +2513,8 @@ mod tests {
         // The nominal robot's reach, 0.98 m: the 0.8 m point within it,
         // the 1.5 m ones outside.
         assert!((0.9..1.1).contains(&reach), "reach {reach}");
-        let censored = targets(&source, 0, WallTrials::Censor).unwrap();
-        let fitted = targets(&source, 0, WallTrials::Fit).unwrap();
+        let censored = targets(&source, 0, WallTrials::Censor, None).unwrap();
+        let fitted = targets(&source, 0, WallTrials::Fit, None).unwrap();
         assert_eq!(
             censored.iter().map(|t| t.censored).collect::<Vec<_>>(),
             [false, true, true]
@@ -2439,7 +2552,7 @@ mod tests {
             }
             trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
         }
-        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        let targets = targets(&source, 0, WallTrials::Simulate, None).unwrap();
         assert_eq!(targets[0].in_cage, None, "far from the walls");
         let cage_m = [4.0, 4.0];
         let start_m = glam::DVec2::new(0.0, 0.2);
@@ -2469,7 +2582,7 @@ mod tests {
         // Without a before image it is not known where it started:
         // censored.
         source.trials[2].markers.remove(0);
-        let targets = self::targets(&source, 0, WallTrials::Simulate).unwrap();
+        let targets = self::targets(&source, 0, WallTrials::Simulate, None).unwrap();
         assert!(targets[2].censored && targets[2].in_cage.is_none());
     }
 
@@ -2490,7 +2603,7 @@ mod tests {
             trial.schedule = schedule.clone();
             trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
         }
-        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        let targets = targets(&source, 0, WallTrials::Simulate, None).unwrap();
         let target = &targets[1];
         let mut in_cage = target.in_cage.expect("caged");
         let Some((Some(800_000_000), went)) = in_cage.went else {
@@ -2535,7 +2648,7 @@ mod tests {
             trial.schedule = pushing.clone();
             trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
         }
-        let targets = targets(&source, 0, WallTrials::Simulate).unwrap();
+        let targets = targets(&source, 0, WallTrials::Simulate, None).unwrap();
         let target = &targets[1];
         let fallback = target.fallback.as_deref().expect("a censored fallback");
         assert!(fallback.censored && fallback.in_cage.is_none());
@@ -2562,26 +2675,126 @@ mod tests {
         let free = robot
             .simulate_observed(&pushing, &observation, Start::turned(yaw))
             .expect("a free trial");
-        let (d, agreement, track) = scored(&free, fallback, true).expect("scored");
-        assert_eq!(run, (d.min(fallback.distance_m), agreement, track));
+        let scored = scored(&free, fallback, true).expect("scored");
+        assert_eq!(
+            run,
+            Run {
+                distance_m: scored.distance_m.min(fallback.distance_m),
+                ..scored
+            }
+        );
+    }
+
+    #[test]
+    fn a_track_window_keeps_the_points_up_to_it_and_the_heading_is_told_from_the_whole() {
+        let mut source = caged_trials();
+        source.observation = Some(Observation::DEFAULT);
+        for trial in &mut source.trials {
+            trial.evaluation.settled_marker_displacement_m = trial.evaluation.marker_displacement_m;
+        }
+        let window = Some(400_000_000);
+        let fitted = targets(&source, 0, WallTrials::Fit, window).unwrap();
+        let times = |t: &Target| {
+            t.track
+                .iter()
+                .map(|&(t, _)| t / 1_000_000)
+                .collect::<Vec<_>>()
+        };
+        // Trial 2's points at 0, 400, 800 and 1200 ms: up to 400 ms, the
+        // one at it kept.
+        assert_eq!(times(&fitted[1]), [0, 400]);
+        assert_eq!(times(&fitted[0]), [0, 400]);
+        assert!(fitted[2].track.is_empty());
+        // In the cage: told from the point at 800 ms, past the window; its
+        // censored fallback cut at the reach (before 800 ms) and the window.
+        let caged = targets(&source, 0, WallTrials::Simulate, window).unwrap();
+        let in_cage = caged[1].in_cage.expect("caged");
+        assert_eq!(in_cage.went.and_then(|(t, _)| t), Some(800_000_000));
+        assert_eq!(times(&caged[1]), [0, 400]);
+        let fallback = caged[1].fallback.as_deref().expect("a fallback");
+        assert_eq!(times(fallback), [0, 400]);
+        assert_eq!(track_rows(&fitted, true), 2);
+        assert_eq!(track_rows(&fitted, false), 1);
+        assert_eq!(track_rows(&fitted[2..], true), 1, "untracked: one 0");
+    }
+
+    #[test]
+    fn a_track_fitted_point_by_point_is_the_starts_mean_and_adds_up_to_the_same_loss() {
+        let source = caged_trials();
+        let targets = targets(&source, 0, WallTrials::Fit, None).unwrap();
+        let target = &targets[0];
+        let run = |distance_m: f64, track_errors_m: Vec<f64>| {
+            Some(Run {
+                distance_m,
+                agreement: 0.9,
+                track_errors_m,
+            })
+        };
+        // Two starts; the second, scored free as the trial censored, has
+        // the first point alone.
+        let runs = [
+            run(0.4, vec![0.01, 0.02, 0.03]),
+            run(0.6, vec![0.03, 0.0, -0.01]),
+            run(0.5, vec![0.02]),
+        ];
+        let pointwise = TrialFit::of_runs(target, &runs, true);
+        // Each point's mean over the starts that reach it.
+        let means = [0.02, 0.01, 0.01];
+        assert_eq!(pointwise.track_points_m.len(), 3);
+        for (got, want) in pointwise.track_points_m.iter().zip(means) {
+            assert!((got - want).abs() < 1e-15, "{:?}", pointwise.track_points_m);
+        }
+        let rms = (6e-4f64 / 3.0).sqrt();
+        assert!((pointwise.track_error_m.unwrap() - rms).abs() < 1e-15);
+        // The distance: the mean, 0.5 m, less the recorded 0.5 m.
+        assert!(pointwise.error_m.abs() < 1e-15);
+        let residuals = pointwise.residuals(5);
+        assert_eq!(residuals.len(), 7);
+        let point = |e: f64| e / (0.05 * 3f64.sqrt());
+        for (got, want) in
+            residuals[2..]
+                .iter()
+                .zip([point(0.02), point(0.01), point(0.01), 0.0, 0.0])
+        {
+            assert!((got - want).abs() < 1e-15, "{residuals:?}");
+        }
+        assert!((residuals[1] - (10.0f64 * 0.1).sqrt()).abs() < 1e-12);
+        let squares: f64 = residuals.iter().map(|r| r * r).sum();
+        assert!((squares - pointwise.loss()).abs() < 1e-12);
+        // As one residual: the mean of each start's root mean square.
+        let whole = TrialFit::of_runs(target, &runs, false);
+        let rms_of = |e: &[f64]| (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+        let mean = (rms_of(&[0.01, 0.02, 0.03]) + rms_of(&[0.03, 0.0, -0.01]) + 0.02) / 3.0;
+        assert!((whole.track_error_m.unwrap() - mean).abs() < 1e-15);
+        assert!(whole.track_points_m.is_empty());
+        let residuals = whole.residuals(1);
+        assert_eq!(residuals.len(), 3);
+        assert!((residuals[2] - mean / 0.05).abs() < 1e-12);
     }
 
     #[test]
     fn a_censored_trial_s_distance_is_a_lower_bound() {
         let source = caged_trials();
-        let targets = targets(&source, 0, WallTrials::Censor).unwrap();
+        let targets = targets(&source, 0, WallTrials::Censor, None).unwrap();
         let (free, walled) = (&targets[0], &targets[1]);
         // Recorded 0.5 m: a simulation 0.2 m further is off by that on a
         // free trial, not at all on a censored one; 0.2 m short, off by
         // -0.2 m on both.
-        let further = [Some((0.6, 1.0, None)), Some((0.8, 1.0, None))];
-        let short = [Some((0.2, 1.0, None)), Some((0.4, 1.0, None))];
-        let error = |t: &Target, runs: &[Option<Run>]| TrialFit::of_runs(t, runs).error_m;
+        let run = |distance_m| {
+            Some(Run {
+                distance_m,
+                agreement: 1.0,
+                track_errors_m: Vec::new(),
+            })
+        };
+        let further = [run(0.6), run(0.8)];
+        let short = [run(0.2), run(0.4)];
+        let error = |t: &Target, runs: &[Option<Run>]| TrialFit::of_runs(t, runs, false).error_m;
         assert!((error(free, &further) - 0.2).abs() < 1e-12);
         assert_eq!(error(walled, &further), 0.0);
         assert!((error(free, &short) + 0.2).abs() < 1e-12);
         assert!((error(walled, &short) + 0.2).abs() < 1e-12);
-        assert_eq!(TrialFit::of_runs(walled, &further).loss(), 0.0);
+        assert_eq!(TrialFit::of_runs(walled, &further, false).loss(), 0.0);
     }
 
     #[test]

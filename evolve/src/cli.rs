@@ -586,6 +586,14 @@ pub struct CalibrateArgs {
     /// off (docs/design.md, "The reality gap", Walls).
     #[arg(long, value_enum, value_name = "HOW", default_value_t = WallTrials::Censor)]
     pub near_walls: WallTrials,
+    /// Fit a tracked trial's track only up to SECONDS after the trial's
+    /// start, each point a residual of its own; by default every point,
+    /// their root mean square one residual. A chaotic gait's two starts
+    /// part after about a hundred steps (2.5 s), while early in the trial
+    /// a parameter's change moves the marker several times as far as the
+    /// chaos does (docs/design.md, "The reality gap", finding 20).
+    #[arg(long, value_name = "SECONDS")]
+    pub track_window: Option<f64>,
     /// The cage the record's trials were run in, LENGTH:WIDTH in metres
     /// (the camera configuration's cage_m), for a record from before
     /// `/run` kept it: which trials came near the walls is then measured

@@ -15,6 +15,7 @@ use nonaped_evolve::replay::{NearWalls, RecordedTrials};
 use nonaped_evolve::run_loop::{RunError, Stop};
 use nonaped_evolve::signals;
 use nonaped_schemas::Completion;
+use nonaped_schemas::contract::camera_track;
 use nonaped_schemas::params::RobotParams;
 use nonaped_schemas::proto;
 use serde_json::json;
@@ -190,6 +191,18 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             args.output.display()
         );
     }
+    let track_window_ns = args
+        .track_window
+        .map(|seconds| {
+            if seconds.is_finite() && seconds > 0.0 && seconds <= 60.0 {
+                Ok((seconds * 1e9).round() as u64)
+            } else {
+                Err(anyhow::anyhow!(
+                    "--track-window {seconds}: give the seconds of each trial's track to fit, above 0 and at most 60 (a trial's gait lasts 5 s)"
+                ))
+            }
+        })
+        .transpose()?;
     if args.last.is_some_and(|n| n < 2) {
         anyhow::bail!("--last N fits the last N trials: give 2 or more");
     }
@@ -230,6 +243,17 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             walls_words(walls, source.trials.len(), args.near_walls)
         );
     }
+    if let Some(seconds) = args.track_window
+        && source
+            .trials
+            .iter()
+            .all(|t| camera_track(&t.markers).is_empty())
+    {
+        eprintln!(
+            "warning: no trial of {} was tracked (evolve --camera-track): --track-window {seconds} has no track to fit",
+            args.record.display()
+        );
+    }
     let (base, measured, knobs) = search_start(&args, &source)?;
     // Towards the start, where there is a pull.
     let prior = (args.prior_weight > 0.0).then(|| Prior {
@@ -250,6 +274,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         rechecks: args.rechecks,
         prior,
         walls: args.near_walls,
+        track_window_ns,
     };
     eprintln!(
         "calibrating {} parameters on {} trials of {} ({}), {} restarts, {} parameter sets{}",
@@ -357,6 +382,12 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             walls_words(walls, source.trials.len(), args.near_walls)
         )?;
     }
+    if let Some(seconds) = args.track_window {
+        writeln!(
+            out,
+            "track:      each tracked trial's first {seconds} s fitted point by point (--track-window)"
+        )?;
+    }
     writeln!(out, "wrote:      {}", args.output.display())?;
     if let Some(path) = &args.report {
         let mut report = report_json(&calibration, &measured, plan.prior.as_ref(), &source_name);
@@ -370,6 +401,9 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
                 })).collect::<Vec<_>>(),
             })
         });
+        report["track_window_s"] = args
+            .track_window
+            .map_or(serde_json::Value::Null, |s| json!(s));
         let text = serde_json::to_string_pretty(&report)?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;

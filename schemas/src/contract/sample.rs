@@ -544,18 +544,26 @@ impl proto::Cage {
 /// taken where step 0 left it), linear between steps. `None` for an empty
 /// track or path.
 pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<f64> {
+    let errors = track_distance_errors_m(track, path)?;
+    let squares: f64 = errors.iter().map(|d| d * d).sum();
+    Some((squares / errors.len() as f64).sqrt())
+}
+
+/// The differences [`track_distance_error_m`] is the root mean square of,
+/// one a point of `track` in its order: the camera's distance from the
+/// track's first point less the simulation's from where its marker was
+/// then, metres. `None` for an empty track or path.
+pub fn track_distance_errors_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<Vec<f64>> {
     let (&(t0, start), _) = (track.first()?, path.first()?);
     // The path is not empty (above): every time has a place.
     let at = |t_ns: u64| path_at(path, t_ns).unwrap_or_default();
     let sim_start = at(t0);
-    let squares: f64 = track
-        .iter()
-        .map(|&(t, p)| {
-            let d = (p - start).length() - (at(t) - sim_start).length();
-            d * d
-        })
-        .sum();
-    Some((squares / track.len() as f64).sqrt())
+    Some(
+        track
+            .iter()
+            .map(|&(t, p)| (p - start).length() - (at(t) - sim_start).length())
+            .collect(),
+    )
 }
 
 /// Where a simulation's marker `path` (its position at the end of each
@@ -613,7 +621,14 @@ pub(crate) mod tests {
             (error - (0.01f64 * 0.01 / 3.0).sqrt()).abs() < 1e-12,
             "{error}"
         );
+        // Point by point, the camera's distance less the simulation's.
+        let errors = track_distance_errors_m(&track, &path).expect("errors");
+        assert_eq!(errors.len(), 3);
+        for (e, want) in errors.iter().zip([0.0, 0.0, -0.01]) {
+            assert!((e - want).abs() < 1e-12, "{errors:?}");
+        }
         assert_eq!(track_distance_error_m(&[], &path), None);
+        assert_eq!(track_distance_errors_m(&track, &[]), None);
         // Half-way through step 1 (t = 37.5 ms): half a centimetre.
         let half = [(step, DVec2::ZERO), (step * 3 / 2, DVec2::new(0.005, 0.0))];
         assert!(track_distance_error_m(&half, &path).expect("an error") < 1e-12);

@@ -509,3 +509,58 @@ fn last_n_fits_the_record_s_last_n_trials_and_refuses_fewer_than_two() {
         "{stderr}"
     );
 }
+
+#[test]
+fn a_track_window_on_a_record_without_a_track_warns_and_fits_as_without_it() {
+    // The fixture is a simulation's record: no camera, no track, so the
+    // window has nothing to cut and the search is the same, set for set.
+    let dir = tempfile::tempdir().expect("dir");
+    let fitted = ["--param", "actuator.push_force_n"];
+    let windowed = calibrate(
+        dir.path(),
+        "windowed",
+        "6",
+        &[&fitted[..], &["--track-window", "1.5"][..]].concat(),
+    );
+    succeeded(&windowed);
+    let stderr = String::from_utf8_lossy(&windowed.stderr);
+    assert!(
+        stderr.contains("warning: no trial of") && stderr.contains("--track-window 1.5"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&windowed.stdout);
+    assert!(
+        stdout.contains("first 1.5 s fitted point by point"),
+        "{stdout}"
+    );
+    succeeded(&calibrate(dir.path(), "whole", "6", &fitted));
+    let (mut with_window, params, _) = results(dir.path(), "windowed");
+    let (mut without, whole_params, _) = results(dir.path(), "whole");
+    assert_eq!(with_window["track_window_s"], serde_json::json!(1.5));
+    assert_eq!(without["track_window_s"], serde_json::Value::Null);
+    assert_eq!(params, whole_params);
+    for report in [&mut with_window, &mut without] {
+        let object = report.as_object_mut().expect("an object");
+        for key in ["seconds", "track_window_s"] {
+            object.remove(key);
+        }
+    }
+    assert_eq!(with_window, without);
+}
+
+#[test]
+fn a_track_window_of_no_time_or_not_finite_is_refused() {
+    let dir = tempfile::tempdir().expect("dir");
+    for seconds in ["0", "-1", "NaN", "inf", "61"] {
+        let output = calibrate(
+            dir.path(),
+            "bad",
+            "1",
+            &[&format!("--track-window={seconds}")],
+        );
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{seconds}: {stderr}");
+        assert!(stderr.contains("--track-window"), "{seconds}: {stderr}");
+        assert!(!dir.path().join("bad.toml").exists(), "nothing written");
+    }
+}
