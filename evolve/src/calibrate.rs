@@ -51,7 +51,7 @@ use nonaped_capture::robot::Robot;
 use nonaped_capture::sim::{SimRobot, Start};
 use nonaped_schemas::contract::{
     CONTROL_STEP_NS, FOOT_COUNT, INIT_STEPS, Observation, camera_image, camera_track, contact_bits,
-    marker_displacement_xy, path_at, path_samples_read, track_distance_errors_m,
+    marker_displacement_xy, path_at, path_samples_read, root_mean_square, track_distance_errors_m,
 };
 use nonaped_schemas::params::{ParamsError, RobotParams};
 use nonaped_schemas::proto;
@@ -171,7 +171,7 @@ pub struct CalibrationPlan {
     /// square one residual. A chaotic gait's two starts part after about a
     /// hundred steps, where a parameter's change still moves the marker
     /// several times as far early in the trial (docs/design.md, "The
-    /// reality gap", finding 18).
+    /// reality gap", finding 20).
     pub track_window_ns: Option<u64>,
 }
 
@@ -955,8 +955,9 @@ pub struct TrialFit {
     /// The share of contact readings that agree.
     pub agreement: f64,
     /// The track error, metres, where the trial was tracked: the mean over
-    /// the starts of each one's ([`track_distance_error_m`]), or, point by
-    /// point, the root mean square of `track_points_m`.
+    /// the starts of each one's
+    /// ([`track_distance_error_m`](nonaped_schemas::contract::track_distance_error_m)),
+    /// or, point by point, the root mean square of `track_points_m`.
     pub track_error_m: Option<f64>,
     /// Point by point ([`CalibrationPlan::track_window_ns`]), each track
     /// point's error, metres: the camera's distance from the start less
@@ -996,12 +997,10 @@ impl TrialFit {
     /// error over 5 cm · √(its points), so that their squares add up to
     /// the same; the rest 0.
     fn residuals(&self, track_rows: usize) -> Vec<f64> {
-        let mut residuals = vec![
-            self.error_m / DISTANCE_SCALE_M,
-            (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
-        ];
+        let [distance, contacts, track] = self.whole_residuals();
+        let mut residuals = vec![distance, contacts];
         if self.track_points_m.is_empty() {
-            residuals.push(self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M);
+            residuals.push(track);
         } else {
             let scale = DISTANCE_SCALE_M * (self.track_points_m.len() as f64).sqrt();
             residuals.extend(self.track_points_m.iter().map(|e| e / scale));
@@ -1010,12 +1009,19 @@ impl TrialFit {
         residuals
     }
 
-    fn loss(&self) -> f64 {
-        sum_of_squares(&[
+    /// The distance's, the contacts' and the whole track's residual (its
+    /// root mean square; 0 where it was not tracked): their squares are
+    /// the loss, point by point or not.
+    fn whole_residuals(&self) -> [f64; 3] {
+        [
             self.error_m / DISTANCE_SCALE_M,
             (CONTACT_WEIGHT * (1.0 - self.agreement).max(0.0)).sqrt(),
             self.track_error_m.unwrap_or(0.0) / DISTANCE_SCALE_M,
-        ])
+        ]
+    }
+
+    fn loss(&self) -> f64 {
+        sum_of_squares(&self.whole_residuals())
     }
 }
 
@@ -1076,7 +1082,11 @@ impl TrialFit {
     /// order: their mean against `target`, [`TrialFit::FAILED`] if any
     /// failed; the track point by point where `pointwise`.
     fn of_runs(target: &Target, runs: &[Option<Run>], pointwise: bool) -> TrialFit {
-        let Some(runs) = runs.iter().cloned().collect::<Option<Vec<Run>>>() else {
+        let Some(runs) = runs
+            .iter()
+            .map(Option::as_ref)
+            .collect::<Option<Vec<&Run>>>()
+        else {
             return TrialFit::FAILED;
         };
         let n = runs.len() as f64;
@@ -1109,18 +1119,11 @@ impl TrialFit {
     }
 }
 
-/// The root mean square of `values` ([`track_distance_error_m`]'s of a
-/// track's errors); `None` for none.
-fn root_mean_square(values: &[f64]) -> Option<f64> {
-    (!values.is_empty())
-        .then(|| (values.iter().map(|e| e * e).sum::<f64>() / values.len() as f64).sqrt())
-}
-
 /// Each track point's error over the starts: the mean of the runs that
 /// reach it (a start scored from its free simulation as the trial censored
 /// has the track's points before the reach alone: [`simulated_in_cage`]);
 /// as many points as the longest run's.
-fn track_point_means(runs: &[Run]) -> Vec<f64> {
+fn track_point_means(runs: &[&Run]) -> Vec<f64> {
     let points = runs
         .iter()
         .map(|r| r.track_errors_m.len())

@@ -38,7 +38,8 @@ pub use sample::{
     CameraShot, ContractError, Fitness, LOWER_FEET, Pose, StepSample, StepTiming, Trial,
     TrialEvidence, TrialFailure, TrialResult, camera_image, camera_track, contact_bits,
     evaluation_message, marker_displacement_xy, nearest_wall_m, path_at, path_samples_read,
-    timestamp, track_distance_error_m, track_distance_errors_m, transforms_message,
+    root_mean_square, timestamp, track_distance_error_m, track_distance_errors_m,
+    transforms_message,
 };
 pub use topics::Topic;
 pub use valves::{ScheduleError, ValvePair, ValveSchedule};

@@ -544,9 +544,13 @@ impl proto::Cage {
 /// taken where step 0 left it), linear between steps. `None` for an empty
 /// track or path.
 pub fn track_distance_error_m(track: &[(u64, DVec2)], path: &[DVec3]) -> Option<f64> {
-    let errors = track_distance_errors_m(track, path)?;
-    let squares: f64 = errors.iter().map(|d| d * d).sum();
-    Some((squares / errors.len() as f64).sqrt())
+    root_mean_square(&track_distance_errors_m(track, path)?)
+}
+
+/// The root mean square of `values`; `None` for none.
+pub fn root_mean_square(values: &[f64]) -> Option<f64> {
+    let squares: f64 = values.iter().map(|d| d * d).sum();
+    (!values.is_empty()).then(|| (squares / values.len() as f64).sqrt())
 }
 
 /// The differences [`track_distance_error_m`] is the root mean square of,
